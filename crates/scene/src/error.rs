@@ -1,0 +1,26 @@
+use std::path::{Path, PathBuf};
+
+/// Every failure names the file it comes from.
+#[derive(Debug, thiserror::Error)]
+pub enum SceneError {
+    #[error("{}: {source}", path.display())]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{}: {message}", path.display())]
+    Invalid { path: PathBuf, message: String },
+}
+
+impl SceneError {
+    pub fn io(path: &Path, source: std::io::Error) -> Self {
+        Self::Io { path: path.to_path_buf(), source }
+    }
+
+    pub fn invalid(path: &Path, message: impl Into<String>) -> Self {
+        Self::Invalid { path: path.to_path_buf(), message: message.into() }
+    }
+
+    pub fn path(&self) -> &Path {
+        match self {
+            Self::Io { path, .. } | Self::Invalid { path, .. } => path,
+        }
+    }
+}

@@ -1,0 +1,245 @@
+//! Scenes as plain data for sppkit's renderer.
+//!
+//! A scene on disk is a geometry file (`.obj` with its `.mtl`) or a folder holding
+//! one such file, optionally with `camera.toml` (the camera path, see [`cameras`])
+//! and `scene.toml` (what OBJ cannot say: sky and sun, see [`environment`]).
+//! [`Scene::load`] turns it into triangles, materials, textures, distant lights
+//! and a camera path, so the renderer never sees a file format.
+
+pub mod cameras;
+pub mod environment;
+mod error;
+mod obj;
+pub mod textures;
+
+use std::path::{Path, PathBuf};
+
+use glam::{Vec2, Vec3};
+
+pub use cameras::{CameraKey, CameraPath, CameraPose};
+pub use environment::{Environment, Sun};
+pub use error::SceneError;
+pub use textures::{Texture, TextureChannel, TextureRef};
+
+/// One triangle with its per-vertex attributes, in world space.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Triangle {
+    pub positions: [Vec3; 3],
+    /// Unit shading normals; the geometric normal where the file gives none.
+    pub normals: [Vec3; 3],
+    pub uvs: [Vec2; 3],
+    pub material: u32,
+}
+
+impl Triangle {
+    /// Cross product of the edges: its direction is the geometric normal
+    /// (counter-clockwise winding is the front), its length twice the area.
+    pub fn edge_cross(&self) -> Vec3 {
+        let [p0, p1, p2] = self.positions;
+        (p1 - p0).cross(p2 - p0)
+    }
+
+    pub fn area(&self) -> f32 {
+        0.5 * self.edge_cross().length()
+    }
+}
+
+/// Lambertian material with optional emission and cut-out opacity.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Material {
+    pub name: String,
+    /// Linear reflectance, multiplied by the texture where there is one.
+    pub base_color: Vec3,
+    pub base_color_texture: Option<TextureRef>,
+    /// Emitted radiance from the front face (counter-clockwise winding).
+    pub emission: Vec3,
+    /// Opacity multiplied by the opacity texture; the surface exists where the
+    /// product is at least `alpha_cutoff` (a cut-out, as leaves and grilles need).
+    pub opacity: f32,
+    pub opacity_texture: Option<TextureRef>,
+    pub alpha_cutoff: f32,
+}
+
+impl Material {
+    /// What a face without a usable material gets: grey 0.8, opaque, not emissive.
+    pub fn fallback(name: &str) -> Self {
+        Self {
+            name: name.to_string(),
+            base_color: Vec3::splat(0.8),
+            base_color_texture: None,
+            emission: Vec3::ZERO,
+            opacity: 1.0,
+            opacity_texture: None,
+            alpha_cutoff: 0.5,
+        }
+    }
+
+    pub fn is_emissive(&self) -> bool {
+        self.emission.max_element() > 0.0
+    }
+
+    /// Whether opacity can ever drop below the cutoff, so that rays must test it.
+    pub fn is_cut_out(&self) -> bool {
+        self.opacity_texture.is_some() || self.opacity < self.alpha_cutoff
+    }
+}
+
+/// Axis-aligned bounds of the scene's geometry.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Bounds {
+    pub min: Vec3,
+    pub max: Vec3,
+}
+
+impl Bounds {
+    pub fn center(&self) -> Vec3 {
+        0.5 * (self.min + self.max)
+    }
+
+    pub fn radius(&self) -> f32 {
+        0.5 * (self.max - self.min).length()
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct Scene {
+    /// The file or folder the scene was loaded from.
+    pub source: PathBuf,
+    pub triangles: Vec<Triangle>,
+    pub materials: Vec<Material>,
+    pub textures: Vec<Texture>,
+    pub environment: Environment,
+    /// The scene's own camera path (`camera.toml`), if it has one.
+    pub camera: Option<CameraPath>,
+    /// Things in the input that were ignored or replaced by a documented fallback.
+    pub warnings: Vec<String>,
+}
+
+impl Scene {
+    /// Loads a scene file, or a folder holding one scene file plus optional
+    /// `camera.toml` and `scene.toml`.
+    pub fn load(path: &Path) -> Result<Self, SceneError> {
+        let metadata = std::fs::metadata(path).map_err(|err| SceneError::io(path, err))?;
+        let (geometry_path, folder) = if metadata.is_dir() {
+            (find_geometry_file(path)?, Some(path))
+        } else {
+            (path.to_path_buf(), None)
+        };
+        let mut scene = match extension(&geometry_path).as_deref() {
+            Some("obj") => obj::load(&geometry_path)?,
+            Some("gltf" | "glb") => {
+                return Err(SceneError::invalid(
+                    &geometry_path,
+                    "glTF scenes are not supported yet; convert to OBJ+MTL",
+                ));
+            }
+            _ => {
+                return Err(SceneError::invalid(
+                    &geometry_path,
+                    "unknown scene format (expected .obj, .gltf or .glb)",
+                ));
+            }
+        };
+        scene.source = path.to_path_buf();
+        if let Some(folder) = folder {
+            let camera_file = folder.join("camera.toml");
+            if camera_file.is_file() {
+                scene.camera = Some(CameraPath::load(&camera_file)?);
+            }
+            let environment_file = folder.join("scene.toml");
+            if environment_file.is_file() {
+                scene.environment = Environment::load(&environment_file)?;
+            }
+        }
+        scene.validate_geometry(&geometry_path)?;
+        if !scene.has_emitters() {
+            scene.warnings.push(format!(
+                "{}: the scene has no emitters (no emissive material, sky or sun); it renders black",
+                path.display()
+            ));
+        }
+        Ok(scene)
+    }
+
+    pub fn has_emitters(&self) -> bool {
+        self.environment.sky.is_some()
+            || self.environment.sun.is_some()
+            || self
+                .triangles
+                .iter()
+                .any(|triangle| self.materials[triangle.material as usize].is_emissive())
+    }
+
+    pub fn bounds(&self) -> Bounds {
+        let mut bounds = Bounds { min: Vec3::splat(f32::INFINITY), max: Vec3::splat(f32::NEG_INFINITY) };
+        for position in self.triangles.iter().flat_map(|triangle| triangle.positions) {
+            bounds.min = bounds.min.min(position);
+            bounds.max = bounds.max.max(position);
+        }
+        bounds
+    }
+
+    /// The camera path to render: the scene's own, or one framing its bounds.
+    pub fn camera_path(&self) -> CameraPath {
+        self.camera.clone().unwrap_or_else(|| CameraPath::framing(self.bounds()))
+    }
+
+    /// Refuses non-finite vertices and empty scenes; drops zero-area triangles
+    /// with one warning, since they can never be hit and would confuse light sampling.
+    fn validate_geometry(&mut self, geometry_path: &Path) -> Result<(), SceneError> {
+        if let Some(index) = self
+            .triangles
+            .iter()
+            .position(|triangle| !triangle.positions.iter().all(|p| p.is_finite()))
+        {
+            return Err(SceneError::invalid(
+                geometry_path,
+                format!("triangle {index} has a NaN or infinite vertex position"),
+            ));
+        }
+        let before = self.triangles.len();
+        self.triangles.retain(|triangle| triangle.area() > 0.0);
+        let dropped = before - self.triangles.len();
+        if dropped > 0 {
+            self.warnings.push(format!(
+                "{}: dropped {dropped} degenerate (zero-area) triangles",
+                geometry_path.display()
+            ));
+        }
+        if self.triangles.is_empty() {
+            return Err(SceneError::invalid(geometry_path, "the scene has no triangles"));
+        }
+        Ok(())
+    }
+}
+
+fn extension(path: &Path) -> Option<String> {
+    path.extension().map(|ext| ext.to_string_lossy().to_ascii_lowercase())
+}
+
+fn find_geometry_file(folder: &Path) -> Result<PathBuf, SceneError> {
+    let entries = std::fs::read_dir(folder).map_err(|err| SceneError::io(folder, err))?;
+    let mut candidates = Vec::new();
+    for entry in entries {
+        let path = entry.map_err(|err| SceneError::io(folder, err))?.path();
+        if matches!(extension(&path).as_deref(), Some("obj" | "gltf" | "glb")) {
+            candidates.push(path);
+        }
+    }
+    candidates.sort();
+    match candidates.len() {
+        1 => Ok(candidates.remove(0)),
+        0 => Err(SceneError::invalid(folder, "the folder holds no .obj, .gltf or .glb file")),
+        _ => Err(SceneError::invalid(
+            folder,
+            format!(
+                "the folder holds several scene files ({}); name one of them",
+                candidates
+                    .iter()
+                    .map(|p| p.file_name().unwrap_or_default().to_string_lossy().into_owned())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        )),
+    }
+}

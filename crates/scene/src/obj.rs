@@ -1,0 +1,253 @@
+//! OBJ + MTL through tobj.
+//!
+//! Fallbacks, each reported as a warning on the scene:
+//! - a missing or unreadable `.mtl`: every face gets grey 0.8 ([`Material::fallback`]);
+//! - a face without `usemtl`, or naming an unknown material: the same grey;
+//! - a missing or undecodable `map_Kd`: the material keeps its `Kd` alone;
+//! - a missing or undecodable `map_d`: the material keeps its constant `d`;
+//! - `Ka` above 1 with no `Ke` (the convention of tinyobjloader's Cornell box):
+//!   `Ka` is taken as the emitted radiance.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use glam::{Vec2, Vec3};
+
+use crate::{Environment, Material, Scene, SceneError, Texture, TextureChannel, TextureRef, Triangle};
+
+pub fn load(path: &Path) -> Result<Scene, SceneError> {
+    let options = tobj::LoadOptions { triangulate: true, single_index: true, ignore_points: true, ignore_lines: true };
+    let (models, materials) = tobj::load_obj(path, &options)
+        .map_err(|err| SceneError::invalid(path, format!("cannot parse OBJ: {err}")))?;
+    let folder = path.parent().unwrap_or(Path::new("."));
+    let mut warnings = Vec::new();
+    let obj_materials = materials.unwrap_or_else(|err| {
+        warnings.push(format!(
+            "{}: cannot load its material library ({err}); every face uses grey 0.8",
+            path.display()
+        ));
+        Vec::new()
+    });
+
+    let mut textures = TextureCache::default();
+    let mut materials: Vec<Material> = obj_materials
+        .iter()
+        .map(|material| convert_material(material, folder, &mut textures, &mut warnings))
+        .collect();
+    let fallback_index = materials.len() as u32;
+    let mut uses_fallback = false;
+
+    let mut triangles = Vec::new();
+    for model in &models {
+        let mesh = &model.mesh;
+        let material = match mesh.material_id {
+            Some(id) if id < materials.len() => id as u32,
+            _ => {
+                uses_fallback = true;
+                fallback_index
+            }
+        };
+        for corners in mesh.indices.chunks_exact(3) {
+            let vertex = |i: usize| corners[i] as usize;
+            let position = |v: usize| Vec3::from_slice(&mesh.positions[3 * v..3 * v + 3]);
+            let positions = [position(vertex(0)), position(vertex(1)), position(vertex(2))];
+            let geometric = (positions[1] - positions[0]).cross(positions[2] - positions[0]).normalize_or_zero();
+            let normals = [0, 1, 2].map(|i| {
+                let v = vertex(i);
+                mesh.normals
+                    .get(3 * v..3 * v + 3)
+                    .map(Vec3::from_slice)
+                    .and_then(|n| n.try_normalize())
+                    .unwrap_or(geometric)
+            });
+            // OBJ's v runs up the image; the scene's uvs use image rows (v = 0 at the top).
+            let uvs = [0, 1, 2].map(|i| {
+                let v = vertex(i);
+                mesh.texcoords.get(2 * v..2 * v + 2).map_or(Vec2::ZERO, |uv| Vec2::new(uv[0], 1.0 - uv[1]))
+            });
+            triangles.push(Triangle { positions, normals, uvs, material });
+        }
+    }
+    if uses_fallback {
+        materials.push(Material::fallback("sppkit-fallback"));
+    }
+
+    Ok(Scene {
+        source: path.to_path_buf(),
+        triangles,
+        materials,
+        textures: textures.textures,
+        environment: Environment::default(),
+        camera: None,
+        warnings,
+    })
+}
+
+fn convert_material(
+    material: &tobj::Material,
+    folder: &Path,
+    textures: &mut TextureCache,
+    warnings: &mut Vec<String>,
+) -> Material {
+    let mut result = Material::fallback(&material.name);
+    if let Some(diffuse) = material.diffuse {
+        result.base_color = Vec3::from(diffuse);
+    }
+    result.emission = match (material.emissive, material.ambient) {
+        (Some(emissive), _) => Vec3::from(emissive),
+        (None, Some(ambient)) if ambient.iter().any(|&a| a > 1.0) => {
+            warnings.push(format!(
+                "material `{}` has Ka above 1 and no Ke; taking Ka {:?} as its emission",
+                material.name, ambient
+            ));
+            Vec3::from(ambient)
+        }
+        _ => Vec3::ZERO,
+    };
+    result.opacity = material.dissolve.unwrap_or(1.0);
+    result.base_color_texture = material
+        .diffuse_texture
+        .as_deref()
+        .and_then(|name| textures.get(folder, name, TextureChannel::Rgb, &material.name, warnings));
+    result.opacity_texture = material
+        .dissolve_texture
+        .as_deref()
+        .and_then(|name| textures.get(folder, name, TextureChannel::Opacity, &material.name, warnings));
+    result
+}
+
+/// Decodes each image file once, however many materials use it.
+#[derive(Default)]
+struct TextureCache {
+    textures: Vec<Texture>,
+    by_path: HashMap<PathBuf, u32>,
+}
+
+impl TextureCache {
+    fn get(
+        &mut self,
+        folder: &Path,
+        name: &str,
+        channel: TextureChannel,
+        material: &str,
+        warnings: &mut Vec<String>,
+    ) -> Option<TextureRef> {
+        let path = folder.join(texture_file_name(name));
+        if let Some(&index) = self.by_path.get(&path) {
+            return Some(TextureRef { index, channel });
+        }
+        match Texture::load(&path) {
+            Ok(texture) => {
+                let index = self.textures.len() as u32;
+                self.textures.push(texture);
+                self.by_path.insert(path, index);
+                Some(TextureRef { index, channel })
+            }
+            Err(err) => {
+                let fallback = match channel {
+                    TextureChannel::Rgb => "its Kd alone",
+                    TextureChannel::Opacity => "its constant d",
+                };
+                warnings.push(format!("material `{material}`: {err}; using {fallback}"));
+                None
+            }
+        }
+    }
+}
+
+/// MTL texture statements may carry options before the file name
+/// (`map_Kd -bm 1 bricks.png`) and Windows separators.
+fn texture_file_name(statement: &str) -> String {
+    let name = if statement.starts_with('-') {
+        statement.split_whitespace().last().unwrap_or(statement)
+    } else {
+        statement.trim()
+    };
+    name.replace('\\', "/")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+        let path = dir.join(name);
+        std::fs::write(&path, text).unwrap();
+        path
+    }
+
+    const QUAD: &str = "mtllib quad.mtl\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n\
+                        usemtl lamp\nf 1/1 2/2 3/3 4/4\n";
+
+    #[test]
+    fn a_quad_becomes_two_triangles_with_flat_normals_flipped_uvs_and_its_material() {
+        let dir = tempfile::tempdir().unwrap();
+        write(dir.path(), "quad.mtl", "newmtl lamp\nKd 0.5 0.25 0.125\nKe 4 3 2\n");
+        let scene = load(&write(dir.path(), "quad.obj", QUAD)).unwrap();
+        assert_eq!(scene.triangles.len(), 2);
+        assert!(scene.warnings.is_empty(), "{:?}", scene.warnings);
+        let material = &scene.materials[scene.triangles[0].material as usize];
+        assert_eq!(material.base_color, Vec3::new(0.5, 0.25, 0.125));
+        assert_eq!(material.emission, Vec3::new(4.0, 3.0, 2.0));
+        for triangle in &scene.triangles {
+            assert_eq!(triangle.normals, [Vec3::Z; 3]);
+        }
+        let total_area: f32 = scene.triangles.iter().map(Triangle::area).sum();
+        assert!((total_area - 1.0).abs() < 1e-6);
+        // Vertex 1 is at vt (0, 0): the bottom-left of the image, so image row v = 1.
+        assert_eq!(scene.triangles[0].uvs[0], Vec2::new(0.0, 1.0));
+    }
+
+    #[test]
+    fn a_missing_mtl_is_a_warning_and_faces_get_the_fallback_grey() {
+        let dir = tempfile::tempdir().unwrap();
+        let scene = load(&write(dir.path(), "quad.obj", QUAD)).unwrap();
+        assert_eq!(scene.warnings.len(), 1, "{:?}", scene.warnings);
+        assert!(scene.warnings[0].contains("material library"));
+        let material = &scene.materials[scene.triangles[0].material as usize];
+        assert_eq!(material.base_color, Vec3::splat(0.8));
+    }
+
+    #[test]
+    fn a_missing_texture_is_a_warning_and_the_material_keeps_its_constant_colour() {
+        let dir = tempfile::tempdir().unwrap();
+        write(dir.path(), "quad.mtl", "newmtl lamp\nKd 0.5 0.5 0.5\nmap_Kd -bm 1 textures\\missing.png\n");
+        let scene = load(&write(dir.path(), "quad.obj", QUAD)).unwrap();
+        assert_eq!(scene.warnings.len(), 1);
+        assert!(scene.warnings[0].contains("textures/missing.png"), "{}", scene.warnings[0]);
+        let material = &scene.materials[0];
+        assert_eq!(material.base_color_texture, None);
+        assert_eq!(material.base_color, Vec3::splat(0.5));
+    }
+
+    #[test]
+    fn textures_and_cut_out_masks_are_loaded_once_and_referenced() {
+        let dir = tempfile::tempdir().unwrap();
+        image::RgbImage::from_pixel(2, 2, image::Rgb([255, 255, 255])).save(dir.path().join("leaf.png")).unwrap();
+        write(dir.path(), "quad.mtl", "newmtl lamp\nKd 1 1 1\nmap_Kd leaf.png\nmap_d leaf.png\nd 0.9\n");
+        let scene = load(&write(dir.path(), "quad.obj", QUAD)).unwrap();
+        assert_eq!(scene.textures.len(), 1);
+        let material = &scene.materials[0];
+        assert_eq!(material.base_color_texture, Some(TextureRef { index: 0, channel: TextureChannel::Rgb }));
+        assert_eq!(material.opacity_texture, Some(TextureRef { index: 0, channel: TextureChannel::Opacity }));
+        assert_eq!(material.opacity, 0.9);
+        assert!(material.is_cut_out());
+    }
+
+    #[test]
+    fn ambient_above_one_without_ke_is_taken_as_emission() {
+        let dir = tempfile::tempdir().unwrap();
+        write(dir.path(), "quad.mtl", "newmtl lamp\nKa 20 20 20\nKd 0.7 0.7 0.7\n");
+        let scene = load(&write(dir.path(), "quad.obj", QUAD)).unwrap();
+        assert_eq!(scene.materials[0].emission, Vec3::splat(20.0));
+        assert!(scene.warnings[0].contains("Ka"));
+    }
+
+    #[test]
+    fn a_malformed_obj_is_an_error_naming_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = write(dir.path(), "broken.obj", "v 0 0 0\nv 1 0 0\nf 1 2 7\n");
+        let err = load(&path).unwrap_err();
+        assert!(err.to_string().contains("broken.obj"), "{err}");
+    }
+}
