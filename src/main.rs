@@ -1,1 +1,140 @@
-fn main() {}
+//! The `sppkit` command line: parses and validates flags into each stage's
+//! options, calls the stage's library, and maps failures to an exit status
+//! (2 for a wrong flag, as clap does; 1 for anything else).
+
+use std::ops::Range;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "sppkit", version, about = "Renders its own training data and learns to denoise it")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Path-trace a camera-animated sequence to one EXR file per frame.
+    Render(RenderArgs),
+}
+
+#[derive(clap::Args)]
+struct RenderArgs {
+    /// Scene file (.obj) or folder holding one, with optional camera.toml and scene.toml.
+    #[arg(long)]
+    scene: PathBuf,
+    /// Camera path (camera.toml format); overrides the scene's own.
+    #[arg(long)]
+    camera: Option<PathBuf>,
+    #[arg(long)]
+    width: u32,
+    #[arg(long)]
+    height: u32,
+    /// Samples per pixel.
+    #[arg(long)]
+    spp: u32,
+    /// Seed of all random numbers; different seeds give independent noise.
+    #[arg(long)]
+    seed: u64,
+    /// Half-open frame range A..B (0..200 is frames 0 to 199).
+    #[arg(long, value_parser = parse_frame_range)]
+    frames: Range<u32>,
+    /// Output folder for frame_NNNNN.exr files.
+    #[arg(long)]
+    out: PathBuf,
+    /// Indirect bounces after the first hit (0 = direct light only).
+    #[arg(long, default_value_t = 1)]
+    max_bounces: u32,
+    /// Re-render frames that already exist instead of skipping them.
+    #[arg(long)]
+    force: bool,
+    /// Worker threads (default: all cores, or RAYON_NUM_THREADS).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn parse_frame_range(text: &str) -> Result<Range<u32>, String> {
+    let (start, end) = text.split_once("..").ok_or_else(|| format!("`{text}` is not a range A..B"))?;
+    let number = |part: &str| part.trim().parse::<u32>().map_err(|err| format!("`{part}` in `{text}`: {err}"));
+    let range = number(start)?..number(end)?;
+    if range.is_empty() {
+        return Err(format!(
+            "`{text}` is empty; the range is half-open, so 0..10 means frames 0 to 9 and B must exceed A"
+        ));
+    }
+    Ok(range)
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let outcome = match cli.command {
+        Command::Render(args) => render(args),
+    };
+    match outcome {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn render(args: RenderArgs) -> Result<()> {
+    if let Some(threads) = args.threads {
+        if threads == 0 {
+            bail!("--threads must be at least 1");
+        }
+        rayon::ThreadPoolBuilder::new().num_threads(threads).build_global().context("cannot start worker threads")?;
+    }
+    let scene = scene::Scene::load(&args.scene).context("cannot load the scene")?;
+    for warning in &scene.warnings {
+        eprintln!("warning: {warning}");
+    }
+    let (camera_path, camera_name) = match &args.camera {
+        Some(file) => (scene::CameraPath::load(file).context("cannot load the camera path")?, file.display().to_string()),
+        None => match &scene.camera {
+            Some(path) => (path.clone(), args.scene.join("camera.toml").display().to_string()),
+            None => (scene.camera_path(), "default framing of the scene bounds".to_string()),
+        },
+    };
+    let job = render::SequenceJob {
+        scene: &scene,
+        camera_path: &camera_path,
+        camera_name,
+        settings: render::RenderSettings {
+            width: args.width,
+            height: args.height,
+            spp: args.spp,
+            seed: args.seed,
+            max_bounces: args.max_bounces,
+        },
+        frames: args.frames,
+        out_dir: args.out,
+        force: args.force,
+        show_progress: !args.quiet,
+    };
+    let report = render::render_sequence(&job)?;
+    if !report.skipped.is_empty() {
+        eprintln!("{} frames already rendered with these settings were kept (--force re-renders them)", report.skipped.len());
+    }
+    if !report.rendered.is_empty() {
+        let seconds = report.render_time.as_secs_f64();
+        eprintln!(
+            "rendered {} frames in {seconds:.2} s ({:.2} M paths/s; BVH built in {:.3} s)",
+            report.rendered.len(),
+            report.paths as f64 / seconds / 1e6,
+            report.bvh_build_time.as_secs_f64()
+        );
+    }
+    if report.nonfinite_samples > 0 {
+        eprintln!("warning: {} NaN or infinite samples were left out of the pixel averages", report.nonfinite_samples);
+    }
+    Ok(())
+}

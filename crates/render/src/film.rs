@@ -1,0 +1,219 @@
+//! Frames and their OpenEXR files.
+//!
+//! A frame file holds 32-bit float channels `R`, `G`, `B` (linear radiance),
+//! `albedo.R/G/B`, `normal.X/Y/Z` and `depth.Z`, row 0 at the top, and header
+//! attributes recording how it was made ([`FrameInfo`]). It is written to a
+//! temporary name beside the final one and renamed, so a file under the final
+//! name is always complete.
+
+use std::path::{Path, PathBuf};
+
+use exr::prelude::{
+    AnyChannel, AnyChannels, AttributeValue, Encoding, FlatSamples, Image, Layer, LayerAttributes, ReadChannels,
+    ReadLayers, Text, WritableImage, read,
+};
+
+use crate::RenderError;
+
+/// The pixels of one rendered frame; each buffer row-major, RGB or XYZ triples.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Frame {
+    pub width: usize,
+    pub height: usize,
+    pub color: Vec<[f32; 3]>,
+    pub albedo: Vec<[f32; 3]>,
+    pub normal: Vec<[f32; 3]>,
+    pub depth: Vec<f32>,
+}
+
+/// How a frame was made, stored in its EXR header.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct FrameInfo {
+    pub spp: u32,
+    pub seed: u64,
+    pub frame: u32,
+    pub max_bounces: u32,
+    pub scene: String,
+    pub camera: String,
+    /// Samples dropped from the pixel averages because they were NaN or infinite.
+    pub nonfinite_samples: u64,
+    pub renderer: String,
+}
+
+const COLOR: [&str; 3] = ["R", "G", "B"];
+const ALBEDO: [&str; 3] = ["albedo.R", "albedo.G", "albedo.B"];
+const NORMAL: [&str; 3] = ["normal.X", "normal.Y", "normal.Z"];
+const DEPTH: &str = "depth.Z";
+
+pub fn frame_file_name(frame: u32) -> String {
+    format!("frame_{frame:05}.exr")
+}
+
+impl Frame {
+    pub fn write(&self, path: &Path, info: &FrameInfo) -> Result<(), RenderError> {
+        let mut channels = Vec::with_capacity(10);
+        for (names, buffer) in [(COLOR, &self.color), (ALBEDO, &self.albedo), (NORMAL, &self.normal)] {
+            for (component, name) in names.iter().enumerate() {
+                let samples = buffer.iter().map(|v| v[component]).collect();
+                channels.push(AnyChannel::new(*name, FlatSamples::F32(samples)));
+            }
+        }
+        channels.push(AnyChannel::new(DEPTH, FlatSamples::F32(self.depth.clone())));
+
+        let mut attributes = LayerAttributes::default();
+        let mut set = |name: &str, value: AttributeValue| {
+            attributes.other.insert(Text::from(name), value);
+        };
+        set("spp", AttributeValue::I32(info.spp as i32));
+        set("seed", AttributeValue::Text(Text::from(info.seed.to_string().as_str())));
+        set("frame", AttributeValue::I32(info.frame as i32));
+        set("maxBounces", AttributeValue::I32(info.max_bounces as i32));
+        set("scene", AttributeValue::Text(Text::from(info.scene.as_str())));
+        set("camera", AttributeValue::Text(Text::from(info.camera.as_str())));
+        set("nonfiniteSamples", AttributeValue::Text(Text::from(info.nonfinite_samples.to_string().as_str())));
+        set("renderer", AttributeValue::Text(Text::from(info.renderer.as_str())));
+
+        let layer = Layer::new(
+            (self.width, self.height),
+            attributes,
+            Encoding::SMALL_LOSSLESS,
+            AnyChannels::sort(channels.into()),
+        );
+        let partial = partial_path(path);
+        Image::from_layer(layer)
+            .write()
+            .to_file(&partial)
+            .map_err(|err| RenderError::Exr { path: partial.clone(), message: err.to_string() })?;
+        std::fs::rename(&partial, path).map_err(|err| RenderError::io(path, err))
+    }
+
+    /// Reads a frame written by [`Frame::write`], with its header.
+    pub fn read(path: &Path) -> Result<(Self, FrameInfo), RenderError> {
+        let exr_error = |message: String| RenderError::Exr { path: path.to_path_buf(), message };
+        let image = read()
+            .no_deep_data()
+            .largest_resolution_level()
+            .all_channels()
+            .first_valid_layer()
+            .all_attributes()
+            .from_file(path)
+            .map_err(|err| exr_error(err.to_string()))?;
+        let layer = image.layer_data;
+        let (width, height) = (layer.size.width(), layer.size.height());
+        let channel = |name: &str| -> Result<Vec<f32>, RenderError> {
+            layer
+                .channel_data
+                .list
+                .iter()
+                .find(|channel| channel.name.to_string() == name)
+                .map(|channel| channel.sample_data.values_as_f32().collect())
+                .ok_or_else(|| exr_error(format!("missing channel `{name}`")))
+        };
+        let triples = |names: [&str; 3]| -> Result<Vec<[f32; 3]>, RenderError> {
+            let [x, y, z] = [channel(names[0])?, channel(names[1])?, channel(names[2])?];
+            Ok((0..width * height).map(|i| [x[i], y[i], z[i]]).collect())
+        };
+        let frame = Frame {
+            width,
+            height,
+            color: triples(COLOR)?,
+            albedo: triples(ALBEDO)?,
+            normal: triples(NORMAL)?,
+            depth: channel(DEPTH)?,
+        };
+        let info = FrameInfo::from_attributes(&layer.attributes.other).map_err(exr_error)?;
+        Ok((frame, info))
+    }
+}
+
+impl FrameInfo {
+    /// Reads only the header of a frame file: what it records and the image size.
+    pub fn read(path: &Path) -> Result<(Self, [usize; 2]), RenderError> {
+        let exr_error = |message: String| RenderError::Exr { path: path.to_path_buf(), message };
+        let meta = exr::meta::MetaData::read_from_file(path, false).map_err(|err| exr_error(err.to_string()))?;
+        let header = meta.headers.first().ok_or_else(|| exr_error("no header".into()))?;
+        let info = Self::from_attributes(&header.own_attributes.other).map_err(exr_error)?;
+        Ok((info, [header.layer_size.width(), header.layer_size.height()]))
+    }
+
+    fn from_attributes(other: &std::collections::HashMap<Text, AttributeValue>) -> Result<Self, String> {
+        let get = |name: &str| other.get(&Text::from(name)).ok_or_else(|| format!("header has no `{name}` attribute"));
+        let integer = |name: &str| match get(name)? {
+            AttributeValue::I32(value) if *value >= 0 => Ok(*value as u32),
+            other => Err(format!("header attribute `{name}` is not a non-negative integer: {other:?}")),
+        };
+        let text = |name: &str| match get(name)? {
+            AttributeValue::Text(value) => Ok(value.to_string()),
+            other => Err(format!("header attribute `{name}` is not text: {other:?}")),
+        };
+        let number = |name: &str| {
+            text(name)?.parse::<u64>().map_err(|err| format!("header attribute `{name}`: {err}"))
+        };
+        Ok(Self {
+            spp: integer("spp")?,
+            seed: number("seed")?,
+            frame: integer("frame")?,
+            max_bounces: integer("maxBounces")?,
+            scene: text("scene")?,
+            camera: text("camera")?,
+            nonfinite_samples: number("nonfiniteSamples")?,
+            renderer: text("renderer")?,
+        })
+    }
+}
+
+fn partial_path(path: &Path) -> PathBuf {
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(".partial");
+    path.with_file_name(name)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn info() -> FrameInfo {
+        FrameInfo {
+            spp: 4,
+            seed: u64::MAX - 3,
+            frame: 12,
+            max_bounces: 1,
+            scene: "scenes/cornell-box".into(),
+            camera: "scenes/cornell-box/camera.toml".into(),
+            nonfinite_samples: 0,
+            renderer: "sppkit test".into(),
+        }
+    }
+
+    #[test]
+    fn frames_round_trip_bit_for_bit_with_their_header() {
+        let (width, height) = (5, 3);
+        let n = width * height;
+        let frame = Frame {
+            width,
+            height,
+            // A firefly far above half-float range must survive.
+            color: (0..n).map(|i| [i as f32 * 1e5, 0.1 * i as f32, f32::MIN_POSITIVE]).collect(),
+            albedo: (0..n).map(|i| [0.5, i as f32 / n as f32, 1.0]).collect(),
+            normal: (0..n).map(|_| [0.0, 0.6, 0.8]).collect(),
+            depth: (0..n).map(|i| i as f32 + 0.25).collect(),
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(frame_file_name(12));
+        frame.write(&path, &info()).unwrap();
+        assert!(!partial_path(&path).exists());
+        let (read, read_info) = Frame::read(&path).unwrap();
+        assert_eq!(read, frame);
+        assert_eq!(read_info, info());
+        assert_eq!(FrameInfo::read(&path).unwrap(), (info(), [width, height]));
+    }
+
+    #[test]
+    fn a_file_that_is_not_exr_is_an_error_naming_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("frame_00000.exr");
+        std::fs::write(&path, b"nope").unwrap();
+        let err = Frame::read(&path).unwrap_err();
+        assert!(err.to_string().contains("frame_00000.exr"), "{err}");
+    }
+}

@@ -1,0 +1,206 @@
+//! Emitters and next-event estimation: emissive triangles (uniform in area),
+//! the sun (uniform in its cone) and the sky (cosine-weighted about the
+//! receiving surface's normal), one of them chosen per sample in proportion
+//! to an estimate of the power it delivers to the scene.
+
+use std::f32::consts::{FRAC_1_PI, PI, TAU};
+
+use glam::Vec3;
+use scene::{Scene, Sun};
+
+/// A direction towards an emitter, with what arrives along it.
+#[derive(Clone, Copy, Debug)]
+pub struct LightSample {
+    pub direction: Vec3,
+    /// Distance to the sampled point; infinite for the sun and sky.
+    pub distance: f32,
+    pub radiance: Vec3,
+    /// Solid-angle density of the direction, including the choice of emitter.
+    pub pdf: f32,
+}
+
+struct EmissiveTriangle {
+    triangle: u32,
+    area: f32,
+    /// Unit geometric normal of the emitting (front) side.
+    normal: Vec3,
+    emission: Vec3,
+}
+
+pub struct Lights {
+    triangles: Vec<EmissiveTriangle>,
+    /// Scene triangle index to its entry in `triangles`, or `NOT_EMISSIVE`.
+    emitter_of_triangle: Vec<u32>,
+    sun: Option<Sun>,
+    sky: Option<Vec3>,
+    /// Choice probabilities: the emissive triangles, then the sun, then the sky.
+    selection: Vec<f32>,
+    cumulative: Vec<f32>,
+}
+
+const NOT_EMISSIVE: u32 = u32::MAX;
+
+pub fn luminance(rgb: Vec3) -> f32 {
+    rgb.dot(Vec3::new(0.2126, 0.7152, 0.0722))
+}
+
+/// Power heuristic (beta = 2) weight of the strategy with density `pdf`.
+pub fn power_heuristic(pdf: f32, other_pdf: f32) -> f32 {
+    let (a, b) = (pdf * pdf, other_pdf * other_pdf);
+    if a + b > 0.0 { a / (a + b) } else { 0.0 }
+}
+
+impl Lights {
+    pub fn new(scene: &Scene) -> Self {
+        let mut triangles = Vec::new();
+        let mut emitter_of_triangle = vec![NOT_EMISSIVE; scene.triangles.len()];
+        for (index, triangle) in scene.triangles.iter().enumerate() {
+            let material = &scene.materials[triangle.material as usize];
+            if material.is_emissive() {
+                emitter_of_triangle[index] = triangles.len() as u32;
+                triangles.push(EmissiveTriangle {
+                    triangle: index as u32,
+                    area: triangle.area(),
+                    normal: triangle.edge_cross().normalize(),
+                    emission: material.emission,
+                });
+            }
+        }
+        // Power each distant light delivers through the scene's bounding sphere.
+        let radius = scene.bounds().radius();
+        let cross_section = PI * radius * radius;
+        let mut power: Vec<f32> = triangles.iter().map(|t| PI * t.area * luminance(t.emission)).collect();
+        let sun = scene.environment.sun;
+        let sky = scene.environment.sky;
+        power.push(sun.map_or(0.0, |sun| luminance(sun.irradiance()) * cross_section));
+        power.push(sky.map_or(0.0, |sky| PI * luminance(sky) * 4.0 * cross_section));
+        let total: f32 = power.iter().sum();
+        let selection: Vec<f32> =
+            if total > 0.0 { power.iter().map(|p| p / total).collect() } else { vec![0.0; power.len()] };
+        let cumulative = selection
+            .iter()
+            .scan(0.0, |sum, p| {
+                *sum += p;
+                Some(*sum)
+            })
+            .collect();
+        Self { triangles, emitter_of_triangle, sun, sky, selection, cumulative }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.selection.iter().all(|&p| p == 0.0)
+    }
+
+    fn sun_index(&self) -> usize {
+        self.triangles.len()
+    }
+
+    fn sky_index(&self) -> usize {
+        self.triangles.len() + 1
+    }
+
+    /// Samples a direction towards an emitter as seen from `point`, whose
+    /// surface has the unit shading normal `normal`.
+    pub fn sample(&self, scene: &Scene, point: Vec3, normal: Vec3, choice: f32, u: [f32; 2]) -> Option<LightSample> {
+        if self.is_empty() {
+            return None;
+        }
+        let index = self.cumulative.partition_point(|&c| c <= choice).min(self.selection.len() - 1);
+        let probability = self.selection[index];
+        if probability == 0.0 {
+            return None;
+        }
+        if index == self.sun_index() {
+            let sun = self.sun?;
+            let direction = sample_cone(sun.direction, sun.half_angle.cos(), u);
+            return Some(LightSample {
+                direction,
+                distance: f32::INFINITY,
+                radiance: sun.radiance,
+                pdf: probability / sun.solid_angle(),
+            });
+        }
+        if index == self.sky_index() {
+            let direction = sample_cosine_hemisphere(normal, u);
+            let pdf = probability * direction.dot(normal).max(0.0) * FRAC_1_PI;
+            return (pdf > 0.0).then(|| LightSample {
+                direction,
+                distance: f32::INFINITY,
+                radiance: self.sky.unwrap_or(Vec3::ZERO),
+                pdf,
+            });
+        }
+        let emitter = &self.triangles[index];
+        let [p0, p1, p2] = scene.triangles[emitter.triangle as usize].positions;
+        let root = u[0].sqrt();
+        let (b1, b2) = (1.0 - root, u[1] * root);
+        let target = p0 * (1.0 - b1 - b2) + p1 * b1 + p2 * b2;
+        let offset = target - point;
+        let distance = offset.length();
+        if distance == 0.0 {
+            return None;
+        }
+        let direction = offset / distance;
+        let cos_light = -direction.dot(emitter.normal);
+        if cos_light <= 0.0 {
+            return None;
+        }
+        Some(LightSample {
+            direction,
+            distance,
+            radiance: emitter.emission,
+            pdf: probability * distance * distance / (emitter.area * cos_light),
+        })
+    }
+
+    /// Density with which [`Lights::sample`] picks the direction from a surface
+    /// towards `triangle`, hit at `distance` with cosine `cos_light` on its front.
+    pub fn triangle_pdf(&self, triangle: u32, distance: f32, cos_light: f32) -> f32 {
+        let emitter = self.emitter_of_triangle[triangle as usize];
+        if emitter == NOT_EMISSIVE || cos_light <= 0.0 {
+            return 0.0;
+        }
+        let area = self.triangles[emitter as usize].area;
+        self.selection[emitter as usize] * distance * distance / (area * cos_light)
+    }
+
+    /// Radiance arriving along a ray that leaves the scene, each emitter's part
+    /// paired with the density light sampling gives that direction from a
+    /// surface with shading normal `normal`.
+    pub fn escaped(&self, direction: Vec3, normal: Vec3) -> [(Vec3, f32); 2] {
+        let sun = self.sun.filter(|sun| direction.dot(sun.direction) >= sun.half_angle.cos()).map_or(
+            (Vec3::ZERO, 0.0),
+            |sun| (sun.radiance, self.selection[self.sun_index()] / sun.solid_angle()),
+        );
+        let sky = self.sky.map_or((Vec3::ZERO, 0.0), |sky| {
+            (sky, self.selection[self.sky_index()] * direction.dot(normal).max(0.0) * FRAC_1_PI)
+        });
+        [sun, sky]
+    }
+}
+
+/// An orthonormal basis whose third axis is `n` (Duff et al. 2017).
+pub fn basis(n: Vec3) -> (Vec3, Vec3) {
+    let sign = 1.0_f32.copysign(n.z);
+    let a = -1.0 / (sign + n.z);
+    let b = n.x * n.y * a;
+    (Vec3::new(1.0 + sign * n.x * n.x * a, sign * b, -sign * n.x), Vec3::new(b, sign + n.y * n.y * a, -n.y))
+}
+
+/// Cosine-weighted direction about `normal`: density cos(theta) / pi.
+pub fn sample_cosine_hemisphere(normal: Vec3, u: [f32; 2]) -> Vec3 {
+    let radius = u[0].sqrt();
+    let phi = TAU * u[1];
+    let (t, b) = basis(normal);
+    let z = (1.0 - u[0]).max(0.0).sqrt();
+    (t * (radius * phi.cos()) + b * (radius * phi.sin()) + normal * z).normalize()
+}
+
+/// Uniform direction in the cone about `axis` with cosine of its half angle `cos_max`.
+pub fn sample_cone(axis: Vec3, cos_max: f32, u: [f32; 2]) -> Vec3 {
+    let cos_theta = 1.0 - u[0] * (1.0 - cos_max);
+    let sin_theta = (1.0 - cos_theta * cos_theta).max(0.0).sqrt();
+    let phi = TAU * u[1];
+    let (t, b) = basis(axis);
+    (t * (sin_theta * phi.cos()) + b * (sin_theta * phi.sin()) + axis * cos_theta).normalize()
+}
