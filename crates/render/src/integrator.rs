@@ -117,10 +117,18 @@ impl<'a> Integrator<'a> {
         if light.direction.dot(surface.geometric_normal) <= 0.0 || cosine <= 0.0 || luminance(light.radiance) <= 0.0 {
             return Vec3::ZERO;
         }
+        // The shadow ray joins points moved off both surfaces, so that at grazing
+        // angles it hits neither the receiver nor the emitter it aims at.
         let origin = offset(surface.point, surface.geometric_normal);
-        // Stop the shadow ray just short of the emitter it aims at.
-        let max_distance = light.distance * (1.0 - 1e-4);
-        if self.bvh.occluded(self.scene, origin, light.direction, max_distance) {
+        let (shadow_direction, max_distance) = if light.distance.is_finite() {
+            let target = offset(surface.point + light.direction * light.distance, light.emitter_normal);
+            let to_target = target - origin;
+            let length = to_target.length();
+            (to_target / length, length * (1.0 - 1e-4))
+        } else {
+            (light.direction, f32::INFINITY)
+        };
+        if self.bvh.occluded(self.scene, origin, shadow_direction, max_distance) {
             return Vec3::ZERO;
         }
         let bsdf_pdf = cosine * FRAC_1_PI;
@@ -154,8 +162,12 @@ impl<'a> Integrator<'a> {
     }
 }
 
-/// Moves a ray origin off its surface, by an amount relative to the
-/// coordinates' magnitude so that it outgrows f32 rounding at any scale.
+/// How far ray origins move off their surface: relative to the coordinates'
+/// magnitude, so that it outgrows f32 rounding at any scale.
+fn ray_epsilon(point: Vec3) -> f32 {
+    2e-5 * (1.0 + point.abs().max_element())
+}
+
 fn offset(point: Vec3, normal: Vec3) -> Vec3 {
-    point + normal * (2e-5 * (1.0 + point.abs().max_element()))
+    point + normal * ray_epsilon(point)
 }

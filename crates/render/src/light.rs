@@ -17,6 +17,9 @@ pub struct LightSample {
     pub radiance: Vec3,
     /// Solid-angle density of the direction, including the choice of emitter.
     pub pdf: f32,
+    /// Unit normal of the sampled emitter's front, facing the receiver; zero
+    /// for the sun and sky.
+    pub emitter_normal: Vec3,
 }
 
 struct EmissiveTriangle {
@@ -118,6 +121,7 @@ impl Lights {
                 distance: f32::INFINITY,
                 radiance: sun.radiance,
                 pdf: probability / sun.solid_angle(),
+                emitter_normal: Vec3::ZERO,
             });
         }
         if index == self.sky_index() {
@@ -128,6 +132,7 @@ impl Lights {
                 distance: f32::INFINITY,
                 radiance: self.sky.unwrap_or(Vec3::ZERO),
                 pdf,
+                emitter_normal: Vec3::ZERO,
             });
         }
         let emitter = &self.triangles[index];
@@ -150,6 +155,7 @@ impl Lights {
             distance,
             radiance: emitter.emission,
             pdf: probability * distance * distance / (emitter.area * cos_light),
+            emitter_normal: emitter.normal,
         })
     }
 
@@ -203,4 +209,56 @@ pub fn sample_cone(axis: Vec3, cos_max: f32, u: [f32; 2]) -> Vec3 {
     let phi = TAU * u[1];
     let (t, b) = basis(axis);
     (t * (sin_theta * phi.cos()) + b * (sin_theta * phi.sin()) + axis * cos_theta).normalize()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sampler::Sampler;
+
+    #[test]
+    fn mis_weights_of_two_strategies_sum_to_one() {
+        let mut sampler = Sampler::new(1, 0, 0, 0);
+        for _ in 0..1000 {
+            let (a, b) = (sampler.next_1d() * 100.0, sampler.next_1d() * 0.01);
+            let sum = power_heuristic(a, b) + power_heuristic(b, a);
+            assert!((sum - 1.0).abs() < 1e-6, "{a} {b} {sum}");
+        }
+        assert_eq!(power_heuristic(0.0, 0.0), 0.0);
+    }
+
+    #[test]
+    fn cosine_samples_follow_cos_over_pi() {
+        // The mean of cos(theta) under density cos/pi is 2/3; of cos^2, 1/2.
+        let normal = Vec3::new(0.3, -0.5, 0.8).normalize();
+        let mut sampler = Sampler::new(2, 0, 0, 0);
+        let n = 200_000;
+        let (mut mean_cos, mut mean_cos2) = (0.0f64, 0.0f64);
+        for _ in 0..n {
+            let direction = sample_cosine_hemisphere(normal, sampler.next_2d());
+            assert!((direction.length() - 1.0).abs() < 1e-5);
+            let cos = direction.dot(normal) as f64;
+            assert!(cos >= -1e-6);
+            mean_cos += cos / n as f64;
+            mean_cos2 += cos * cos / n as f64;
+        }
+        assert!((mean_cos - 2.0 / 3.0).abs() < 3e-3, "{mean_cos}");
+        assert!((mean_cos2 - 0.5).abs() < 3e-3, "{mean_cos2}");
+    }
+
+    #[test]
+    fn cone_samples_stay_in_the_cone_and_fill_it_uniformly() {
+        let axis = Vec3::new(-0.2, 0.9, 0.1).normalize();
+        let cos_max = 0.9f32;
+        let mut sampler = Sampler::new(3, 0, 0, 0);
+        let n = 100_000;
+        let mut mean_cos = 0.0f64;
+        for _ in 0..n {
+            let cos = sample_cone(axis, cos_max, sampler.next_2d()).dot(axis);
+            assert!(cos >= cos_max - 1e-5);
+            mean_cos += cos as f64 / n as f64;
+        }
+        // Uniform in solid angle: cos(theta) is uniform on [cos_max, 1].
+        assert!((mean_cos - 0.95).abs() < 1e-3, "{mean_cos}");
+    }
 }

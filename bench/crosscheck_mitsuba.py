@@ -1,0 +1,95 @@
+"""Renders an sppkit scene with sppkit and with Mitsuba 3 and compares them.
+
+Both render frame 0 of the scene's camera path with one-bounce light paths
+(sppkit `--max-bounces 1`, Mitsuba `path` with max_depth 3), a box pixel filter
+and float32 output. Prints, per channel, the relative error of the image mean
+and the mean relative error over 16x16-pixel blocks (block means average away
+most Monte Carlo noise), with the noise level those figures have at this spp,
+estimated from two sppkit renders with different seeds.
+
+    python3 bench/crosscheck_mitsuba.py scenes/cornell-box --size 256 --spp 1024
+"""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(__file__))
+from mitsuba_scene import import_mitsuba, scene_dict  # noqa: E402
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def render_sppkit(binary, scene, size, spp, seed, out):
+    subprocess.run(
+        [binary, "render", "--scene", scene, "--width", str(size), "--height", str(size), "--spp", str(spp),
+         "--seed", str(seed), "--frames", "0..1", "--out", out, "--max-bounces", "1", "--force", "--quiet"],
+        check=True,
+    )
+    return os.path.join(out, "frame_00000.exr")
+
+
+def read_rgb(mi, path):
+    channels = dict(mi.Bitmap(path).split())
+    return np.array(channels["<root>"], dtype=np.float64)
+
+
+def block_means(image, block=16):
+    h, w, c = image.shape
+    return image[: h // block * block, : w // block * block].reshape(h // block, block, w // block, block, c).mean(axis=(1, 3))
+
+
+def compare(test, reference):
+    mean_rel = np.abs(test.mean(axis=(0, 1)) - reference.mean(axis=(0, 1))) / reference.mean(axis=(0, 1))
+    bt, br = block_means(test), block_means(reference)
+    valid = br > 1e-3
+    block_rel = [float(np.mean(np.abs(bt[..., c] - br[..., c])[valid[..., c]] / br[..., c][valid[..., c]])) for c in range(3)]
+    return [float(x) for x in mean_rel], block_rel
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("scene")
+    parser.add_argument("--size", type=int, default=256)
+    parser.add_argument("--spp", type=int, default=1024)
+    parser.add_argument("--variant", default="llvm_ad_rgb")
+    parser.add_argument("--sppkit", default=os.path.join(REPO, "target", "release", "sppkit"))
+    parser.add_argument("--json", help="also write the figures to this file")
+    args = parser.parse_args()
+
+    mi = import_mitsuba(args.variant)
+    with tempfile.TemporaryDirectory() as work:
+        ours = read_rgb(mi, render_sppkit(args.sppkit, args.scene, args.size, args.spp, 1, os.path.join(work, "a")))
+        ours_again = read_rgb(mi, render_sppkit(args.sppkit, args.scene, args.size, args.spp, 2, os.path.join(work, "b")))
+        scene = mi.load_dict(scene_dict(args.scene, work, args.size, args.size, args.spp))
+        theirs = np.array(mi.render(scene, seed=7), dtype=np.float64)
+
+    mean_rel, block_rel = compare(ours, theirs)
+    noise_mean_rel, noise_block_rel = compare(ours, ours_again)
+    result = {
+        "scene": args.scene,
+        "size": args.size,
+        "spp": args.spp,
+        "mitsuba_variant": args.variant,
+        "mean_sppkit": ours.mean(axis=(0, 1)).tolist(),
+        "mean_mitsuba": theirs.mean(axis=(0, 1)).tolist(),
+        "relative_error_of_mean": mean_rel,
+        "mean_relative_error_16x16_blocks": block_rel,
+        "same_figures_between_two_sppkit_seeds": {
+            "relative_error_of_mean": noise_mean_rel,
+            "mean_relative_error_16x16_blocks": noise_block_rel,
+        },
+    }
+    print(json.dumps(result, indent=2))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(result, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()

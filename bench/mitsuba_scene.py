@@ -1,0 +1,130 @@
+"""Builds a Mitsuba 3 scene from an sppkit OBJ scene folder, for cross-checks.
+
+Mitsuba's OBJ loader ignores .mtl files, so the OBJ is split into one shape per
+material. Faces keep their winding; normals are flat (`face_normals`), as sppkit
+uses for files without `vn`. Emissive materials (MTL `Ke`) become area emitters,
+`scene.toml`'s sky a constant emitter. The camera is the first key of
+`camera.toml`, with the field of view over the image height.
+"""
+
+import os
+import tomllib
+from collections import defaultdict
+
+LLVM_CANDIDATES = [
+    "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1",
+    "/usr/lib/llvm-19/lib/libLLVM.so.19.1",
+]
+
+
+def import_mitsuba(variant):
+    """Mitsuba's llvm variants need LLVM 19 on Debian 12 (its LLVM 15 aborts)."""
+    if variant.startswith("llvm") and "DRJIT_LIBLLVM_PATH" not in os.environ:
+        for candidate in LLVM_CANDIDATES:
+            if os.path.exists(candidate):
+                os.environ["DRJIT_LIBLLVM_PATH"] = candidate
+                break
+    import mitsuba as mi
+
+    mi.set_variant(variant)
+    return mi
+
+
+def read_mtl(path):
+    materials, current = {}, None
+    with open(path) as f:
+        for line in f:
+            words = line.split()
+            if not words or words[0].startswith("#"):
+                continue
+            if words[0] == "newmtl":
+                current = materials.setdefault(words[1], {"Kd": [0.8, 0.8, 0.8], "Ke": None})
+            elif words[0] in ("Kd", "Ke") and current is not None:
+                current[words[0]] = [float(x) for x in words[1:4]]
+    return materials
+
+
+def split_obj_by_material(obj_path, out_dir):
+    """Writes one OBJ per material; returns {material: path}."""
+    positions, faces, material = [], defaultdict(list), None
+    mtllib = None
+    with open(obj_path) as f:
+        for line in f:
+            words = line.split()
+            if not words:
+                continue
+            if words[0] == "v":
+                positions.append(words[1:4])
+            elif words[0] == "usemtl":
+                material = words[1]
+            elif words[0] == "mtllib":
+                mtllib = words[1]
+            elif words[0] == "f":
+                indices = [int(w.split("/")[0]) for w in words[1:]]
+                indices = [i if i > 0 else len(positions) + 1 + i for i in indices]
+                faces[material].append(indices)
+    paths = {}
+    for name, face_list in faces.items():
+        used = sorted({i for face in face_list for i in face})
+        remap = {old: new + 1 for new, old in enumerate(used)}
+        path = os.path.join(out_dir, f"{name}.obj")
+        with open(path, "w") as f:
+            for old in used:
+                f.write("v %s %s %s\n" % tuple(positions[old - 1]))
+            for face in face_list:
+                f.write("f " + " ".join(str(remap[i]) for i in face) + "\n")
+        paths[name] = path
+    mtl = read_mtl(os.path.join(os.path.dirname(obj_path), mtllib)) if mtllib else {}
+    return paths, mtl
+
+
+def scene_dict(scene_dir, work_dir, width, height, spp, max_depth=3):
+    obj = [f for f in os.listdir(scene_dir) if f.endswith(".obj")]
+    assert len(obj) == 1, f"{scene_dir}: expected one .obj, found {obj}"
+    shapes, materials = split_obj_by_material(os.path.join(scene_dir, obj[0]), work_dir)
+    with open(os.path.join(scene_dir, "camera.toml"), "rb") as f:
+        camera = tomllib.load(f)
+    key = min(camera["key"], key=lambda k: k["frame"])
+    import mitsuba as mi
+
+    scene = {
+        "type": "scene",
+        "integrator": {"type": "path", "max_depth": max_depth},
+        "sensor": {
+            "type": "perspective",
+            "fov": camera["fov_y_deg"],
+            "fov_axis": "y",
+            "to_world": mi.ScalarTransform4f().look_at(
+                origin=key["position"], target=key["look_at"], up=key.get("up", [0, 1, 0])
+            ),
+            "sampler": {"type": "independent", "sample_count": spp},
+            "film": {
+                "type": "hdrfilm",
+                "width": width,
+                "height": height,
+                "rfilter": {"type": "box"},
+                "pixel_format": "rgb",
+                "component_format": "float32",
+            },
+        },
+    }
+    for name, path in shapes.items():
+        material = materials.get(name, {"Kd": [0.8, 0.8, 0.8], "Ke": None})
+        shape = {
+            "type": "obj",
+            "filename": path,
+            "face_normals": True,
+            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": material["Kd"]}},
+        }
+        if material["Ke"] and max(material["Ke"]) > 0:
+            shape["emitter"] = {"type": "area", "radiance": {"type": "rgb", "value": material["Ke"]}}
+        scene[f"shape_{name}"] = shape
+    environment = os.path.join(scene_dir, "scene.toml")
+    if os.path.exists(environment):
+        with open(environment, "rb") as f:
+            env = tomllib.load(f)
+        if "sun" in env:
+            raise SystemExit(f"{environment}: the cross-check does not model the sun")
+        if "sky" in env:
+            scene["sky"] = {"type": "constant", "radiance": {"type": "rgb", "value": env["sky"]["radiance"]}}
+    return scene
