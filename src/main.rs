@@ -127,14 +127,23 @@ fn render(args: RenderArgs) -> Result<()> {
     if !report.rendered.is_empty() {
         let seconds = report.render_time.as_secs_f64();
         eprintln!(
-            "rendered {} frames in {seconds:.2} s ({:.2} M paths/s; BVH built in {:.3} s)",
+            "rendered {} frames in {seconds:.2} s ({:.2} M paths/s; BVH built in {:.3} s{})",
             report.rendered.len(),
             report.paths as f64 / seconds / 1e6,
-            report.bvh_build_time.as_secs_f64()
+            report.bvh_build_time.as_secs_f64(),
+            peak_memory_mib().map(|mib| format!("; peak memory {mib:.0} MiB")).unwrap_or_default()
         );
     }
     if report.nonfinite_samples > 0 {
         eprintln!("warning: {} NaN or infinite samples were left out of the pixel averages", report.nonfinite_samples);
     }
     Ok(())
+}
+
+/// Peak resident memory of this process, where the OS reports it (Linux).
+fn peak_memory_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|line| line.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
 }

@@ -21,6 +21,7 @@ pub fn load(path: &Path) -> Result<Scene, SceneError> {
         .map_err(|err| SceneError::invalid(path, format!("cannot parse OBJ: {err}")))?;
     let folder = path.parent().unwrap_or(Path::new("."));
     let mut warnings = Vec::new();
+    let library_failed = materials.is_err();
     let obj_materials = materials.unwrap_or_else(|err| {
         warnings.push(format!(
             "{}: cannot load its material library ({err}); every face uses grey 0.8",
@@ -69,6 +70,9 @@ pub fn load(path: &Path) -> Result<Scene, SceneError> {
         }
     }
     if uses_fallback {
+        if !library_failed {
+            warnings.push(format!("{}: faces without a known material use grey 0.8", path.display()));
+        }
         materials.push(Material::fallback("sppkit-fallback"));
     }
 

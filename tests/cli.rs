@@ -1,0 +1,283 @@
+//! End-to-end tests: the real `sppkit` executable run in a temporary folder.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use render::film::{Frame, FrameInfo};
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn cornell_box() -> PathBuf {
+    repo().join("scenes/cornell-box")
+}
+
+fn sppkit(args: &[&str], envs: &[(&str, &str)]) -> Output {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_sppkit"));
+    command.args(args).arg("--quiet");
+    for (key, value) in envs {
+        command.env(key, value);
+    }
+    command.output().expect("sppkit runs")
+}
+
+fn stderr(output: &Output) -> String {
+    String::from_utf8_lossy(&output.stderr).into_owned()
+}
+
+#[track_caller]
+fn assert_success(output: &Output) {
+    assert!(output.status.success(), "sppkit failed: {}", stderr(output));
+}
+
+#[track_caller]
+fn assert_failure_mentioning(output: &Output, needle: &str) {
+    assert!(!output.status.success(), "sppkit should have failed");
+    let message = stderr(output);
+    assert!(message.contains(needle), "error should mention `{needle}`: {message}");
+    assert!(!message.contains("panicked"), "sppkit panicked: {message}");
+}
+
+/// Renders frames of `scene` into `out` with small settings.
+fn render(scene: &Path, out: &Path, spp: u32, seed: u64, frames: &str, extra: &[&str]) -> Output {
+    let spp = spp.to_string();
+    let seed = seed.to_string();
+    let mut args = vec![
+        "render", "--scene", scene.to_str().unwrap(), "--width", "24", "--height", "20", "--spp", &spp, "--seed", &seed,
+        "--frames", frames, "--out", out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    sppkit(&args, &[])
+}
+
+fn read_frame(dir: &Path, frame: u32) -> (Frame, FrameInfo) {
+    Frame::read(&dir.join(format!("frame_{frame:05}.exr"))).expect("a readable frame")
+}
+
+fn flat(frame: &Frame) -> Vec<f64> {
+    frame.color.iter().flat_map(|c| c.iter().map(|&v| v as f64)).collect()
+}
+
+fn correlation(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len() as f64;
+    let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+    let cov: f64 = a.iter().zip(b).map(|(x, y)| (x - ma) * (y - mb)).sum();
+    let va: f64 = a.iter().map(|x| (x - ma).powi(2)).sum();
+    let vb: f64 = b.iter().map(|y| (y - mb).powi(2)).sum();
+    cov / (va * vb).sqrt()
+}
+
+#[test]
+fn frames_have_the_contract_channels_header_and_unit_normals() {
+    let dir = tempfile::tempdir().unwrap();
+    assert_success(&render(&cornell_box(), dir.path(), 4, 9, "2..4", &[]));
+    assert!(!dir.path().join("frame_00001.exr").exists());
+    let (frame, info) = read_frame(dir.path(), 3);
+    assert_eq!((frame.width, frame.height), (24, 20));
+    assert_eq!((info.spp, info.seed, info.frame, info.max_bounces), (4, 9, 3, 1));
+    assert!(info.scene.ends_with("scenes/cornell-box"), "{}", info.scene);
+    assert!(info.camera.ends_with("camera.toml"), "{}", info.camera);
+    for normal in &frame.normal {
+        let length = normal.iter().map(|v| v * v).sum::<f32>().sqrt();
+        assert!((length - 1.0).abs() < 1e-4, "normal {normal:?}");
+    }
+    for albedo in &frame.albedo {
+        assert!(albedo.iter().all(|v| (0.0..=1.0).contains(v)));
+    }
+    assert!(frame.depth.iter().all(|d| d.is_finite() && *d >= 0.0));
+    assert!(flat(&frame).iter().any(|&v| v > 0.0));
+    // The camera moves: frames 2 and 3 differ in their depth buffers.
+    let (frame2, _) = read_frame(dir.path(), 2);
+    assert_ne!(frame2.depth, frame.depth);
+}
+
+#[test]
+fn the_same_seed_gives_the_same_bits_on_one_thread_and_on_two() {
+    let dir = tempfile::tempdir().unwrap();
+    let (one, two, env) = (dir.path().join("one"), dir.path().join("two"), dir.path().join("env"));
+    assert_success(&render(&cornell_box(), &one, 8, 5, "0..2", &["--threads", "1"]));
+    assert_success(&render(&cornell_box(), &two, 8, 5, "0..2", &["--threads", "2"]));
+    let scene = cornell_box();
+    let args = [
+        "render", "--scene", scene.to_str().unwrap(), "--width", "24", "--height", "20", "--spp", "8", "--seed",
+        "5", "--frames", "0..2", "--out", env.to_str().unwrap(),
+    ];
+    assert_success(&sppkit(&args, &[("RAYON_NUM_THREADS", "1")]));
+    // Pixels and header values are compared, not file bytes: the exr crate
+    // writes header attributes in hash-map order, which varies per process.
+    for frame in 0..2 {
+        let reference = read_frame(&one, frame);
+        assert!(read_frame(&two, frame) == reference, "frame {frame} differs between 1 and 2 threads");
+        assert!(read_frame(&env, frame) == reference, "frame {frame} differs under RAYON_NUM_THREADS=1");
+    }
+}
+
+/// A camera that looks down at the floor, so that no pixel sees the light:
+/// pixels on the light's edge have two-valued noise that would dominate any
+/// correlation estimate.
+const TOP_CAMERA: &str =
+    "fov_y_deg = 60\n[[key]]\nframe = 0\nposition = [0.278, 0.5, 0.28]\nlook_at = [0.278, 0.0, 0.28]\nup = [0, 0, 1]\n";
+
+#[test]
+fn different_seeds_give_uncorrelated_noise() {
+    // Noise images (a - b) and (c - d) from four independent seeds have zero
+    // expected correlation; two renders with one seed are identical.
+    let dir = tempfile::tempdir().unwrap();
+    let camera = dir.path().join("top.toml");
+    std::fs::write(&camera, TOP_CAMERA).unwrap();
+    let images: Vec<Vec<f64>> = [1, 2, 3, 4, 1]
+        .iter()
+        .enumerate()
+        .map(|(i, &seed)| {
+            let out = dir.path().join(i.to_string());
+            assert_success(&render(&cornell_box(), &out, 2, seed, "0..1", &["--camera", camera.to_str().unwrap()]));
+            // Tonemapped, so that no single bright sample dominates the estimate.
+            flat(&read_frame(&out, 0).0).iter().map(|v| v / (1.0 + v)).collect()
+        })
+        .collect();
+    assert_eq!(images[0], images[4]);
+    let difference = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x - y).collect::<Vec<_>>();
+    let noise_ab = difference(&images[0], &images[1]);
+    let noise_cd = difference(&images[2], &images[3]);
+    let r = correlation(&noise_ab, &noise_cd);
+    // 480 pixels whose channels share paths: the standard deviation of r
+    // under independence is about 1/sqrt(480) = 0.046.
+    assert!(r.abs() < 0.2, "correlation of independent noise images: {r}");
+    assert!(correlation(&images[0], &images[1]) > 0.3, "renders of one scene must share the signal");
+}
+
+#[test]
+fn an_interrupted_render_resumes_and_refuses_to_mix_settings() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("frames");
+    assert_success(&render(&cornell_box(), &out, 2, 1, "0..2", &[]));
+    let first = std::fs::read(out.join("frame_00000.exr")).unwrap();
+    // A partial file left by a crash does not count as a frame.
+    std::fs::write(out.join("frame_00002.exr.partial"), b"half a frame").unwrap();
+    let output = render(&cornell_box(), &out, 2, 1, "0..3", &[]);
+    assert_success(&output);
+    assert!(stderr(&output).contains("2 frames already rendered"), "{}", stderr(&output));
+    assert!(!out.join("frame_00002.exr.partial").exists());
+    read_frame(&out, 2);
+    assert_eq!(std::fs::read(out.join("frame_00000.exr")).unwrap(), first);
+
+    assert_failure_mentioning(&render(&cornell_box(), &out, 4, 1, "0..3", &[]), "spp 2 vs 4");
+    assert_eq!(std::fs::read(out.join("frame_00000.exr")).unwrap(), first, "a refused run must not touch frames");
+    assert_success(&render(&cornell_box(), &out, 4, 1, "0..1", &["--force"]));
+    assert_eq!(read_frame(&out, 0).1.spp, 4);
+}
+
+#[test]
+fn wrong_flags_are_refused_with_the_flag_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("frames");
+    assert_failure_mentioning(&render(&cornell_box(), &out, 0, 1, "0..1", &[]), "--spp");
+    assert_failure_mentioning(&render(&cornell_box(), &out, 1, 1, "5..2", &[]), "half-open");
+    assert_failure_mentioning(&render(&cornell_box(), &out, 1, 1, "3..3", &[]), "half-open");
+    assert_failure_mentioning(&render(&cornell_box(), &out, 1, 1, "zero..2", &[]), "--frames");
+    let output = sppkit(&["render", "--scene", "x", "--width", "8"], &[]);
+    assert_eq!(output.status.code(), Some(2));
+    assert!(!out.exists(), "nothing is written for refused flags");
+}
+
+#[test]
+fn bad_scenes_are_errors_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("frames");
+    assert_failure_mentioning(&render(&dir.path().join("missing.obj"), &out, 1, 1, "0..1", &[]), "missing.obj");
+
+    let malformed = dir.path().join("malformed.obj");
+    std::fs::write(&malformed, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n").unwrap();
+    assert_failure_mentioning(&render(&malformed, &out, 1, 1, "0..1", &[]), "malformed.obj");
+
+    let nan = dir.path().join("nan.obj");
+    std::fs::write(&nan, "v 0 0 0\nv 1 nan 0\nv 0 1 0\nf 1 2 3\n").unwrap();
+    assert_failure_mentioning(&render(&nan, &out, 1, 1, "0..1", &[]), "NaN");
+
+    let empty = dir.path().join("empty.obj");
+    std::fs::write(&empty, "# nothing\n").unwrap();
+    assert_failure_mentioning(&render(&empty, &out, 1, 1, "0..1", &[]), "no triangles");
+
+    let scene_dir = dir.path().join("scene");
+    std::fs::create_dir(&scene_dir).unwrap();
+    std::fs::write(scene_dir.join("a.obj"), "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
+    std::fs::write(scene_dir.join("camera.toml"), "fov_y_deg = 40\n[[key]]\nframe = 0\nposition = [0, 0, 1]\n").unwrap();
+    assert_failure_mentioning(&render(&scene_dir, &out, 1, 1, "0..1", &[]), "camera.toml");
+
+    assert!(!out.exists(), "nothing is written for a scene that does not load");
+}
+
+#[test]
+fn a_scene_without_emitters_warns_and_renders_black() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("dark.obj");
+    std::fs::write(&scene, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
+    let out = dir.path().join("frames");
+    let output = render(&scene, &out, 2, 1, "0..1", &[]);
+    assert_success(&output);
+    assert!(stderr(&output).contains("no emitters"), "{}", stderr(&output));
+    assert!(stderr(&output).contains("material library") || stderr(&output).contains("grey"));
+    let (frame, info) = read_frame(&out, 0);
+    assert!(flat(&frame).iter().all(|&v| v == 0.0));
+    assert_eq!(info.camera, "default framing of the scene bounds");
+}
+
+#[test]
+fn an_unwritable_output_folder_is_an_error_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let blocker = dir.path().join("not-a-folder");
+    std::fs::write(&blocker, b"a file").unwrap();
+    let out = blocker.join("frames");
+    assert_failure_mentioning(&render(&cornell_box(), &out, 1, 1, "0..1", &[]), "not-a-folder");
+}
+
+#[test]
+fn a_camera_file_overrides_the_scene_camera() {
+    let dir = tempfile::tempdir().unwrap();
+    let camera = dir.path().join("top.toml");
+    std::fs::write(&camera, TOP_CAMERA).unwrap();
+    let out = dir.path().join("frames");
+    assert_success(&render(&cornell_box(), &out, 1, 1, "0..1", &["--camera", camera.to_str().unwrap()]));
+    let (frame, info) = read_frame(&out, 0);
+    assert_eq!(info.camera, camera.display().to_string());
+    // Looking straight down from 0.5 m: the centre pixel sees the floor or a block top.
+    let centre = frame.depth[10 * 24 + 12];
+    assert!(centre > 0.1 && centre <= 0.5 + 1e-3, "depth {centre}");
+    assert!(frame.normal[10 * 24 + 12][1] > 0.99);
+}
+
+/// The third-party Cornell boxes in ../shared/scenes-ext (not part of the repo).
+fn shared_scene(name: &str) -> Option<PathBuf> {
+    let path = repo().join("../shared/scenes-ext").join(name);
+    if path.is_dir() {
+        Some(path)
+    } else {
+        eprintln!("skipping: {} is absent (../shared is not checked out here)", path.display());
+        None
+    }
+}
+
+#[test]
+fn third_party_cornell_boxes_load_and_render_lit() {
+    // McGuire's box is open towards +Z, where the default camera stands; the
+    // measured box (in millimetres) is open towards -Z, so it gets the Cornell camera.
+    let cornell_camera_mm =
+        "fov_y_deg = 39.3\n[[key]]\nframe = 0\nposition = [278, 273, -800]\nlook_at = [278, 273, 0]\n";
+    for (name, camera) in [("cornell-box-mcguire", None), ("cornell-box-tinyobjloader", Some(cornell_camera_mm))] {
+        let Some(scene) = shared_scene(name) else { continue };
+        let dir = tempfile::tempdir().unwrap();
+        let camera_file = dir.path().join("camera.toml");
+        let mut extra = Vec::new();
+        if let Some(camera) = camera {
+            std::fs::write(&camera_file, camera).unwrap();
+            extra = vec!["--camera", camera_file.to_str().unwrap()];
+        }
+        let output = render(&scene, &dir.path().join("frames"), 4, 1, "0..1", &extra);
+        assert_success(&output);
+        assert!(!stderr(&output).contains("no emitters"), "{name}: {}", stderr(&output));
+        let (frame, _) = read_frame(&dir.path().join("frames"), 0);
+        let mean = flat(&frame).iter().sum::<f64>() / (frame.color.len() * 3) as f64;
+        assert!(mean > 1e-3 && mean.is_finite(), "{name}: mean radiance {mean}");
+    }
+}
