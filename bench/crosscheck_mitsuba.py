@@ -60,9 +60,19 @@ def main():
     parser.add_argument("--variant", default="llvm_ad_rgb")
     parser.add_argument("--sppkit", default=os.path.join(REPO, "target", "release", "sppkit"))
     parser.add_argument("--json", help="also write the figures to this file")
+    parser.add_argument("--max-error", type=float,
+                        help="fail unless every channel's relative error of the mean is below this")
+    parser.add_argument("--skip-without-mitsuba", action="store_true",
+                        help="exit successfully, with a message, where Mitsuba is not installed")
     args = parser.parse_args()
 
-    mi = import_mitsuba(args.variant)
+    try:
+        mi = import_mitsuba(args.variant)
+    except ImportError as err:
+        if args.skip_without_mitsuba:
+            print(f"skipping the Mitsuba cross-check: {err} (pip install -r bench/requirements.txt)")
+            return
+        raise
     with tempfile.TemporaryDirectory() as work:
         ours = read_rgb(mi, render_sppkit(args.sppkit, args.scene, args.size, args.spp, 1, os.path.join(work, "a")))
         ours_again = read_rgb(mi, render_sppkit(args.sppkit, args.scene, args.size, args.spp, 2, os.path.join(work, "b")))
@@ -89,6 +99,8 @@ def main():
     if args.json:
         with open(args.json, "w") as f:
             json.dump(result, f, indent=2)
+    if args.max_error is not None and max(mean_rel) >= args.max_error:
+        raise SystemExit(f"sppkit and Mitsuba disagree: relative error of the mean {mean_rel} >= {args.max_error}")
 
 
 if __name__ == "__main__":

@@ -49,9 +49,13 @@ struct RenderArgs {
     /// Indirect bounces after the first hit (0 = direct light only).
     #[arg(long, default_value_t = 1)]
     max_bounces: u32,
-    /// Re-render frames that already exist instead of skipping them.
-    #[arg(long)]
+    /// Re-render every frame, even those already on disk.
+    #[arg(long, conflicts_with = "update")]
     force: bool,
+    /// Re-render frames on disk that were made with other settings, scene or
+    /// camera, keeping those that match (by default such frames are refused).
+    #[arg(long)]
+    update: bool,
     /// Worker threads (default: all cores, or RAYON_NUM_THREADS).
     #[arg(long)]
     threads: Option<usize>,
@@ -117,12 +121,16 @@ fn render(args: RenderArgs) -> Result<()> {
         },
         frames: args.frames,
         out_dir: args.out,
-        force: args.force,
+        existing: match (args.force, args.update) {
+            (true, _) => render::ExistingFrames::Replace,
+            (false, true) => render::ExistingFrames::Update,
+            (false, false) => render::ExistingFrames::Keep,
+        },
         show_progress: !args.quiet,
     };
     let report = render::render_sequence(&job)?;
     if !report.skipped.is_empty() {
-        eprintln!("{} frames already rendered with these settings were kept (--force re-renders them)", report.skipped.len());
+        eprintln!("{} frames already rendered this way were kept (--force re-renders them)", report.skipped.len());
     }
     if !report.rendered.is_empty() {
         let seconds = report.render_time.as_secs_f64();

@@ -169,6 +169,29 @@ fn an_interrupted_render_resumes_and_refuses_to_mix_settings() {
 }
 
 #[test]
+fn frames_of_a_changed_scene_are_not_kept() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("box");
+    std::fs::create_dir(&scene).unwrap();
+    for name in ["cornell-box.obj", "cornell-box.mtl", "camera.toml"] {
+        std::fs::copy(cornell_box().join(name), scene.join(name)).unwrap();
+    }
+    let out = dir.path().join("frames");
+    assert_success(&render(&scene, &out, 1, 1, "0..1", &[]));
+    let mtl = std::fs::read_to_string(scene.join("cornell-box.mtl")).unwrap();
+    std::fs::write(scene.join("cornell-box.mtl"), mtl.replace("Kd 0.63 0.065 0.05", "Kd 0.1 0.6 0.6")).unwrap();
+    assert_failure_mentioning(&render(&scene, &out, 1, 1, "0..1", &[]), "scene's files changed");
+    let camera = std::fs::read_to_string(scene.join("camera.toml")).unwrap();
+    std::fs::write(scene.join("camera.toml"), camera.replace("39.3", "45.0")).unwrap();
+    assert_failure_mentioning(&render(&scene, &out, 1, 1, "0..1", &[]), "camera path changed");
+    // --update re-renders exactly the stale frames.
+    assert_success(&render(&scene, &out, 1, 1, "0..2", &["--update"]));
+    let output = render(&scene, &out, 1, 1, "0..2", &["--update"]);
+    assert_success(&output);
+    assert!(stderr(&output).contains("2 frames already rendered"), "{}", stderr(&output));
+}
+
+#[test]
 fn wrong_flags_are_refused_with_the_flag_named() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("frames");

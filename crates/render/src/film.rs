@@ -34,7 +34,11 @@ pub struct FrameInfo {
     pub frame: u32,
     pub max_bounces: u32,
     pub scene: String,
+    /// [`scene::Scene::digest`] of the scene's files.
+    pub scene_digest: String,
     pub camera: String,
+    /// [`scene::CameraPath::digest`] of the camera path.
+    pub camera_digest: String,
     /// Samples dropped from the pixel averages because they were NaN or infinite.
     pub nonfinite_samples: u64,
     pub renderer: String,
@@ -69,7 +73,9 @@ impl Frame {
         set("frame", AttributeValue::I32(info.frame as i32));
         set("maxBounces", AttributeValue::I32(info.max_bounces as i32));
         set("scene", AttributeValue::Text(Text::from(info.scene.as_str())));
+        set("sceneDigest", AttributeValue::Text(Text::from(info.scene_digest.as_str())));
         set("camera", AttributeValue::Text(Text::from(info.camera.as_str())));
+        set("cameraDigest", AttributeValue::Text(Text::from(info.camera_digest.as_str())));
         set("nonfiniteSamples", AttributeValue::Text(Text::from(info.nonfinite_samples.to_string().as_str())));
         set("renderer", AttributeValue::Text(Text::from(info.renderer.as_str())));
 
@@ -155,7 +161,9 @@ impl FrameInfo {
             frame: integer("frame")?,
             max_bounces: integer("maxBounces")?,
             scene: text("scene")?,
+            scene_digest: text("sceneDigest")?,
             camera: text("camera")?,
+            camera_digest: text("cameraDigest")?,
             nonfinite_samples: number("nonfiniteSamples")?,
             renderer: text("renderer")?,
         })
@@ -179,7 +187,9 @@ mod tests {
             frame: 12,
             max_bounces: 1,
             scene: "scenes/cornell-box".into(),
+            scene_digest: "ab12".into(),
             camera: "scenes/cornell-box/camera.toml".into(),
+            camera_digest: "cd34".into(),
             nonfinite_samples: 0,
             renderer: "sppkit test".into(),
         }

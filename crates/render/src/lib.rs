@@ -35,10 +35,12 @@ pub enum RenderError {
     Io { path: PathBuf, source: std::io::Error },
     #[error("{}: {message}", path.display())]
     Exr { path: PathBuf, message: String },
-    #[error("{}: already holds a frame rendered with other settings ({difference}); pass --force to replace it", path.display())]
+    #[error("{}: already holds a frame rendered otherwise ({difference}); pass --update to replace such frames or --force to re-render all", path.display())]
     Mismatch { path: PathBuf, difference: String },
     #[error("{0}")]
     Settings(String),
+    #[error(transparent)]
+    Scene(#[from] scene::SceneError),
 }
 
 impl RenderError {
@@ -189,6 +191,19 @@ fn render_pixel(
     sums
 }
 
+/// What to do with frame files already in the output folder.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ExistingFrames {
+    /// Keep frames made with the same settings, scene and camera; refuse to
+    /// mix in others (the safe default, which resumes an interrupted render).
+    Keep,
+    /// Keep matching frames, re-render the others (what `make` wants when an
+    /// input changed).
+    Update,
+    /// Re-render every frame.
+    Replace,
+}
+
 /// A frame range and where its files go.
 pub struct SequenceJob<'a> {
     pub scene: &'a Scene,
@@ -198,8 +213,7 @@ pub struct SequenceJob<'a> {
     pub settings: RenderSettings,
     pub frames: Range<u32>,
     pub out_dir: PathBuf,
-    /// Re-render frames whose files already exist.
-    pub force: bool,
+    pub existing: ExistingFrames,
     pub show_progress: bool,
 }
 
@@ -226,13 +240,17 @@ pub fn render_sequence(job: &SequenceJob) -> Result<SequenceReport, RenderError>
     }
     std::fs::create_dir_all(&job.out_dir).map_err(|err| RenderError::io(&job.out_dir, err))?;
     let scene_name = job.scene.source.display().to_string();
+    let scene_digest = job.scene.digest()?;
+    let camera_digest = job.camera_path.digest();
     let info_for = |frame| FrameInfo {
         spp: job.settings.spp,
         seed: job.settings.seed,
         frame,
         max_bounces: job.settings.max_bounces,
         scene: scene_name.clone(),
+        scene_digest: scene_digest.clone(),
         camera: job.camera_name.clone(),
+        camera_digest: camera_digest.clone(),
         nonfinite_samples: 0,
         renderer: RENDERER_NAME.to_string(),
     };
@@ -241,12 +259,16 @@ pub fn render_sequence(job: &SequenceJob) -> Result<SequenceReport, RenderError>
     let mut pending = Vec::new();
     for frame in job.frames.clone() {
         let path = job.out_dir.join(frame_file_name(frame));
-        if !job.force && path.exists() {
-            check_existing(&path, &info_for(frame), &job.settings)?;
-            report.skipped.push(frame);
-        } else {
-            pending.push(frame);
-        }
+        let keep = match job.existing {
+            _ if !path.exists() => false,
+            ExistingFrames::Replace => false,
+            ExistingFrames::Keep => {
+                check_existing(&path, &info_for(frame), &job.settings)?;
+                true
+            }
+            ExistingFrames::Update => check_existing(&path, &info_for(frame), &job.settings).is_ok(),
+        };
+        if keep { report.skipped.push(frame) } else { pending.push(frame) }
     }
     if pending.is_empty() {
         return Ok(report);
@@ -311,8 +333,14 @@ fn check_existing(path: &Path, expected: &FrameInfo, settings: &RenderSettings) 
     if found.scene != expected.scene {
         differences.push(format!("scene {} vs {}", found.scene, expected.scene));
     }
+    if found.scene_digest != expected.scene_digest {
+        differences.push("the scene's files changed since".to_string());
+    }
     if found.camera != expected.camera {
         differences.push(format!("camera {} vs {}", found.camera, expected.camera));
+    }
+    if found.camera_digest != expected.camera_digest {
+        differences.push("the camera path changed since".to_string());
     }
     if (width as u32, height as u32) != (settings.width, settings.height) {
         differences.push(format!("size {width}x{height} vs {}x{}", settings.width, settings.height));

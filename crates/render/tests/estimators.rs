@@ -51,6 +51,7 @@ fn scene(triangles: Vec<Triangle>, materials: Vec<Material>, environment: Enviro
         environment,
         camera: None,
         warnings: Vec::new(),
+        files: Vec::new(),
     }
 }
 

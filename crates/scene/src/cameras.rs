@@ -95,6 +95,12 @@ impl CameraPath {
         Ok(Self { fov_y_deg, keys })
     }
 
+    /// SHA-256 of the path's values (exact, as Rust prints floats to round-trip).
+    pub fn digest(&self) -> String {
+        use sha2::{Digest, Sha256};
+        crate::hex(&Sha256::digest(format!("{self:?}").as_bytes()))
+    }
+
     /// A still camera on the +Z side of the bounds, looking down -Z at their
     /// centre, far enough back that the bounding sphere fills the view height.
     pub fn framing(bounds: Bounds) -> Self {

@@ -15,6 +15,7 @@ pub mod textures;
 use std::path::{Path, PathBuf};
 
 use glam::{Vec2, Vec3};
+use sha2::{Digest, Sha256};
 
 pub use cameras::{CameraKey, CameraPath, CameraPose};
 pub use environment::{Environment, Sun};
@@ -113,6 +114,9 @@ pub struct Scene {
     pub camera: Option<CameraPath>,
     /// Things in the input that were ignored or replaced by a documented fallback.
     pub warnings: Vec<String>,
+    /// Every file the scene was made from (geometry, materials, textures,
+    /// camera.toml, scene.toml), for [`Scene::digest`].
+    pub files: Vec<PathBuf>,
 }
 
 impl Scene {
@@ -145,10 +149,12 @@ impl Scene {
             let camera_file = folder.join("camera.toml");
             if camera_file.is_file() {
                 scene.camera = Some(CameraPath::load(&camera_file)?);
+                scene.files.push(camera_file);
             }
             let environment_file = folder.join("scene.toml");
             if environment_file.is_file() {
                 scene.environment = Environment::load(&environment_file)?;
+                scene.files.push(environment_file);
             }
         }
         scene.validate_geometry(&geometry_path)?;
@@ -159,6 +165,22 @@ impl Scene {
             ));
         }
         Ok(scene)
+    }
+
+    /// SHA-256 over the names and contents of the scene's files: what a frame
+    /// on disk records so that a changed scene is never mistaken for the old one.
+    pub fn digest(&self) -> Result<String, SceneError> {
+        let mut files = self.files.clone();
+        files.sort();
+        files.dedup();
+        let mut hasher = Sha256::new();
+        for file in &files {
+            let bytes = std::fs::read(file).map_err(|err| SceneError::io(file, err))?;
+            hasher.update(file.file_name().unwrap_or_default().as_encoded_bytes());
+            hasher.update((bytes.len() as u64).to_le_bytes());
+            hasher.update(&bytes);
+        }
+        Ok(hex(&hasher.finalize()))
     }
 
     pub fn has_emitters(&self) -> bool {
@@ -211,6 +233,10 @@ impl Scene {
         }
         Ok(())
     }
+}
+
+pub(crate) fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|byte| format!("{byte:02x}")).collect()
 }
 
 fn extension(path: &Path) -> Option<String> {

@@ -17,9 +17,16 @@ use crate::{Environment, Material, Scene, SceneError, Texture, TextureChannel, T
 
 pub fn load(path: &Path) -> Result<Scene, SceneError> {
     let options = tobj::LoadOptions { triangulate: true, single_index: true, ignore_points: true, ignore_lines: true };
-    let (models, materials) = tobj::load_obj(path, &options)
-        .map_err(|err| SceneError::invalid(path, format!("cannot parse OBJ: {err}")))?;
     let folder = path.parent().unwrap_or(Path::new("."));
+    let file = std::fs::File::open(path).map_err(|err| SceneError::io(path, err))?;
+    // The material libraries are read through this loader to know which files the scene uses.
+    let libraries = std::cell::RefCell::new(Vec::new());
+    let (models, materials) = tobj::load_obj_buf(&mut std::io::BufReader::new(file), &options, |name| {
+        let library = folder.join(name);
+        libraries.borrow_mut().push(library.clone());
+        tobj::load_mtl(library)
+    })
+    .map_err(|err| SceneError::invalid(path, format!("cannot parse OBJ: {err}")))?;
     let mut warnings = Vec::new();
     let library_failed = materials.is_err();
     let obj_materials = materials.unwrap_or_else(|err| {
@@ -76,8 +83,12 @@ pub fn load(path: &Path) -> Result<Scene, SceneError> {
         materials.push(Material::fallback("sppkit-fallback"));
     }
 
+    let mut files = vec![path.to_path_buf()];
+    files.extend(libraries.into_inner().into_iter().filter(|library| library.is_file()));
+    files.extend(textures.textures.iter().map(|texture| texture.path.clone()));
     Ok(Scene {
         source: path.to_path_buf(),
+        files,
         triangles,
         materials,
         textures: textures.textures,

@@ -1,0 +1,44 @@
+# sppkit: `make` runs the demo on the shipped scenes, `make test` the tests.
+# Every step is a file target, so an interrupted `make` resumes where it stopped.
+
+CARGO ?= cargo
+PYTHON ?= python3
+TARGET_DIR ?= $(or $(CARGO_TARGET_DIR),target)
+SPPKIT := $(TARGET_DIR)/release/sppkit
+OUT ?= out
+
+RUST_SOURCES := $(shell find src crates -name '*.rs') Cargo.toml Cargo.lock $(wildcard crates/*/Cargo.toml)
+
+.DEFAULT_GOAL := demo
+.PHONY: demo test bench crosscheck clean
+
+# Until the data set, training and evaluation stages exist, the demo renders
+# the shipped Cornell box's camera move.
+demo: $(OUT)/demo/cornell-box/complete
+
+$(SPPKIT): $(RUST_SOURCES)
+	$(CARGO) build --release --locked
+	@touch $@
+
+$(OUT)/demo/cornell-box/complete: $(SPPKIT) $(wildcard scenes/cornell-box/*)
+	$(SPPKIT) render --scene scenes/cornell-box --width 256 --height 256 --spp 64 --seed 1 \
+		--frames 0..24 --out $(@D) --update
+	@touch $@
+
+# The Rust tests, then the renderer against Mitsuba 3 on the Cornell box (the
+# latter skips with a message where Mitsuba is not installed; .ci/run installs it).
+test:
+	$(CARGO) test --workspace --locked
+	$(PYTHON) bench/crosscheck_mitsuba.py scenes/cornell-box --size 64 --spp 1024 --variant scalar_rgb \
+		--sppkit $(TARGET_DIR)/debug/sppkit --max-error 0.01 --skip-without-mitsuba
+
+# Speed against Mitsuba's llvm variant (needs Mitsuba and Debian's libllvm19).
+bench: $(SPPKIT)
+	$(PYTHON) bench/paths_per_second.py --sppkit $(SPPKIT)
+
+# Agreement with Mitsuba at a high sample count.
+crosscheck: $(SPPKIT)
+	$(PYTHON) bench/crosscheck_mitsuba.py scenes/cornell-box --size 256 --spp 1024 --sppkit $(SPPKIT)
+
+clean:
+	rm -rf $(OUT)
