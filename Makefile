@@ -30,7 +30,7 @@ $(OUT)/demo/cornell-box/complete: $(SPPKIT) $(wildcard scenes/cornell-box/*)
 test:
 	$(CARGO) test --workspace --locked
 	$(PYTHON) bench/crosscheck_mitsuba.py scenes/cornell-box --size 64 --spp 1024 --variant scalar_rgb \
-		--sppkit $(TARGET_DIR)/debug/sppkit --max-error 0.01 --skip-without-mitsuba
+		--sppkit $(TARGET_DIR)/debug/sppkit --max-error 0.005 --skip-without-mitsuba
 
 # Speed against Mitsuba's llvm variant (needs Mitsuba and Debian's libllvm19).
 bench: $(SPPKIT)
