@@ -20,6 +20,43 @@ struct Cli {
 enum Command {
     /// Path-trace a camera-animated sequence to one EXR file per frame.
     Render(RenderArgs),
+    /// Pack frames into data sets, and describe data sets.
+    #[command(subcommand)]
+    Dataset(DatasetCommand),
+}
+
+#[derive(Subcommand)]
+enum DatasetCommand {
+    /// Pack a folder of frame_NNNNN.exr files into a data set (manifest.json + npy arrays).
+    Build(DatasetBuildArgs),
+    /// The study's Table 1 (min, max, mean, variance, 99.9th percentile of colour) per data set.
+    Stats(DatasetStatsArgs),
+}
+
+#[derive(clap::Args)]
+struct DatasetBuildArgs {
+    /// Folder of frames written by `sppkit render`.
+    #[arg(long)]
+    frames: PathBuf,
+    /// Data set folder to write (replaced only once the new one is complete).
+    #[arg(long)]
+    out: PathBuf,
+    /// Epsilon of the de-modulation colour / (albedo + epsilon), recorded in the manifest.
+    #[arg(long, default_value_t = dataset::modulation::DEFAULT_EPSILON)]
+    epsilon: f32,
+    /// Pack NaN or infinite colour values instead of refusing the frames.
+    #[arg(long)]
+    allow_nonfinite: bool,
+}
+
+#[derive(clap::Args)]
+struct DatasetStatsArgs {
+    /// Data set folders.
+    #[arg(required = true)]
+    datasets: Vec<PathBuf>,
+    /// Also write stats.md and stats.csv into this folder.
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -80,6 +117,8 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let outcome = match cli.command {
         Command::Render(args) => render(args),
+        Command::Dataset(DatasetCommand::Build(args)) => dataset_build(args),
+        Command::Dataset(DatasetCommand::Stats(args)) => dataset_stats(args),
     };
     match outcome {
         Ok(()) => ExitCode::SUCCESS,
@@ -144,6 +183,72 @@ fn render(args: RenderArgs) -> Result<()> {
     }
     if report.nonfinite_samples > 0 {
         eprintln!("warning: {} NaN or infinite samples were left out of the pixel averages", report.nonfinite_samples);
+    }
+    Ok(())
+}
+
+fn dataset_build(args: DatasetBuildArgs) -> Result<()> {
+    let options = dataset::BuildOptions { demodulation_epsilon: args.epsilon, allow_nonfinite: args.allow_nonfinite };
+    let start = std::time::Instant::now();
+    let report = dataset::build(&args.frames, &args.out, &options).context("cannot build the data set")?;
+    let seconds = start.elapsed().as_secs_f64();
+    let manifest = &report.manifest;
+    eprintln!(
+        "packed frames {}..{} ({}x{}, {} spp, seed {}) into {} in {seconds:.2} s ({:.0} MB/s written)",
+        manifest.frames.start,
+        manifest.frames.end,
+        manifest.width,
+        manifest.height,
+        manifest.spp,
+        manifest.seed,
+        args.out.display(),
+        report.bytes_written as f64 / seconds / 1e6
+    );
+    if manifest.nonfinite_values > 0 {
+        eprintln!("warning: packed {} NaN or infinite colour values (--allow-nonfinite)", manifest.nonfinite_values);
+    }
+    Ok(())
+}
+
+fn dataset_stats(args: DatasetStatsArgs) -> Result<()> {
+    let mut markdown = String::from(
+        "| data set | spp | frames | min | max | mean | variance | 99.9th percentile |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    let mut csv = String::from("dataset,spp,frames,min,max,mean,variance,p999,nonfinite\n");
+    for path in &args.datasets {
+        let dataset = dataset::Dataset::open(path).context("cannot open the data set")?;
+        let stats = dataset::stats::color_statistics(&dataset);
+        let manifest = &dataset.manifest;
+        let name = path.display();
+        markdown += &format!(
+            "| {name} | {} | {} | {:.4} | {:.4} | {:.4} | {:.4} | {:.4} |\n",
+            manifest.spp,
+            manifest.frame_count(),
+            stats.min,
+            stats.max,
+            stats.mean,
+            stats.variance,
+            stats.p999
+        );
+        csv += &format!(
+            "{name},{},{},{},{},{},{},{},{}\n",
+            manifest.spp,
+            manifest.frame_count(),
+            stats.min,
+            stats.max,
+            stats.mean,
+            stats.variance,
+            stats.p999,
+            stats.nonfinite
+        );
+    }
+    print!("{markdown}");
+    if let Some(out) = &args.out {
+        std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+        for (name, text) in [("stats.md", &markdown), ("stats.csv", &csv)] {
+            let path = out.join(name);
+            std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))?;
+        }
     }
     Ok(())
 }

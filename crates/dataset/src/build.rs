@@ -1,0 +1,203 @@
+//! EXR frame folder -> data set, checked as it is packed.
+
+use std::path::{Path, PathBuf};
+
+use render::film::{Frame, FrameInfo};
+
+use crate::npy::ArrayWriter;
+use crate::{DatasetError, FORMAT_VERSION, MANIFEST, Manifest};
+
+#[derive(Clone, Debug)]
+pub struct BuildOptions {
+    pub demodulation_epsilon: f32,
+    /// Pack frames with NaN or infinite values instead of refusing them.
+    pub allow_nonfinite: bool,
+}
+
+#[derive(Clone, Debug)]
+pub struct BuildReport {
+    pub manifest: Manifest,
+    pub bytes_written: u64,
+    /// Positions (frame, x, y, channel) of the first NaN or infinite colour values.
+    pub nonfinite_examples: Vec<(u32, usize, usize, usize)>,
+}
+
+/// How many non-finite positions an error or report lists.
+const EXAMPLES: usize = 5;
+
+/// Packs every `frame_NNNNN.exr` of `frames_dir` into the data set `out`.
+///
+/// The frames must be contiguous, of one resolution, and made with one scene,
+/// camera, spp, seed and bounce count. The data set is written to a temporary
+/// folder beside `out` and renamed when complete; an existing `out` is
+/// replaced only then.
+pub fn build(frames_dir: &Path, out: &Path, options: &BuildOptions) -> Result<BuildReport, DatasetError> {
+    if !(options.demodulation_epsilon > 0.0 && options.demodulation_epsilon.is_finite()) {
+        return Err(DatasetError::invalid(
+            out,
+            format!("the de-modulation epsilon must be positive, got {}", options.demodulation_epsilon),
+        ));
+    }
+    let files = frame_files(frames_dir)?;
+    let (first_number, first_path) = files.first().cloned().ok_or_else(|| {
+        DatasetError::invalid(frames_dir, "holds no frame_NNNNN.exr files")
+    })?;
+    for (index, (number, path)) in files.iter().enumerate() {
+        let expected = first_number + index as u32;
+        if *number != expected {
+            return Err(DatasetError::invalid(
+                path,
+                format!("frames are not contiguous: frame {expected} is missing before it"),
+            ));
+        }
+    }
+    let (first_info, [width, height]) = FrameInfo::read(&first_path)?;
+
+    let partial = partial_folder(out);
+    if partial.exists() {
+        std::fs::remove_dir_all(&partial).map_err(|err| DatasetError::io(&partial, err))?;
+    }
+    std::fs::create_dir_all(&partial).map_err(|err| DatasetError::io(&partial, err))?;
+    let result = pack(&files, &first_info, width, height, frames_dir, &partial, options);
+    match result {
+        Ok(report) => {
+            if out.exists() {
+                std::fs::remove_dir_all(out).map_err(|err| DatasetError::io(out, err))?;
+            }
+            std::fs::rename(&partial, out).map_err(|err| DatasetError::io(out, err))?;
+            Ok(report)
+        }
+        Err(err) => {
+            let _ = std::fs::remove_dir_all(&partial);
+            Err(err)
+        }
+    }
+}
+
+fn pack(
+    files: &[(u32, PathBuf)],
+    first: &FrameInfo,
+    width: usize,
+    height: usize,
+    frames_dir: &Path,
+    folder: &Path,
+    options: &BuildOptions,
+) -> Result<BuildReport, DatasetError> {
+    let shape = [files.len() as u64, height as u64, width as u64, 3];
+    let mut color = ArrayWriter::create(&folder.join("color.npy"), shape)?;
+    let mut albedo = ArrayWriter::create(&folder.join("albedo.npy"), shape)?;
+    let mut normal = ArrayWriter::create(&folder.join("normal.npy"), shape)?;
+    let mut nonfinite_values = 0u64;
+    let mut nonfinite_examples = Vec::new();
+    for (number, path) in files {
+        let (frame, info) = Frame::read(path)?;
+        check_same_origin(path, first, &info, (width, height), (frame.width, frame.height))?;
+        for (pixel, value) in frame.color.iter().enumerate() {
+            for (channel, v) in value.iter().enumerate() {
+                if !v.is_finite() {
+                    nonfinite_values += 1;
+                    if nonfinite_examples.len() < EXAMPLES {
+                        nonfinite_examples.push((*number, pixel % width, pixel / width, channel));
+                    }
+                }
+            }
+        }
+        if nonfinite_values > 0 && !options.allow_nonfinite {
+            let positions: Vec<String> =
+                nonfinite_examples.iter().map(|(f, x, y, c)| format!("frame {f} pixel ({x}, {y}) channel {c}")).collect();
+            return Err(DatasetError::invalid(
+                path,
+                format!(
+                    "{nonfinite_values} NaN or infinite colour values, first at {}; pass --allow-nonfinite to pack them anyway",
+                    positions.join(", ")
+                ),
+            ));
+        }
+        color.write_frame(frame.color.as_flattened())?;
+        albedo.write_frame(frame.albedo.as_flattened())?;
+        normal.write_frame(frame.normal.as_flattened())?;
+    }
+    color.finish()?;
+    albedo.finish()?;
+    normal.finish()?;
+
+    let first_number = files[0].0;
+    let manifest = Manifest {
+        format_version: FORMAT_VERSION,
+        scene: first.scene.clone(),
+        scene_digest: first.scene_digest.clone(),
+        camera: first.camera.clone(),
+        camera_digest: first.camera_digest.clone(),
+        spp: first.spp,
+        seed: first.seed,
+        max_bounces: first.max_bounces,
+        width,
+        height,
+        frames: first_number..first_number + files.len() as u32,
+        renderer: first.renderer.clone(),
+        demodulation_epsilon: options.demodulation_epsilon,
+        nonfinite_values,
+        source: frames_dir.display().to_string(),
+    };
+    let manifest_path = folder.join(MANIFEST);
+    let text = serde_json::to_string_pretty(&manifest).expect("a manifest serialises");
+    std::fs::write(&manifest_path, text + "\n").map_err(|err| DatasetError::io(&manifest_path, err))?;
+    let bytes_written = 3 * (files.len() * height * width * 3 * 4) as u64;
+    Ok(BuildReport { manifest, bytes_written, nonfinite_examples })
+}
+
+fn check_same_origin(
+    path: &Path,
+    first: &FrameInfo,
+    info: &FrameInfo,
+    first_size: (usize, usize),
+    size: (usize, usize),
+) -> Result<(), DatasetError> {
+    let mut differences = Vec::new();
+    if size != first_size {
+        differences.push(format!("resolution {}x{} vs {}x{}", size.0, size.1, first_size.0, first_size.1));
+    }
+    if info.spp != first.spp {
+        differences.push(format!("spp {} vs {}", info.spp, first.spp));
+    }
+    if info.seed != first.seed {
+        differences.push(format!("seed {} vs {}", info.seed, first.seed));
+    }
+    if info.max_bounces != first.max_bounces {
+        differences.push(format!("max bounces {} vs {}", info.max_bounces, first.max_bounces));
+    }
+    if (&info.scene, &info.scene_digest) != (&first.scene, &first.scene_digest) {
+        differences.push(format!("scene {} vs {} (or its files changed between frames)", info.scene, first.scene));
+    }
+    if (&info.camera, &info.camera_digest) != (&first.camera, &first.camera_digest) {
+        differences.push(format!("camera {} vs {}", info.camera, first.camera));
+    }
+    if differences.is_empty() {
+        Ok(())
+    } else {
+        Err(DatasetError::invalid(path, format!("differs from the first frame: {}", differences.join(", "))))
+    }
+}
+
+/// The folder's frame files, sorted by frame number.
+fn frame_files(folder: &Path) -> Result<Vec<(u32, PathBuf)>, DatasetError> {
+    let entries = std::fs::read_dir(folder).map_err(|err| DatasetError::io(folder, err))?;
+    let mut files = Vec::new();
+    for entry in entries {
+        let path = entry.map_err(|err| DatasetError::io(folder, err))?.path();
+        let name = path.file_name().unwrap_or_default().to_string_lossy();
+        if let Some(number) = name.strip_prefix("frame_").and_then(|rest| rest.strip_suffix(".exr")) {
+            if let Ok(number) = number.parse::<u32>() {
+                files.push((number, path));
+            }
+        }
+    }
+    files.sort();
+    Ok(files)
+}
+
+fn partial_folder(out: &Path) -> PathBuf {
+    let mut name = out.file_name().unwrap_or_default().to_os_string();
+    name.push(".partial");
+    out.with_file_name(name)
+}

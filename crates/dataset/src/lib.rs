@@ -1,0 +1,228 @@
+//! sppkit data sets: a folder with `manifest.json` and `color.npy`,
+//! `albedo.npy`, `normal.npy`, each float32 [frames, height, width, 3],
+//! little-endian, C order, readable with `numpy.load(path, mmap_mode="r")`.
+//!
+//! `color.npy` holds the rendered radiance exactly as the EXR frames do;
+//! de-modulation by albedo ([`modulation`]) is applied when reading, with the
+//! epsilon the manifest records, so that the data set stays a bit-exact copy
+//! of the renders and the same pair of functions serves training and evaluation.
+
+mod build;
+pub mod modulation;
+pub mod npy;
+pub mod stats;
+
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+pub use build::{BuildOptions, BuildReport, build};
+
+use crate::npy::MappedArray;
+
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    #[error("{}: {source}", path.display())]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{}: {message}", path.display())]
+    Invalid { path: PathBuf, message: String },
+    #[error(transparent)]
+    Frame(#[from] render::RenderError),
+}
+
+impl DatasetError {
+    pub fn io(path: &Path, source: std::io::Error) -> Self {
+        Self::Io { path: path.to_path_buf(), source }
+    }
+
+    pub fn invalid(path: &Path, message: impl Into<String>) -> Self {
+        Self::Invalid { path: path.to_path_buf(), message: message.into() }
+    }
+}
+
+/// What a data set holds and how it was made; `manifest.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Manifest {
+    pub format_version: u32,
+    pub scene: String,
+    pub scene_digest: String,
+    pub camera: String,
+    pub camera_digest: String,
+    pub spp: u32,
+    pub seed: u64,
+    pub max_bounces: u32,
+    pub width: usize,
+    pub height: usize,
+    /// Half-open range of the frame numbers packed, in order.
+    pub frames: Range<u32>,
+    pub renderer: String,
+    /// Epsilon of the de-modulation colour / (albedo + epsilon).
+    pub demodulation_epsilon: f32,
+    /// NaN or infinite colour values packed (only with `--allow-nonfinite`).
+    pub nonfinite_values: u64,
+    /// The frame folder the data set was built from.
+    pub source: String,
+}
+
+pub const FORMAT_VERSION: u32 = 1;
+pub const MANIFEST: &str = "manifest.json";
+
+/// The three arrays of a data set.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Buffer {
+    Color,
+    /// Colour / (albedo + epsilon), computed as it is read.
+    DemodulatedColor,
+    Albedo,
+    Normal,
+}
+
+/// A box of frames and pixels: frames t0..t1, rows y0..y1, columns x0..x1.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Crop {
+    pub frames: Range<usize>,
+    pub rows: Range<usize>,
+    pub columns: Range<usize>,
+}
+
+/// An open data set: its manifest and its arrays, memory-mapped.
+pub struct Dataset {
+    pub path: PathBuf,
+    pub manifest: Manifest,
+    color: MappedArray,
+    albedo: MappedArray,
+    normal: MappedArray,
+}
+
+impl Manifest {
+    pub fn load(path: &Path) -> Result<Self, DatasetError> {
+        let text = std::fs::read_to_string(path).map_err(|err| DatasetError::io(path, err))?;
+        let manifest: Self = serde_json::from_str(&text).map_err(|err| DatasetError::invalid(path, err.to_string()))?;
+        if manifest.format_version != FORMAT_VERSION {
+            return Err(DatasetError::invalid(
+                path,
+                format!("format_version {} is not the supported {FORMAT_VERSION}", manifest.format_version),
+            ));
+        }
+        Ok(manifest)
+    }
+
+    pub fn frame_count(&self) -> usize {
+        self.frames.len()
+    }
+}
+
+impl Dataset {
+    /// Opens a data set, refusing arrays that disagree with the manifest.
+    pub fn open(path: &Path) -> Result<Self, DatasetError> {
+        let manifest = Manifest::load(&path.join(MANIFEST))?;
+        let expected = [manifest.frame_count(), manifest.height, manifest.width, 3];
+        let open = |name: &str| -> Result<MappedArray, DatasetError> {
+            let array = MappedArray::open(&path.join(name))?;
+            if array.shape != expected {
+                return Err(DatasetError::invalid(
+                    &array.path,
+                    format!("shape {:?} disagrees with the manifest's {expected:?}", array.shape),
+                ));
+            }
+            Ok(array)
+        };
+        Ok(Self {
+            path: path.to_path_buf(),
+            color: open("color.npy")?,
+            albedo: open("albedo.npy")?,
+            normal: open("normal.npy")?,
+            manifest,
+        })
+    }
+
+    /// Reads a crop of one buffer, [frames, rows, columns, 3] in C order,
+    /// touching only the pages that hold it.
+    pub fn read_crop(&self, buffer: Buffer, crop: &Crop) -> Result<Vec<f32>, DatasetError> {
+        let [frames, height, width, _] = self.color.shape;
+        if crop.frames.end > frames || crop.rows.end > height || crop.columns.end > width || crop.frames.is_empty()
+            || crop.rows.is_empty() || crop.columns.is_empty()
+        {
+            return Err(DatasetError::invalid(
+                &self.path,
+                format!("crop {crop:?} is empty or outside the data set's {frames} x {height} x {width}"),
+            ));
+        }
+        let mut values = Vec::with_capacity(crop.frames.len() * crop.rows.len() * crop.columns.len() * 3);
+        let epsilon = self.manifest.demodulation_epsilon;
+        for t in crop.frames.clone() {
+            for y in crop.rows.clone() {
+                let (x, len) = (crop.columns.start, crop.columns.len());
+                match buffer {
+                    Buffer::Color => values.extend(self.color.row(t, y, x, len)),
+                    Buffer::Albedo => values.extend(self.albedo.row(t, y, x, len)),
+                    Buffer::Normal => values.extend(self.normal.row(t, y, x, len)),
+                    Buffer::DemodulatedColor => values.extend(
+                        self.color
+                            .row(t, y, x, len)
+                            .zip(self.albedo.row(t, y, x, len))
+                            .map(|(color, albedo)| modulation::demodulate(color, albedo, epsilon)),
+                    ),
+                }
+            }
+        }
+        Ok(values)
+    }
+
+    pub fn color(&self) -> &MappedArray {
+        &self.color
+    }
+}
+
+/// What the target of a training pair is meant to be.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TargetKind {
+    /// A converged reference (e.g. 4000 spp): its seed may be anything.
+    Clean,
+    /// Another noisy render of the same frames (Noise2Noise): its seed must differ.
+    Noisy,
+}
+
+/// An (input, target) pair of data sets for training.
+pub struct Pair {
+    pub input: Dataset,
+    pub target: Dataset,
+}
+
+impl Pair {
+    /// Refuses pairs that do not show the same frames of the same scene, and
+    /// noisy pairs that share a seed: their noise would be correlated, which
+    /// breaks the Noise2Noise assumption.
+    pub fn new(input: Dataset, target: Dataset, kind: TargetKind) -> Result<Self, DatasetError> {
+        let (a, b) = (&input.manifest, &target.manifest);
+        let mut problems = Vec::new();
+        if (a.width, a.height) != (b.width, b.height) {
+            problems.push(format!("resolution {}x{} vs {}x{}", a.width, a.height, b.width, b.height));
+        }
+        if a.frames != b.frames {
+            problems.push(format!("frames {:?} vs {:?}", a.frames, b.frames));
+        }
+        if a.scene_digest != b.scene_digest {
+            problems.push(format!("scene {} vs {} (or its files changed)", a.scene, b.scene));
+        }
+        if a.camera_digest != b.camera_digest {
+            problems.push(format!("camera {} vs {}", a.camera, b.camera));
+        }
+        if kind == TargetKind::Noisy && a.seed == b.seed {
+            problems.push(format!(
+                "both are noisy and share seed {}: their noise is identical, not independent",
+                a.seed
+            ));
+        }
+        if problems.is_empty() {
+            Ok(Self { input, target })
+        } else {
+            Err(DatasetError::invalid(
+                &target.path,
+                format!("cannot pair with {}: {}", input.path.display(), problems.join("; ")),
+            ))
+        }
+    }
+}
