@@ -14,6 +14,9 @@ use clap::{Parser, Subcommand};
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// No progress bars.
+    #[arg(long, global = true)]
+    quiet: bool,
 }
 
 #[derive(Subcommand)]
@@ -54,7 +57,7 @@ struct DatasetStatsArgs {
     /// Data set folders.
     #[arg(required = true)]
     datasets: Vec<PathBuf>,
-    /// Also write stats.md and stats.csv into this folder.
+    /// Also write stats.md, stats.csv and a histogram PNG per data set into this folder.
     #[arg(long)]
     out: Option<PathBuf>,
 }
@@ -96,9 +99,6 @@ struct RenderArgs {
     /// Worker threads (default: all cores, or RAYON_NUM_THREADS).
     #[arg(long)]
     threads: Option<usize>,
-    /// No progress bar.
-    #[arg(long)]
-    quiet: bool,
 }
 
 fn parse_frame_range(text: &str) -> Result<Range<u32>, String> {
@@ -116,8 +116,8 @@ fn parse_frame_range(text: &str) -> Result<Range<u32>, String> {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let outcome = match cli.command {
-        Command::Render(args) => render(args),
-        Command::Dataset(DatasetCommand::Build(args)) => dataset_build(args),
+        Command::Render(args) => render(args, cli.quiet),
+        Command::Dataset(DatasetCommand::Build(args)) => dataset_build(args, cli.quiet),
         Command::Dataset(DatasetCommand::Stats(args)) => dataset_stats(args),
     };
     match outcome {
@@ -129,7 +129,7 @@ fn main() -> ExitCode {
     }
 }
 
-fn render(args: RenderArgs) -> Result<()> {
+fn render(args: RenderArgs, quiet: bool) -> Result<()> {
     if let Some(threads) = args.threads {
         if threads == 0 {
             bail!("--threads must be at least 1");
@@ -165,7 +165,7 @@ fn render(args: RenderArgs) -> Result<()> {
             (false, true) => render::ExistingFrames::Update,
             (false, false) => render::ExistingFrames::Keep,
         },
-        show_progress: !args.quiet,
+        show_progress: !quiet,
     };
     let report = render::render_sequence(&job)?;
     if !report.skipped.is_empty() {
@@ -187,8 +187,12 @@ fn render(args: RenderArgs) -> Result<()> {
     Ok(())
 }
 
-fn dataset_build(args: DatasetBuildArgs) -> Result<()> {
-    let options = dataset::BuildOptions { demodulation_epsilon: args.epsilon, allow_nonfinite: args.allow_nonfinite };
+fn dataset_build(args: DatasetBuildArgs, quiet: bool) -> Result<()> {
+    let options = dataset::BuildOptions {
+        demodulation_epsilon: args.epsilon,
+        allow_nonfinite: args.allow_nonfinite,
+        show_progress: !quiet,
+    };
     let start = std::time::Instant::now();
     let report = dataset::build(&args.frames, &args.out, &options).context("cannot build the data set")?;
     let seconds = start.elapsed().as_secs_f64();
@@ -215,9 +219,17 @@ fn dataset_stats(args: DatasetStatsArgs) -> Result<()> {
         "| data set | spp | frames | min | max | mean | variance | 99.9th percentile |\n|---|---|---|---|---|---|---|---|\n",
     );
     let mut csv = String::from("dataset,spp,frames,min,max,mean,variance,p999,nonfinite\n");
+    if let Some(out) = &args.out {
+        std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    }
     for path in &args.datasets {
         let dataset = dataset::Dataset::open(path).context("cannot open the data set")?;
         let stats = dataset::stats::color_statistics(&dataset);
+        if let Some(out) = &args.out {
+            let name = path.file_name().unwrap_or_default().to_string_lossy();
+            let title = format!("{name}: {} spp, {} frames", dataset.manifest.spp, dataset.manifest.frame_count());
+            dataset::plot::histogram_png(&stats, &title, &out.join(format!("histogram-{name}.png")))?;
+        }
         let manifest = &dataset.manifest;
         let name = path.display();
         markdown += &format!(
@@ -244,7 +256,6 @@ fn dataset_stats(args: DatasetStatsArgs) -> Result<()> {
     }
     print!("{markdown}");
     if let Some(out) = &args.out {
-        std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
         for (name, text) in [("stats.md", &markdown), ("stats.csv", &csv)] {
             let path = out.join(name);
             std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))?;

@@ -304,3 +304,43 @@ fn third_party_cornell_boxes_load_and_render_lit() {
         assert!(mean > 1e-3 && mean.is_finite(), "{name}: mean radiance {mean}");
     }
 }
+
+#[test]
+fn dataset_build_and_stats_from_rendered_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let frames = dir.path().join("frames");
+    assert_success(&render(&cornell_box(), &frames, 2, 3, "0..3", &[]));
+    let ds = dir.path().join("ds");
+    let output = sppkit(&["dataset", "build", "--frames", frames.to_str().unwrap(), "--out", ds.to_str().unwrap()], &[]);
+    assert_success(&output);
+    assert!(stderr(&output).contains("packed frames 0..3"), "{}", stderr(&output));
+
+    let stats_dir = dir.path().join("stats");
+    let output = sppkit(&["dataset", "stats", ds.to_str().unwrap(), "--out", stats_dir.to_str().unwrap()], &[]);
+    assert_success(&output);
+    let csv = std::fs::read_to_string(stats_dir.join("stats.csv")).unwrap();
+    let row: Vec<&str> = csv.lines().nth(1).unwrap().split(',').collect();
+    let number = |i: usize| row[i].parse::<f64>().unwrap();
+    // The same statistics computed here from the EXR frames.
+    let values: Vec<f64> = (0..3).flat_map(|f| flat(&read_frame(&frames, f).0)).collect();
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let variance = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
+    let max = values.iter().cloned().fold(f64::MIN, f64::max);
+    assert_eq!((row[1], row[2]), ("2", "3"));
+    assert_eq!(number(3), values.iter().cloned().fold(f64::MAX, f64::min));
+    assert_eq!(number(4), max);
+    assert!((number(5) - mean).abs() < 1e-9 * mean.abs().max(1.0));
+    assert!((number(6) - variance).abs() < 1e-9 * variance.max(1.0));
+    let mut sorted = values.clone();
+    sorted.sort_by(f64::total_cmp);
+    let p999 = sorted[(0.999 * n).ceil() as usize - 1];
+    assert!((number(7) - p999).abs() <= 0.003 * p999, "p99.9 {} vs {p999}", number(7));
+    assert!(std::fs::read_to_string(stats_dir.join("stats.md")).unwrap().contains("| 99.9th percentile |"));
+    let png = std::fs::read(stats_dir.join("histogram-ds.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+
+    let missing = dir.path().join("missing");
+    let output = sppkit(&["dataset", "stats", missing.to_str().unwrap()], &[]);
+    assert_failure_mentioning(&output, "missing");
+}

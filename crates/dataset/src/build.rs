@@ -12,6 +12,7 @@ pub struct BuildOptions {
     pub demodulation_epsilon: f32,
     /// Pack frames with NaN or infinite values instead of refusing them.
     pub allow_nonfinite: bool,
+    pub show_progress: bool,
 }
 
 #[derive(Clone, Debug)]
@@ -89,6 +90,11 @@ fn pack(
     let mut normal = ArrayWriter::create(&folder.join("normal.npy"), shape)?;
     let mut nonfinite_values = 0u64;
     let mut nonfinite_examples = Vec::new();
+    let progress = if options.show_progress {
+        indicatif::ProgressBar::new(files.len() as u64)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
     for (number, path) in files {
         let (frame, info) = Frame::read(path)?;
         check_same_origin(path, first, &info, (width, height), (frame.width, frame.height))?;
@@ -116,7 +122,9 @@ fn pack(
         color.write_frame(frame.color.as_flattened())?;
         albedo.write_frame(frame.albedo.as_flattened())?;
         normal.write_frame(frame.normal.as_flattened())?;
+        progress.inc(1);
     }
+    progress.finish_and_clear();
     color.finish()?;
     albedo.finish()?;
     normal.finish()?;

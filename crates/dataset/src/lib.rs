@@ -10,6 +10,7 @@
 mod build;
 pub mod modulation;
 pub mod npy;
+pub mod plot;
 pub mod stats;
 
 use std::ops::Range;
