@@ -119,7 +119,7 @@ impl Bvh {
         let barycentric = Vec2::new(b1, b2);
         if self.cut_out[leaf] {
             let triangle = &scene.triangles[self.scene_index[leaf] as usize];
-            let uv = interpolate(triangle.uvs, barycentric);
+            let uv = triangle.uvs.map(|set| interpolate(set, barycentric));
             if !material::is_opaque(&scene.materials[triangle.material as usize], &scene.textures, uv) {
                 return None;
             }

@@ -4,7 +4,7 @@
 
 use std::f32::consts::FRAC_1_PI;
 
-use glam::Vec3;
+use glam::{Vec2, Vec3};
 use scene::{Material, Scene};
 
 use crate::bvh::{Bvh, Hit, interpolate};
@@ -38,6 +38,8 @@ struct Surface<'a> {
     front_cosine: f32,
     material: &'a Material,
     reflectance: Vec3,
+    /// Texture coordinates of both UV sets at the point.
+    uvs: [Vec2; 2],
 }
 
 pub struct Integrator<'a> {
@@ -137,7 +139,11 @@ impl<'a> Integrator<'a> {
     }
 
     fn emitted(&self, surface: &Surface) -> Vec3 {
-        if surface.front_cosine > 0.0 { surface.material.emission } else { Vec3::ZERO }
+        if surface.front_cosine > 0.0 && surface.material.is_emissive() {
+            material::emission(surface.material, &self.scene.textures, surface.uvs)
+        } else {
+            Vec3::ZERO
+        }
     }
 
     fn surface(&self, origin: Vec3, direction: Vec3, hit: Hit) -> Surface<'a> {
@@ -150,7 +156,7 @@ impl<'a> Integrator<'a> {
         if shading_normal.dot(geometric_normal) < 0.0 {
             shading_normal = -shading_normal;
         }
-        let uv = interpolate(triangle.uvs, hit.barycentric);
+        let uv = triangle.uvs.map(|set| interpolate(set, hit.barycentric));
         Surface {
             point: origin + direction * hit.distance,
             geometric_normal,
@@ -158,6 +164,7 @@ impl<'a> Integrator<'a> {
             front_cosine,
             material,
             reflectance: material::reflectance(material, &self.scene.textures, uv),
+            uvs: uv,
         }
     }
 }

@@ -5,8 +5,11 @@
 
 use std::f32::consts::{FRAC_1_PI, PI, TAU};
 
-use glam::Vec3;
+use glam::{Vec2, Vec3};
 use scene::{Scene, Sun};
+
+use crate::bvh::interpolate;
+use crate::material;
 
 /// A direction towards an emitter, with what arrives along it.
 #[derive(Clone, Copy, Debug)]
@@ -27,6 +30,8 @@ struct EmissiveTriangle {
     area: f32,
     /// Unit geometric normal of the emitting (front) side.
     normal: Vec3,
+    /// The material's emission factor: what light selection weighs by (the
+    /// emission texture, if any, modulates each sample's radiance).
     emission: Vec3,
 }
 
@@ -136,7 +141,8 @@ impl Lights {
             });
         }
         let emitter = &self.triangles[index];
-        let [p0, p1, p2] = scene.triangles[emitter.triangle as usize].positions;
+        let triangle = &scene.triangles[emitter.triangle as usize];
+        let [p0, p1, p2] = triangle.positions;
         let root = u[0].sqrt();
         let (b1, b2) = (1.0 - root, u[1] * root);
         let target = p0 * (1.0 - b1 - b2) + p1 * b1 + p2 * b2;
@@ -150,10 +156,12 @@ impl Lights {
         if cos_light <= 0.0 {
             return None;
         }
+        let material = &scene.materials[triangle.material as usize];
+        let uvs = triangle.uvs.map(|set| interpolate(set, Vec2::new(b1, b2)));
         Some(LightSample {
             direction,
             distance,
-            radiance: emitter.emission,
+            radiance: material::emission(material, &scene.textures, uvs),
             pdf: probability * distance * distance / (emitter.area * cos_light),
             emitter_normal: emitter.normal,
         })

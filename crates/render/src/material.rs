@@ -1,43 +1,63 @@
 //! Lambertian surfaces: texture lookups for reflectance and cut-out opacity.
 
 use glam::{Vec2, Vec3, Vec4};
-use scene::{Material, Texture, TextureChannel, TextureRef};
+use scene::{Material, Texture, TextureChannel, TextureRef, Wrap};
 
-/// Bilinear lookup with repeat wrapping; `uv` in image convention (v = 0 is row 0).
-pub fn bilinear(texture: &Texture, uv: Vec2) -> Vec4 {
+/// Texel index for coordinate `i` on an axis of `n` texels.
+fn wrap(i: i64, n: i64, mode: Wrap) -> u32 {
+    (match mode {
+        Wrap::Repeat => i.rem_euclid(n),
+        Wrap::ClampToEdge => i.clamp(0, n - 1),
+        Wrap::MirroredRepeat => {
+            let period = i.rem_euclid(2 * n);
+            if period < n { period } else { 2 * n - 1 - period }
+        }
+    }) as u32
+}
+
+/// Lookup at `uv` (image convention: v = 0 is row 0), bilinear or nearest.
+pub fn sample(texture: &Texture, uv: Vec2, modes: [Wrap; 2], nearest: bool) -> Vec4 {
     let (w, h) = (texture.width as i64, texture.height as i64);
     // Texel centres sit at half-integer coordinates.
     let x = uv.x * w as f32 - 0.5;
     let y = uv.y * h as f32 - 0.5;
+    let texel = |tx: i64, ty: i64| texture.texel(wrap(tx, w, modes[0]), wrap(ty, h, modes[1]));
+    if nearest {
+        return texel(x.round() as i64, y.round() as i64);
+    }
     let (x0, y0) = (x.floor(), y.floor());
     let (fx, fy) = (x - x0, y - y0);
-    let wrap = |i: i64, n: i64| i.rem_euclid(n) as u32;
     let (x0, y0) = (x0 as i64, y0 as i64);
-    let texel = |dx: i64, dy: i64| texture.texel(wrap(x0 + dx, w), wrap(y0 + dy, h));
-    let top = texel(0, 0).lerp(texel(1, 0), fx);
-    let bottom = texel(0, 1).lerp(texel(1, 1), fx);
+    let top = texel(x0, y0).lerp(texel(x0 + 1, y0), fx);
+    let bottom = texel(x0, y0 + 1).lerp(texel(x0 + 1, y0 + 1), fx);
     top.lerp(bottom, fy)
 }
 
-fn lookup(textures: &[Texture], reference: TextureRef, uv: Vec2) -> Vec4 {
-    bilinear(&textures[reference.index as usize], uv)
+/// The texel a material's reference selects, for a point with UV sets `uvs`.
+fn lookup(textures: &[Texture], reference: TextureRef, uvs: [Vec2; 2]) -> Vec4 {
+    let uv = uvs[reference.uv_set as usize];
+    let [a, b, c, d, e, f] = reference.transform;
+    let uv = Vec2::new(a * uv.x + b * uv.y + c, d * uv.x + e * uv.y + f);
+    sample(&textures[reference.index as usize], uv, reference.wrap, reference.nearest)
 }
 
-/// Diffuse reflectance at `uv`, clamped to [0, 1] so that no surface creates energy.
-pub fn reflectance(material: &Material, textures: &[Texture], uv: Vec2) -> Vec3 {
-    let texture = material
-        .base_color_texture
-        .map_or(Vec3::ONE, |reference| match reference.channel {
-            TextureChannel::Rgb => lookup(textures, reference, uv).truncate(),
-            TextureChannel::Opacity => Vec3::splat(lookup(textures, reference, uv).w),
-        });
+/// Diffuse reflectance, clamped to [0, 1] so that no surface creates energy.
+pub fn reflectance(material: &Material, textures: &[Texture], uvs: [Vec2; 2]) -> Vec3 {
+    let texture = material.base_color_texture.map_or(Vec3::ONE, |reference| lookup(textures, reference, uvs).truncate());
     (material.base_color * texture).clamp(Vec3::ZERO, Vec3::ONE)
 }
 
-/// Whether the surface exists at `uv` (cut-out test against the alpha cutoff).
-pub fn is_opaque(material: &Material, textures: &[Texture], uv: Vec2) -> bool {
+/// Emitted radiance of the front face.
+pub fn emission(material: &Material, textures: &[Texture], uvs: [Vec2; 2]) -> Vec3 {
+    material.emission_texture.map_or(material.emission, |reference| {
+        material.emission * lookup(textures, reference, uvs).truncate()
+    })
+}
+
+/// Whether the surface exists at the point (cut-out test against the alpha cutoff).
+pub fn is_opaque(material: &Material, textures: &[Texture], uvs: [Vec2; 2]) -> bool {
     let mask = material.opacity_texture.map_or(1.0, |reference| {
-        let texel = lookup(textures, reference, uv);
+        let texel = lookup(textures, reference, uvs);
         match reference.channel {
             TextureChannel::Opacity => texel.w,
             TextureChannel::Rgb => texel.x,
@@ -52,28 +72,50 @@ mod tests {
     use std::path::PathBuf;
 
     fn checker() -> Texture {
-        let texels = vec![Vec4::ZERO, Vec4::ONE, Vec4::ONE, Vec4::ZERO];
-        Texture { path: PathBuf::from("checker"), width: 2, height: 2, texels }
+        let (black, white) = ([0, 0, 0, 0], [255, 255, 255, 255]);
+        Texture { path: PathBuf::from("checker"), width: 2, height: 2, texels: vec![black, white, white, black], has_alpha: true }
     }
 
     #[test]
     fn texel_centres_return_the_texel_and_midpoints_average_neighbours() {
         let texture = checker();
-        assert_eq!(bilinear(&texture, Vec2::new(0.25, 0.25)), Vec4::ZERO);
-        assert_eq!(bilinear(&texture, Vec2::new(0.75, 0.25)), Vec4::ONE);
-        assert_eq!(bilinear(&texture, Vec2::new(0.5, 0.25)), Vec4::splat(0.5));
+        let repeat = [Wrap::Repeat; 2];
+        assert_eq!(sample(&texture, Vec2::new(0.25, 0.25), repeat, false), Vec4::ZERO);
+        assert_eq!(sample(&texture, Vec2::new(0.75, 0.25), repeat, false), Vec4::ONE);
+        assert_eq!(sample(&texture, Vec2::new(0.5, 0.25), repeat, false), Vec4::splat(0.5));
+        assert_eq!(sample(&texture, Vec2::new(0.6, 0.25), repeat, true), Vec4::ONE);
         // Repeat wrapping: one period to the left is the same texel.
-        assert_eq!(bilinear(&texture, Vec2::new(-0.25, 0.25)), Vec4::ONE);
+        assert_eq!(sample(&texture, Vec2::new(-0.25, 0.25), repeat, false), Vec4::ONE);
+        // Clamping holds the edge texel; mirroring reflects it.
+        let clamp = [Wrap::ClampToEdge; 2];
+        assert_eq!(sample(&texture, Vec2::new(-3.0, 0.25), clamp, false), Vec4::ZERO);
+        let mirror = [Wrap::MirroredRepeat; 2];
+        assert_eq!(sample(&texture, Vec2::new(-0.25, 0.25), mirror, true), Vec4::ZERO);
+        assert_eq!(sample(&texture, Vec2::new(1.25, 0.25), mirror, true), Vec4::ONE);
+    }
+
+    #[test]
+    fn uv_transforms_and_sets_select_the_texel() {
+        let textures = [checker()];
+        let mut reference = TextureRef::plain(0, TextureChannel::Rgb);
+        let uvs = [Vec2::new(0.25, 0.25), Vec2::new(0.75, 0.25)];
+        assert_eq!(lookup(&textures, reference, uvs), Vec4::ZERO);
+        reference.uv_set = 1;
+        assert_eq!(lookup(&textures, reference, uvs), Vec4::ONE);
+        // An offset of half the texture moves set 1's lookup back onto black.
+        reference.transform = [1.0, 0.0, 0.5, 0.0, 1.0, 0.0];
+        assert_eq!(lookup(&textures, reference, uvs), Vec4::ZERO);
     }
 
     #[test]
     fn cut_out_follows_the_mask_and_cutoff() {
         let textures = [checker()];
         let mut material = Material::fallback("leaf");
-        material.opacity_texture = Some(TextureRef { index: 0, channel: TextureChannel::Opacity });
-        assert!(!is_opaque(&material, &textures, Vec2::new(0.25, 0.25)));
-        assert!(is_opaque(&material, &textures, Vec2::new(0.75, 0.25)));
+        material.opacity_texture = Some(TextureRef::plain(0, TextureChannel::Opacity));
+        let at = |u: f32| [Vec2::new(u, 0.25); 2];
+        assert!(!is_opaque(&material, &textures, at(0.25)));
+        assert!(is_opaque(&material, &textures, at(0.75)));
         material.opacity_texture = None;
-        assert!(is_opaque(&material, &textures, Vec2::new(0.25, 0.25)));
+        assert!(is_opaque(&material, &textures, at(0.25)));
     }
 }

@@ -13,7 +13,7 @@ fn quad(corners: [Vec3; 4], material: u32) -> [Triangle; 2] {
     let tri = |a: usize, b: usize, c: usize| {
         let positions = [corners[a], corners[b], corners[c]];
         let normal = (positions[1] - positions[0]).cross(positions[2] - positions[0]).normalize();
-        Triangle { positions, normals: [normal; 3], uvs: [Vec2::ZERO; 3], material }
+        Triangle { positions, normals: [normal; 3], uvs: [[Vec2::ZERO; 3]; 2], material }
     };
     [tri(0, 1, 2), tri(0, 2, 3)]
 }
@@ -164,7 +164,7 @@ fn light_sampling_densities_integrate_to_one_and_agree_with_their_samples() {
         let positions = [Vec3::new(x, 1.0, -0.5), Vec3::new(x + 0.8, 1.0, -0.5), Vec3::new(x, 1.0, 0.5 * emission)];
         let normal = (positions[1] - positions[0]).cross(positions[2] - positions[0]).normalize();
         assert!(normal.y < 0.0);
-        Triangle { positions, normals: [normal; 3], uvs: [Vec2::ZERO; 3], material }
+        Triangle { positions, normals: [normal; 3], uvs: [[Vec2::ZERO; 3]; 2], material }
     };
     let materials = vec![
         Material { emission: Vec3::splat(2.0), ..Material::fallback("a") },

@@ -20,7 +20,7 @@ use sha2::{Digest, Sha256};
 pub use cameras::{CameraKey, CameraPath, CameraPose};
 pub use environment::{Environment, Sun};
 pub use error::SceneError;
-pub use textures::{Texture, TextureChannel, TextureRef};
+pub use textures::{Texture, TextureChannel, TextureRef, Wrap};
 
 /// One triangle with its per-vertex attributes, in world space.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -28,7 +28,9 @@ pub struct Triangle {
     pub positions: [Vec3; 3],
     /// Unit shading normals; the geometric normal where the file gives none.
     pub normals: [Vec3; 3],
-    pub uvs: [Vec2; 3],
+    /// Texture coordinates per UV set (glTF TEXCOORD_0 and _1), per vertex,
+    /// in image convention: v = 0 is the top row.
+    pub uvs: [[Vec2; 3]; 2],
     pub material: u32,
 }
 
@@ -52,13 +54,19 @@ pub struct Material {
     /// Linear reflectance, multiplied by the texture where there is one.
     pub base_color: Vec3,
     pub base_color_texture: Option<TextureRef>,
-    /// Emitted radiance from the front face (counter-clockwise winding).
+    /// Emitted radiance from the front face (counter-clockwise winding),
+    /// multiplied by the emission texture where there is one.
     pub emission: Vec3,
+    pub emission_texture: Option<TextureRef>,
     /// Opacity multiplied by the opacity texture; the surface exists where the
     /// product is at least `alpha_cutoff` (a cut-out, as leaves and grilles need).
     pub opacity: f32,
     pub opacity_texture: Option<TextureRef>,
     pub alpha_cutoff: f32,
+    /// glTF's metallic and roughness factors, kept for a future BSDF; the
+    /// renderer is Lambertian and does not use them.
+    pub metallic: f32,
+    pub roughness: f32,
 }
 
 impl Material {
@@ -69,9 +77,12 @@ impl Material {
             base_color: Vec3::splat(0.8),
             base_color_texture: None,
             emission: Vec3::ZERO,
+            emission_texture: None,
             opacity: 1.0,
             opacity_texture: None,
             alpha_cutoff: 0.5,
+            metallic: 0.0,
+            roughness: 1.0,
         }
     }
 

@@ -73,7 +73,7 @@ pub fn load(path: &Path) -> Result<Scene, SceneError> {
                 let v = vertex(i);
                 mesh.texcoords.get(2 * v..2 * v + 2).map_or(Vec2::ZERO, |uv| Vec2::new(uv[0], 1.0 - uv[1]))
             });
-            triangles.push(Triangle { positions, normals, uvs, material });
+            triangles.push(Triangle { positions, normals, uvs: [uvs; 2], material });
         }
     }
     if uses_fallback {
@@ -149,14 +149,14 @@ impl TextureCache {
     ) -> Option<TextureRef> {
         let path = folder.join(texture_file_name(name));
         if let Some(&index) = self.by_path.get(&path) {
-            return Some(TextureRef { index, channel });
+            return Some(TextureRef::plain(index, channel));
         }
         match Texture::load(&path) {
             Ok(texture) => {
                 let index = self.textures.len() as u32;
                 self.textures.push(texture);
                 self.by_path.insert(path, index);
-                Some(TextureRef { index, channel })
+                Some(TextureRef::plain(index, channel))
             }
             Err(err) => {
                 let fallback = match channel {
@@ -210,7 +210,7 @@ mod tests {
         let total_area: f32 = scene.triangles.iter().map(Triangle::area).sum();
         assert!((total_area - 1.0).abs() < 1e-6);
         // Vertex 1 is at vt (0, 0): the bottom-left of the image, so image row v = 1.
-        assert_eq!(scene.triangles[0].uvs[0], Vec2::new(0.0, 1.0));
+        assert_eq!(scene.triangles[0].uvs[0][0], Vec2::new(0.0, 1.0));
     }
 
     #[test]
@@ -243,8 +243,8 @@ mod tests {
         let scene = load(&write(dir.path(), "quad.obj", QUAD)).unwrap();
         assert_eq!(scene.textures.len(), 1);
         let material = &scene.materials[0];
-        assert_eq!(material.base_color_texture, Some(TextureRef { index: 0, channel: TextureChannel::Rgb }));
-        assert_eq!(material.opacity_texture, Some(TextureRef { index: 0, channel: TextureChannel::Opacity }));
+        assert_eq!(material.base_color_texture, Some(TextureRef::plain(0, TextureChannel::Rgb)));
+        assert_eq!(material.opacity_texture, Some(TextureRef::plain(0, TextureChannel::Opacity)));
         assert_eq!(material.opacity, 0.9);
         assert!(material.is_cut_out());
     }

@@ -8,11 +8,16 @@ use crate::SceneError;
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct Texture {
+    /// Where the image came from: its file, or the glTF image it was decoded from.
     pub path: PathBuf,
     pub width: u32,
     pub height: u32,
-    /// Linear RGB (decoded from sRGB) and linear alpha, row-major.
-    pub texels: Vec<Vec4>,
+    /// 8-bit RGBA as stored, row-major: colour is sRGB-encoded and decoded as
+    /// it is read, which keeps large scenes' textures at 4 bytes a texel.
+    pub texels: Vec<[u8; 4]>,
+    /// Whether the image had an alpha channel; masks without one use their
+    /// first channel as opacity.
+    pub has_alpha: bool,
 }
 
 /// Which part of a texture a material reads.
@@ -24,35 +29,66 @@ pub enum TextureChannel {
     Opacity,
 }
 
+/// How texture coordinates outside [0, 1] are mapped, per axis.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Wrap {
+    Repeat,
+    MirroredRepeat,
+    ClampToEdge,
+}
+
+/// A material's use of a texture: which image, which channel, which UV set,
+/// transformed how (KHR_texture_transform), sampled how.
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TextureRef {
     pub index: u32,
     pub channel: TextureChannel,
+    /// UV set 0 or 1 of the triangle.
+    pub uv_set: u8,
+    /// Row-major 2x3 affine map applied to the UV before lookup.
+    pub transform: [f32; 6],
+    pub wrap: [Wrap; 2],
+    /// Nearest-texel lookup instead of bilinear.
+    pub nearest: bool,
+}
+
+pub const IDENTITY_UV_TRANSFORM: [f32; 6] = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+
+impl TextureRef {
+    /// UV set 0, untransformed, repeated, bilinear: what OBJ textures get.
+    pub fn plain(index: u32, channel: TextureChannel) -> Self {
+        Self { index, channel, uv_set: 0, transform: IDENTITY_UV_TRANSFORM, wrap: [Wrap::Repeat; 2], nearest: false }
+    }
 }
 
 impl Texture {
-    /// Decodes a PNG or JPEG file. Colour is sRGB-decoded; a mask image without
-    /// alpha keeps its first channel as stored, since masks are not gamma-encoded.
+    /// Decodes a PNG or JPEG file.
     pub fn load(path: &Path) -> Result<Self, SceneError> {
         let image = image::open(path)
             .map_err(|err| SceneError::invalid(path, format!("cannot decode texture: {err}")))?;
+        Ok(Self::from_image(path.to_path_buf(), image))
+    }
+
+    pub fn from_image(path: PathBuf, image: image::DynamicImage) -> Self {
         let has_alpha = image.color().has_alpha();
         let rgba = image.into_rgba8();
         let (width, height) = rgba.dimensions();
-        let texels = rgba
-            .pixels()
-            .map(|pixel| {
-                let [r, g, b, a] = pixel.0;
-                let alpha = if has_alpha { a as f32 / 255.0 } else { r as f32 / 255.0 };
-                Vec4::new(srgb_to_linear(r), srgb_to_linear(g), srgb_to_linear(b), alpha)
-            })
-            .collect();
-        Ok(Self { path: path.to_path_buf(), width, height, texels })
+        let texels = rgba.pixels().map(|pixel| pixel.0).collect();
+        Self { path, width, height, texels, has_alpha }
     }
 
+    /// Linear RGB and opacity of one texel.
     pub fn texel(&self, x: u32, y: u32) -> Vec4 {
-        self.texels[(y * self.width + x) as usize]
+        let [r, g, b, a] = self.texels[(y * self.width + x) as usize];
+        let opacity = if self.has_alpha { a } else { r };
+        let table = srgb_table();
+        Vec4::new(table[r as usize], table[g as usize], table[b as usize], opacity as f32 / 255.0)
     }
+}
+
+fn srgb_table() -> &'static [f32; 256] {
+    static TABLE: std::sync::OnceLock<[f32; 256]> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| std::array::from_fn(|i| srgb_to_linear(i as u8)))
 }
 
 pub fn srgb_to_linear(encoded: u8) -> f32 {
