@@ -89,6 +89,15 @@ struct RenderArgs {
     /// Indirect bounces after the first hit (0 = direct light only).
     #[arg(long, default_value_t = 1)]
     max_bounces: u32,
+    /// Sky and sun (scene.toml format); overrides the scene folder's own scene.toml.
+    #[arg(long)]
+    environment: Option<PathBuf>,
+    /// glTF scenes: the camera (node or camera name) whose path to render; default the first.
+    #[arg(long)]
+    camera_name: Option<String>,
+    /// glTF scenes: frames per second at which camera animations are sampled.
+    #[arg(long, default_value_t = 24.0)]
+    fps: f32,
     /// Re-render every frame, even those already on disk.
     #[arg(long, conflicts_with = "update")]
     force: bool,
@@ -136,14 +145,27 @@ fn render(args: RenderArgs, quiet: bool) -> Result<()> {
         }
         rayon::ThreadPoolBuilder::new().num_threads(threads).build_global().context("cannot start worker threads")?;
     }
-    let scene = scene::Scene::load(&args.scene).context("cannot load the scene")?;
+    if !(args.fps > 0.0 && args.fps.is_finite()) {
+        bail!("--fps must be a positive number, got {}", args.fps);
+    }
+    let gltf_options = scene::GltfOptions { fps: args.fps, camera_name: args.camera_name.clone() };
+    let mut scene = scene::Scene::load_with(&args.scene, &gltf_options).context("cannot load the scene")?;
+    if let Some(file) = &args.environment {
+        scene.set_environment_file(file).context("cannot load the environment")?;
+    }
     for warning in &scene.warnings {
         eprintln!("warning: {warning}");
     }
     let (camera_path, camera_name) = match &args.camera {
         Some(file) => (scene::CameraPath::load(file).context("cannot load the camera path")?, file.display().to_string()),
         None => match &scene.camera {
-            Some(path) => (path.clone(), args.scene.join("camera.toml").display().to_string()),
+            Some(path) if args.scene.join("camera.toml").is_file() => {
+                (path.clone(), args.scene.join("camera.toml").display().to_string())
+            }
+            Some(path) => {
+                let name = args.camera_name.as_deref().unwrap_or("first");
+                (path.clone(), format!("glTF camera ({name}) at {} fps", args.fps))
+            }
             None => (scene.camera_path(), "default framing of the scene bounds".to_string()),
         },
     };

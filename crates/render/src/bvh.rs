@@ -8,6 +8,7 @@ use obvhs::{BvhBuildParams, cwbvh::CwBvh, cwbvh::builder::build_cwbvh_from_tris,
 use scene::Scene;
 
 use crate::material;
+use crate::sampler::hash_unit;
 
 /// A triangle as the intersection test wants it, in BVH leaf order.
 #[derive(Clone, Copy)]
@@ -118,9 +119,18 @@ impl Bvh {
         }
         let barycentric = Vec2::new(b1, b2);
         if self.cut_out[leaf] {
-            let triangle = &scene.triangles[self.scene_index[leaf] as usize];
+            let triangle_index = self.scene_index[leaf];
+            let triangle = &scene.triangles[triangle_index as usize];
             let uv = triangle.uvs.map(|set| interpolate(set, barycentric));
-            if !material::is_opaque(&scene.materials[triangle.material as usize], &scene.textures, uv) {
+            let material = &scene.materials[triangle.material as usize];
+            let threshold = if material.stochastic_opacity {
+                let [ox, oy, oz] = ray.origin.to_array().map(|v| v.to_bits() as u64);
+                let [dx, dy, dz] = ray.direction.to_array().map(|v| v.to_bits() as u64);
+                hash_unit(&[ox | (oy << 32), oz | (dx << 32), dy | (dz << 32), triangle_index as u64])
+            } else {
+                0.0
+            };
+            if !material::is_opaque(material, &scene.textures, uv, threshold) {
                 return None;
             }
         }

@@ -95,8 +95,8 @@ impl<'a> Integrator<'a> {
             };
             let next = self.surface(origin, to_next, hit);
             // An emitter found by the BSDF sample, MIS-weighted against light sampling.
-            if next.front_cosine > 0.0 {
-                let light_pdf = self.lights.triangle_pdf(hit.triangle, hit.distance, next.front_cosine);
+            if next.material.emits_towards(next.front_cosine) {
+                let light_pdf = self.lights.triangle_pdf(hit.triangle, hit.distance, next.front_cosine.abs());
                 radiance += throughput * self.emitted(&next) * power_heuristic(bsdf_pdf, light_pdf);
             }
             // The last vertex only gathers direct light through its BSDF ray above.
@@ -134,12 +134,12 @@ impl<'a> Integrator<'a> {
             return Vec3::ZERO;
         }
         let bsdf_pdf = cosine * FRAC_1_PI;
-        let weight = power_heuristic(light.pdf, bsdf_pdf);
+        let weight = if light.is_delta { 1.0 } else { power_heuristic(light.pdf, bsdf_pdf) };
         surface.reflectance * FRAC_1_PI * cosine * light.radiance * (weight / light.pdf)
     }
 
     fn emitted(&self, surface: &Surface) -> Vec3 {
-        if surface.front_cosine > 0.0 && surface.material.is_emissive() {
+        if surface.material.emits_towards(surface.front_cosine) {
             material::emission(surface.material, &self.scene.textures, surface.uvs)
         } else {
             Vec3::ZERO

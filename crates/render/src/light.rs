@@ -6,7 +6,7 @@
 use std::f32::consts::{FRAC_1_PI, PI, TAU};
 
 use glam::{Vec2, Vec3};
-use scene::{Scene, Sun};
+use scene::{PunctualLight, Scene, Sun};
 
 use crate::bvh::interpolate;
 use crate::material;
@@ -20,9 +20,13 @@ pub struct LightSample {
     pub radiance: Vec3,
     /// Solid-angle density of the direction, including the choice of emitter.
     pub pdf: f32,
-    /// Unit normal of the sampled emitter's front, facing the receiver; zero
-    /// for the sun and sky.
+    /// Unit normal of the sampled emitter's surface, facing the receiver;
+    /// zero for lights that are not surfaces.
     pub emitter_normal: Vec3,
+    /// A point or directional light: no other strategy can find it, so its
+    /// sample takes the whole MIS weight, and `radiance` holds the irradiance
+    /// it delivers to a surface facing it.
+    pub is_delta: bool,
 }
 
 struct EmissiveTriangle {
@@ -41,7 +45,9 @@ pub struct Lights {
     emitter_of_triangle: Vec<u32>,
     sun: Option<Sun>,
     sky: Option<Vec3>,
-    /// Choice probabilities: the emissive triangles, then the sun, then the sky.
+    punctual: Vec<PunctualLight>,
+    /// Choice probabilities: the emissive triangles, the sun, the sky, then
+    /// the punctual lights.
     selection: Vec<f32>,
     cumulative: Vec<f32>,
 }
@@ -82,6 +88,12 @@ impl Lights {
         let sky = scene.environment.sky;
         power.push(sun.map_or(0.0, |sun| luminance(sun.irradiance()) * cross_section));
         power.push(sky.map_or(0.0, |sky| PI * luminance(sky) * 4.0 * cross_section));
+        let punctual = scene.environment.lights.clone();
+        power.extend(punctual.iter().map(|light| match *light {
+            PunctualLight::Point { intensity, .. } => 4.0 * PI * luminance(intensity),
+            PunctualLight::Spot { intensity, cos_outer, .. } => TAU * (1.0 - cos_outer) * luminance(intensity),
+            PunctualLight::Directional { irradiance, .. } => luminance(irradiance) * cross_section,
+        }));
         let total: f32 = power.iter().sum();
         let selection: Vec<f32> =
             if total > 0.0 { power.iter().map(|p| p / total).collect() } else { vec![0.0; power.len()] };
@@ -92,7 +104,7 @@ impl Lights {
                 Some(*sum)
             })
             .collect();
-        Self { triangles, emitter_of_triangle, sun, sky, selection, cumulative }
+        Self { triangles, emitter_of_triangle, sun, sky, punctual, selection, cumulative }
     }
 
     pub fn is_empty(&self) -> bool {
@@ -127,6 +139,7 @@ impl Lights {
                 radiance: sun.radiance,
                 pdf: probability / sun.solid_angle(),
                 emitter_normal: Vec3::ZERO,
+                is_delta: false,
             });
         }
         if index == self.sky_index() {
@@ -138,7 +151,11 @@ impl Lights {
                 radiance: self.sky.unwrap_or(Vec3::ZERO),
                 pdf,
                 emitter_normal: Vec3::ZERO,
+                is_delta: false,
             });
+        }
+        if index > self.sky_index() {
+            return self.sample_punctual(&self.punctual[index - self.sky_index() - 1], point, probability);
         }
         let emitter = &self.triangles[index];
         let triangle = &scene.triangles[emitter.triangle as usize];
@@ -152,23 +169,54 @@ impl Lights {
             return None;
         }
         let direction = offset / distance;
-        let cos_light = -direction.dot(emitter.normal);
-        if cos_light <= 0.0 {
+        let material = &scene.materials[triangle.material as usize];
+        let front_cosine = -direction.dot(emitter.normal);
+        if !material.emits_towards(front_cosine) {
             return None;
         }
-        let material = &scene.materials[triangle.material as usize];
+        let cos_light = front_cosine.abs();
         let uvs = triangle.uvs.map(|set| interpolate(set, Vec2::new(b1, b2)));
         Some(LightSample {
             direction,
             distance,
             radiance: material::emission(material, &scene.textures, uvs),
             pdf: probability * distance * distance / (emitter.area * cos_light),
-            emitter_normal: emitter.normal,
+            emitter_normal: emitter.normal * front_cosine.signum(),
+            is_delta: false,
+        })
+    }
+
+    fn sample_punctual(&self, light: &PunctualLight, point: Vec3, probability: f32) -> Option<LightSample> {
+        let towards = |position: Vec3| {
+            let offset = position - point;
+            let distance = offset.length();
+            (distance > 0.0).then(|| (offset / distance, distance))
+        };
+        let (direction, distance, irradiance) = match *light {
+            PunctualLight::Point { position, intensity } => {
+                let (direction, distance) = towards(position)?;
+                (direction, distance, intensity / (distance * distance))
+            }
+            PunctualLight::Spot { position, direction: axis, intensity, cos_inner, cos_outer } => {
+                let (direction, distance) = towards(position)?;
+                let falloff = PunctualLight::spot_falloff(-direction, axis, cos_inner, cos_outer);
+                (direction, distance, intensity * falloff / (distance * distance))
+            }
+            PunctualLight::Directional { towards_light, irradiance } => (towards_light, f32::INFINITY, irradiance),
+        };
+        (irradiance.max_element() > 0.0).then_some(LightSample {
+            direction,
+            distance,
+            radiance: irradiance,
+            pdf: probability,
+            emitter_normal: Vec3::ZERO,
+            is_delta: true,
         })
     }
 
     /// Density with which [`Lights::sample`] picks the direction from a surface
-    /// towards `triangle`, hit at `distance` with cosine `cos_light` on its front.
+    /// towards `triangle`, hit at `distance` at cosine `cos_light` with the
+    /// emitting face's normal.
     pub fn triangle_pdf(&self, triangle: u32, distance: f32, cos_light: f32) -> f32 {
         let emitter = self.emitter_of_triangle[triangle as usize];
         if emitter == NOT_EMISSIVE || cos_light <= 0.0 {

@@ -54,8 +54,8 @@ pub fn emission(material: &Material, textures: &[Texture], uvs: [Vec2; 2]) -> Ve
     })
 }
 
-/// Whether the surface exists at the point (cut-out test against the alpha cutoff).
-pub fn is_opaque(material: &Material, textures: &[Texture], uvs: [Vec2; 2]) -> bool {
+/// Opacity at the point: the constant times the mask texture.
+pub fn opacity(material: &Material, textures: &[Texture], uvs: [Vec2; 2]) -> f32 {
     let mask = material.opacity_texture.map_or(1.0, |reference| {
         let texel = lookup(textures, reference, uvs);
         match reference.channel {
@@ -63,7 +63,15 @@ pub fn is_opaque(material: &Material, textures: &[Texture], uvs: [Vec2; 2]) -> b
             TextureChannel::Rgb => texel.x,
         }
     });
-    material.opacity * mask >= material.alpha_cutoff
+    material.opacity * mask
+}
+
+/// Whether a ray meets the surface at the point: where its opacity reaches
+/// the cutoff, or for stochastic (glTF BLEND) materials where the opacity
+/// exceeds `threshold`, a uniform number drawn for this ray and surface.
+pub fn is_opaque(material: &Material, textures: &[Texture], uvs: [Vec2; 2], threshold: f32) -> bool {
+    let opacity = opacity(material, textures, uvs);
+    if material.stochastic_opacity { opacity > threshold } else { opacity >= material.alpha_cutoff }
 }
 
 #[cfg(test)]
@@ -113,9 +121,14 @@ mod tests {
         let mut material = Material::fallback("leaf");
         material.opacity_texture = Some(TextureRef::plain(0, TextureChannel::Opacity));
         let at = |u: f32| [Vec2::new(u, 0.25); 2];
-        assert!(!is_opaque(&material, &textures, at(0.25)));
-        assert!(is_opaque(&material, &textures, at(0.75)));
+        assert!(!is_opaque(&material, &textures, at(0.25), 0.5));
+        assert!(is_opaque(&material, &textures, at(0.75), 0.5));
         material.opacity_texture = None;
-        assert!(is_opaque(&material, &textures, at(0.25)));
+        assert!(is_opaque(&material, &textures, at(0.25), 0.5));
+        // Stochastic: opacity 0.3 lets through rays whose threshold is above it.
+        material.opacity = 0.3;
+        material.stochastic_opacity = true;
+        assert!(is_opaque(&material, &textures, at(0.25), 0.2));
+        assert!(!is_opaque(&material, &textures, at(0.25), 0.4));
     }
 }

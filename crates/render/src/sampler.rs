@@ -2,6 +2,15 @@
 //! (seed, frame, pixel, sample, dimension), so an image never depends on
 //! which thread rendered which pixel, and two seeds give independent noise.
 
+/// A uniform number in [0, 1) hashed from `parts`, for decisions that belong
+/// to a ray rather than to a sampler dimension (stochastic cut-outs met during
+/// traversal): the ray is itself a function of the seeded sample, so the
+/// image stays deterministic.
+pub fn hash_unit(parts: &[u64]) -> f32 {
+    let key = parts.iter().fold(GOLDEN_GAMMA, |key, &part| mix64(key ^ mix64(part.wrapping_add(GOLDEN_GAMMA))));
+    (key >> 40) as f32 * (1.0 / (1u32 << 24) as f32)
+}
+
 /// The random stream of one pixel sample. `dimension` counts the values drawn.
 #[derive(Clone, Debug)]
 pub struct Sampler {

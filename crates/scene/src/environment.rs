@@ -19,13 +19,16 @@ use std::path::Path;
 use glam::Vec3;
 use serde::Deserialize;
 
-use crate::SceneError;
+use crate::{PunctualLight, SceneError};
 
+/// The scene's lights other than emissive surfaces.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Environment {
     /// Constant radiance of the sky dome, seen by rays that leave the scene.
     pub sky: Option<Vec3>,
     pub sun: Option<Sun>,
+    /// Points, spots and directional lights (from glTF).
+    pub lights: Vec<PunctualLight>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -94,7 +97,7 @@ impl Environment {
             Some(sun) => Some(parse_sun(sun)?),
             None => None,
         };
-        Ok(Self { sky, sun })
+        Ok(Self { sky, sun, lights: Vec::new() })
     }
 }
 

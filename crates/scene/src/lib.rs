@@ -9,6 +9,8 @@
 pub mod cameras;
 pub mod environment;
 mod error;
+mod gltf;
+pub mod lights;
 mod obj;
 pub mod textures;
 
@@ -20,6 +22,8 @@ use sha2::{Digest, Sha256};
 pub use cameras::{CameraKey, CameraPath, CameraPose};
 pub use environment::{Environment, Sun};
 pub use error::SceneError;
+pub use gltf::GltfOptions;
+pub use lights::PunctualLight;
 pub use textures::{Texture, TextureChannel, TextureRef, Wrap};
 
 /// One triangle with its per-vertex attributes, in world space.
@@ -63,6 +67,12 @@ pub struct Material {
     pub opacity: f32,
     pub opacity_texture: Option<TextureRef>,
     pub alpha_cutoff: f32,
+    /// glTF BLEND: the surface exists with probability equal to its opacity
+    /// (a stochastic cut-out) instead of where it reaches the cutoff.
+    pub stochastic_opacity: bool,
+    /// Whether the back face emits too (glTF doubleSided); reflection is
+    /// two-sided for every material.
+    pub double_sided: bool,
     /// glTF's metallic and roughness factors, kept for a future BSDF; the
     /// renderer is Lambertian and does not use them.
     pub metallic: f32,
@@ -81,6 +91,8 @@ impl Material {
             opacity: 1.0,
             opacity_texture: None,
             alpha_cutoff: 0.5,
+            stochastic_opacity: false,
+            double_sided: false,
             metallic: 0.0,
             roughness: 1.0,
         }
@@ -92,7 +104,14 @@ impl Material {
 
     /// Whether opacity can ever drop below the cutoff, so that rays must test it.
     pub fn is_cut_out(&self) -> bool {
-        self.opacity_texture.is_some() || self.opacity < self.alpha_cutoff
+        self.opacity_texture.is_some()
+            || self.opacity < self.alpha_cutoff
+            || (self.stochastic_opacity && self.opacity < 1.0)
+    }
+
+    /// Whether a face hit with cosine `front_cosine` against its front normal emits.
+    pub fn emits_towards(&self, front_cosine: f32) -> bool {
+        self.is_emissive() && (front_cosine > 0.0 || (self.double_sided && front_cosine < 0.0))
     }
 }
 
@@ -134,6 +153,11 @@ impl Scene {
     /// Loads a scene file, or a folder holding one scene file plus optional
     /// `camera.toml` and `scene.toml`.
     pub fn load(path: &Path) -> Result<Self, SceneError> {
+        Self::load_with(path, &GltfOptions::default())
+    }
+
+    /// [`Scene::load`] with a choice of glTF camera and animation frame rate.
+    pub fn load_with(path: &Path, gltf_options: &GltfOptions) -> Result<Self, SceneError> {
         let metadata = std::fs::metadata(path).map_err(|err| SceneError::io(path, err))?;
         let (geometry_path, folder) = if metadata.is_dir() {
             (find_geometry_file(path)?, Some(path))
@@ -142,12 +166,7 @@ impl Scene {
         };
         let mut scene = match extension(&geometry_path).as_deref() {
             Some("obj") => obj::load(&geometry_path)?,
-            Some("gltf" | "glb") => {
-                return Err(SceneError::invalid(
-                    &geometry_path,
-                    "glTF scenes are not supported yet; convert to OBJ+MTL",
-                ));
-            }
+            Some("gltf" | "glb") => gltf::load(&geometry_path, gltf_options)?,
             _ => {
                 return Err(SceneError::invalid(
                     &geometry_path,
@@ -164,18 +183,30 @@ impl Scene {
             }
             let environment_file = folder.join("scene.toml");
             if environment_file.is_file() {
-                scene.environment = Environment::load(&environment_file)?;
-                scene.files.push(environment_file);
+                scene.set_environment_file(&environment_file)?;
             }
         }
         scene.validate_geometry(&geometry_path)?;
         if !scene.has_emitters() {
             scene.warnings.push(format!(
-                "{}: the scene has no emitters (no emissive material, sky or sun); it renders black",
+                "{}: the scene has no emitters (no emissive material, light, sky or sun); it renders black",
                 path.display()
             ));
         }
         Ok(scene)
+    }
+
+    /// Takes sky and sun from a `scene.toml`-format file, replacing any the
+    /// scene had; they join the lights the geometry file brought.
+    pub fn set_environment_file(&mut self, path: &Path) -> Result<(), SceneError> {
+        let Environment { sky, sun, .. } = Environment::load(path)?;
+        self.environment.sky = sky;
+        self.environment.sun = sun;
+        self.files.push(path.to_path_buf());
+        if self.has_emitters() {
+            self.warnings.retain(|warning| !warning.contains("has no emitters"));
+        }
+        Ok(())
     }
 
     /// SHA-256 over the names and contents of the scene's files: what a frame
@@ -197,6 +228,7 @@ impl Scene {
     pub fn has_emitters(&self) -> bool {
         self.environment.sky.is_some()
             || self.environment.sun.is_some()
+            || !self.environment.lights.is_empty()
             || self
                 .triangles
                 .iter()
