@@ -132,7 +132,7 @@ impl Lights {
         }
         if index == self.sun_index() {
             let sun = self.sun?;
-            let direction = sample_cone(sun.direction, sun.half_angle.cos(), u);
+            let direction = sample_cone(sun.direction, sun.one_minus_cos_half_angle(), u);
             return Some(LightSample {
                 direction,
                 distance: f32::INFINITY,
@@ -258,10 +258,12 @@ pub fn sample_cosine_hemisphere(normal: Vec3, u: [f32; 2]) -> Vec3 {
     (t * (radius * phi.cos()) + b * (radius * phi.sin()) + normal * z).normalize()
 }
 
-/// Uniform direction in the cone about `axis` with cosine of its half angle `cos_max`.
-pub fn sample_cone(axis: Vec3, cos_max: f32, u: [f32; 2]) -> Vec3 {
-    let cos_theta = 1.0 - u[0] * (1.0 - cos_max);
-    let sin_theta = (1.0 - cos_theta * cos_theta).max(0.0).sqrt();
+/// Uniform direction in the cone about `axis` whose half angle has
+/// 1 - cos = `one_minus_cos_max` (passed so, as small cones lose it to rounding).
+pub fn sample_cone(axis: Vec3, one_minus_cos_max: f32, u: [f32; 2]) -> Vec3 {
+    let one_minus_cos = u[0] * one_minus_cos_max;
+    let cos_theta = 1.0 - one_minus_cos;
+    let sin_theta = (one_minus_cos * (2.0 - one_minus_cos)).max(0.0).sqrt();
     let phi = TAU * u[1];
     let (t, b) = basis(axis);
     (t * (sin_theta * phi.cos()) + b * (sin_theta * phi.sin()) + axis * cos_theta).normalize()
@@ -310,7 +312,7 @@ mod tests {
         let n = 100_000;
         let mut mean_cos = 0.0f64;
         for _ in 0..n {
-            let cos = sample_cone(axis, cos_max, sampler.next_2d()).dot(axis);
+            let cos = sample_cone(axis, 1.0 - cos_max, sampler.next_2d()).dot(axis);
             assert!(cos >= cos_max - 1e-5);
             mean_cos += cos as f64 / n as f64;
         }

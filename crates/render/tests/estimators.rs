@@ -102,7 +102,7 @@ fn plane_under_a_uniform_sky_reflects_albedo_times_sky() {
     )
     .to_vec();
     let material = Material { base_color: Vec3::splat(albedo), ..Material::fallback("ground") };
-    let scene = scene(ground, vec![material], Environment { sky: Some(Vec3::splat(sky)), sun: None });
+    let scene = scene(ground, vec![material], Environment { sky: Some(Vec3::splat(sky)), ..Environment::default() });
     let pose = CameraPose { position: Vec3::new(0.0, 1.0, 0.0), look_at: Vec3::new(0.0, 0.0, 0.01), up: Vec3::Z, fov_y_deg: 30.0 };
     for max_bounces in [0, 1] {
         let mean = mean_radiance(&scene, pose, 256, max_bounces);
@@ -171,7 +171,7 @@ fn light_sampling_densities_integrate_to_one_and_agree_with_their_samples() {
         Material { emission: Vec3::splat(5.0), ..Material::fallback("b") },
     ];
     let sun = scene::Sun { direction: Vec3::new(0.3, 1.0, 0.1).normalize(), radiance: Vec3::splat(1.0), half_angle: 0.3 };
-    let environment = Environment { sky: Some(Vec3::splat(0.2)), sun: Some(sun) };
+    let environment = Environment { sky: Some(Vec3::splat(0.2)), sun: Some(sun), lights: Vec::new() };
     let scene = scene(vec![lamp(-1.0, 1.0, 0), lamp(0.3, 2.0, 1)], materials, environment);
     let lights = render::light::Lights::new(&scene);
     let normal = Vec3::Y;
@@ -225,4 +225,50 @@ fn intersect(triangle: &Triangle, origin: Vec3, direction: Vec3) -> Option<f32> 
     let v = direction.dot(q) / det;
     let t = e2.dot(q) / det;
     (det.abs() > 1e-12 && u >= 0.0 && v >= 0.0 && u + v <= 1.0 && t > 0.0).then_some(t)
+}
+
+/// A floor lit by a point light, a spot light and a directional light at
+/// once: direct light is albedo/pi x the sum of I cos / d^2 (times the spot's
+/// falloff) and E cos, estimated with one light chosen per sample.
+#[test]
+fn punctual_lights_give_the_inverse_square_and_cosine_laws() {
+    use scene::PunctualLight;
+    let albedo = 0.6f32;
+    let floor = quad(
+        [Vec3::new(-5.0, 0.0, -5.0), Vec3::new(-5.0, 0.0, 5.0), Vec3::new(5.0, 0.0, 5.0), Vec3::new(5.0, 0.0, -5.0)],
+        0,
+    )
+    .to_vec();
+    let material = Material { base_color: Vec3::splat(albedo), ..Material::fallback("floor") };
+    let point = PunctualLight::Point { position: Vec3::new(1.0, 2.0, 0.0), intensity: Vec3::splat(8.0) };
+    let (cos_inner, cos_outer) = (0.95f32, 0.8f32);
+    let spot_position = Vec3::new(0.0, 3.0, -1.0);
+    let spot_axis = Vec3::new(0.0, -1.0, -0.3).normalize();
+    let spot = PunctualLight::Spot { position: spot_position, direction: spot_axis, intensity: Vec3::splat(20.0), cos_inner, cos_outer };
+    let towards_light = Vec3::new(0.0, 1.0, 1.0).normalize();
+    let directional = PunctualLight::Directional { towards_light, irradiance: Vec3::splat(2.0) };
+    let environment = Environment { lights: vec![point, spot, directional], ..Environment::default() };
+    let scene = scene(floor, vec![material], environment);
+    let renderer = Renderer::new(&scene);
+    let integrator = render::integrator::Integrator { scene: &scene, bvh: &renderer.bvh, lights: &renderer.lights, max_bounces: 0 };
+
+    let receiver = Vec3::ZERO;
+    let to_point = Vec3::new(1.0, 2.0, 0.0) - receiver;
+    let from_spot = (receiver - spot_position).normalize();
+    let to_spot = spot_position - receiver;
+    let ramp = ((from_spot.dot(spot_axis) - cos_outer) / (cos_inner - cos_outer)).clamp(0.0, 1.0);
+    let irradiance = 8.0 * to_point.normalize().y / to_point.length_squared()
+        + 20.0 * ramp * ramp * to_spot.normalize().y / to_spot.length_squared()
+        + 2.0 * towards_light.y;
+    let expected = albedo / std::f32::consts::PI * irradiance;
+    let samples = 100_000;
+    let mean: f32 = (0..samples)
+        .map(|i| {
+            let mut sampler = render::sampler::Sampler::new(2, 0, 0, i);
+            integrator.sample(Vec3::new(0.0, 1.0, 0.0), Vec3::NEG_Y, &mut sampler).radiance.x
+        })
+        .sum::<f32>()
+        / samples as f32;
+    assert!(ramp > 0.0 && ramp < 1.0, "the receiver sits in the spot's falloff band: {ramp}");
+    assert!((mean - expected).abs() / expected < 0.01, "{mean} vs {expected}");
 }

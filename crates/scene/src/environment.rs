@@ -41,9 +41,15 @@ pub struct Sun {
 }
 
 impl Sun {
+    /// 1 - cos of the half angle, without the cancellation that loses most
+    /// of its digits in f32 for a disk as small as the real sun.
+    pub fn one_minus_cos_half_angle(&self) -> f32 {
+        2.0 * (0.5 * self.half_angle).sin().powi(2)
+    }
+
     /// Solid angle of the sun's disk.
     pub fn solid_angle(&self) -> f32 {
-        std::f32::consts::TAU * (1.0 - self.half_angle.cos())
+        std::f32::consts::TAU * self.one_minus_cos_half_angle()
     }
 
     /// Irradiance on a surface facing the sun: radiance times the projected
@@ -141,6 +147,13 @@ mod tests {
         let sun = environment.sun.unwrap();
         assert_eq!(sun.direction, Vec3::Y);
         assert!((sun.irradiance() - Vec3::new(3.0, 2.0, 1.0)).abs().max_element() < 1e-4);
+    }
+
+    #[test]
+    fn the_real_suns_solid_angle_keeps_its_precision() {
+        let sun = Sun { direction: Vec3::Y, radiance: Vec3::ONE, half_angle: (0.5f64 * 0.53).to_radians() as f32 };
+        let exact = std::f64::consts::TAU * (1.0 - (0.5f64 * 0.53).to_radians().cos());
+        assert!((sun.solid_angle() as f64 - exact).abs() / exact < 1e-6, "{} vs {exact}", sun.solid_angle());
     }
 
     #[test]

@@ -1,0 +1,344 @@
+//! glTF files written by the tests, loaded and rendered.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicU64;
+
+use glam::{Vec2, Vec3};
+use render::camera::Camera;
+use render::{RenderSettings, Renderer};
+use scene::{CameraPose, GltfOptions, Scene};
+use serde_json::{Value, json};
+
+/// Accumulates a binary buffer with its views and accessors.
+#[derive(Default)]
+struct Builder {
+    bin: Vec<u8>,
+    views: Vec<Value>,
+    accessors: Vec<Value>,
+}
+
+impl Builder {
+    fn floats(&mut self, values: &[f32], kind: &str) -> usize {
+        let components = match kind {
+            "SCALAR" => 1,
+            "VEC2" => 2,
+            "VEC3" => 3,
+            _ => 4,
+        };
+        let count = values.len() / components;
+        let min: Vec<f32> = (0..components).map(|c| values.iter().skip(c).step_by(components).cloned().fold(f32::MAX, f32::min)).collect();
+        let max: Vec<f32> = (0..components).map(|c| values.iter().skip(c).step_by(components).cloned().fold(f32::MIN, f32::max)).collect();
+        let view = self.view(values.iter().flat_map(|v| v.to_le_bytes()).collect());
+        self.accessors.push(json!({"bufferView": view, "componentType": 5126, "count": count, "type": kind, "min": min, "max": max}));
+        self.accessors.len() - 1
+    }
+
+    fn indices(&mut self, values: &[u32]) -> usize {
+        let view = self.view(values.iter().flat_map(|v| v.to_le_bytes()).collect());
+        self.accessors.push(json!({"bufferView": view, "componentType": 5125, "count": values.len(), "type": "SCALAR"}));
+        self.accessors.len() - 1
+    }
+
+    fn view(&mut self, bytes: Vec<u8>) -> usize {
+        while self.bin.len() % 4 != 0 {
+            self.bin.push(0);
+        }
+        self.views.push(json!({"buffer": 0, "byteOffset": self.bin.len(), "byteLength": bytes.len()}));
+        self.bin.extend(bytes);
+        self.views.len() - 1
+    }
+
+    /// Writes `scene.gltf` + `scene.bin`; `document` holds everything but buffers, views and accessors.
+    fn write(self, dir: &Path, mut document: Value) -> PathBuf {
+        std::fs::write(dir.join("scene.bin"), &self.bin).unwrap();
+        document["asset"] = json!({"version": "2.0"});
+        document["buffers"] = json!([{"uri": "scene.bin", "byteLength": self.bin.len()}]);
+        document["bufferViews"] = Value::Array(self.views);
+        document["accessors"] = Value::Array(self.accessors);
+        let path = dir.join("scene.gltf");
+        std::fs::write(&path, serde_json::to_string_pretty(&document).unwrap()).unwrap();
+        path
+    }
+}
+
+/// A unit quad in the XY plane facing +Z, with UVs (v down the image).
+fn quad(builder: &mut Builder) -> Value {
+    let positions = builder.floats(&[-1.0, -1.0, 0.0, 1.0, -1.0, 0.0, 1.0, 1.0, 0.0, -1.0, 1.0, 0.0], "VEC3");
+    let uvs = builder.floats(&[0.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0], "VEC2");
+    let indices = builder.indices(&[0, 1, 2, 0, 2, 3]);
+    json!({"attributes": {"POSITION": positions, "TEXCOORD_0": uvs}, "indices": indices, "material": 0})
+}
+
+#[test]
+fn a_triangle_under_nested_node_transforms_lands_where_the_matrices_say() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut builder = Builder::default();
+    let positions = builder.floats(&[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0], "VEC3");
+    let primitive = json!({"attributes": {"POSITION": positions}});
+    let document = json!({
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [
+            {"translation": [10.0, 0.0, 0.0], "children": [1]},
+            // Column-major: scale x by -2 (a mirror), then move up by 3.
+            {"matrix": [-2.0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 3, 0, 1], "mesh": 0}
+        ],
+        "meshes": [{"primitives": [primitive]}]
+    });
+    let scene = Scene::load(&builder.write(dir.path(), document)).unwrap();
+    assert_eq!(scene.triangles.len(), 1);
+    let triangle = scene.triangles[0];
+    let mut corners = triangle.positions.to_vec();
+    corners.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
+    assert_eq!(corners, vec![Vec3::new(8.0, 3.0, 0.0), Vec3::new(10.0, 3.0, 0.0), Vec3::new(10.0, 4.0, 0.0)]);
+    // The mirror flips the winding, so the front still faces +Z as in the file.
+    assert!(triangle.edge_cross().z > 0.0, "winding {:?}", triangle.positions);
+    assert_eq!(triangle.normals[0], Vec3::Z);
+}
+
+fn write_png(path: &Path, pixels: &[[u8; 4]], width: u32) {
+    let height = pixels.len() as u32 / width;
+    let mut image = image::RgbaImage::new(width, height);
+    for (i, pixel) in pixels.iter().enumerate() {
+        image.put_pixel(i as u32 % width, i as u32 / width, image::Rgba(*pixel));
+    }
+    image.save(path).unwrap();
+}
+
+/// Renders the albedo buffer of `scene` seen head-on by a camera at +Z.
+fn albedo_image(scene: &Scene, size: u32) -> Vec<[f32; 3]> {
+    let renderer = Renderer::new(scene);
+    let pose = CameraPose { position: Vec3::new(0.0, 0.0, 3.0), look_at: Vec3::ZERO, up: Vec3::Y, fov_y_deg: 30.0 };
+    let settings = RenderSettings { width: size, height: size, spp: 4, seed: 1, max_bounces: 0 };
+    renderer.render_frame(&Camera::new(pose, size, size), 0, &settings, &AtomicU64::new(0)).frame.albedo
+}
+
+#[test]
+fn a_textured_quad_shows_each_texel_where_its_uvs_put_it() {
+    let dir = tempfile::tempdir().unwrap();
+    // 2x2: red, green on the top row; blue, white below.
+    write_png(&dir.path().join("checker.png"), &[[255, 0, 0, 255], [0, 255, 0, 255], [0, 0, 255, 255], [255, 255, 255, 255]], 2);
+    let mut builder = Builder::default();
+    let primitive = quad(&mut builder);
+    let document = json!({
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"mesh": 0}],
+        "meshes": [{"primitives": [primitive]}],
+        "materials": [{"pbrMetallicRoughness": {"baseColorTexture": {"index": 0}, "baseColorFactor": [1, 1, 1, 1]}}],
+        "textures": [{"source": 0, "sampler": 0}],
+        "samplers": [{"magFilter": 9728}],
+        "images": [{"uri": "checker.png"}]
+    });
+    let scene = Scene::load(&builder.write(dir.path(), document)).unwrap();
+    assert!(scene.files.iter().any(|f| f.ends_with("checker.png")));
+    let albedo = albedo_image(&scene, 32);
+    let at = |x: usize, y: usize| Vec3::from(albedo[y * 32 + x]);
+    // The quad spans the middle of the view: quadrants near the centre.
+    assert!((at(12, 12) - Vec3::X).length() < 1e-6, "top left {}", at(12, 12));
+    assert!((at(19, 12) - Vec3::Y).length() < 1e-6, "top right {}", at(19, 12));
+    assert!((at(12, 19) - Vec3::Z).length() < 1e-6, "bottom left {}", at(12, 19));
+    assert!((at(19, 19) - Vec3::ONE).length() < 1e-6, "bottom right {}", at(19, 19));
+}
+
+#[test]
+fn an_alpha_masked_quad_casts_shadow_only_where_it_is_opaque() {
+    let dir = tempfile::tempdir().unwrap();
+    // Left half opaque (alpha 1), right half transparent (alpha 0.2 < cutoff 0.5).
+    write_png(&dir.path().join("mask.png"), &[[255, 255, 255, 255], [255, 255, 255, 51]], 2);
+    let mut builder = Builder::default();
+    let mask = quad(&mut builder);
+    // A large floor at z = -1 facing +Z, lit by a sun straight from +Z through the mask.
+    let floor_positions = builder.floats(&[-20.0, -20.0, -1.0, 20.0, -20.0, -1.0, 20.0, 20.0, -1.0, -20.0, 20.0, -1.0], "VEC3");
+    let floor_indices = builder.indices(&[0, 1, 2, 0, 2, 3]);
+    let floor = json!({"attributes": {"POSITION": floor_positions}, "indices": floor_indices, "material": 1});
+    let document = json!({
+        "scenes": [{"nodes": [0, 1]}],
+        "nodes": [{"mesh": 0}, {"mesh": 1}],
+        "meshes": [{"primitives": [mask]}, {"primitives": [floor]}],
+        "materials": [
+            {"alphaMode": "MASK", "alphaCutoff": 0.5, "pbrMetallicRoughness": {"baseColorTexture": {"index": 0}}},
+            {"pbrMetallicRoughness": {"baseColorFactor": [0.5, 0.5, 0.5, 1]}}
+        ],
+        "textures": [{"source": 0, "sampler": 0}],
+        "samplers": [{"magFilter": 9728, "wrapS": 33071, "wrapT": 33071}],
+        "images": [{"uri": "mask.png"}]
+    });
+    let path = builder.write(dir.path(), document);
+    let mut scene = Scene::load(&path).unwrap();
+    let environment = dir.path().join("sun.toml");
+    std::fs::write(&environment, "[sun]\ndirection = [0, 0, 1]\nirradiance = [3, 3, 3]\nangular_diameter_deg = 0.5\n").unwrap();
+    scene.set_environment_file(&environment).unwrap();
+    let renderer = Renderer::new(&scene);
+    let integrator = render::integrator::Integrator { scene: &scene, bvh: &renderer.bvh, lights: &renderer.lights, max_bounces: 0 };
+    // Look at the floor from between the mask and the floor, straight down -Z.
+    let radiance = |x: f32| {
+        let mut sampler = render::sampler::Sampler::new(1, 0, 0, 0);
+        integrator.sample(Vec3::new(x, 0.0, -0.5), Vec3::NEG_Z, &mut sampler).radiance.x
+    };
+    // Lit: albedo/pi x irradiance; shadowed: nothing (no sky).
+    let lit = 0.5 / std::f32::consts::PI * 3.0;
+    assert!((radiance(0.5) - lit).abs() < 1e-3 * lit, "through the transparent half: {}", radiance(0.5));
+    assert_eq!(radiance(-0.5), 0.0, "behind the opaque half");
+    // The camera sees through the transparent half too.
+    let hit = renderer.bvh.closest_hit(&scene, Vec3::new(0.5, 0.0, 2.0), Vec3::NEG_Z, f32::INFINITY).unwrap();
+    assert!((hit.distance - 3.0).abs() < 1e-5, "ray passes the mask and hits the floor: {}", hit.distance);
+    let hit = renderer.bvh.closest_hit(&scene, Vec3::new(-0.5, 0.0, 2.0), Vec3::NEG_Z, f32::INFINITY).unwrap();
+    assert!((hit.distance - 2.0).abs() < 1e-5);
+    let _ = Vec2::ZERO;
+}
+
+fn animated_camera(interpolation: &str) -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let mut builder = Builder::default();
+    let primitive = quad(&mut builder);
+    let times = builder.floats(&[0.0, 1.0, 2.0], "SCALAR");
+    let values: Vec<f32> = if interpolation == "CUBICSPLINE" {
+        // (in-tangent, value, out-tangent) per key, zero tangents.
+        [[0.0, 0.0, 5.0], [4.0, 0.0, 5.0], [4.0, 2.0, 5.0]]
+            .iter()
+            .flat_map(|v| [0.0, 0.0, 0.0, v[0], v[1], v[2], 0.0, 0.0, 0.0])
+            .collect()
+    } else {
+        vec![0.0, 0.0, 5.0, 4.0, 0.0, 5.0, 4.0, 2.0, 5.0]
+    };
+    let outputs = builder.floats(&values, "VEC3");
+    let document = json!({
+        "scenes": [{"nodes": [0, 1]}],
+        "nodes": [{"mesh": 0}, {"camera": 0, "name": "moving"}],
+        "meshes": [{"primitives": [primitive]}],
+        "materials": [{}],
+        "cameras": [{"type": "perspective", "perspective": {"yfov": 0.5, "znear": 0.1}}],
+        "animations": [{
+            "samplers": [{"input": times, "output": outputs, "interpolation": interpolation}],
+            "channels": [{"sampler": 0, "target": {"node": 1, "path": "translation"}}]
+        }]
+    });
+    let path = builder.write(dir.path(), document);
+    (dir, path)
+}
+
+#[test]
+fn an_animated_camera_is_at_its_keyframes_at_their_times_and_interpolated_between() {
+    let options = GltfOptions { fps: 10.0, camera_name: Some("moving".into()) };
+    let (_dir, path) = animated_camera("LINEAR");
+    let camera = Scene::load_with(&path, &options).unwrap().camera.unwrap();
+    assert_eq!(camera.keys.len(), 21, "2 s at 10 fps, both ends included");
+    assert!((camera.fov_y_deg - 0.5f32.to_degrees()).abs() < 1e-4);
+    let at = |frame| camera.at(frame).position;
+    assert!((at(0) - Vec3::new(0.0, 0.0, 5.0)).length() < 1e-5);
+    assert!((at(10) - Vec3::new(4.0, 0.0, 5.0)).length() < 1e-5);
+    assert!((at(20) - Vec3::new(4.0, 2.0, 5.0)).length() < 1e-5);
+    assert!((at(5) - Vec3::new(2.0, 0.0, 5.0)).length() < 1e-5, "{}", at(5));
+    // glTF cameras look down their node's -Z.
+    let pose = camera.at(0);
+    assert!(((pose.look_at - pose.position).normalize() - Vec3::NEG_Z).length() < 1e-5);
+
+    let (_dir, path) = animated_camera("STEP");
+    let camera = Scene::load_with(&path, &options).unwrap().camera.unwrap();
+    assert!((camera.at(9).position - Vec3::new(0.0, 0.0, 5.0)).length() < 1e-5);
+    assert!((camera.at(10).position - Vec3::new(4.0, 0.0, 5.0)).length() < 1e-5);
+
+    // A cubic spline with zero tangents eases: a quarter of the way in time is
+    // 3s^2 - 2s^3 = 0.15625 of the way in space.
+    let options = GltfOptions { fps: 4.0, ..options };
+    let (_dir, path) = animated_camera("CUBICSPLINE");
+    let camera = Scene::load_with(&path, &options).unwrap().camera.unwrap();
+    assert!((camera.at(1).position.x - 4.0 * 0.15625).abs() < 1e-5, "{}", camera.at(1).position);
+    assert!((camera.at(4).position - Vec3::new(4.0, 0.0, 5.0)).length() < 1e-5);
+
+    let err = Scene::load_with(&path, &GltfOptions { fps: 4.0, camera_name: Some("other".into()) }).unwrap_err();
+    assert!(err.to_string().contains("no camera named `other`") && err.to_string().contains("moving"), "{err}");
+}
+
+#[test]
+fn broken_gltf_files_are_errors_naming_the_element() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = || {
+        let mut builder = Builder::default();
+        let primitive = quad(&mut builder);
+        (builder, json!({"scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}], "meshes": [{"primitives": [primitive]}], "materials": [{}]}))
+    };
+
+    // Indices beyond the four vertices.
+    let (mut builder, mut document) = base();
+    let bad = builder.indices(&[0, 1, 7]);
+    document["meshes"][0]["primitives"][0]["indices"] = json!(bad);
+    let err = Scene::load(&builder.write(dir.path(), document)).unwrap_err().to_string();
+    assert!(err.contains("mesh 0 primitive 0") && err.contains("index 7 is out of range"), "{err}");
+
+    // A buffer shorter than its declared length.
+    let (builder, document) = base();
+    let path = builder.write(dir.path(), document);
+    let bin = std::fs::read(dir.path().join("scene.bin")).unwrap();
+    std::fs::write(dir.path().join("scene.bin"), &bin[..bin.len() / 2]).unwrap();
+    let err = Scene::load(&path).unwrap_err().to_string();
+    assert!(err.contains("scene.gltf") && err.contains("buffer"), "{err}");
+
+    // An accessor reaching past its buffer view.
+    let (mut builder, mut document) = base();
+    let short = builder.view(vec![0u8; 12]);
+    builder.accessors.push(json!({"bufferView": short, "componentType": 5126, "count": 4, "type": "VEC3", "min": [0, 0, 0], "max": [1, 1, 1]}));
+    document["meshes"][0]["primitives"][0]["attributes"]["POSITION"] = json!(builder.accessors.len() - 1);
+    let err = Scene::load(&builder.write(dir.path(), document)).unwrap_err().to_string();
+    assert!(err.contains("mesh 0 primitive 0") && err.contains("accessor"), "{err}");
+
+    // A missing texture file and an unsupported required extension are warnings.
+    let (builder, mut document) = base();
+    document["materials"] = json!([{"pbrMetallicRoughness": {"baseColorTexture": {"index": 0}}}]);
+    document["textures"] = json!([{"source": 0}]);
+    document["images"] = json!([{"uri": "gone.png"}]);
+    document["extensionsUsed"] = json!(["EXT_fancy"]);
+    document["extensionsRequired"] = json!(["EXT_fancy"]);
+    let scene = Scene::load(&builder.write(dir.path(), document)).unwrap();
+    let warnings = scene.warnings.join("\n");
+    assert!(warnings.contains("gone.png") && warnings.contains("EXT_fancy (marked required)"), "{warnings}");
+    assert_eq!(scene.materials[0].base_color_texture, None);
+
+    // A truncated .glb.
+    let glb = dir.path().join("cut.glb");
+    std::fs::write(&glb, b"glTF\x02\x00\x00\x00\xff\x00\x00\x00JSON").unwrap();
+    let err = Scene::load(&glb).unwrap_err().to_string();
+    assert!(err.contains("cut.glb"), "{err}");
+}
+
+/// Every glTF and OBJ in ../shared/scenes-ext loads and renders, with counts.
+#[test]
+fn every_shared_asset_loads_and_renders() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/scenes-ext");
+    if !root.is_dir() {
+        eprintln!("skipping: {} is absent (../shared is not checked out here)", root.display());
+        return;
+    }
+    let mut files = Vec::new();
+    let mut stack = vec![root.clone()];
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                stack.push(path);
+            } else if matches!(path.extension().and_then(|e| e.to_str()), Some("gltf" | "glb" | "obj")) {
+                files.push(path);
+            }
+        }
+    }
+    files.sort();
+    assert!(files.len() >= 16, "{files:?}");
+    for file in files {
+        let scene = Scene::load(&file).unwrap_or_else(|err| panic!("{err}"));
+        let pose = scene.camera_path().at(0);
+        let renderer = Renderer::new(&scene);
+        let settings = RenderSettings { width: 64, height: 64, spp: 4, seed: 1, max_bounces: 1 };
+        let rendered = renderer.render_frame(&Camera::new(pose, 64, 64), 0, &settings, &AtomicU64::new(0));
+        assert_eq!(rendered.nonfinite_samples, 0, "{}", file.display());
+        let emissive = scene.materials.iter().filter(|m| m.is_emissive()).count();
+        eprintln!(
+            "{}: {} triangles, {} materials ({emissive} emissive), {} textures, {} punctual lights, camera {}",
+            file.strip_prefix(&root).unwrap().display(),
+            scene.triangles.len(),
+            scene.materials.len(),
+            scene.textures.len(),
+            scene.environment.lights.len(),
+            if scene.camera.is_some() { "from the file" } else { "default" }
+        );
+    }
+}
