@@ -16,8 +16,9 @@ use crate::sampler::Sampler;
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PathSample {
     pub radiance: Vec3,
-    /// Reflectance at the first hit; 1 where the camera sees an emitter or
-    /// nothing, so that dividing colour by albedo leaves those pixels unchanged.
+    /// Reflectance at the first hit; 1 where the camera sees light emitted
+    /// (by a surface, the sky or the sun) or nothing, so that dividing colour
+    /// by albedo leaves those pixels unchanged.
     pub albedo: Vec3,
     /// Shading normal at the first hit, turned towards the camera; the
     /// direction back to the camera where the ray escapes.
@@ -58,14 +59,14 @@ impl<'a> Integrator<'a> {
             return PathSample { radiance, albedo: Vec3::ONE, normal: -direction, depth: None };
         };
         let mut surface = self.surface(origin, direction, hit);
+        // Emitters seen by the camera count fully.
+        let mut radiance = self.emitted(&surface);
         let first = PathSample {
             radiance: Vec3::ZERO,
-            albedo: if surface.material.is_emissive() { Vec3::ONE } else { surface.reflectance },
+            albedo: if radiance.max_element() > 0.0 { Vec3::ONE } else { surface.reflectance },
             normal: surface.shading_normal,
             depth: Some(hit.distance),
         };
-        // Emitters seen by the camera count fully.
-        let mut radiance = self.emitted(&surface);
         let mut throughput = Vec3::ONE;
 
         for bounce in 0..=self.max_bounces {
