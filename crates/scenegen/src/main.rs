@@ -4,6 +4,7 @@
 //! PNG textures, `scene.toml` (sky and sun) and camera paths. Everything is
 //! deterministic, so regenerating gives the same files.
 
+mod atrium;
 mod classroom;
 mod gltf_writer;
 mod mesh;
@@ -49,7 +50,8 @@ fn main() -> Result<()> {
     let out = std::env::args().nth(1).map(PathBuf::from).unwrap_or_else(|| {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenes")
     });
-    let scenes: [(&str, fn(&Path) -> Result<usize>); 1] = [("classroom", classroom::generate)];
+    let scenes: [(&str, fn(&Path) -> Result<usize>); 2] =
+        [("classroom", classroom::generate), ("atrium", atrium::generate)];
     for (name, generate) in scenes {
         let folder = out.join(name);
         std::fs::create_dir_all(&folder).with_context(|| format!("creating {}", folder.display()))?;
