@@ -6,6 +6,7 @@
 
 mod atrium;
 mod classroom;
+mod courtyard;
 mod gltf_writer;
 mod mesh;
 mod textures;
@@ -50,8 +51,8 @@ fn main() -> Result<()> {
     let out = std::env::args().nth(1).map(PathBuf::from).unwrap_or_else(|| {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenes")
     });
-    let scenes: [(&str, fn(&Path) -> Result<usize>); 2] =
-        [("classroom", classroom::generate), ("atrium", atrium::generate)];
+    let scenes: [(&str, fn(&Path) -> Result<usize>); 3] =
+        [("classroom", classroom::generate), ("atrium", atrium::generate), ("courtyard", courtyard::generate)];
     for (name, generate) in scenes {
         let folder = out.join(name);
         std::fs::create_dir_all(&folder).with_context(|| format!("creating {}", folder.display()))?;
