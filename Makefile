@@ -10,7 +10,7 @@ OUT ?= out
 RUST_SOURCES := $(shell find src crates -name '*.rs') Cargo.toml Cargo.lock $(wildcard crates/*/Cargo.toml)
 
 .DEFAULT_GOAL := demo
-.PHONY: demo test bench crosscheck clean
+.PHONY: demo test bench crosscheck scenes clean
 
 # Until the data set, training and evaluation stages exist, the demo renders
 # the shipped Cornell box's camera move.
@@ -39,6 +39,10 @@ bench: $(SPPKIT)
 # Agreement with Mitsuba at a high sample count.
 crosscheck: $(SPPKIT)
 	$(PYTHON) bench/crosscheck_mitsuba.py scenes/cornell-box --size 256 --spp 1024 --sppkit $(SPPKIT)
+
+# Regenerate the shipped classroom, atrium and courtyard (their files are committed).
+scenes:
+	$(CARGO) run --release --locked -p scenegen
 
 clean:
 	rm -rf $(OUT)
