@@ -161,24 +161,9 @@ fn check_same_origin(
     first_size: (usize, usize),
     size: (usize, usize),
 ) -> Result<(), DatasetError> {
-    let mut differences = Vec::new();
+    let mut differences = info.differences(first);
     if size != first_size {
         differences.push(format!("resolution {}x{} vs {}x{}", size.0, size.1, first_size.0, first_size.1));
-    }
-    if info.spp != first.spp {
-        differences.push(format!("spp {} vs {}", info.spp, first.spp));
-    }
-    if info.seed != first.seed {
-        differences.push(format!("seed {} vs {}", info.seed, first.seed));
-    }
-    if info.max_bounces != first.max_bounces {
-        differences.push(format!("max bounces {} vs {}", info.max_bounces, first.max_bounces));
-    }
-    if (&info.scene, &info.scene_digest) != (&first.scene, &first.scene_digest) {
-        differences.push(format!("scene {} vs {} (or its files changed between frames)", info.scene, first.scene));
-    }
-    if (&info.camera, &info.camera_digest) != (&first.camera, &first.camera_digest) {
-        differences.push(format!("camera {} vs {}", info.camera, first.camera));
     }
     if differences.is_empty() {
         Ok(())

@@ -133,6 +133,34 @@ impl Frame {
 }
 
 impl FrameInfo {
+    /// How two frames' origins differ: settings, scene files and camera path,
+    /// as "this vs other" phrases (frame numbers and sample counts aside).
+    pub fn differences(&self, other: &FrameInfo) -> Vec<String> {
+        let mut differences = Vec::new();
+        if self.spp != other.spp {
+            differences.push(format!("spp {} vs {}", self.spp, other.spp));
+        }
+        if self.seed != other.seed {
+            differences.push(format!("seed {} vs {}", self.seed, other.seed));
+        }
+        if self.max_bounces != other.max_bounces {
+            differences.push(format!("max bounces {} vs {}", self.max_bounces, other.max_bounces));
+        }
+        if self.scene != other.scene {
+            differences.push(format!("scene {} vs {}", self.scene, other.scene));
+        }
+        if self.scene_digest != other.scene_digest {
+            differences.push("the scene's files changed".to_string());
+        }
+        if self.camera != other.camera {
+            differences.push(format!("camera {} vs {}", self.camera, other.camera));
+        }
+        if self.camera_digest != other.camera_digest {
+            differences.push("the camera path changed".to_string());
+        }
+        differences
+    }
+
     /// Reads only the header of a frame file: what it records and the image size.
     pub fn read(path: &Path) -> Result<(Self, [usize; 2]), RenderError> {
         let exr_error = |message: String| RenderError::Exr { path: path.to_path_buf(), message };

@@ -320,28 +320,7 @@ fn progress_bar(frames: u64, visible: bool) -> ProgressBar {
 /// A frame already on disk is kept only if it was made the way this job would make it.
 fn check_existing(path: &Path, expected: &FrameInfo, settings: &RenderSettings) -> Result<(), RenderError> {
     let (found, [width, height]) = FrameInfo::read(path)?;
-    let mut differences = Vec::new();
-    if found.spp != expected.spp {
-        differences.push(format!("spp {} vs {}", found.spp, expected.spp));
-    }
-    if found.seed != expected.seed {
-        differences.push(format!("seed {} vs {}", found.seed, expected.seed));
-    }
-    if found.max_bounces != expected.max_bounces {
-        differences.push(format!("max bounces {} vs {}", found.max_bounces, expected.max_bounces));
-    }
-    if found.scene != expected.scene {
-        differences.push(format!("scene {} vs {}", found.scene, expected.scene));
-    }
-    if found.scene_digest != expected.scene_digest {
-        differences.push("the scene's files changed since".to_string());
-    }
-    if found.camera != expected.camera {
-        differences.push(format!("camera {} vs {}", found.camera, expected.camera));
-    }
-    if found.camera_digest != expected.camera_digest {
-        differences.push("the camera path changed since".to_string());
-    }
+    let mut differences = found.differences(expected);
     if (width as u32, height as u32) != (settings.width, settings.height) {
         differences.push(format!("size {width}x{height} vs {}x{}", settings.width, settings.height));
     }
