@@ -25,12 +25,14 @@ $(OUT)/demo/cornell-box/complete: $(SPPKIT) $(wildcard scenes/cornell-box/*)
 		--frames 0..24 --out $(@D) --update
 	@touch $@
 
-# The Rust tests, then the renderer against Mitsuba 3 on the Cornell box (the
-# latter skips with a message where Mitsuba is not installed; .ci/run installs it).
+# The Rust tests, then the renderer against Mitsuba 3 on the Cornell box and the
+# metrics against scikit-image on rendered frames (these skip with a message where
+# the Python packages are missing; .ci/run installs them).
 test:
 	$(CARGO) test --workspace --locked
 	$(PYTHON) bench/crosscheck_mitsuba.py scenes/cornell-box --size 64 --spp 1024 --variant scalar_rgb \
 		--sppkit $(TARGET_DIR)/debug/sppkit --max-error 0.005 --skip-without-mitsuba
+	$(PYTHON) bench/compare_ssim_skimage.py --sppkit $(TARGET_DIR)/debug/sppkit --skip-without-skimage
 
 # Speed against Mitsuba's llvm variant (needs Mitsuba and Debian's libllvm19).
 bench: $(SPPKIT)

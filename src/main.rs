@@ -26,6 +26,33 @@ enum Command {
     /// Pack frames into data sets, and describe data sets.
     #[command(subcommand)]
     Dataset(DatasetCommand),
+    /// PSNR, RMSE and SSIM of an EXR image against a reference, after Reinhard tonemapping.
+    Metrics(MetricsArgs),
+    /// Per-frame and mean metrics of a data set (or a model's output on it) against a reference data set.
+    Eval(EvalArgs),
+}
+
+#[derive(clap::Args)]
+struct MetricsArgs {
+    image: PathBuf,
+    reference: PathBuf,
+    /// Print one JSON object: psnr ("inf" for identical images), rmse, ssim (windowed), ssim_global.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args)]
+struct EvalArgs {
+    /// A trained model whose output is scored; without it, the input itself ("no denoising").
+    #[arg(long)]
+    model: Option<PathBuf>,
+    #[arg(long)]
+    input: PathBuf,
+    /// The reference data set (e.g. 4000 spp).
+    #[arg(long)]
+    target: PathBuf,
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(Subcommand)]
@@ -128,6 +155,8 @@ fn main() -> ExitCode {
         Command::Render(args) => render(args, cli.quiet),
         Command::Dataset(DatasetCommand::Build(args)) => dataset_build(args, cli.quiet),
         Command::Dataset(DatasetCommand::Stats(args)) => dataset_stats(args),
+        Command::Metrics(args) => metrics(args),
+        Command::Eval(args) => evaluate(args),
     };
     match outcome {
         Ok(()) => ExitCode::SUCCESS,
@@ -283,6 +312,43 @@ fn dataset_stats(args: DatasetStatsArgs) -> Result<()> {
             std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))?;
         }
     }
+    Ok(())
+}
+
+fn metrics(args: MetricsArgs) -> Result<()> {
+    let image = eval::read_exr_rgb(&args.image)?;
+    let reference = eval::read_exr_rgb(&args.reference)?;
+    eval::check_same_size(&image, &reference, &args.image, &args.reference)?;
+    eval::check_finite(&image, &args.image)?;
+    eval::check_finite(&reference, &args.reference)?;
+    let scores = eval::metrics::score(&image, &reference);
+    if args.json {
+        println!("{}", serde_json::to_string(&eval::ScoresJson::from(scores))?);
+    } else {
+        let ssim = scores.ssim.map_or("n/a (image smaller than the 11x11 window)".to_string(), |s| format!("{s:.6}"));
+        println!("PSNR {:.4} dB\nRMSE {:.6}\nSSIM {ssim}\nSSIM (global) {:.6}", scores.psnr, scores.rmse, scores.ssim_global);
+    }
+    Ok(())
+}
+
+fn evaluate(args: EvalArgs) -> Result<()> {
+    if let Some(model) = &args.model {
+        bail!("{}: scoring a model's output needs the denoiser, which is not built yet; run without --model to score the input", model.display());
+    }
+    let evaluation = eval::evaluate_input(&args.input, &args.target)?;
+    let text = serde_json::to_string_pretty(&evaluation)? + "\n";
+    let partial = args.out.with_extension("json.partial");
+    std::fs::write(&partial, text).with_context(|| format!("cannot write {}", partial.display()))?;
+    std::fs::rename(&partial, &args.out).with_context(|| format!("cannot write {}", args.out.display()))?;
+    let mean = &evaluation.mean;
+    eprintln!(
+        "{} frames: mean PSNR {} dB, RMSE {:.5}, SSIM {}, global SSIM {:.4}",
+        evaluation.frames.len(),
+        mean.psnr,
+        mean.rmse,
+        mean.ssim.map_or("n/a".into(), |s| format!("{s:.4}")),
+        mean.ssim_global
+    );
     Ok(())
 }
 

@@ -344,3 +344,78 @@ fn dataset_build_and_stats_from_rendered_frames() {
     let output = sppkit(&["dataset", "stats", missing.to_str().unwrap()], &[]);
     assert_failure_mentioning(&output, "missing");
 }
+
+#[test]
+fn metrics_of_exr_images_and_their_bad_inputs() {
+    let dir = tempfile::tempdir().unwrap();
+    let (noisy, clean) = (dir.path().join("noisy"), dir.path().join("clean"));
+    assert_success(&render(&cornell_box(), &noisy, 2, 1, "0..1", &[]));
+    assert_success(&render(&cornell_box(), &clean, 32, 2, "0..1", &[]));
+    let (a, b) = (noisy.join("frame_00000.exr"), clean.join("frame_00000.exr"));
+    let json = |output: &Output| -> serde_json::Value { serde_json::from_slice(&output.stdout).unwrap() };
+
+    let output = sppkit(&["metrics", a.to_str().unwrap(), b.to_str().unwrap(), "--json"], &[]);
+    assert_success(&output);
+    let scores = json(&output);
+    let psnr = scores["psnr"].as_f64().unwrap();
+    assert!(psnr > 5.0 && psnr < 60.0, "{scores}");
+    assert!((scores["rmse"].as_f64().unwrap() - 10f64.powf(-psnr / 20.0)).abs() < 1e-9, "RMSE and PSNR agree");
+    let output = sppkit(&["metrics", a.to_str().unwrap(), a.to_str().unwrap(), "--json"], &[]);
+    assert_success(&output);
+    let identical = json(&output);
+    assert_eq!(identical["psnr"], "inf");
+    assert_eq!((identical["ssim"].as_f64(), identical["ssim_global"].as_f64()), (Some(1.0), Some(1.0)));
+
+    // NaN never becomes a good score.
+    let (mut frame, info) = read_frame(&noisy, 0);
+    frame.color[5][0] = f32::NAN;
+    let nan = dir.path().join("nan.exr");
+    frame.write(&nan, &info).unwrap();
+    assert_failure_mentioning(&sppkit(&["metrics", nan.to_str().unwrap(), b.to_str().unwrap()], &[]), "NaN");
+    let small = dir.path().join("small");
+    let scene = cornell_box();
+    let args = ["render", "--scene", scene.to_str().unwrap(), "--width", "8", "--height", "8", "--spp", "1", "--seed", "1", "--frames", "0..1", "--out", small.to_str().unwrap()];
+    assert_success(&sppkit(&args, &[]));
+    assert_failure_mentioning(&sppkit(&["metrics", small.join("frame_00000.exr").to_str().unwrap(), b.to_str().unwrap()], &[]), "8x8");
+    let missing = dir.path().join("missing.exr");
+    assert_failure_mentioning(&sppkit(&["metrics", missing.to_str().unwrap(), b.to_str().unwrap()], &[]), "missing.exr");
+}
+
+#[test]
+fn eval_scores_a_noisy_data_set_against_its_reference_frame_by_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    for (name, spp, seed) in [("noisy", 2, 1), ("clean", 32, 2)] {
+        let frames = dir.path().join(format!("{name}-frames"));
+        assert_success(&render(&cornell_box(), &frames, spp, seed, "0..3", &[]));
+        let ds = dir.path().join(name);
+        assert_success(&sppkit(&["dataset", "build", "--frames", frames.to_str().unwrap(), "--out", ds.to_str().unwrap()], &[]));
+    }
+    let out = dir.path().join("eval.json");
+    let (noisy, clean) = (dir.path().join("noisy"), dir.path().join("clean"));
+    let args = ["eval", "--input", noisy.to_str().unwrap(), "--target", clean.to_str().unwrap(), "--out", out.to_str().unwrap()];
+    assert_success(&sppkit(&args, &[]));
+    let evaluation: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let frames = evaluation["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 3);
+    let mean_psnr = frames.iter().map(|f| f["psnr"].as_f64().unwrap()).sum::<f64>() / 3.0;
+    assert!((evaluation["mean"]["psnr"].as_f64().unwrap() - mean_psnr).abs() < 1e-9);
+    assert!(evaluation["tpsnr"].as_f64().unwrap() > 0.0);
+    // Each frame's score is what `metrics` gives for the same two EXR files.
+    let metrics = sppkit(
+        &[
+            "metrics",
+            dir.path().join("noisy-frames/frame_00001.exr").to_str().unwrap(),
+            dir.path().join("clean-frames/frame_00001.exr").to_str().unwrap(),
+            "--json",
+        ],
+        &[],
+    );
+    let scores: serde_json::Value = serde_json::from_slice(&metrics.stdout).unwrap();
+    assert_eq!(frames[1]["frame"], 1);
+    assert_eq!(frames[1]["psnr"], scores["psnr"]);
+    assert_eq!(frames[1]["ssim"], scores["ssim"]);
+    let model = dir.path().join("model");
+    let mut with_model = args.to_vec();
+    with_model.extend(["--model", model.to_str().unwrap()]);
+    assert_failure_mentioning(&sppkit(&with_model, &[]), "denoiser");
+}

@@ -1,0 +1,159 @@
+//! sppkit evaluation: the study's metrics (PSNR, RMSE and SSIM after Reinhard
+//! tonemapping, and a temporal PSNR), on EXR images and on data sets.
+
+pub mod metrics;
+
+use std::path::{Path, PathBuf};
+
+use exr::prelude::{ReadChannels, ReadLayers, read};
+use serde::Serialize;
+
+pub use metrics::{Image, Scores};
+
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    #[error("{}: {message}", path.display())]
+    Invalid { path: PathBuf, message: String },
+    #[error(transparent)]
+    Dataset(#[from] dataset::DatasetError),
+}
+
+fn invalid(path: &Path, message: impl Into<String>) -> EvalError {
+    EvalError::Invalid { path: path.to_path_buf(), message: message.into() }
+}
+
+/// Reads the R, G, B channels of an OpenEXR file (any other channels are ignored).
+pub fn read_exr_rgb(path: &Path) -> Result<Image, EvalError> {
+    let image = read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .all_channels()
+        .first_valid_layer()
+        .all_attributes()
+        .from_file(path)
+        .map_err(|err| invalid(path, err.to_string()))?;
+    let layer = image.layer_data;
+    let (width, height) = (layer.size.width(), layer.size.height());
+    let channel = |name: &str| -> Result<Vec<f32>, EvalError> {
+        layer
+            .channel_data
+            .list
+            .iter()
+            .find(|channel| channel.name.to_string() == name)
+            .map(|channel| channel.sample_data.values_as_f32().collect())
+            .ok_or_else(|| invalid(path, format!("has no `{name}` channel")))
+    };
+    let (r, g, b) = (channel("R")?, channel("G")?, channel("B")?);
+    Ok(Image { width, height, rgb: (0..width * height).map(|i| [r[i], g[i], b[i]]).collect() })
+}
+
+/// Refuses images with NaN or infinite values: they would otherwise tonemap
+/// to a number and could score well.
+pub fn check_finite(image: &Image, path: &Path) -> Result<(), EvalError> {
+    let bad = image.rgb.iter().flatten().filter(|v| !v.is_finite()).count();
+    if bad > 0 {
+        return Err(invalid(path, format!("{bad} NaN or infinite values")));
+    }
+    Ok(())
+}
+
+pub fn check_same_size(image: &Image, reference: &Image, path: &Path, reference_path: &Path) -> Result<(), EvalError> {
+    if (image.width, image.height) != (reference.width, reference.height) {
+        return Err(invalid(
+            path,
+            format!(
+                "is {}x{} but the reference {} is {}x{}",
+                image.width,
+                image.height,
+                reference_path.display(),
+                reference.width,
+                reference.height
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Scores as JSON: PSNR is the string "inf" for identical images, since JSON
+/// numbers cannot be infinite.
+#[derive(Clone, Debug, Serialize)]
+pub struct ScoresJson {
+    pub psnr: serde_json::Value,
+    pub rmse: f64,
+    pub ssim: Option<f64>,
+    pub ssim_global: f64,
+}
+
+pub fn number_or_inf(value: f64) -> serde_json::Value {
+    if value.is_infinite() { serde_json::Value::from("inf") } else { serde_json::Value::from(value) }
+}
+
+impl From<Scores> for ScoresJson {
+    fn from(scores: Scores) -> Self {
+        Self { psnr: number_or_inf(scores.psnr), rmse: scores.rmse, ssim: scores.ssim, ssim_global: scores.ssim_global }
+    }
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct FrameScores {
+    pub frame: u32,
+    #[serde(flatten)]
+    pub scores: ScoresJson,
+}
+
+/// What `sppkit eval` writes: per-frame and mean scores of a sequence.
+#[derive(Clone, Debug, Serialize)]
+pub struct Evaluation {
+    pub input: String,
+    pub target: String,
+    /// What was scored: the input itself ("no denoising") or a model's output.
+    pub scored: String,
+    pub frames: Vec<FrameScores>,
+    /// Means over frames; PSNR is the mean of per-frame PSNRs, as the study averaged.
+    pub mean: ScoresJson,
+    pub tpsnr: Option<serde_json::Value>,
+}
+
+fn dataset_frame(data: &dataset::Dataset, index: usize) -> Result<Image, EvalError> {
+    let manifest = &data.manifest;
+    let crop = dataset::Crop { frames: index..index + 1, rows: 0..manifest.height, columns: 0..manifest.width };
+    let values = data.read_crop(dataset::Buffer::Color, &crop)?;
+    Ok(Image { width: manifest.width, height: manifest.height, rgb: values.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect() })
+}
+
+/// Scores the input data set's colour against the target's, frame by frame:
+/// the "no denoising" row.
+pub fn evaluate_input(input: &Path, target: &Path) -> Result<Evaluation, EvalError> {
+    let (input_set, target_set) = (dataset::Dataset::open(input)?, dataset::Dataset::open(target)?);
+    let pair = dataset::Pair::new(input_set, target_set, dataset::TargetKind::Clean)?;
+    let count = pair.input.manifest.frame_count();
+    let mut outputs = Vec::with_capacity(count);
+    let mut references = Vec::with_capacity(count);
+    let mut frames = Vec::with_capacity(count);
+    for index in 0..count {
+        let (image, reference) = (dataset_frame(&pair.input, index)?, dataset_frame(&pair.target, index)?);
+        check_finite(&image, input)?;
+        check_finite(&reference, target)?;
+        let scores = metrics::score(&image, &reference);
+        frames.push((pair.input.manifest.frames.start + index as u32, scores));
+        outputs.push(image);
+        references.push(reference);
+    }
+    let n = frames.len() as f64;
+    let mean_of = |f: &dyn Fn(&Scores) -> f64| frames.iter().map(|(_, s)| f(s)).sum::<f64>() / n;
+    let ssim = frames.iter().map(|(_, s)| s.ssim).collect::<Option<Vec<f64>>>().map(|v| v.iter().sum::<f64>() / n);
+    let mean = ScoresJson {
+        psnr: number_or_inf(mean_of(&|s| s.psnr)),
+        rmse: mean_of(&|s| s.rmse),
+        ssim,
+        ssim_global: mean_of(&|s| s.ssim_global),
+    };
+    Ok(Evaluation {
+        input: input.display().to_string(),
+        target: target.display().to_string(),
+        scored: "input (no denoising)".into(),
+        frames: frames.into_iter().map(|(frame, scores)| FrameScores { frame, scores: scores.into() }).collect(),
+        mean,
+        tpsnr: metrics::temporal_psnr(&outputs, &references).map(number_or_inf),
+    })
+}
