@@ -17,28 +17,41 @@ fn wrap(i: i64, n: i64, mode: Wrap) -> u32 {
 
 /// Lookup at `uv` (image convention: v = 0 is row 0), bilinear or nearest.
 pub fn sample(texture: &Texture, uv: Vec2, modes: [Wrap; 2], nearest: bool) -> Vec4 {
+    filtered(texture, uv, modes, nearest, |x, y| texture.texel(x, y))
+}
+
+/// Filters whatever `fetch` reads of a texel, so that opacity tests need not
+/// decode colour.
+fn filtered<T>(texture: &Texture, uv: Vec2, modes: [Wrap; 2], nearest: bool, fetch: impl Fn(u32, u32) -> T) -> T
+where
+    T: Copy + std::ops::Mul<f32, Output = T> + std::ops::Add<Output = T>,
+{
     let (w, h) = (texture.width as i64, texture.height as i64);
     // Texel centres sit at half-integer coordinates.
     let x = uv.x * w as f32 - 0.5;
     let y = uv.y * h as f32 - 0.5;
-    let texel = |tx: i64, ty: i64| texture.texel(wrap(tx, w, modes[0]), wrap(ty, h, modes[1]));
+    let texel = |tx: i64, ty: i64| fetch(wrap(tx, w, modes[0]), wrap(ty, h, modes[1]));
     if nearest {
         return texel(x.round() as i64, y.round() as i64);
     }
     let (x0, y0) = (x.floor(), y.floor());
     let (fx, fy) = (x - x0, y - y0);
     let (x0, y0) = (x0 as i64, y0 as i64);
-    let top = texel(x0, y0).lerp(texel(x0 + 1, y0), fx);
-    let bottom = texel(x0, y0 + 1).lerp(texel(x0 + 1, y0 + 1), fx);
-    top.lerp(bottom, fy)
+    let lerp = |a: T, b: T, t: f32| a * (1.0 - t) + b * t;
+    let top = lerp(texel(x0, y0), texel(x0 + 1, y0), fx);
+    let bottom = lerp(texel(x0, y0 + 1), texel(x0 + 1, y0 + 1), fx);
+    lerp(top, bottom, fy)
 }
 
 /// The texel a material's reference selects, for a point with UV sets `uvs`.
 fn lookup(textures: &[Texture], reference: TextureRef, uvs: [Vec2; 2]) -> Vec4 {
+    sample(&textures[reference.index as usize], transformed_uv(reference, uvs), reference.wrap, reference.nearest)
+}
+
+fn transformed_uv(reference: TextureRef, uvs: [Vec2; 2]) -> Vec2 {
     let uv = uvs[reference.uv_set as usize];
     let [a, b, c, d, e, f] = reference.transform;
-    let uv = Vec2::new(a * uv.x + b * uv.y + c, d * uv.x + e * uv.y + f);
-    sample(&textures[reference.index as usize], uv, reference.wrap, reference.nearest)
+    Vec2::new(a * uv.x + b * uv.y + c, d * uv.x + e * uv.y + f)
 }
 
 /// Diffuse reflectance, clamped to [0, 1] so that no surface creates energy.
@@ -56,12 +69,13 @@ pub fn emission(material: &Material, textures: &[Texture], uvs: [Vec2; 2]) -> Ve
 
 /// Opacity at the point: the constant times the mask texture.
 pub fn opacity(material: &Material, textures: &[Texture], uvs: [Vec2; 2]) -> f32 {
-    let mask = material.opacity_texture.map_or(1.0, |reference| {
-        let texel = lookup(textures, reference, uvs);
-        match reference.channel {
-            TextureChannel::Opacity => texel.w,
-            TextureChannel::Rgb => texel.x,
+    let mask = material.opacity_texture.map_or(1.0, |reference| match reference.channel {
+        TextureChannel::Opacity => {
+            let texture = &textures[reference.index as usize];
+            let uv = transformed_uv(reference, uvs);
+            filtered(texture, uv, reference.wrap, reference.nearest, |x, y| texture.opacity(x, y))
         }
+        TextureChannel::Rgb => lookup(textures, reference, uvs).x,
     });
     material.opacity * mask
 }

@@ -77,12 +77,17 @@ impl Texture {
         Self { path, width, height, texels, has_alpha }
     }
 
+    /// Opacity of one texel: alpha, or the first channel of images without alpha.
+    pub fn opacity(&self, x: u32, y: u32) -> f32 {
+        let [r, _, _, a] = self.texels[(y * self.width + x) as usize];
+        (if self.has_alpha { a } else { r }) as f32 / 255.0
+    }
+
     /// Linear RGB and opacity of one texel.
     pub fn texel(&self, x: u32, y: u32) -> Vec4 {
-        let [r, g, b, a] = self.texels[(y * self.width + x) as usize];
-        let opacity = if self.has_alpha { a } else { r };
+        let [r, g, b, _] = self.texels[(y * self.width + x) as usize];
         let table = srgb_table();
-        Vec4::new(table[r as usize], table[g as usize], table[b as usize], opacity as f32 / 255.0)
+        Vec4::new(table[r as usize], table[g as usize], table[b as usize], self.opacity(x, y))
     }
 }
 
