@@ -67,7 +67,7 @@ def split_obj_by_material(obj_path, out_dir):
     for name, face_list in faces.items():
         used = sorted({i for face in face_list for i in face})
         remap = {old: new + 1 for new, old in enumerate(used)}
-        path = os.path.join(out_dir, f"{name}.obj")
+        path = os.path.join(out_dir, f"m-{name}.obj")
         with open(path, "w") as f:
             for old in used:
                 f.write("v %s %s %s\n" % tuple(positions[old - 1]))
@@ -79,7 +79,7 @@ def split_obj_by_material(obj_path, out_dir):
 
 
 def scene_dict(scene_dir, work_dir, width, height, spp, max_depth=3):
-    obj = [f for f in os.listdir(scene_dir) if f.endswith(".obj")]
+    obj = sorted(f for f in os.listdir(scene_dir) if f.endswith(".obj") and not f.startswith("m-"))
     assert len(obj) == 1, f"{scene_dir}: expected one .obj, found {obj}"
     shapes, materials = split_obj_by_material(os.path.join(scene_dir, obj[0]), work_dir)
     with open(os.path.join(scene_dir, "camera.toml"), "rb") as f:

@@ -4,8 +4,12 @@ paths (sppkit --max-bounces 1, Mitsuba path max_depth 3), 256x256, 64 spp.
 
     cargo build --release && python3 bench/paths_per_second.py [--threads 2] [--repeats 3]
 
-Scenes: the shipped Cornell box, and the Cornell box with 295,000 sphere
-triangles from bench/make_heavy_scene.py. The sppkit figure excludes scene
+Scenes: the shipped Cornell box, the Cornell box with 295,000 sphere triangles
+from bench/make_heavy_scene.py, and with `--sponza PATH` the Sponza glTF (its
+CameraMain, under a uniform sky): sppkit renders the glTF with its textures and
+alpha-masked plants; Mitsuba renders the same triangles exported to OBJ by
+`cargo run --release -p scene --example export_obj` (base colours only, no
+cut-outs), which favours Mitsuba. The sppkit figure excludes scene
 loading and BVH building (reported apart with peak memory); the Mitsuba figure
 is a warm render (kernels already compiled), excluding scene loading.
 """
@@ -25,8 +29,8 @@ from mitsuba_scene import import_mitsuba, scene_dict  # noqa: E402
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def sppkit_run(binary, scene, args, out):
-    command = [binary, "render", "--scene", scene, "--width", str(args.size), "--height", str(args.size),
+def sppkit_run(binary, scene, args, out, extra=()):
+    command = [binary, "render", "--scene", scene, *extra, "--width", str(args.size), "--height", str(args.size),
                "--spp", str(args.spp), "--seed", "1", "--frames", "0..1", "--out", out, "--threads",
                str(args.threads), "--force", "--quiet"]
     stderr = subprocess.run(command, check=True, capture_output=True, text=True).stderr
@@ -59,6 +63,7 @@ def main():
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--sppkit", default=os.path.join(REPO, "target", "release", "sppkit"))
+    parser.add_argument("--sponza", help="Sponza.gltf (e.g. ../shared/scenes-ext/sponza-amd-capsaicin/Sponza.gltf)")
     args = parser.parse_args()
 
     mi = import_mitsuba("llvm_ad_rgb")
@@ -70,11 +75,21 @@ def main():
         heavy = os.path.join(work, "heavy")
         subprocess.run([sys.executable, os.path.join(REPO, "bench", "make_heavy_scene.py"), heavy], check=True,
                        capture_output=True)
-        for name, path in [("cornell-box (36 triangles)", os.path.join(REPO, "scenes", "cornell-box")),
-                           ("heavy (295,036 triangles)", heavy)]:
-            runs = [sppkit_run(args.sppkit, path, args, os.path.join(work, "out")) for _ in range(args.repeats)]
+        scenes = [("cornell-box (36 triangles)", os.path.join(REPO, "scenes", "cornell-box"), None, ()),
+                  ("heavy (295,036 triangles)", heavy, None, ())]
+        if args.sponza:
+            exported = os.path.join(work, "sponza-obj")
+            subprocess.run(["cargo", "run", "--release", "--quiet", "-p", "scene", "--example", "export_obj", "--",
+                            args.sponza, exported, "CameraMain"], check=True, cwd=REPO)
+            sky = os.path.join(exported, "scene.toml")
+            with open(sky, "w") as f:
+                f.write("[sky]\nradiance = [1.0, 1.0, 1.0]\n")
+            scenes.append(("sponza (262,087 triangles)", args.sponza, exported,
+                           ("--environment", sky, "--camera-name", "CameraMain")))
+        for name, path, mitsuba_path, extra in scenes:
+            runs = [sppkit_run(args.sppkit, path, args, os.path.join(work, "out"), extra) for _ in range(args.repeats)]
             ours = statistics.median(r[0] for r in runs)
-            theirs, mitsuba_load = mitsuba_run(mi, dr, path, work, args)
+            theirs, mitsuba_load = mitsuba_run(mi, dr, mitsuba_path or path, work, args)
             rows.append((name, ours, theirs, runs[0][1], runs[0][2], mitsuba_load))
 
     print(f"{args.size}x{args.size}, {args.spp} spp, one bounce, {args.threads} threads, median of {args.repeats}\n")

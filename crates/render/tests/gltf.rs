@@ -342,3 +342,36 @@ fn every_shared_asset_loads_and_renders() {
         );
     }
 }
+
+/// A glTF scene and the OBJ sppkit writes from it render the same image:
+/// the two loaders agree on transforms, instancing, winding, normals, UVs,
+/// textures and materials. The atrium (instanced bays, textures) is the subject.
+#[test]
+fn a_gltf_scene_and_its_obj_export_render_the_same_image() {
+    let atrium = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenes/atrium");
+    let gltf_scene = Scene::load(&atrium).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    gltf_scene.write_obj(dir.path(), "atrium").unwrap();
+    let mut obj_scene = Scene::load(&dir.path().join("atrium.obj")).unwrap();
+    obj_scene.set_environment_file(&atrium.join("scene.toml")).unwrap();
+    assert!(obj_scene.warnings.is_empty(), "{:?}", obj_scene.warnings);
+    assert_eq!(obj_scene.triangles.len(), gltf_scene.triangles.len());
+    let pose = gltf_scene.camera_path().at(60);
+    let settings = RenderSettings { width: 48, height: 48, spp: 8, seed: 3, max_bounces: 1 };
+    let render = |scene: &Scene| {
+        let renderer = Renderer::new(scene);
+        renderer.render_frame(&Camera::new(pose, 48, 48), 60, &settings, &AtomicU64::new(0)).frame
+    };
+    let (from_gltf, from_obj) = (render(&gltf_scene), render(&obj_scene));
+    // The loaders differ by an ulp here and there (normals are re-normalised,
+    // UVs pass through 1 - v twice), which can send a sample down another path:
+    // nearly every pixel is the same, the rest differ by noise only.
+    let close = |a: &[f32; 3], b: &[f32; 3]| (0..3).all(|c| (a[c] - b[c]).abs() <= 1e-4 * a[c].abs().max(1e-2));
+    let same = from_gltf.color.iter().zip(&from_obj.color).filter(|(a, b)| close(a, b)).count();
+    assert!(same as f32 >= 0.95 * from_gltf.color.len() as f32, "{same} of {} pixels agree", from_gltf.color.len());
+    let same_albedo = from_gltf.albedo.iter().zip(&from_obj.albedo).filter(|(a, b)| close(a, b)).count();
+    assert!(same_albedo as f32 >= 0.99 * from_gltf.albedo.len() as f32, "{same_albedo} albedo pixels agree");
+    let mean = |frame: &render::film::Frame| frame.color.iter().map(|c| c[0] + c[1] + c[2]).sum::<f32>();
+    let relative = (mean(&from_gltf) - mean(&from_obj)).abs() / mean(&from_gltf);
+    assert!(relative < 0.01, "image means differ by {relative}");
+}

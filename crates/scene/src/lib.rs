@@ -12,6 +12,7 @@ mod error;
 mod gltf;
 pub mod lights;
 mod obj;
+mod obj_writer;
 pub mod textures;
 
 use std::path::{Path, PathBuf};
