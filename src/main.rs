@@ -125,6 +125,9 @@ struct RenderArgs {
     /// glTF scenes: frames per second at which camera animations are sampled.
     #[arg(long, default_value_t = 24.0)]
     fps: f32,
+    /// Also pack the frames of --out into this data set once they are all rendered.
+    #[arg(long)]
+    dataset: Option<PathBuf>,
     /// Re-render every frame, even those already on disk.
     #[arg(long, conflicts_with = "update")]
     force: bool,
@@ -234,6 +237,15 @@ fn render(args: RenderArgs, quiet: bool) -> Result<()> {
     }
     if report.nonfinite_samples > 0 {
         eprintln!("warning: {} NaN or infinite samples were left out of the pixel averages", report.nonfinite_samples);
+    }
+    if let Some(data_set) = &args.dataset {
+        let options = dataset::BuildOptions {
+            demodulation_epsilon: dataset::modulation::DEFAULT_EPSILON,
+            allow_nonfinite: false,
+            show_progress: !quiet,
+        };
+        dataset::build(&job.out_dir, data_set, &options).context("cannot build the data set")?;
+        eprintln!("packed {} into {}", job.out_dir.display(), data_set.display());
     }
     Ok(())
 }

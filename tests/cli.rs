@@ -343,6 +343,11 @@ fn dataset_build_and_stats_from_rendered_frames() {
     let missing = dir.path().join("missing");
     let output = sppkit(&["dataset", "stats", missing.to_str().unwrap()], &[]);
     assert_failure_mentioning(&output, "missing");
+
+    // `render --dataset` packs the same frames into the same arrays.
+    let direct = dir.path().join("direct");
+    assert_success(&render(&cornell_box(), &frames, 2, 3, "0..3", &["--dataset", direct.to_str().unwrap()]));
+    assert_eq!(std::fs::read(direct.join("color.npy")).unwrap(), std::fs::read(ds.join("color.npy")).unwrap());
 }
 
 #[test]
