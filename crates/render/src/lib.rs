@@ -14,7 +14,7 @@ pub mod sampler;
 
 use std::ops::Range;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use glam::Vec3;
@@ -276,12 +276,47 @@ pub fn render_sequence(job: &SequenceJob) -> Result<SequenceReport, RenderError>
 
     let renderer = Renderer::new(job.scene);
     report.bvh_build_time = renderer.bvh.build_time;
-    let progress = progress_bar(pending.len() as u64, job.show_progress);
+    let settings = &job.settings;
+    let total_paths = pending.len() as u64 * settings.width as u64 * settings.height as u64 * settings.spp as u64;
+    let progress = progress_bar(total_paths, job.show_progress);
     let paths_done = AtomicU64::new(0);
     let start = Instant::now();
-    for &frame in &pending {
+    let rendering = AtomicBool::new(true);
+    let result = std::thread::scope(|scope| {
+        // The bar follows paths as tiles finish, so a long frame shows progress and an ETA.
+        scope.spawn(|| {
+            while rendering.load(Ordering::Relaxed) {
+                progress.set_position(paths_done.load(Ordering::Relaxed));
+                std::thread::sleep(Duration::from_millis(200));
+            }
+        });
+        let result = render_pending(job, &renderer, &pending, &info_for, &paths_done, &progress, start, &mut report);
+        rendering.store(false, Ordering::Relaxed);
+        result
+    });
+    result?;
+    progress.finish();
+    report.render_time = start.elapsed();
+    report.paths = paths_done.into_inner();
+    Ok(report)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn render_pending(
+    job: &SequenceJob,
+    renderer: &Renderer,
+    pending: &[u32],
+    info_for: &dyn Fn(u32) -> FrameInfo,
+    paths_done: &AtomicU64,
+    progress: &ProgressBar,
+    start: Instant,
+    report: &mut SequenceReport,
+) -> Result<(), RenderError> {
+    for (index, &frame) in pending.iter().enumerate() {
+        let rate = paths_done.load(Ordering::Relaxed) as f64 / start.elapsed().as_secs_f64().max(1e-9) / 1e6;
+        progress.set_message(format!("frame {}/{}, {rate:.2} M paths/s", index + 1, pending.len()));
         let camera = Camera::new(job.camera_path.at(frame), job.settings.width, job.settings.height);
-        let rendered = renderer.render_frame(&camera, frame, &job.settings, &paths_done);
+        let rendered = renderer.render_frame(&camera, frame, &job.settings, paths_done);
         let info = FrameInfo { nonfinite_samples: rendered.nonfinite_samples, ..info_for(frame) };
         let path = job.out_dir.join(frame_file_name(frame));
         rendered.frame.write(&path, &info)?;
@@ -294,23 +329,18 @@ pub fn render_sequence(job: &SequenceJob) -> Result<SequenceReport, RenderError>
         }
         report.nonfinite_samples += rendered.nonfinite_samples;
         report.rendered.push(frame);
-        let paths = paths_done.load(Ordering::Relaxed);
-        progress.set_message(format!("{:.2} M paths/s", paths as f64 / start.elapsed().as_secs_f64() / 1e6));
-        progress.inc(1);
+        progress.set_position(paths_done.load(Ordering::Relaxed));
     }
-    progress.finish();
-    report.render_time = start.elapsed();
-    report.paths = paths_done.into_inner();
-    Ok(report)
+    Ok(())
 }
 
-fn progress_bar(frames: u64, visible: bool) -> ProgressBar {
+fn progress_bar(paths: u64, visible: bool) -> ProgressBar {
     if !visible {
         return ProgressBar::hidden();
     }
-    let bar = ProgressBar::new(frames);
+    let bar = ProgressBar::new(paths);
     bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} frames, {msg}, ETA {eta}")
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {percent}% of paths, {msg}, ETA {eta}")
             .expect("the template is valid")
             .progress_chars("=> "),
     );
