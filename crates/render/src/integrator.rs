@@ -87,6 +87,17 @@ impl<'a> Integrator<'a> {
                 break;
             }
             let origin = offset(surface.point, surface.geometric_normal);
+            // The last vertex's BSDF ray only looks for light: without emissive
+            // surfaces, only light from the sky or sun can arrive, which needs an
+            // occlusion test, not the closest hit.
+            if bounce == self.max_bounces && !self.lights.has_emissive_triangles() {
+                if !self.bvh.occluded(self.scene, origin, to_next, f32::INFINITY) {
+                    for (emitted, light_pdf) in self.lights.escaped(to_next, surface.shading_normal) {
+                        radiance += throughput * emitted * power_heuristic(bsdf_pdf, light_pdf);
+                    }
+                }
+                break;
+            }
             let Some(hit) = self.bvh.closest_hit(self.scene, origin, to_next, f32::INFINITY) else {
                 // The BSDF sample left the scene: the sun and sky it sees, MIS-weighted.
                 for (emitted, light_pdf) in self.lights.escaped(to_next, surface.shading_normal) {

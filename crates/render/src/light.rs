@@ -107,6 +107,10 @@ impl Lights {
         Self { triangles, emitter_of_triangle, sun, sky, punctual, selection, cumulative }
     }
 
+    pub fn has_emissive_triangles(&self) -> bool {
+        !self.triangles.is_empty()
+    }
+
     pub fn is_empty(&self) -> bool {
         self.selection.iter().all(|&p| p == 0.0)
     }
