@@ -179,10 +179,10 @@ fn frame_files(folder: &Path) -> Result<Vec<(u32, PathBuf)>, DatasetError> {
     for entry in entries {
         let path = entry.map_err(|err| DatasetError::io(folder, err))?.path();
         let name = path.file_name().unwrap_or_default().to_string_lossy();
-        if let Some(number) = name.strip_prefix("frame_").and_then(|rest| rest.strip_suffix(".exr")) {
-            if let Ok(number) = number.parse::<u32>() {
-                files.push((number, path));
-            }
+        if let Some(Ok(number)) =
+            name.strip_prefix("frame_").and_then(|rest| rest.strip_suffix(".exr")).map(str::parse::<u32>)
+        {
+            files.push((number, path));
         }
     }
     files.sort();

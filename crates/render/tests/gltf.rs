@@ -40,7 +40,7 @@ impl Builder {
     }
 
     fn view(&mut self, bytes: Vec<u8>) -> usize {
-        while self.bin.len() % 4 != 0 {
+        while !self.bin.len().is_multiple_of(4) {
             self.bin.push(0);
         }
         self.views.push(json!({"buffer": 0, "byteOffset": self.bin.len(), "byteLength": bytes.len()}));

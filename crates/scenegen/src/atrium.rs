@@ -120,28 +120,23 @@ pub fn generate(folder: &Path) -> Result<usize> {
     let structure = gltf.mesh("structure", &[(&floor, paving), (&shell, stone)]);
     gltf.instance(structure, Mat4::IDENTITY);
 
-    // The arcades on the two long sides, both storeys, facing the court.
+    // The arcades on the two long sides, both storeys, facing the court; the
+    // last column of each row closes it without an arch past the court.
     let lower = gltf.mesh("lower bay", &[(&bay(0.32), stone)]);
     let upper = gltf.mesh("upper bay", &[(&bay(0.24), stone)]);
+    let mut column = Mesh::default();
+    column.cylinder(Vec3::ZERO, 0.32, 3.8, 48);
+    let last_column = gltf.mesh("last column", &[(&column, stone)]);
     let bays = (COURT_Z / BAY) as u32;
-    for (side_x, facing) in [(0.0f32, 0.0f32), (COURT_X, std::f32::consts::PI)] {
+    for (side_x, rotation, offset) in [(0.0f32, Quat::IDENTITY, 0.0), (COURT_X, Quat::from_rotation_y(std::f32::consts::PI), BAY)] {
         for storey in 0..2 {
-            for i in 0..=bays {
-                let z = i as f32 * BAY;
-                let (z_start, rotation) = if facing == 0.0 { (z, Quat::IDENTITY) } else { (z, Quat::from_rotation_y(facing)) };
-                let offset = if facing == 0.0 { 0.0 } else { BAY };
-                if i == bays && facing == 0.0 || i == bays && facing != 0.0 {
-                    // The last column closes the row without an arch past the court.
-                    let mut column = Mesh::default();
-                    column.cylinder(Vec3::ZERO, 0.32, 3.8, 48);
-                    let last = gltf.mesh("last column", &[(&column, stone)]);
-                    gltf.instance(last, Mat4::from_translation(Vec3::new(side_x, storey as f32 * STOREY, z_start)));
-                    continue;
-                }
+            let y = storey as f32 * STOREY;
+            for i in 0..bays {
                 let mesh = if storey == 0 { lower } else { upper };
-                let translation = Vec3::new(side_x, storey as f32 * STOREY, z_start + offset);
+                let translation = Vec3::new(side_x, y, i as f32 * BAY + offset);
                 gltf.instance(mesh, Mat4::from_rotation_translation(rotation, translation));
             }
+            gltf.instance(last_column, Mat4::from_translation(Vec3::new(side_x, y, bays as f32 * BAY)));
         }
     }
 

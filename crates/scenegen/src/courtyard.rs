@@ -42,7 +42,7 @@ fn crown(count: usize, centre: Vec3, radii: Vec3, leaf_size: f32, seed: u64) -> 
         if p.length() > 1.0 || p.length() < 0.55 {
             continue;
         }
-        let rotation = Quat::from_euler(glam::EulerRot::YXZ, random.range(0.0, 6.283), random.range(-1.2, 1.2), random.range(-0.8, 0.8));
+        let rotation = Quat::from_euler(glam::EulerRot::YXZ, random.range(0.0, std::f32::consts::TAU), random.range(-1.2, 1.2), random.range(-0.8, 0.8));
         mesh.leaf(centre + p * radii, rotation, leaf_size * random.range(0.7, 1.3));
     }
     mesh
@@ -117,7 +117,7 @@ pub fn generate(folder: &Path) -> Result<usize> {
     for (i, (x, z)) in tree_spots.into_iter().enumerate() {
         let transform = Mat4::from_scale_rotation_translation(
             Vec3::splat(random.range(0.85, 1.15)),
-            Quat::from_rotation_y(random.range(0.0, 6.283)),
+            Quat::from_rotation_y(random.range(0.0, std::f32::consts::TAU)),
             Vec3::new(x, 0.0, z),
         );
         gltf.instance(trees[i % 2], transform);

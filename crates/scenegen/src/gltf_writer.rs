@@ -126,7 +126,7 @@ impl GltfWriter {
     }
 
     fn view(&mut self, bytes: Vec<u8>, target: Option<u32>) -> usize {
-        while self.bin.len() % 4 != 0 {
+        while !self.bin.len().is_multiple_of(4) {
             self.bin.push(0);
         }
         let mut view = json!({"buffer": 0, "byteOffset": self.bin.len(), "byteLength": bytes.len()});

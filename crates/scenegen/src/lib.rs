@@ -48,8 +48,11 @@ pub fn write_environment(folder: &Path, sky: [f32; 3], sun: Option<([f32; 3], [f
     std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))
 }
 
+/// Writes one scene into the folder given; returns its instanced triangle count.
+pub type Generator = fn(&Path) -> Result<usize>;
+
 /// The generated scenes: folder name and generator.
-pub const SCENES: [(&str, fn(&Path) -> Result<usize>); 3] =
+pub const SCENES: [(&str, Generator); 3] =
     [("classroom", classroom::generate), ("atrium", atrium::generate), ("courtyard", courtyard::generate)];
 
 /// Writes every scene into `out/NAME/`; returns each name with its instanced triangle count.
