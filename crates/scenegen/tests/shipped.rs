@@ -34,8 +34,15 @@ fn shipped_scenes_load_with_their_sizes_lights_and_camera_paths() {
         assert!(scene.environment.sky.is_some() && scene.environment.sun.is_some(), "{name} is lit by sky and sun");
         assert!(!scene.textures.is_empty(), "{name} has albedo textures");
         assert!(folder_size(name) < 20_000_000, "{name}: {} bytes", folder_size(name));
-        let camera = scene.camera.expect("a camera path");
+        let camera = scene.camera.clone().expect("a camera path");
         assert!(camera.keys.last().unwrap().frame >= 199, "{name}: camera path of {} frames", camera.keys.last().unwrap().frame + 1);
+        // It renders: a lit, finite frame.
+        let renderer = render::Renderer::new(&scene);
+        let settings = render::RenderSettings { width: 16, height: 16, spp: 2, seed: 1, max_bounces: 1 };
+        let view = render::camera::Camera::new(camera.at(0), 16, 16);
+        let rendered = renderer.render_frame(&view, 0, &settings, &std::sync::atomic::AtomicU64::new(0));
+        let mean = rendered.frame.color.iter().flatten().sum::<f32>() / (16 * 16 * 3) as f32;
+        assert!(rendered.nonfinite_samples == 0 && mean > 0.0, "{name}: mean {mean}");
     }
     let courtyard = scene::Scene::load(&repo_scenes().join("courtyard")).unwrap();
     assert!(courtyard.materials.iter().any(|m| m.is_cut_out()), "alpha-masked leaves");
