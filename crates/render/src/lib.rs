@@ -242,18 +242,20 @@ pub fn render_sequence(job: &SequenceJob) -> Result<SequenceReport, RenderError>
     let scene_name = job.scene.source.display().to_string();
     let scene_digest = job.scene.digest()?;
     let camera_digest = job.camera_path.digest();
-    let info_for = |frame| FrameInfo {
+    // What every frame's header records; `frame` and the non-finite count vary.
+    let header = FrameInfo {
         spp: job.settings.spp,
         seed: job.settings.seed,
-        frame,
+        frame: 0,
         max_bounces: job.settings.max_bounces,
-        scene: scene_name.clone(),
-        scene_digest: scene_digest.clone(),
+        scene: scene_name,
+        scene_digest,
         camera: job.camera_name.clone(),
-        camera_digest: camera_digest.clone(),
+        camera_digest,
         nonfinite_samples: 0,
         renderer: RENDERER_NAME.to_string(),
     };
+    let info_for = |frame| FrameInfo { frame, ..header.clone() };
 
     let mut report = SequenceReport::default();
     let mut pending = Vec::new();
@@ -278,50 +280,52 @@ pub fn render_sequence(job: &SequenceJob) -> Result<SequenceReport, RenderError>
     report.bvh_build_time = renderer.bvh.build_time;
     let settings = &job.settings;
     let total_paths = pending.len() as u64 * settings.width as u64 * settings.height as u64 * settings.spp as u64;
-    let progress = progress_bar(total_paths, job.show_progress);
-    let paths_done = AtomicU64::new(0);
-    let start = Instant::now();
+    let progress = Progress { bar: progress_bar(total_paths, job.show_progress), paths_done: AtomicU64::new(0), start: Instant::now() };
     let rendering = AtomicBool::new(true);
     let result = std::thread::scope(|scope| {
         // The bar follows paths as tiles finish, so a long frame shows progress and an ETA.
         scope.spawn(|| {
             while rendering.load(Ordering::Relaxed) {
-                progress.set_position(paths_done.load(Ordering::Relaxed));
+                progress.bar.set_position(progress.paths_done.load(Ordering::Relaxed));
                 std::thread::sleep(Duration::from_millis(200));
             }
         });
-        let result = render_pending(job, &renderer, &pending, &info_for, &paths_done, &progress, start, &mut report);
+        let result = render_pending(job, &renderer, &pending, &info_for, &progress, &mut report);
         rendering.store(false, Ordering::Relaxed);
         result
     });
     result?;
-    progress.finish();
-    report.render_time = start.elapsed();
-    report.paths = paths_done.into_inner();
+    progress.bar.finish();
+    report.render_time = progress.start.elapsed();
+    report.paths = progress.paths_done.into_inner();
     Ok(report)
 }
 
-#[allow(clippy::too_many_arguments)]
+/// Paths traced so far, shown on a bar.
+struct Progress {
+    bar: ProgressBar,
+    paths_done: AtomicU64,
+    start: Instant,
+}
+
 fn render_pending(
     job: &SequenceJob,
     renderer: &Renderer,
     pending: &[u32],
     info_for: &dyn Fn(u32) -> FrameInfo,
-    paths_done: &AtomicU64,
-    progress: &ProgressBar,
-    start: Instant,
+    progress: &Progress,
     report: &mut SequenceReport,
 ) -> Result<(), RenderError> {
     for (index, &frame) in pending.iter().enumerate() {
-        let rate = paths_done.load(Ordering::Relaxed) as f64 / start.elapsed().as_secs_f64().max(1e-9) / 1e6;
-        progress.set_message(format!("frame {}/{}, {rate:.2} M paths/s", index + 1, pending.len()));
+        let rate = progress.paths_done.load(Ordering::Relaxed) as f64 / progress.start.elapsed().as_secs_f64().max(1e-9) / 1e6;
+        progress.bar.set_message(format!("frame {}/{}, {rate:.2} M paths/s", index + 1, pending.len()));
         let camera = Camera::new(job.camera_path.at(frame), job.settings.width, job.settings.height);
-        let rendered = renderer.render_frame(&camera, frame, &job.settings, paths_done);
+        let rendered = renderer.render_frame(&camera, frame, &job.settings, &progress.paths_done);
         let info = FrameInfo { nonfinite_samples: rendered.nonfinite_samples, ..info_for(frame) };
         let path = job.out_dir.join(frame_file_name(frame));
         rendered.frame.write(&path, &info)?;
         if rendered.nonfinite_samples > 0 {
-            progress.println(format!(
+            progress.bar.println(format!(
                 "warning: {}: {} NaN or infinite samples were left out of the pixel averages",
                 path.display(),
                 rendered.nonfinite_samples
@@ -329,7 +333,7 @@ fn render_pending(
         }
         report.nonfinite_samples += rendered.nonfinite_samples;
         report.rendered.push(frame);
-        progress.set_position(paths_done.load(Ordering::Relaxed));
+        progress.bar.set_position(progress.paths_done.load(Ordering::Relaxed));
     }
     Ok(())
 }
