@@ -189,7 +189,9 @@ fn render(args: RenderArgs, quiet: bool) -> Result<()> {
         eprintln!("warning: {warning}");
     }
     let (camera_path, camera_name) = match &args.camera {
-        Some(file) => (scene::CameraPath::load(file).context("cannot load the camera path")?, file.display().to_string()),
+        Some(file) => {
+            (scene::CameraPath::load(file).context("cannot load the camera path")?, file.display().to_string())
+        }
         None => match &scene.camera {
             Some(path) if args.scene.join("camera.toml").is_file() => {
                 (path.clone(), args.scene.join("camera.toml").display().to_string())
@@ -338,14 +340,20 @@ fn metrics(args: MetricsArgs) -> Result<()> {
         println!("{}", serde_json::to_string(&eval::ScoresJson::from(scores))?);
     } else {
         let ssim = scores.ssim.map_or("n/a (image smaller than the 11x11 window)".to_string(), |s| format!("{s:.6}"));
-        println!("PSNR {:.4} dB\nRMSE {:.6}\nSSIM {ssim}\nSSIM (global) {:.6}", scores.psnr, scores.rmse, scores.ssim_global);
+        println!(
+            "PSNR {:.4} dB\nRMSE {:.6}\nSSIM {ssim}\nSSIM (global) {:.6}",
+            scores.psnr, scores.rmse, scores.ssim_global
+        );
     }
     Ok(())
 }
 
 fn evaluate(args: EvalArgs) -> Result<()> {
     if let Some(model) = &args.model {
-        bail!("{}: scoring a model's output needs the denoiser, which is not built yet; run without --model to score the input", model.display());
+        bail!(
+            "{}: scoring a model's output needs the denoiser, which is not built yet; run without --model to score the input",
+            model.display()
+        );
     }
     let evaluation = eval::evaluate_input(&args.input, &args.target)?;
     let text = serde_json::to_string_pretty(&evaluation)? + "\n";

@@ -44,8 +44,21 @@ fn render(scene: &Path, out: &Path, spp: u32, seed: u64, frames: &str, extra: &[
     let spp = spp.to_string();
     let seed = seed.to_string();
     let mut args = vec![
-        "render", "--scene", scene.to_str().unwrap(), "--width", "24", "--height", "20", "--spp", &spp, "--seed", &seed,
-        "--frames", frames, "--out", out.to_str().unwrap(),
+        "render",
+        "--scene",
+        scene.to_str().unwrap(),
+        "--width",
+        "24",
+        "--height",
+        "20",
+        "--spp",
+        &spp,
+        "--seed",
+        &seed,
+        "--frames",
+        frames,
+        "--out",
+        out.to_str().unwrap(),
     ];
     args.extend_from_slice(extra);
     sppkit(&args, &[])
@@ -100,8 +113,21 @@ fn the_same_seed_gives_the_same_bits_on_one_thread_and_on_two() {
     assert_success(&render(&cornell_box(), &two, 8, 5, "0..2", &["--threads", "2"]));
     let scene = cornell_box();
     let args = [
-        "render", "--scene", scene.to_str().unwrap(), "--width", "24", "--height", "20", "--spp", "8", "--seed",
-        "5", "--frames", "0..2", "--out", env.to_str().unwrap(),
+        "render",
+        "--scene",
+        scene.to_str().unwrap(),
+        "--width",
+        "24",
+        "--height",
+        "20",
+        "--spp",
+        "8",
+        "--seed",
+        "5",
+        "--frames",
+        "0..2",
+        "--out",
+        env.to_str().unwrap(),
     ];
     assert_success(&sppkit(&args, &[("RAYON_NUM_THREADS", "1")]));
     // Pixels and header values are compared, not file bytes: the exr crate
@@ -225,7 +251,8 @@ fn bad_scenes_are_errors_naming_the_file() {
     let scene_dir = dir.path().join("scene");
     std::fs::create_dir(&scene_dir).unwrap();
     std::fs::write(scene_dir.join("a.obj"), "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
-    std::fs::write(scene_dir.join("camera.toml"), "fov_y_deg = 40\n[[key]]\nframe = 0\nposition = [0, 0, 1]\n").unwrap();
+    std::fs::write(scene_dir.join("camera.toml"), "fov_y_deg = 40\n[[key]]\nframe = 0\nposition = [0, 0, 1]\n")
+        .unwrap();
     assert_failure_mentioning(&render(&scene_dir, &out, 1, 1, "0..1", &[]), "camera.toml");
 
     assert!(!out.exists(), "nothing is written for a scene that does not load");
@@ -311,7 +338,8 @@ fn dataset_build_and_stats_from_rendered_frames() {
     let frames = dir.path().join("frames");
     assert_success(&render(&cornell_box(), &frames, 2, 3, "0..3", &[]));
     let ds = dir.path().join("ds");
-    let output = sppkit(&["dataset", "build", "--frames", frames.to_str().unwrap(), "--out", ds.to_str().unwrap()], &[]);
+    let output =
+        sppkit(&["dataset", "build", "--frames", frames.to_str().unwrap(), "--out", ds.to_str().unwrap()], &[]);
     assert_success(&output);
     assert!(stderr(&output).contains("packed frames 0..3"), "{}", stderr(&output));
 
@@ -379,11 +407,33 @@ fn metrics_of_exr_images_and_their_bad_inputs() {
     assert_failure_mentioning(&sppkit(&["metrics", nan.to_str().unwrap(), b.to_str().unwrap()], &[]), "NaN");
     let small = dir.path().join("small");
     let scene = cornell_box();
-    let args = ["render", "--scene", scene.to_str().unwrap(), "--width", "8", "--height", "8", "--spp", "1", "--seed", "1", "--frames", "0..1", "--out", small.to_str().unwrap()];
+    let args = [
+        "render",
+        "--scene",
+        scene.to_str().unwrap(),
+        "--width",
+        "8",
+        "--height",
+        "8",
+        "--spp",
+        "1",
+        "--seed",
+        "1",
+        "--frames",
+        "0..1",
+        "--out",
+        small.to_str().unwrap(),
+    ];
     assert_success(&sppkit(&args, &[]));
-    assert_failure_mentioning(&sppkit(&["metrics", small.join("frame_00000.exr").to_str().unwrap(), b.to_str().unwrap()], &[]), "8x8");
+    assert_failure_mentioning(
+        &sppkit(&["metrics", small.join("frame_00000.exr").to_str().unwrap(), b.to_str().unwrap()], &[]),
+        "8x8",
+    );
     let missing = dir.path().join("missing.exr");
-    assert_failure_mentioning(&sppkit(&["metrics", missing.to_str().unwrap(), b.to_str().unwrap()], &[]), "missing.exr");
+    assert_failure_mentioning(
+        &sppkit(&["metrics", missing.to_str().unwrap(), b.to_str().unwrap()], &[]),
+        "missing.exr",
+    );
 }
 
 #[test]
@@ -393,11 +443,22 @@ fn eval_scores_a_noisy_data_set_against_its_reference_frame_by_frame() {
         let frames = dir.path().join(format!("{name}-frames"));
         assert_success(&render(&cornell_box(), &frames, spp, seed, "0..3", &[]));
         let ds = dir.path().join(name);
-        assert_success(&sppkit(&["dataset", "build", "--frames", frames.to_str().unwrap(), "--out", ds.to_str().unwrap()], &[]));
+        assert_success(&sppkit(
+            &["dataset", "build", "--frames", frames.to_str().unwrap(), "--out", ds.to_str().unwrap()],
+            &[],
+        ));
     }
     let out = dir.path().join("eval.json");
     let (noisy, clean) = (dir.path().join("noisy"), dir.path().join("clean"));
-    let args = ["eval", "--input", noisy.to_str().unwrap(), "--target", clean.to_str().unwrap(), "--out", out.to_str().unwrap()];
+    let args = [
+        "eval",
+        "--input",
+        noisy.to_str().unwrap(),
+        "--target",
+        clean.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ];
     assert_success(&sppkit(&args, &[]));
     let evaluation: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
     let frames = evaluation["frames"].as_array().unwrap();

@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use dataset::npy::ArrayWriter;
-use dataset::{BuildOptions, Buffer, Crop, Dataset, Manifest};
+use dataset::{Buffer, BuildOptions, Crop, Dataset, Manifest};
 use render::{ExistingFrames, RenderSettings, SequenceJob};
 
 fn main() {

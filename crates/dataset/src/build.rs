@@ -40,9 +40,8 @@ pub fn build(frames_dir: &Path, out: &Path, options: &BuildOptions) -> Result<Bu
         ));
     }
     let files = frame_files(frames_dir)?;
-    let (first_number, first_path) = files.first().cloned().ok_or_else(|| {
-        DatasetError::invalid(frames_dir, "holds no frame_NNNNN.exr files")
-    })?;
+    let (first_number, first_path) =
+        files.first().cloned().ok_or_else(|| DatasetError::invalid(frames_dir, "holds no frame_NNNNN.exr files"))?;
     for (index, (number, path)) in files.iter().enumerate() {
         let expected = first_number + index as u32;
         if *number != expected {
@@ -109,8 +108,10 @@ fn pack(
             }
         }
         if nonfinite_values > 0 && !options.allow_nonfinite {
-            let positions: Vec<String> =
-                nonfinite_examples.iter().map(|(f, x, y, c)| format!("frame {f} pixel ({x}, {y}) channel {c}")).collect();
+            let positions: Vec<String> = nonfinite_examples
+                .iter()
+                .map(|(f, x, y, c)| format!("frame {f} pixel ({x}, {y}) channel {c}"))
+                .collect();
             return Err(DatasetError::invalid(
                 path,
                 format!(

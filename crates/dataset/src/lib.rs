@@ -143,8 +143,12 @@ impl Dataset {
     /// touching only the pages that hold it.
     pub fn read_crop(&self, buffer: Buffer, crop: &Crop) -> Result<Vec<f32>, DatasetError> {
         let [frames, height, width, _] = self.color.shape;
-        if crop.frames.end > frames || crop.rows.end > height || crop.columns.end > width || crop.frames.is_empty()
-            || crop.rows.is_empty() || crop.columns.is_empty()
+        if crop.frames.end > frames
+            || crop.rows.end > height
+            || crop.columns.end > width
+            || crop.frames.is_empty()
+            || crop.rows.is_empty()
+            || crop.columns.is_empty()
         {
             return Err(DatasetError::invalid(
                 &self.path,
@@ -212,10 +216,8 @@ impl Pair {
             problems.push(format!("camera {} vs {}", a.camera, b.camera));
         }
         if kind == TargetKind::Noisy && a.seed == b.seed {
-            problems.push(format!(
-                "both are noisy and share seed {}: their noise is identical, not independent",
-                a.seed
-            ));
+            problems
+                .push(format!("both are noisy and share seed {}: their noise is identical, not independent", a.seed));
         }
         if problems.is_empty() {
             Ok(Self { input, target })

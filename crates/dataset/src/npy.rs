@@ -82,7 +82,8 @@ impl MappedArray {
         // never modified; a file truncated by another process would fault.
         let map = unsafe { Mmap::map(&file) }.map_err(|err| DatasetError::io(path, err))?;
         let mut rest: &[u8] = &map;
-        let header = npyz::NpyHeader::from_reader(&mut rest).map_err(|err| invalid(format!("not an npy file: {err}")))?;
+        let header =
+            npyz::NpyHeader::from_reader(&mut rest).map_err(|err| invalid(format!("not an npy file: {err}")))?;
         let data_offset = map.len() - rest.len();
         if header.dtype() != little_endian_f32() {
             let dtype = header.dtype().descr();

@@ -39,7 +39,8 @@ pub fn histogram_png(stats: &ColorStatistics, title: &str, path: &Path) -> Resul
             (count > 0).then(|| (centre.log10(), (count as f64).log10()))
         })
         .collect();
-    let (x_min, x_max) = points.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), (x, _)| (lo.min(*x), hi.max(*x)));
+    let (x_min, x_max) =
+        points.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), (x, _)| (lo.min(*x), hi.max(*x)));
     let y_max = points.iter().map(|(_, y)| *y).fold(1.0, f64::max);
     let (x_min, x_max) = if points.is_empty() { (-1.0, 1.0) } else { (x_min.floor(), x_max.ceil()) };
 
@@ -52,12 +53,7 @@ pub fn histogram_png(stats: &ColorStatistics, title: &str, path: &Path) -> Resul
             .x_label_area_size(40)
             .y_label_area_size(56)
             .build_cartesian_2d(x_min..x_max, 0.0..y_max.ceil())?;
-        chart
-            .configure_mesh()
-            .x_desc("log10 colour value")
-            .y_desc("log10 count")
-            .label_style((FONT, 13))
-            .draw()?;
+        chart.configure_mesh().x_desc("log10 colour value").y_desc("log10 count").label_style((FONT, 13)).draw()?;
         chart.draw_series(LineSeries::new(points.iter().copied(), &BLUE))?;
         root.present()?;
         Ok(())

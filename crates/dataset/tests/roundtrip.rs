@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use dataset::{BuildOptions, Buffer, Crop, Dataset, Pair, TargetKind};
+use dataset::{Buffer, BuildOptions, Crop, Dataset, Pair, TargetKind};
 use render::film::{Frame, FrameInfo};
 use render::{ExistingFrames, RenderSettings, SequenceJob};
 
@@ -107,7 +107,8 @@ fn numpy_reads_the_arrays_with_their_shape_and_values() {
     for (name, buffer) in [("color", Buffer::Color), ("albedo", Buffer::Albedo), ("normal", Buffer::Normal)] {
         assert_eq!(result[name]["shape"], serde_json::json!([2, 5, 9, 3]));
         let ours = dataset.read_crop(buffer, &Crop { frames: 1..2, rows: 3..4, columns: 7..8 }).unwrap();
-        let theirs: Vec<f32> = result[name]["values"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap() as f32).collect();
+        let theirs: Vec<f32> =
+            result[name]["values"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap() as f32).collect();
         assert_eq!(bits(&ours), bits(&theirs), "{name}");
     }
 }

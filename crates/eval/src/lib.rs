@@ -118,7 +118,11 @@ fn dataset_frame(data: &dataset::Dataset, index: usize) -> Result<Image, EvalErr
     let manifest = &data.manifest;
     let crop = dataset::Crop { frames: index..index + 1, rows: 0..manifest.height, columns: 0..manifest.width };
     let values = data.read_crop(dataset::Buffer::Color, &crop)?;
-    Ok(Image { width: manifest.width, height: manifest.height, rgb: values.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect() })
+    Ok(Image {
+        width: manifest.width,
+        height: manifest.height,
+        rgb: values.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+    })
 }
 
 /// Scores the input data set's colour against the target's, frame by frame:

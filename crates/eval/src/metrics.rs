@@ -26,7 +26,8 @@ impl Image {
 
 /// Mean squared error over all pixels and channels.
 pub fn mse(a: &Image, b: &Image) -> f64 {
-    let sum: f64 = a.rgb.iter().zip(&b.rgb).flat_map(|(x, y)| (0..3).map(move |c| (x[c] as f64 - y[c] as f64).powi(2))).sum();
+    let sum: f64 =
+        a.rgb.iter().zip(&b.rgb).flat_map(|(x, y)| (0..3).map(move |c| (x[c] as f64 - y[c] as f64).powi(2))).sum();
     sum / (3 * a.rgb.len()) as f64
 }
 
@@ -39,7 +40,8 @@ const C1: f64 = 0.01 * 0.01;
 const C2: f64 = 0.03 * 0.03;
 
 fn ssim_formula(mean_x: f64, mean_y: f64, var_x: f64, var_y: f64, cov: f64) -> f64 {
-    ((2.0 * mean_x * mean_y + C1) * (2.0 * cov + C2)) / ((mean_x * mean_x + mean_y * mean_y + C1) * (var_x + var_y + C2))
+    ((2.0 * mean_x * mean_y + C1) * (2.0 * cov + C2))
+        / ((mean_x * mean_x + mean_y * mean_y + C1) * (var_x + var_y + C2))
 }
 
 /// The study's SSIM: one window over the whole image (population statistics),
@@ -104,10 +106,15 @@ pub fn ssim_windowed(a: &Image, b: &Image) -> Option<f64> {
             let (x, y) = (a.channel(c), b.channel(c));
             let product = |p: &[f64], q: &[f64]| p.iter().zip(q).map(|(u, v)| u * v).collect::<Vec<f64>>();
             let (mx, my) = (filter(&x, width, height), filter(&y, width, height));
-            let (xx, yy, xy) =
-                (filter(&product(&x, &x), width, height), filter(&product(&y, &y), width, height), filter(&product(&x, &y), width, height));
+            let (xx, yy, xy) = (
+                filter(&product(&x, &x), width, height),
+                filter(&product(&y, &y), width, height),
+                filter(&product(&x, &y), width, height),
+            );
             let values: Vec<f64> = (0..mx.len())
-                .map(|i| ssim_formula(mx[i], my[i], xx[i] - mx[i] * mx[i], yy[i] - my[i] * my[i], xy[i] - mx[i] * my[i]))
+                .map(|i| {
+                    ssim_formula(mx[i], my[i], xx[i] - mx[i] * mx[i], yy[i] - my[i] * my[i], xy[i] - mx[i] * my[i])
+                })
                 .collect();
             values.iter().sum::<f64>() / values.len() as f64
         })
@@ -128,7 +135,13 @@ pub struct Scores {
 pub fn score(image: &Image, reference: &Image) -> Scores {
     let (a, b) = (image.tonemapped(), reference.tonemapped());
     let mse = mse(&a, &b);
-    Scores { mse, psnr: psnr_from_mse(mse), rmse: mse.sqrt(), ssim: ssim_windowed(&a, &b), ssim_global: ssim_global(&a, &b) }
+    Scores {
+        mse,
+        psnr: psnr_from_mse(mse),
+        rmse: mse.sqrt(),
+        ssim: ssim_windowed(&a, &b),
+        ssim_global: ssim_global(&a, &b),
+    }
 }
 
 /// PSNR of consecutive-frame differences of tonemapped sequences ("tPSNR"):

@@ -180,9 +180,7 @@ impl FrameInfo {
             AttributeValue::Text(value) => Ok(value.to_string()),
             other => Err(format!("header attribute `{name}` is not text: {other:?}")),
         };
-        let number = |name: &str| {
-            text(name)?.parse::<u64>().map_err(|err| format!("header attribute `{name}`: {err}"))
-        };
+        let number = |name: &str| text(name)?.parse::<u64>().map_err(|err| format!("header attribute `{name}`: {err}"));
         Ok(Self {
             spp: integer("spp")?,
             seed: number("seed")?,

@@ -169,7 +169,8 @@ fn render_pixel(
     y: u32,
 ) -> PixelSums {
     let pixel = y as u64 * settings.width as u64 + x as u64;
-    let mut sums = PixelSums { radiance: Vec3::ZERO, albedo: Vec3::ZERO, normal: Vec3::ZERO, depth: 0.0, hits: 0, nonfinite: 0 };
+    let mut sums =
+        PixelSums { radiance: Vec3::ZERO, albedo: Vec3::ZERO, normal: Vec3::ZERO, depth: 0.0, hits: 0, nonfinite: 0 };
     for sample_index in 0..settings.spp {
         let mut sampler = Sampler::new(settings.seed, frame, pixel, sample_index);
         // Box filter: a uniform position inside the pixel.
@@ -280,7 +281,11 @@ pub fn render_sequence(job: &SequenceJob) -> Result<SequenceReport, RenderError>
     report.bvh_build_time = renderer.bvh.build_time;
     let settings = &job.settings;
     let total_paths = pending.len() as u64 * settings.width as u64 * settings.height as u64 * settings.spp as u64;
-    let progress = Progress { bar: progress_bar(total_paths, job.show_progress), paths_done: AtomicU64::new(0), start: Instant::now() };
+    let progress = Progress {
+        bar: progress_bar(total_paths, job.show_progress),
+        paths_done: AtomicU64::new(0),
+        start: Instant::now(),
+    };
     let rendering = AtomicBool::new(true);
     let result = std::thread::scope(|scope| {
         // The bar follows paths as tiles finish, so a long frame shows progress and an ETA.
@@ -317,7 +322,8 @@ fn render_pending(
     report: &mut SequenceReport,
 ) -> Result<(), RenderError> {
     for (index, &frame) in pending.iter().enumerate() {
-        let rate = progress.paths_done.load(Ordering::Relaxed) as f64 / progress.start.elapsed().as_secs_f64().max(1e-9) / 1e6;
+        let rate =
+            progress.paths_done.load(Ordering::Relaxed) as f64 / progress.start.elapsed().as_secs_f64().max(1e-9) / 1e6;
         progress.bar.set_message(format!("frame {}/{}, {rate:.2} M paths/s", index + 1, pending.len()));
         let camera = Camera::new(job.camera_path.at(frame), job.settings.width, job.settings.height);
         let rendered = renderer.render_frame(&camera, frame, &job.settings, &progress.paths_done);

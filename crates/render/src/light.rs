@@ -234,10 +234,10 @@ impl Lights {
     /// paired with the density light sampling gives that direction from a
     /// surface with shading normal `normal`.
     pub fn escaped(&self, direction: Vec3, normal: Vec3) -> [(Vec3, f32); 2] {
-        let sun = self.sun.filter(|sun| direction.dot(sun.direction) >= sun.half_angle.cos()).map_or(
-            (Vec3::ZERO, 0.0),
-            |sun| (sun.radiance, self.selection[self.sun_index()] / sun.solid_angle()),
-        );
+        let sun = self
+            .sun
+            .filter(|sun| direction.dot(sun.direction) >= sun.half_angle.cos())
+            .map_or((Vec3::ZERO, 0.0), |sun| (sun.radiance, self.selection[self.sun_index()] / sun.solid_angle()));
         let sky = self.sky.map_or((Vec3::ZERO, 0.0), |sky| {
             (sky, self.selection[self.sky_index()] * direction.dot(normal).max(0.0) * FRAC_1_PI)
         });

@@ -56,15 +56,16 @@ fn transformed_uv(reference: TextureRef, uvs: [Vec2; 2]) -> Vec2 {
 
 /// Diffuse reflectance, clamped to [0, 1] so that no surface creates energy.
 pub fn reflectance(material: &Material, textures: &[Texture], uvs: [Vec2; 2]) -> Vec3 {
-    let texture = material.base_color_texture.map_or(Vec3::ONE, |reference| lookup(textures, reference, uvs).truncate());
+    let texture =
+        material.base_color_texture.map_or(Vec3::ONE, |reference| lookup(textures, reference, uvs).truncate());
     (material.base_color * texture).clamp(Vec3::ZERO, Vec3::ONE)
 }
 
 /// Emitted radiance of the front face.
 pub fn emission(material: &Material, textures: &[Texture], uvs: [Vec2; 2]) -> Vec3 {
-    material.emission_texture.map_or(material.emission, |reference| {
-        material.emission * lookup(textures, reference, uvs).truncate()
-    })
+    material
+        .emission_texture
+        .map_or(material.emission, |reference| material.emission * lookup(textures, reference, uvs).truncate())
 }
 
 /// Opacity at the point: the constant times the mask texture.
@@ -95,7 +96,13 @@ mod tests {
 
     fn checker() -> Texture {
         let (black, white) = ([0, 0, 0, 0], [255, 255, 255, 255]);
-        Texture { path: PathBuf::from("checker"), width: 2, height: 2, texels: vec![black, white, white, black], has_alpha: true }
+        Texture {
+            path: PathBuf::from("checker"),
+            width: 2,
+            height: 2,
+            texels: vec![black, white, white, black],
+            has_alpha: true,
+        }
     }
 
     #[test]

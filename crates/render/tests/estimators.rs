@@ -97,13 +97,23 @@ fn closed_emitting_box_matches_the_furnace_series() {
 fn plane_under_a_uniform_sky_reflects_albedo_times_sky() {
     let (albedo, sky) = (0.5f32, 1.5f32);
     let ground = quad(
-        [Vec3::new(-50.0, 0.0, -50.0), Vec3::new(-50.0, 0.0, 50.0), Vec3::new(50.0, 0.0, 50.0), Vec3::new(50.0, 0.0, -50.0)],
+        [
+            Vec3::new(-50.0, 0.0, -50.0),
+            Vec3::new(-50.0, 0.0, 50.0),
+            Vec3::new(50.0, 0.0, 50.0),
+            Vec3::new(50.0, 0.0, -50.0),
+        ],
         0,
     )
     .to_vec();
     let material = Material { base_color: Vec3::splat(albedo), ..Material::fallback("ground") };
     let scene = scene(ground, vec![material], Environment { sky: Some(Vec3::splat(sky)), ..Environment::default() });
-    let pose = CameraPose { position: Vec3::new(0.0, 1.0, 0.0), look_at: Vec3::new(0.0, 0.0, 0.01), up: Vec3::Z, fov_y_deg: 30.0 };
+    let pose = CameraPose {
+        position: Vec3::new(0.0, 1.0, 0.0),
+        look_at: Vec3::new(0.0, 0.0, 0.01),
+        up: Vec3::Z,
+        fov_y_deg: 30.0,
+    };
     for max_bounces in [0, 1] {
         let mean = mean_radiance(&scene, pose, 256, max_bounces);
         let expected = albedo * sky;
@@ -119,7 +129,12 @@ fn plane_under_a_uniform_sky_reflects_albedo_times_sky() {
 fn floor_close_below_a_square_emitter_matches_the_view_factor() {
     let (albedo, emission, half_size, height) = (0.5f32, 3.0f32, 1.0f32, 0.01f32);
     let floor = quad(
-        [Vec3::new(-20.0, 0.0, -20.0), Vec3::new(-20.0, 0.0, 20.0), Vec3::new(20.0, 0.0, 20.0), Vec3::new(20.0, 0.0, -20.0)],
+        [
+            Vec3::new(-20.0, 0.0, -20.0),
+            Vec3::new(-20.0, 0.0, 20.0),
+            Vec3::new(20.0, 0.0, 20.0),
+            Vec3::new(20.0, 0.0, -20.0),
+        ],
         0,
     );
     let s = half_size;
@@ -135,12 +150,8 @@ fn floor_close_below_a_square_emitter_matches_the_view_factor() {
     ];
     let scene = scene([floor, emitter].concat(), materials, Environment::default());
     let renderer = Renderer::new(&scene);
-    let integrator = render::integrator::Integrator {
-        scene: &scene,
-        bvh: &renderer.bvh,
-        lights: &renderer.lights,
-        max_bounces: 0,
-    };
+    let integrator =
+        render::integrator::Integrator { scene: &scene, bvh: &renderer.bvh, lights: &renderer.lights, max_bounces: 0 };
     let samples = 50_000;
     let origin = Vec3::new(0.0, 0.5 * height, 0.0);
     let mean: f32 = (0..samples)
@@ -170,7 +181,8 @@ fn light_sampling_densities_integrate_to_one_and_agree_with_their_samples() {
         Material { emission: Vec3::splat(2.0), ..Material::fallback("a") },
         Material { emission: Vec3::splat(5.0), ..Material::fallback("b") },
     ];
-    let sun = scene::Sun { direction: Vec3::new(0.3, 1.0, 0.1).normalize(), radiance: Vec3::splat(1.0), half_angle: 0.3 };
+    let sun =
+        scene::Sun { direction: Vec3::new(0.3, 1.0, 0.1).normalize(), radiance: Vec3::splat(1.0), half_angle: 0.3 };
     let environment = Environment { sky: Some(Vec3::splat(0.2)), sun: Some(sun), lights: Vec::new() };
     let scene = scene(vec![lamp(-1.0, 1.0, 0), lamp(0.3, 2.0, 1)], materials, environment);
     let lights = render::light::Lights::new(&scene);
@@ -244,13 +256,20 @@ fn punctual_lights_give_the_inverse_square_and_cosine_laws() {
     let (cos_inner, cos_outer) = (0.95f32, 0.8f32);
     let spot_position = Vec3::new(0.0, 3.0, -1.0);
     let spot_axis = Vec3::new(0.0, -1.0, -0.3).normalize();
-    let spot = PunctualLight::Spot { position: spot_position, direction: spot_axis, intensity: Vec3::splat(20.0), cos_inner, cos_outer };
+    let spot = PunctualLight::Spot {
+        position: spot_position,
+        direction: spot_axis,
+        intensity: Vec3::splat(20.0),
+        cos_inner,
+        cos_outer,
+    };
     let towards_light = Vec3::new(0.0, 1.0, 1.0).normalize();
     let directional = PunctualLight::Directional { towards_light, irradiance: Vec3::splat(2.0) };
     let environment = Environment { lights: vec![point, spot, directional], ..Environment::default() };
     let scene = scene(floor, vec![material], environment);
     let renderer = Renderer::new(&scene);
-    let integrator = render::integrator::Integrator { scene: &scene, bvh: &renderer.bvh, lights: &renderer.lights, max_bounces: 0 };
+    let integrator =
+        render::integrator::Integrator { scene: &scene, bvh: &renderer.bvh, lights: &renderer.lights, max_bounces: 0 };
 
     let receiver = Vec3::ZERO;
     let to_point = Vec3::new(1.0, 2.0, 0.0) - receiver;

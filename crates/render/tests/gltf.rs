@@ -26,16 +26,23 @@ impl Builder {
             _ => 4,
         };
         let count = values.len() / components;
-        let min: Vec<f32> = (0..components).map(|c| values.iter().skip(c).step_by(components).cloned().fold(f32::MAX, f32::min)).collect();
-        let max: Vec<f32> = (0..components).map(|c| values.iter().skip(c).step_by(components).cloned().fold(f32::MIN, f32::max)).collect();
+        let min: Vec<f32> = (0..components)
+            .map(|c| values.iter().skip(c).step_by(components).cloned().fold(f32::MAX, f32::min))
+            .collect();
+        let max: Vec<f32> = (0..components)
+            .map(|c| values.iter().skip(c).step_by(components).cloned().fold(f32::MIN, f32::max))
+            .collect();
         let view = self.view(values.iter().flat_map(|v| v.to_le_bytes()).collect());
-        self.accessors.push(json!({"bufferView": view, "componentType": 5126, "count": count, "type": kind, "min": min, "max": max}));
+        self.accessors.push(
+            json!({"bufferView": view, "componentType": 5126, "count": count, "type": kind, "min": min, "max": max}),
+        );
         self.accessors.len() - 1
     }
 
     fn indices(&mut self, values: &[u32]) -> usize {
         let view = self.view(values.iter().flat_map(|v| v.to_le_bytes()).collect());
-        self.accessors.push(json!({"bufferView": view, "componentType": 5125, "count": values.len(), "type": "SCALAR"}));
+        self.accessors
+            .push(json!({"bufferView": view, "componentType": 5125, "count": values.len(), "type": "SCALAR"}));
         self.accessors.len() - 1
     }
 
@@ -117,7 +124,11 @@ fn albedo_image(scene: &Scene, size: u32) -> Vec<[f32; 3]> {
 fn a_textured_quad_shows_each_texel_where_its_uvs_put_it() {
     let dir = tempfile::tempdir().unwrap();
     // 2x2: red, green on the top row; blue, white below.
-    write_png(&dir.path().join("checker.png"), &[[255, 0, 0, 255], [0, 255, 0, 255], [0, 0, 255, 255], [255, 255, 255, 255]], 2);
+    write_png(
+        &dir.path().join("checker.png"),
+        &[[255, 0, 0, 255], [0, 255, 0, 255], [0, 0, 255, 255], [255, 255, 255, 255]],
+        2,
+    );
     let mut builder = Builder::default();
     let primitive = quad(&mut builder);
     let document = json!({
@@ -148,7 +159,8 @@ fn an_alpha_masked_quad_casts_shadow_only_where_it_is_opaque() {
     let mut builder = Builder::default();
     let mask = quad(&mut builder);
     // A large floor at z = -1 facing +Z, lit by a sun straight from +Z through the mask.
-    let floor_positions = builder.floats(&[-20.0, -20.0, -1.0, 20.0, -20.0, -1.0, 20.0, 20.0, -1.0, -20.0, 20.0, -1.0], "VEC3");
+    let floor_positions =
+        builder.floats(&[-20.0, -20.0, -1.0, 20.0, -20.0, -1.0, 20.0, 20.0, -1.0, -20.0, 20.0, -1.0], "VEC3");
     let floor_indices = builder.indices(&[0, 1, 2, 0, 2, 3]);
     let floor = json!({"attributes": {"POSITION": floor_positions}, "indices": floor_indices, "material": 1});
     let document = json!({
@@ -166,10 +178,12 @@ fn an_alpha_masked_quad_casts_shadow_only_where_it_is_opaque() {
     let path = builder.write(dir.path(), document);
     let mut scene = Scene::load(&path).unwrap();
     let environment = dir.path().join("sun.toml");
-    std::fs::write(&environment, "[sun]\ndirection = [0, 0, 1]\nirradiance = [3, 3, 3]\nangular_diameter_deg = 0.5\n").unwrap();
+    std::fs::write(&environment, "[sun]\ndirection = [0, 0, 1]\nirradiance = [3, 3, 3]\nangular_diameter_deg = 0.5\n")
+        .unwrap();
     scene.set_environment_file(&environment).unwrap();
     let renderer = Renderer::new(&scene);
-    let integrator = render::integrator::Integrator { scene: &scene, bvh: &renderer.bvh, lights: &renderer.lights, max_bounces: 0 };
+    let integrator =
+        render::integrator::Integrator { scene: &scene, bvh: &renderer.bvh, lights: &renderer.lights, max_bounces: 0 };
     // Look at the floor from between the mask and the floor, straight down -Z.
     let radiance = |x: f32| {
         let mut sampler = render::sampler::Sampler::new(1, 0, 0, 0);
@@ -256,7 +270,10 @@ fn broken_gltf_files_are_errors_naming_the_element() {
     let base = || {
         let mut builder = Builder::default();
         let primitive = quad(&mut builder);
-        (builder, json!({"scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}], "meshes": [{"primitives": [primitive]}], "materials": [{}]}))
+        (
+            builder,
+            json!({"scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}], "meshes": [{"primitives": [primitive]}], "materials": [{}]}),
+        )
     };
 
     // Indices beyond the four vertices.

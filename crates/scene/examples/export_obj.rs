@@ -23,6 +23,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         pose.fov_y_deg
     );
     std::fs::write(out.join("camera.toml"), camera)?;
-    println!("{}: {} triangles, {} materials", out.join(format!("{name}.obj")).display(), loaded.triangles.len(), loaded.materials.len());
+    println!(
+        "{}: {} triangles, {} materials",
+        out.join(format!("{name}.obj")).display(),
+        loaded.triangles.len(),
+        loaded.materials.len()
+    );
     Ok(())
 }

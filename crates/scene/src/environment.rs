@@ -119,7 +119,9 @@ fn parse_sun(sun: SunFile) -> Result<Sun, String> {
     let half_angle = (0.5 * diameter).to_radians();
     let radiance = match (sun.radiance, sun.irradiance) {
         (Some(radiance), None) => non_negative("sun.radiance", radiance)?,
-        (None, Some(irradiance)) => non_negative("sun.irradiance", irradiance)? / disk_projected_solid_angle(half_angle),
+        (None, Some(irradiance)) => {
+            non_negative("sun.irradiance", irradiance)? / disk_projected_solid_angle(half_angle)
+        }
         _ => return Err("sun needs exactly one of `radiance` or `irradiance`".into()),
     };
     Ok(Sun { direction: direction.normalize(), radiance, half_angle })

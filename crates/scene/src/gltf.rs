@@ -149,7 +149,10 @@ fn validate(document: &gltf::Document, path: &Path, warnings: &mut Vec<String>) 
         None => Ok(missing_images),
         Some(first) => Err(SceneError::invalid(
             path,
-            format!("invalid glTF: {first}{}", if errors.len() > 1 { format!(" (and {} more)", errors.len() - 1) } else { String::new() }),
+            format!(
+                "invalid glTF: {first}{}",
+                if errors.len() > 1 { format!(" (and {} more)", errors.len() - 1) } else { String::new() }
+            ),
         )),
     }
 }
@@ -173,7 +176,8 @@ struct Loader<'a> {
 
 impl Loader<'_> {
     fn material(&mut self, material: &gltf::Material) -> Material {
-        let name = material.name().map_or_else(|| format!("material {}", material.index().unwrap_or(0)), str::to_string);
+        let name =
+            material.name().map_or_else(|| format!("material {}", material.index().unwrap_or(0)), str::to_string);
         let pbr = material.pbr_metallic_roughness();
         let [r, g, b, a] = pbr.base_color_factor();
         let base_color_texture = pbr.base_color_texture().and_then(|info| {
@@ -200,7 +204,8 @@ impl Loader<'_> {
             gltf::material::AlphaMode::Opaque => {}
             mode => {
                 result.opacity = a;
-                result.opacity_texture = base_color_texture.map(|t| TextureRef { channel: TextureChannel::Opacity, ..t });
+                result.opacity_texture =
+                    base_color_texture.map(|t| TextureRef { channel: TextureChannel::Opacity, ..t });
                 result.alpha_cutoff = material.alpha_cutoff().unwrap_or(0.5);
                 result.stochastic_opacity = mode == gltf::material::AlphaMode::Blend;
             }
@@ -222,7 +227,11 @@ impl Loader<'_> {
         let index = self.decode_image(image_index)?;
         let uv_set = transform.as_ref().and_then(|t| t.tex_coord()).unwrap_or(tex_coord);
         if uv_set > 1 {
-            self.warnings.push(format!("{}: texture {} uses UV set {uv_set}; only sets 0 and 1 are read", self.path.display(), texture.index()));
+            self.warnings.push(format!(
+                "{}: texture {} uses UV set {uv_set}; only sets 0 and 1 are read",
+                self.path.display(),
+                texture.index()
+            ));
             return None;
         }
         let uv_transform = transform.map_or(IDENTITY_UV_TRANSFORM, |t| {
@@ -253,7 +262,9 @@ impl Loader<'_> {
         }
         let image = self.document.images().nth(image_index)?;
         let (label, file) = match image.source() {
-            gltf::image::Source::Uri { uri, .. } if !uri.starts_with("data:") => (uri.to_string(), self.folder.join(uri)),
+            gltf::image::Source::Uri { uri, .. } if !uri.starts_with("data:") => {
+                (uri.to_string(), self.folder.join(uri))
+            }
             _ => (format!("image {image_index}"), self.path.to_path_buf()),
         };
         let decoded = match gltf::image::Data::from_source(image.source(), Some(self.folder), self.buffers) {
@@ -263,12 +274,19 @@ impl Loader<'_> {
                     Some(self.textures.len() as u32 - 1)
                 }
                 None => {
-                    self.warnings.push(format!("{}: {label} has pixel format {:?}, not supported; textures using it are ignored", self.path.display(), data.format));
+                    self.warnings.push(format!(
+                        "{}: {label} has pixel format {:?}, not supported; textures using it are ignored",
+                        self.path.display(),
+                        data.format
+                    ));
                     None
                 }
             },
             Err(err) => {
-                self.warnings.push(format!("{}: cannot load {label} ({err}); textures using it are ignored", self.path.display()));
+                self.warnings.push(format!(
+                    "{}: cannot load {label} ({err}); textures using it are ignored",
+                    self.path.display()
+                ));
                 None
             }
         };
@@ -276,9 +294,18 @@ impl Loader<'_> {
         decoded
     }
 
-    fn visit(&mut self, node: &gltf::Node, parent: Mat4, default_material: u32, depth: usize) -> Result<(), SceneError> {
+    fn visit(
+        &mut self,
+        node: &gltf::Node,
+        parent: Mat4,
+        default_material: u32,
+        depth: usize,
+    ) -> Result<(), SceneError> {
         if depth > MAX_DEPTH {
-            return Err(SceneError::invalid(self.path, format!("node {} is nested more than {MAX_DEPTH} deep (a cycle?)", node.index())));
+            return Err(SceneError::invalid(
+                self.path,
+                format!("node {} is nested more than {MAX_DEPTH} deep (a cycle?)", node.index()),
+            ));
         }
         let world = parent * Mat4::from_cols_array_2d(&node.transform().matrix());
         if let Some(mesh) = node.mesh() {
@@ -329,7 +356,13 @@ impl Loader<'_> {
         });
     }
 
-    fn primitive(&mut self, mesh: &gltf::Mesh, primitive: &gltf::Primitive, world: Mat4, default_material: u32) -> Result<(), SceneError> {
+    fn primitive(
+        &mut self,
+        mesh: &gltf::Mesh,
+        primitive: &gltf::Primitive,
+        world: Mat4,
+        default_material: u32,
+    ) -> Result<(), SceneError> {
         use gltf::mesh::Mode;
         let element = format!("mesh {} primitive {}", mesh.index(), primitive.index());
         let invalid = |message: String| SceneError::invalid(self.path, format!("{element}: {message}"));
@@ -350,9 +383,12 @@ impl Loader<'_> {
             .map(|p| world.transform_point3(Vec3::from(p)))
             .collect();
         let normal_matrix = Mat3::from_mat4(world).inverse().transpose();
-        let normals: Option<Vec<Vec3>> =
-            reader.read_normals().map(|normals| normals.map(|n| (normal_matrix * Vec3::from(n)).normalize_or_zero()).collect());
-        let uv_set = |set| -> Option<Vec<Vec2>> { reader.read_tex_coords(set).map(|uvs| uvs.into_f32().map(Vec2::from).collect()) };
+        let normals: Option<Vec<Vec3>> = reader
+            .read_normals()
+            .map(|normals| normals.map(|n| (normal_matrix * Vec3::from(n)).normalize_or_zero()).collect());
+        let uv_set = |set| -> Option<Vec<Vec2>> {
+            reader.read_tex_coords(set).map(|uvs| uvs.into_f32().map(Vec2::from).collect())
+        };
         let uv_sets = [uv_set(0), uv_set(1)];
         let indices: Vec<u32> = match reader.read_indices() {
             Some(indices) => indices.into_u32().collect(),
@@ -364,7 +400,13 @@ impl Loader<'_> {
         let corners: Vec<[u32; 3]> = match primitive.mode() {
             Mode::Triangles => indices.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
             Mode::TriangleStrip => (2..indices.len())
-                .map(|i| if i % 2 == 0 { [indices[i - 2], indices[i - 1], indices[i]] } else { [indices[i - 1], indices[i - 2], indices[i]] })
+                .map(|i| {
+                    if i % 2 == 0 {
+                        [indices[i - 2], indices[i - 1], indices[i]]
+                    } else {
+                        [indices[i - 1], indices[i - 2], indices[i]]
+                    }
+                })
                 .collect(),
             _ => (2..indices.len()).map(|i| [indices[0], indices[i - 1], indices[i]]).collect(),
         };
@@ -380,9 +422,8 @@ impl Loader<'_> {
             let geometric = (triangle_positions[1] - triangle_positions[0])
                 .cross(triangle_positions[2] - triangle_positions[0])
                 .normalize_or_zero();
-            let vertex_normals = [a, b, c].map(|i| {
-                normals.as_ref().map(|n| n[i]).filter(|n| *n != Vec3::ZERO).unwrap_or(geometric)
-            });
+            let vertex_normals =
+                [a, b, c].map(|i| normals.as_ref().map(|n| n[i]).filter(|n| *n != Vec3::ZERO).unwrap_or(geometric));
             let uvs = uv_sets.each_ref().map(|set| [a, b, c].map(|i| set.as_ref().map_or(Vec2::ZERO, |uvs| uvs[i])));
             self.triangles.push(Triangle { positions: triangle_positions, normals: vertex_normals, uvs, material });
         }
@@ -419,12 +460,22 @@ impl Loader<'_> {
 
     /// The chosen camera's path: one key per frame of the animations that move
     /// it or its ancestors, or a still camera.
-    fn camera_path(&mut self, parents: &HashMap<usize, usize>, options: &GltfOptions) -> Result<Option<CameraPath>, SceneError> {
+    fn camera_path(
+        &mut self,
+        parents: &HashMap<usize, usize>,
+        options: &GltfOptions,
+    ) -> Result<Option<CameraPath>, SceneError> {
         let chosen = match &options.camera_name {
-            Some(name) => Some(self.cameras.iter().find(|(_, node, camera, _)| node == name || camera == name).ok_or_else(|| {
-                let names: Vec<String> = self.cameras.iter().map(|(_, node, camera, _)| format!("{node} ({camera})")).collect();
-                SceneError::invalid(self.path, format!("no camera named `{name}`; the file has: {}", names.join(", ")))
-            })?),
+            Some(name) => Some(
+                self.cameras.iter().find(|(_, node, camera, _)| node == name || camera == name).ok_or_else(|| {
+                    let names: Vec<String> =
+                        self.cameras.iter().map(|(_, node, camera, _)| format!("{node} ({camera})")).collect();
+                    SceneError::invalid(
+                        self.path,
+                        format!("no camera named `{name}`; the file has: {}", names.join(", ")),
+                    )
+                })?,
+            ),
             None => self.cameras.first(),
         };
         let Some(&(node, _, _, yfov)) = chosen else { return Ok(None) };
@@ -439,14 +490,17 @@ impl Loader<'_> {
         let keys = (0..frames)
             .map(|frame| {
                 let time = frame as f32 / options.fps;
-                let world = chain.iter().fold(Mat4::IDENTITY, |world, &index| world * animation.local(&nodes[index], time));
+                let world =
+                    chain.iter().fold(Mat4::IDENTITY, |world, &index| world * animation.local(&nodes[index], time));
                 let position = world.transform_point3(Vec3::ZERO);
                 let forward = world.transform_vector3(Vec3::NEG_Z).normalize_or(Vec3::NEG_Z);
                 let up = world.transform_vector3(Vec3::Y).normalize_or(Vec3::Y);
                 CameraKey { frame, position, look_at: position + forward, up }
             })
             .collect();
-        CameraPath::new(yfov.to_degrees(), keys).map(Some).map_err(|message| SceneError::invalid(self.path, format!("camera: {message}")))
+        CameraPath::new(yfov.to_degrees(), keys)
+            .map(Some)
+            .map_err(|message| SceneError::invalid(self.path, format!("camera: {message}")))
     }
 }
 
@@ -521,7 +575,9 @@ impl NodeAnimation {
                 let (Some(inputs), Some(outputs)) = (reader.read_inputs(), reader.read_outputs()) else { continue };
                 let times: Vec<f32> = inputs.collect();
                 let (property, values): (Property, Vec<[f32; 4]>) = match outputs {
-                    ReadOutputs::Translations(v) => (Property::Translation, v.map(|[x, y, z]| [x, y, z, 0.0]).collect()),
+                    ReadOutputs::Translations(v) => {
+                        (Property::Translation, v.map(|[x, y, z]| [x, y, z, 0.0]).collect())
+                    }
                     ReadOutputs::Rotations(v) => (Property::Rotation, v.into_f32().collect()),
                     ReadOutputs::Scales(v) => (Property::Scale, v.map(|[x, y, z]| [x, y, z, 0.0]).collect()),
                     ReadOutputs::MorphTargetWeights(_) => continue,

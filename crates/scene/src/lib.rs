@@ -160,19 +160,13 @@ impl Scene {
     /// [`Scene::load`] with a choice of glTF camera and animation frame rate.
     pub fn load_with(path: &Path, gltf_options: &GltfOptions) -> Result<Self, SceneError> {
         let metadata = std::fs::metadata(path).map_err(|err| SceneError::io(path, err))?;
-        let (geometry_path, folder) = if metadata.is_dir() {
-            (find_geometry_file(path)?, Some(path))
-        } else {
-            (path.to_path_buf(), None)
-        };
+        let (geometry_path, folder) =
+            if metadata.is_dir() { (find_geometry_file(path)?, Some(path)) } else { (path.to_path_buf(), None) };
         let mut scene = match extension(&geometry_path).as_deref() {
             Some("obj") => obj::load(&geometry_path)?,
             Some("gltf" | "glb") => gltf::load(&geometry_path, gltf_options)?,
             _ => {
-                return Err(SceneError::invalid(
-                    &geometry_path,
-                    "unknown scene format (expected .obj, .gltf or .glb)",
-                ));
+                return Err(SceneError::invalid(&geometry_path, "unknown scene format (expected .obj, .gltf or .glb)"));
             }
         };
         scene.source = path.to_path_buf();
@@ -230,10 +224,7 @@ impl Scene {
         self.environment.sky.is_some()
             || self.environment.sun.is_some()
             || !self.environment.lights.is_empty()
-            || self
-                .triangles
-                .iter()
-                .any(|triangle| self.materials[triangle.material as usize].is_emissive())
+            || self.triangles.iter().any(|triangle| self.materials[triangle.material as usize].is_emissive())
     }
 
     pub fn bounds(&self) -> Bounds {
@@ -253,10 +244,8 @@ impl Scene {
     /// Refuses non-finite vertices and empty scenes; drops zero-area triangles
     /// with one warning, since they can never be hit and would confuse light sampling.
     fn validate_geometry(&mut self, geometry_path: &Path) -> Result<(), SceneError> {
-        if let Some(index) = self
-            .triangles
-            .iter()
-            .position(|triangle| !triangle.positions.iter().all(|p| p.is_finite()))
+        if let Some(index) =
+            self.triangles.iter().position(|triangle| !triangle.positions.iter().all(|p| p.is_finite()))
         {
             return Err(SceneError::invalid(
                 geometry_path,
@@ -267,10 +256,8 @@ impl Scene {
         self.triangles.retain(|triangle| triangle.area() > 0.0);
         let dropped = before - self.triangles.len();
         if dropped > 0 {
-            self.warnings.push(format!(
-                "{}: dropped {dropped} degenerate (zero-area) triangles",
-                geometry_path.display()
-            ));
+            self.warnings
+                .push(format!("{}: dropped {dropped} degenerate (zero-area) triangles", geometry_path.display()));
         }
         if self.triangles.is_empty() {
             return Err(SceneError::invalid(geometry_path, "the scene has no triangles"));

@@ -30,18 +30,14 @@ pub fn load(path: &Path) -> Result<Scene, SceneError> {
     let mut warnings = Vec::new();
     let library_failed = materials.is_err();
     let obj_materials = materials.unwrap_or_else(|err| {
-        warnings.push(format!(
-            "{}: cannot load its material library ({err}); every face uses grey 0.8",
-            path.display()
-        ));
+        warnings
+            .push(format!("{}: cannot load its material library ({err}); every face uses grey 0.8", path.display()));
         Vec::new()
     });
 
     let mut textures = TextureCache::default();
-    let mut materials: Vec<Material> = obj_materials
-        .iter()
-        .map(|material| convert_material(material, folder, &mut textures, &mut warnings))
-        .collect();
+    let mut materials: Vec<Material> =
+        obj_materials.iter().map(|material| convert_material(material, folder, &mut textures, &mut warnings)).collect();
     let fallback_index = materials.len() as u32;
     let mut uses_fallback = false;
 

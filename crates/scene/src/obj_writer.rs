@@ -24,7 +24,8 @@ impl Scene {
                 let ([px, py, pz], [nx, ny, nz]) = (triangle.positions[i].to_array(), triangle.normals[i].to_array());
                 let uv = triangle.uvs[0][i];
                 // Full precision ({:?} prints the shortest exact decimal); OBJ's v runs up the image.
-                let _ = writeln!(obj, "v {px:?} {py:?} {pz:?}\nvn {nx:?} {ny:?} {nz:?}\nvt {:?} {:?}", uv.x, 1.0 - uv.y);
+                let _ =
+                    writeln!(obj, "v {px:?} {py:?} {pz:?}\nvn {nx:?} {ny:?} {nz:?}\nvt {:?} {:?}", uv.x, 1.0 - uv.y);
             }
             let k = 3 * index + 1;
             let _ = writeln!(obj, "f {k}/{k}/{k} {}/{}/{} {}/{}/{}", k + 1, k + 1, k + 1, k + 2, k + 2, k + 2);
@@ -33,7 +34,11 @@ impl Scene {
         for (index, material) in self.materials.iter().enumerate() {
             let [r, g, b] = material.base_color.to_array();
             let [er, eg, eb] = material.emission.to_array();
-            let _ = writeln!(mtl, "newmtl m{index}\nKd {r:?} {g:?} {b:?}\nKe {er:?} {eg:?} {eb:?}\nd {:?}", material.opacity);
+            let _ = writeln!(
+                mtl,
+                "newmtl m{index}\nKd {r:?} {g:?} {b:?}\nKe {er:?} {eg:?} {eb:?}\nd {:?}",
+                material.opacity
+            );
             if let Some(path) = self.image_file(material.base_color_texture) {
                 let _ = writeln!(mtl, "map_Kd {path}");
             }

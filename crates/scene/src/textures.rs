@@ -64,8 +64,8 @@ impl TextureRef {
 impl Texture {
     /// Decodes a PNG or JPEG file.
     pub fn load(path: &Path) -> Result<Self, SceneError> {
-        let image = image::open(path)
-            .map_err(|err| SceneError::invalid(path, format!("cannot decode texture: {err}")))?;
+        let image =
+            image::open(path).map_err(|err| SceneError::invalid(path, format!("cannot decode texture: {err}")))?;
         Ok(Self::from_image(path.to_path_buf(), image))
     }
 

@@ -28,7 +28,10 @@ fn bay(column_radius: f32) -> Mesh {
     let span = BAY / 2.0;
     let segments = 24;
     for i in 0..segments {
-        let (a0, a1) = (std::f32::consts::PI * i as f32 / segments as f32, std::f32::consts::PI * (i + 1) as f32 / segments as f32);
+        let (a0, a1) = (
+            std::f32::consts::PI * i as f32 / segments as f32,
+            std::f32::consts::PI * (i + 1) as f32 / segments as f32,
+        );
         let point = |a: f32, r: f32| Vec3::new(0.0, 3.8 + a.sin() * r, span - a.cos() * r);
         let (inner, outer) = (span - 0.35, span + 0.05);
         let (p0, p1, p2, p3) = (point(a0, inner), point(a1, inner), point(a1, outer), point(a0, outer));
@@ -59,7 +62,8 @@ fn banner(width: f32, length: f32, folds: f32) -> Mesh {
             let x = (u - 0.5) * width;
             let fold = (u * folds * std::f32::consts::TAU).sin() * 0.08 * (0.3 + v);
             mesh.positions.push(Vec3::new(x, -v * length, fold));
-            let slope = (u * folds * std::f32::consts::TAU).cos() * 0.08 * (0.3 + v) * folds * std::f32::consts::TAU / width;
+            let slope =
+                (u * folds * std::f32::consts::TAU).cos() * 0.08 * (0.3 + v) * folds * std::f32::consts::TAU / width;
             mesh.normals.push(Vec3::new(-slope, 0.0, 1.0).normalize());
             mesh.uvs.push(glam::Vec2::new(u, v * length / width));
         }
@@ -84,7 +88,8 @@ pub fn generate(folder: &Path) -> Result<usize> {
     let mut gltf = GltfWriter::default();
     let stone = gltf.material(MaterialSpec::textured("stone", "stone.png"));
     let paving = gltf.material(MaterialSpec::textured("paving", "paving.png"));
-    let cloths = ["cloth-red.png", "cloth-green.png", "cloth-blue.png"].map(|file| gltf.material(MaterialSpec::textured(file, file)));
+    let cloths = ["cloth-red.png", "cloth-green.png", "cloth-blue.png"]
+        .map(|file| gltf.material(MaterialSpec::textured(file, file)));
 
     // Floor, outer walls and the gallery roofs; the court is open to the sky.
     let (x0, x1, z0, z1) = (-GALLERY, COURT_X + GALLERY, -GALLERY, COURT_Z + GALLERY);
@@ -128,7 +133,9 @@ pub fn generate(folder: &Path) -> Result<usize> {
     column.cylinder(Vec3::ZERO, 0.32, 3.8, 48);
     let last_column = gltf.mesh("last column", &[(&column, stone)]);
     let bays = (COURT_Z / BAY) as u32;
-    for (side_x, rotation, offset) in [(0.0f32, Quat::IDENTITY, 0.0), (COURT_X, Quat::from_rotation_y(std::f32::consts::PI), BAY)] {
+    for (side_x, rotation, offset) in
+        [(0.0f32, Quat::IDENTITY, 0.0), (COURT_X, Quat::from_rotation_y(std::f32::consts::PI), BAY)]
+    {
         for storey in 0..2 {
             let y = storey as f32 * STOREY;
             for i in 0..bays {
@@ -146,7 +153,8 @@ pub fn generate(folder: &Path) -> Result<usize> {
     for i in 0..6 {
         let z = 2.0 + i as f32 * 4.0;
         for (x, turn) in [(0.9f32, std::f32::consts::FRAC_PI_2), (COURT_X - 0.9, -std::f32::consts::FRAC_PI_2)] {
-            let transform = Mat4::from_rotation_translation(Quat::from_rotation_y(turn), Vec3::new(x, 2.0 * STOREY - 0.2, z));
+            let transform =
+                Mat4::from_rotation_translation(Quat::from_rotation_y(turn), Vec3::new(x, 2.0 * STOREY - 0.2, z));
             gltf.instance(banners[(i + (x > 5.0) as usize) % 3], transform);
         }
     }
@@ -161,6 +169,11 @@ pub fn generate(folder: &Path) -> Result<usize> {
         (150, [8.0, 1.6, 16.0], [2.0, 4.0, 22.0]),
         (199, [11.5, 1.7, 20.0], [4.0, 3.0, 8.0]),
     ];
-    write_camera(folder, "camera.toml", 55.0, &keys.map(|(frame, position, look_at)| CameraKeyframe { frame, position, look_at }))?;
+    write_camera(
+        folder,
+        "camera.toml",
+        55.0,
+        &keys.map(|(frame, position, look_at)| CameraKeyframe { frame, position, look_at }),
+    )?;
     Ok(triangles)
 }

@@ -61,9 +61,19 @@ pub fn generate(folder: &Path) -> Result<usize> {
         let centre = (i as f32 + 0.5) * pitch;
         for k in 1..4 {
             let y = sill + (lintel - sill) * k as f32 / 4.0;
-            frames.cuboid(Vec3::new(centre - pitch / 2.0, y - 0.03, DEPTH + 0.05), Vec3::new(centre + pitch / 2.0, y + 0.03, DEPTH + 0.12), 1.0, false);
+            frames.cuboid(
+                Vec3::new(centre - pitch / 2.0, y - 0.03, DEPTH + 0.05),
+                Vec3::new(centre + pitch / 2.0, y + 0.03, DEPTH + 0.12),
+                1.0,
+                false,
+            );
         }
-        frames.cuboid(Vec3::new(centre - 0.03, sill, DEPTH + 0.05), Vec3::new(centre + 0.03, lintel, DEPTH + 0.12), 1.0, false);
+        frames.cuboid(
+            Vec3::new(centre - 0.03, sill, DEPTH + 0.05),
+            Vec3::new(centre + 0.03, lintel, DEPTH + 0.12),
+            1.0,
+            false,
+        );
     }
 
     // The board on the front wall and shelves of books on the left wall.
@@ -93,10 +103,21 @@ pub fn generate(folder: &Path) -> Result<usize> {
 
     let shell = gltf.mesh(
         "shell",
-        &[(&floor, floor_material), (&ceiling, ceiling_material), (&walls, wall_material), (&frames, frame_material), (&board, board_material), (&shelves, wood_material), (&books, books_material)],
+        &[
+            (&floor, floor_material),
+            (&ceiling, ceiling_material),
+            (&walls, wall_material),
+            (&frames, frame_material),
+            (&board, board_material),
+            (&shelves, wood_material),
+            (&books, books_material),
+        ],
     );
     gltf.instance(shell, Mat4::IDENTITY);
-    let desk = gltf.mesh("desk and chair", &[(&desk_wood, wood_material), (&desk_metal, metal_material), (&chair, chair_material)]);
+    let desk = gltf.mesh(
+        "desk and chair",
+        &[(&desk_wood, wood_material), (&desk_metal, metal_material), (&chair, chair_material)],
+    );
     for row in 0..4 {
         for column in 0..3 {
             let position = Vec3::new(2.0 + column as f32 * 2.5, 0.0, 2.2 + row as f32 * 1.2);
@@ -117,6 +138,11 @@ pub fn generate(folder: &Path) -> Result<usize> {
         (150, [7.2, 1.5, 4.2], [4.0, 1.1, 0.0]),
         (199, [7.9, 1.7, 3.4], [3.0, 0.9, 0.0]),
     ];
-    write_camera(folder, "camera.toml", 50.0, &keys.map(|(frame, position, look_at)| CameraKeyframe { frame, position, look_at }))?;
+    write_camera(
+        folder,
+        "camera.toml",
+        50.0,
+        &keys.map(|(frame, position, look_at)| CameraKeyframe { frame, position, look_at }),
+    )?;
     Ok(triangles)
 }

@@ -42,7 +42,12 @@ fn crown(count: usize, centre: Vec3, radii: Vec3, leaf_size: f32, seed: u64) -> 
         if p.length() > 1.0 || p.length() < 0.55 {
             continue;
         }
-        let rotation = Quat::from_euler(glam::EulerRot::YXZ, random.range(0.0, std::f32::consts::TAU), random.range(-1.2, 1.2), random.range(-0.8, 0.8));
+        let rotation = Quat::from_euler(
+            glam::EulerRot::YXZ,
+            random.range(0.0, std::f32::consts::TAU),
+            random.range(-1.2, 1.2),
+            random.range(-0.8, 0.8),
+        );
         mesh.leaf(centre + p * radii, rotation, leaf_size * random.range(0.7, 1.3));
     }
     mesh
@@ -92,10 +97,25 @@ pub fn generate(folder: &Path) -> Result<usize> {
         let doors = [(-5.0, -3.6), (3.0, 4.4)];
         let mut x = left;
         for (door_start, door_end) in doors {
-            wall.cuboid(Vec3::new(x, 0.0, -SIZE / 2.0 - thickness), Vec3::new(door_start, WALL_HEIGHT, -SIZE / 2.0), 0.5, false);
-            wall.cuboid(Vec3::new(door_start, 2.6, -SIZE / 2.0 - thickness), Vec3::new(door_end, WALL_HEIGHT, -SIZE / 2.0), 0.5, false);
+            wall.cuboid(
+                Vec3::new(x, 0.0, -SIZE / 2.0 - thickness),
+                Vec3::new(door_start, WALL_HEIGHT, -SIZE / 2.0),
+                0.5,
+                false,
+            );
+            wall.cuboid(
+                Vec3::new(door_start, 2.6, -SIZE / 2.0 - thickness),
+                Vec3::new(door_end, WALL_HEIGHT, -SIZE / 2.0),
+                0.5,
+                false,
+            );
             // A screen wall behind each doorway, so it opens onto a wall, not the horizon.
-            wall.cuboid(Vec3::new(door_start, 0.0, -SIZE / 2.0 - thickness - 1.5), Vec3::new(door_end, 2.6, -SIZE / 2.0 - thickness - 1.2), 0.5, false);
+            wall.cuboid(
+                Vec3::new(door_start, 0.0, -SIZE / 2.0 - thickness - 1.5),
+                Vec3::new(door_end, 2.6, -SIZE / 2.0 - thickness - 1.2),
+                0.5,
+                false,
+            );
             x = door_end;
         }
         wall.cuboid(Vec3::new(x, 0.0, -SIZE / 2.0 - thickness), Vec3::new(right, WALL_HEIGHT, -SIZE / 2.0), 0.5, false);
@@ -112,7 +132,8 @@ pub fn generate(folder: &Path) -> Result<usize> {
         crown(25_000, Vec3::new(0.0, 4.6, 0.0), Vec3::new(1.8, 2.0, 1.9), 0.15, 32),
     ];
     let trees = [0, 1].map(|i| gltf.mesh("tree", &[(&trunk, bark_material), (&crowns[i], leaf_materials[i])]));
-    let tree_spots = [(4.0, 4.5), (15.5, 4.0), (4.5, 15.5), (16.0, 16.0), (10.0, 10.0), (9.0, 3.2), (3.2, 10.5), (16.8, 10.0)];
+    let tree_spots =
+        [(4.0, 4.5), (15.5, 4.0), (4.5, 15.5), (16.0, 16.0), (10.0, 10.0), (9.0, 3.2), (3.2, 10.5), (16.8, 10.0)];
     let mut random = Random(41);
     for (i, (x, z)) in tree_spots.into_iter().enumerate() {
         let transform = Mat4::from_scale_rotation_translation(
@@ -153,7 +174,10 @@ pub fn generate(folder: &Path) -> Result<usize> {
         for k in 0..4 {
             let angle = k as f32 * std::f32::consts::FRAC_PI_2 + 0.3;
             let offset = Vec3::new(angle.sin(), 0.0, angle.cos()) * 0.8;
-            gltf.instance(chair, Mat4::from_rotation_translation(Quat::from_rotation_y(angle), Vec3::new(x, 0.0, z) + offset));
+            gltf.instance(
+                chair,
+                Mat4::from_rotation_translation(Quat::from_rotation_y(angle), Vec3::new(x, 0.0, z) + offset),
+            );
         }
     }
     let triangles = gltf.triangle_count();

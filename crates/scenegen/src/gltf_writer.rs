@@ -81,11 +81,15 @@ impl GltfWriter {
                 continue;
             }
             triangles += mesh.triangle_count();
-            let positions = self.floats(mesh.positions.iter().flat_map(|p| p.to_array()), mesh.positions.len(), "VEC3", true);
-            let normals = self.floats(mesh.normals.iter().flat_map(|n| n.to_array()), mesh.normals.len(), "VEC3", false);
+            let positions =
+                self.floats(mesh.positions.iter().flat_map(|p| p.to_array()), mesh.positions.len(), "VEC3", true);
+            let normals =
+                self.floats(mesh.normals.iter().flat_map(|n| n.to_array()), mesh.normals.len(), "VEC3", false);
             let uvs = self.floats(mesh.uvs.iter().flat_map(|uv| uv.to_array()), mesh.uvs.len(), "VEC2", false);
             let indices = self.view(mesh.indices.iter().flat_map(|i| i.to_le_bytes()).collect(), Some(34963));
-            self.accessors.push(json!({"bufferView": indices, "componentType": 5125, "count": mesh.indices.len(), "type": "SCALAR"}));
+            self.accessors.push(
+                json!({"bufferView": indices, "componentType": 5125, "count": mesh.indices.len(), "type": "SCALAR"}),
+            );
             json_primitives.push(json!({
                 "attributes": {"POSITION": positions, "NORMAL": normals, "TEXCOORD_0": uvs},
                 "indices": self.accessors.len() - 1,
@@ -158,6 +162,7 @@ impl GltfWriter {
             "accessors": self.accessors,
         });
         let path = folder.join(format!("{name}.gltf"));
-        std::fs::write(&path, serde_json::to_string(&document)? + "\n").with_context(|| format!("writing {}", path.display()))
+        std::fs::write(&path, serde_json::to_string(&document)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))
     }
 }

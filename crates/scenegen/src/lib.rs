@@ -28,7 +28,13 @@ pub fn write_camera(folder: &Path, name: &str, fov_y_deg: f32, keys: &[CameraKey
     for key in keys {
         text += &format!(
             "\n[[key]]\nframe = {}\nposition = [{:.3}, {:.3}, {:.3}]\nlook_at = [{:.3}, {:.3}, {:.3}]\n",
-            key.frame, key.position[0], key.position[1], key.position[2], key.look_at[0], key.look_at[1], key.look_at[2]
+            key.frame,
+            key.position[0],
+            key.position[1],
+            key.position[2],
+            key.look_at[0],
+            key.look_at[1],
+            key.look_at[2]
         );
     }
     let path = folder.join(name);

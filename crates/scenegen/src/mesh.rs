@@ -21,7 +21,8 @@ impl Mesh {
     pub fn quad(&mut self, corners: [Vec3; 4], uv_scale: f32) {
         let normal = (corners[1] - corners[0]).cross(corners[3] - corners[0]).normalize();
         let (width, height) = ((corners[1] - corners[0]).length(), (corners[3] - corners[0]).length());
-        let uvs = [Vec2::new(0.0, height), Vec2::new(width, height), Vec2::new(width, 0.0), Vec2::ZERO].map(|uv| uv * uv_scale);
+        let uvs = [Vec2::new(0.0, height), Vec2::new(width, height), Vec2::new(width, 0.0), Vec2::ZERO]
+            .map(|uv| uv * uv_scale);
         let base = self.positions.len() as u32;
         for (position, uv) in corners.into_iter().zip(uvs) {
             self.positions.push(position);
@@ -80,7 +81,10 @@ impl Mesh {
                 for point in [rim(i), rim(i + 1)] {
                     self.positions.push(point);
                     self.normals.push(normal);
-                    self.uvs.push(Vec2::new(0.5 + (point.x - base.x) / radius * 0.5, 0.5 + (point.z - base.z) / radius * 0.5));
+                    self.uvs.push(Vec2::new(
+                        0.5 + (point.x - base.x) / radius * 0.5,
+                        0.5 + (point.z - base.z) / radius * 0.5,
+                    ));
                 }
                 if normal.y > 0.0 {
                     self.indices.extend([centre, start, start + 1]);
@@ -93,11 +97,14 @@ impl Mesh {
 
     /// A leaf: a quad of size `size` with the whole leaf texture on it.
     pub fn leaf(&mut self, centre: Vec3, rotation: Quat, size: f32) {
-        let corners = [Vec3::new(-0.5, 0.0, 0.0), Vec3::new(0.5, 0.0, 0.0), Vec3::new(0.5, 1.0, 0.0), Vec3::new(-0.5, 1.0, 0.0)]
-            .map(|c| centre + rotation * (c * size));
+        let corners =
+            [Vec3::new(-0.5, 0.0, 0.0), Vec3::new(0.5, 0.0, 0.0), Vec3::new(0.5, 1.0, 0.0), Vec3::new(-0.5, 1.0, 0.0)]
+                .map(|c| centre + rotation * (c * size));
         let normal = (rotation * Vec3::Z).normalize();
         let base = self.positions.len() as u32;
-        for (corner, uv) in corners.into_iter().zip([Vec2::new(0.0, 1.0), Vec2::new(1.0, 1.0), Vec2::new(1.0, 0.0), Vec2::ZERO]) {
+        for (corner, uv) in
+            corners.into_iter().zip([Vec2::new(0.0, 1.0), Vec2::new(1.0, 1.0), Vec2::new(1.0, 0.0), Vec2::ZERO])
+        {
             self.positions.push(corner);
             self.normals.push(normal);
             self.uvs.push(uv);

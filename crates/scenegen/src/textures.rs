@@ -93,7 +93,8 @@ pub fn chalkboard(path: &Path, seed: u64) -> Result<()> {
 
 /// Book spines: vertical bands of assorted colours.
 pub fn books(path: &Path, seed: u64) -> Result<()> {
-    let palette = [[0.5, 0.08, 0.06], [0.1, 0.2, 0.45], [0.08, 0.3, 0.1], [0.6, 0.5, 0.1], [0.3, 0.3, 0.3], [0.55, 0.3, 0.1]];
+    let palette =
+        [[0.5, 0.08, 0.06], [0.1, 0.2, 0.45], [0.08, 0.3, 0.1], [0.6, 0.5, 0.1], [0.3, 0.3, 0.3], [0.55, 0.3, 0.1]];
     save_rgb(path, |u, v| {
         let band = (u * 20.0).floor() as i64;
         let colour = palette[(hash(band, 0, seed) * palette.len() as f32) as usize % palette.len()];

@@ -15,9 +15,14 @@ fn committed_scenes_match_the_generator_byte_for_byte() {
         let generated = dir.path().join(name);
         for entry in std::fs::read_dir(&generated).unwrap() {
             let file = entry.unwrap().file_name();
-            let committed = std::fs::read(repo_scenes().join(name).join(&file))
-                .unwrap_or_else(|_| panic!("scenes/{name}/{} is not committed; run `make scenes`", file.to_string_lossy()));
-            assert!(committed == std::fs::read(generated.join(&file)).unwrap(), "scenes/{name}/{} is stale; run `make scenes`", file.to_string_lossy());
+            let committed = std::fs::read(repo_scenes().join(name).join(&file)).unwrap_or_else(|_| {
+                panic!("scenes/{name}/{} is not committed; run `make scenes`", file.to_string_lossy())
+            });
+            assert!(
+                committed == std::fs::read(generated.join(&file)).unwrap(),
+                "scenes/{name}/{} is stale; run `make scenes`",
+                file.to_string_lossy()
+            );
         }
     }
 }
@@ -35,7 +40,11 @@ fn shipped_scenes_load_with_their_sizes_lights_and_camera_paths() {
         assert!(!scene.textures.is_empty(), "{name} has albedo textures");
         assert!(folder_size(name) < 20_000_000, "{name}: {} bytes", folder_size(name));
         let camera = scene.camera.clone().expect("a camera path");
-        assert!(camera.keys.last().unwrap().frame >= 199, "{name}: camera path of {} frames", camera.keys.last().unwrap().frame + 1);
+        assert!(
+            camera.keys.last().unwrap().frame >= 199,
+            "{name}: camera path of {} frames",
+            camera.keys.last().unwrap().frame + 1
+        );
         // It renders: a lit, finite frame.
         let renderer = render::Renderer::new(&scene);
         let settings = render::RenderSettings { width: 16, height: 16, spp: 2, seed: 1, max_bounces: 1 };
