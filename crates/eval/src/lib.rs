@@ -131,8 +131,7 @@ pub fn evaluate_input(input: &Path, target: &Path) -> Result<Evaluation, EvalErr
     let (input_set, target_set) = (dataset::Dataset::open(input)?, dataset::Dataset::open(target)?);
     let pair = dataset::Pair::new(input_set, target_set, dataset::TargetKind::Clean)?;
     let count = pair.input.manifest.frame_count();
-    let mut outputs = Vec::with_capacity(count);
-    let mut references = Vec::with_capacity(count);
+    let mut temporal = metrics::TemporalError::default();
     let mut frames = Vec::with_capacity(count);
     for index in 0..count {
         let (image, reference) = (dataset_frame(&pair.input, index)?, dataset_frame(&pair.target, index)?);
@@ -140,8 +139,7 @@ pub fn evaluate_input(input: &Path, target: &Path) -> Result<Evaluation, EvalErr
         check_finite(&reference, target)?;
         let scores = metrics::score(&image, &reference);
         frames.push((pair.input.manifest.frames.start + index as u32, scores));
-        outputs.push(image);
-        references.push(reference);
+        temporal.add(&image, &reference);
     }
     let n = frames.len() as f64;
     let mean_of = |f: &dyn Fn(&Scores) -> f64| frames.iter().map(|(_, s)| f(s)).sum::<f64>() / n;
@@ -158,6 +156,6 @@ pub fn evaluate_input(input: &Path, target: &Path) -> Result<Evaluation, EvalErr
         scored: "input (no denoising)".into(),
         frames: frames.into_iter().map(|(frame, scores)| FrameScores { frame, scores: scores.into() }).collect(),
         mean,
-        tpsnr: metrics::temporal_psnr(&outputs, &references).map(number_or_inf),
+        tpsnr: temporal.psnr().map(number_or_inf),
     })
 }

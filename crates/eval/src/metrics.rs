@@ -146,26 +146,34 @@ pub fn score(image: &Image, reference: &Image) -> Scores {
 
 /// PSNR of consecutive-frame differences of tonemapped sequences ("tPSNR"):
 /// from the MSE between (out[t] - out[t-1]) and (ref[t] - ref[t-1]) over all
-/// pairs. `None` for sequences of one frame.
-pub fn temporal_psnr(output: &[Image], reference: &[Image]) -> Option<f64> {
-    if output.len() < 2 {
-        return None;
-    }
-    let (out, refs): (Vec<Image>, Vec<Image>) =
-        (output.iter().map(Image::tonemapped).collect(), reference.iter().map(Image::tonemapped).collect());
-    let mut sum = 0.0;
-    let mut count = 0usize;
-    for t in 1..out.len() {
-        for i in 0..out[t].rgb.len() {
-            for c in 0..3 {
-                let d_out = out[t].rgb[i][c] as f64 - out[t - 1].rgb[i][c] as f64;
-                let d_ref = refs[t].rgb[i][c] as f64 - refs[t - 1].rgb[i][c] as f64;
-                sum += (d_out - d_ref).powi(2);
-                count += 1;
+/// pairs. Frames are added one at a time, so a sequence is never held whole.
+#[derive(Default)]
+pub struct TemporalError {
+    previous: Option<(Image, Image)>,
+    sum: f64,
+    count: usize,
+}
+
+impl TemporalError {
+    pub fn add(&mut self, output: &Image, reference: &Image) {
+        let (out, refs) = (output.tonemapped(), reference.tonemapped());
+        if let Some((previous_out, previous_ref)) = &self.previous {
+            for i in 0..out.rgb.len() {
+                for c in 0..3 {
+                    let d_out = out.rgb[i][c] as f64 - previous_out.rgb[i][c] as f64;
+                    let d_ref = refs.rgb[i][c] as f64 - previous_ref.rgb[i][c] as f64;
+                    self.sum += (d_out - d_ref).powi(2);
+                    self.count += 1;
+                }
             }
         }
+        self.previous = Some((out, refs));
     }
-    Some(psnr_from_mse(sum / count as f64))
+
+    /// `None` until two frames have been added.
+    pub fn psnr(&self) -> Option<f64> {
+        (self.count > 0).then(|| psnr_from_mse(self.sum / self.count as f64))
+    }
 }
 
 #[cfg(test)]
@@ -240,8 +248,16 @@ mod tests {
         let output: Vec<Image> = (0..4).map(|t| gray(4, 4, &[if t % 2 == 0 { 0.4 } else { 0.6 }; 16])).collect();
         let difference = reinhard(0.6) as f64 - reinhard(0.4) as f64;
         let expected = psnr_from_mse(difference * difference);
-        assert!((temporal_psnr(&output, &reference).unwrap() - expected).abs() < 1e-6);
-        assert_eq!(temporal_psnr(&reference, &reference), Some(f64::INFINITY));
+        let temporal = |output: &[Image]| {
+            let mut error = TemporalError::default();
+            for (out, refs) in output.iter().zip(&reference) {
+                error.add(out, refs);
+            }
+            error.psnr()
+        };
+        assert!((temporal(&output).unwrap() - expected).abs() < 1e-6);
+        assert_eq!(temporal(&reference), Some(f64::INFINITY));
+        assert_eq!(temporal(&reference[..1]), None);
         assert!(still_tonemapped > 0.0);
     }
 }
