@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use glam::Vec3;
+use glam::{DVec3, Vec3};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use scene::{CameraPath, Scene};
@@ -140,7 +140,7 @@ impl<'a> Renderer<'a> {
                 nonfinite_samples += sums.nonfinite as u64;
                 let finite = (settings.spp - sums.nonfinite).max(1) as f32;
                 let samples = settings.spp as f32;
-                frame.color[index] = (sums.radiance / finite).to_array();
+                frame.color[index] = (sums.radiance / finite as f64).as_vec3().to_array();
                 frame.albedo[index] = (sums.albedo / samples).to_array();
                 frame.normal[index] = sums.normal.normalize_or_zero().to_array();
                 frame.depth[index] = if sums.hits > 0 { sums.depth / sums.hits as f32 } else { 0.0 };
@@ -152,7 +152,8 @@ impl<'a> Renderer<'a> {
 
 /// Sums over one pixel's samples.
 struct PixelSums {
-    radiance: Vec3,
+    /// In f64: thousands of samples of high dynamic range would lose digits in f32.
+    radiance: DVec3,
     albedo: Vec3,
     normal: Vec3,
     depth: f32,
@@ -170,7 +171,7 @@ fn render_pixel(
 ) -> PixelSums {
     let pixel = y as u64 * settings.width as u64 + x as u64;
     let mut sums =
-        PixelSums { radiance: Vec3::ZERO, albedo: Vec3::ZERO, normal: Vec3::ZERO, depth: 0.0, hits: 0, nonfinite: 0 };
+        PixelSums { radiance: DVec3::ZERO, albedo: Vec3::ZERO, normal: Vec3::ZERO, depth: 0.0, hits: 0, nonfinite: 0 };
     for sample_index in 0..settings.spp {
         let mut sampler = Sampler::new(settings.seed, frame, pixel, sample_index);
         // Box filter: a uniform position inside the pixel.
@@ -178,7 +179,7 @@ fn render_pixel(
         let direction = camera.direction(x as f32 + jx, y as f32 + jy);
         let sample = integrator.sample(camera.position, direction, &mut sampler);
         if sample.radiance.is_finite() {
-            sums.radiance += sample.radiance;
+            sums.radiance += sample.radiance.as_dvec3();
         } else {
             sums.nonfinite += 1;
         }
