@@ -41,6 +41,18 @@ fn assert_failure_mentioning(output: &Output, needle: &str) {
 
 /// Renders frames of `scene` into `out` with small settings.
 fn render(scene: &Path, out: &Path, spp: u32, seed: u64, frames: &str, extra: &[&str]) -> Output {
+    render_with_env(scene, out, spp, seed, frames, extra, &[])
+}
+
+fn render_with_env(
+    scene: &Path,
+    out: &Path,
+    spp: u32,
+    seed: u64,
+    frames: &str,
+    extra: &[&str],
+    envs: &[(&str, &str)],
+) -> Output {
     let spp = spp.to_string();
     let seed = seed.to_string();
     let mut args = vec![
@@ -61,7 +73,7 @@ fn render(scene: &Path, out: &Path, spp: u32, seed: u64, frames: &str, extra: &[
         out.to_str().unwrap(),
     ];
     args.extend_from_slice(extra);
-    sppkit(&args, &[])
+    sppkit(&args, envs)
 }
 
 fn read_frame(dir: &Path, frame: u32) -> (Frame, FrameInfo) {
@@ -111,25 +123,7 @@ fn the_same_seed_gives_the_same_bits_on_one_thread_and_on_two() {
     let (one, two, env) = (dir.path().join("one"), dir.path().join("two"), dir.path().join("env"));
     assert_success(&render(&cornell_box(), &one, 8, 5, "0..2", &["--threads", "1"]));
     assert_success(&render(&cornell_box(), &two, 8, 5, "0..2", &["--threads", "2"]));
-    let scene = cornell_box();
-    let args = [
-        "render",
-        "--scene",
-        scene.to_str().unwrap(),
-        "--width",
-        "24",
-        "--height",
-        "20",
-        "--spp",
-        "8",
-        "--seed",
-        "5",
-        "--frames",
-        "0..2",
-        "--out",
-        env.to_str().unwrap(),
-    ];
-    assert_success(&sppkit(&args, &[("RAYON_NUM_THREADS", "1")]));
+    assert_success(&render_with_env(&cornell_box(), &env, 8, 5, "0..2", &[], &[("RAYON_NUM_THREADS", "1")]));
     // Pixels and header values are compared, not file bytes: the exr crate
     // writes header attributes in hash-map order, which varies per process.
     for frame in 0..2 {

@@ -5,7 +5,6 @@ pub mod metrics;
 
 use std::path::{Path, PathBuf};
 
-use exr::prelude::{ReadChannels, ReadLayers, read};
 use serde::Serialize;
 
 pub use metrics::{Image, Scores};
@@ -16,6 +15,8 @@ pub enum EvalError {
     Invalid { path: PathBuf, message: String },
     #[error(transparent)]
     Dataset(#[from] dataset::DatasetError),
+    #[error(transparent)]
+    Exr(#[from] render::RenderError),
 }
 
 fn invalid(path: &Path, message: impl Into<String>) -> EvalError {
@@ -24,27 +25,8 @@ fn invalid(path: &Path, message: impl Into<String>) -> EvalError {
 
 /// Reads the R, G, B channels of an OpenEXR file (any other channels are ignored).
 pub fn read_exr_rgb(path: &Path) -> Result<Image, EvalError> {
-    let image = read()
-        .no_deep_data()
-        .largest_resolution_level()
-        .all_channels()
-        .first_valid_layer()
-        .all_attributes()
-        .from_file(path)
-        .map_err(|err| invalid(path, err.to_string()))?;
-    let layer = image.layer_data;
-    let (width, height) = (layer.size.width(), layer.size.height());
-    let channel = |name: &str| -> Result<Vec<f32>, EvalError> {
-        layer
-            .channel_data
-            .list
-            .iter()
-            .find(|channel| channel.name.to_string() == name)
-            .map(|channel| channel.sample_data.values_as_f32().collect())
-            .ok_or_else(|| invalid(path, format!("has no `{name}` channel")))
-    };
-    let (r, g, b) = (channel("R")?, channel("G")?, channel("B")?);
-    Ok(Image { width, height, rgb: (0..width * height).map(|i| [r[i], g[i], b[i]]).collect() })
+    let exr = render::film::ExrChannels::read(path)?;
+    Ok(Image { width: exr.width, height: exr.height, rgb: exr.triples(["R", "G", "B"])? })
 }
 
 /// Refuses images with NaN or infinite values: they would otherwise tonemap

@@ -95,7 +95,34 @@ impl Frame {
 
     /// Reads a frame written by [`Frame::write`], with its header.
     pub fn read(path: &Path) -> Result<(Self, FrameInfo), RenderError> {
-        let exr_error = |message: String| RenderError::Exr { path: path.to_path_buf(), message };
+        let exr = ExrChannels::read(path)?;
+        let (width, height) = (exr.width, exr.height);
+        let frame = Frame {
+            width,
+            height,
+            color: exr.triples(COLOR)?,
+            albedo: exr.triples(ALBEDO)?,
+            normal: exr.triples(NORMAL)?,
+            depth: exr.channel(DEPTH)?,
+        };
+        let info = FrameInfo::from_attributes(&exr.attributes)
+            .map_err(|message| RenderError::Exr { path: path.to_path_buf(), message })?;
+        Ok((frame, info))
+    }
+}
+
+/// The channels and header attributes of an OpenEXR file's first layer, for
+/// frames and for images other tools wrote.
+pub struct ExrChannels {
+    pub path: PathBuf,
+    pub width: usize,
+    pub height: usize,
+    channels: Vec<(String, Vec<f32>)>,
+    attributes: std::collections::HashMap<Text, AttributeValue>,
+}
+
+impl ExrChannels {
+    pub fn read(path: &Path) -> Result<Self, RenderError> {
         let image = read()
             .no_deep_data()
             .largest_resolution_level()
@@ -103,32 +130,36 @@ impl Frame {
             .first_valid_layer()
             .all_attributes()
             .from_file(path)
-            .map_err(|err| exr_error(err.to_string()))?;
+            .map_err(|err| RenderError::Exr { path: path.to_path_buf(), message: err.to_string() })?;
         let layer = image.layer_data;
-        let (width, height) = (layer.size.width(), layer.size.height());
-        let channel = |name: &str| -> Result<Vec<f32>, RenderError> {
-            layer
-                .channel_data
-                .list
-                .iter()
-                .find(|channel| channel.name.to_string() == name)
-                .map(|channel| channel.sample_data.values_as_f32().collect())
-                .ok_or_else(|| exr_error(format!("missing channel `{name}`")))
-        };
-        let triples = |names: [&str; 3]| -> Result<Vec<[f32; 3]>, RenderError> {
-            let [x, y, z] = [channel(names[0])?, channel(names[1])?, channel(names[2])?];
-            Ok((0..width * height).map(|i| [x[i], y[i], z[i]]).collect())
-        };
-        let frame = Frame {
-            width,
-            height,
-            color: triples(COLOR)?,
-            albedo: triples(ALBEDO)?,
-            normal: triples(NORMAL)?,
-            depth: channel(DEPTH)?,
-        };
-        let info = FrameInfo::from_attributes(&layer.attributes.other).map_err(exr_error)?;
-        Ok((frame, info))
+        let channels = layer
+            .channel_data
+            .list
+            .into_iter()
+            .map(|channel| (channel.name.to_string(), channel.sample_data.values_as_f32().collect()))
+            .collect();
+        Ok(Self {
+            path: path.to_path_buf(),
+            width: layer.size.width(),
+            height: layer.size.height(),
+            channels,
+            attributes: layer.attributes.other,
+        })
+    }
+
+    /// One channel's samples, row-major.
+    pub fn channel(&self, name: &str) -> Result<Vec<f32>, RenderError> {
+        self.channels
+            .iter()
+            .find(|(channel, _)| channel == name)
+            .map(|(_, values)| values.clone())
+            .ok_or_else(|| RenderError::Exr { path: self.path.clone(), message: format!("missing channel `{name}`") })
+    }
+
+    /// Three channels interleaved per pixel.
+    pub fn triples(&self, names: [&str; 3]) -> Result<Vec<[f32; 3]>, RenderError> {
+        let [x, y, z] = [self.channel(names[0])?, self.channel(names[1])?, self.channel(names[2])?];
+        Ok((0..self.width * self.height).map(|i| [x[i], y[i], z[i]]).collect())
     }
 }
 
