@@ -295,29 +295,12 @@ fn dataset_stats(args: DatasetStatsArgs) -> Result<()> {
             let title = format!("{name}: {} spp, {} frames", dataset.manifest.spp, dataset.manifest.frame_count());
             dataset::plot::histogram_png(&stats, &title, &out.join(format!("histogram-{name}.png")))?;
         }
-        let manifest = &dataset.manifest;
-        let name = path.display();
-        markdown += &format!(
-            "| {name} | {} | {} | {:.4} | {:.4} | {:.4} | {:.4} | {:.4} |\n",
-            manifest.spp,
-            manifest.frame_count(),
-            stats.min,
-            stats.max,
-            stats.mean,
-            stats.variance,
-            stats.p999
-        );
-        csv += &format!(
-            "{name},{},{},{},{},{},{},{},{}\n",
-            manifest.spp,
-            manifest.frame_count(),
-            stats.min,
-            stats.max,
-            stats.mean,
-            stats.variance,
-            stats.p999,
-            stats.nonfinite
-        );
+        let (manifest, name) = (&dataset.manifest, path.display());
+        let values = [stats.min, stats.max, stats.mean, stats.variance, stats.p999];
+        let rounded: Vec<String> = values.iter().map(|v| format!("{v:.4}")).collect();
+        let exact: Vec<String> = values.iter().map(f64::to_string).collect();
+        markdown += &format!("| {name} | {} | {} | {} |\n", manifest.spp, manifest.frame_count(), rounded.join(" | "));
+        csv += &format!("{name},{},{},{},{}\n", manifest.spp, manifest.frame_count(), exact.join(","), stats.nonfinite);
     }
     print!("{markdown}");
     if let Some(out) = &args.out {
