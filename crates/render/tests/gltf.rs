@@ -392,3 +392,45 @@ fn a_gltf_scene_and_its_obj_export_render_the_same_image() {
     let relative = (mean(&from_gltf) - mean(&from_obj)).abs() / mean(&from_gltf);
     assert!(relative < 0.01, "image means differ by {relative}");
 }
+
+/// In a scene folder, `camera.toml` wins over the glTF camera, and
+/// `scene.toml`'s sky and sun join the file's punctual lights.
+#[test]
+fn a_folder_scene_takes_camera_toml_first_and_merges_scene_toml_with_gltf_lights() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut builder = Builder::default();
+    let primitive = quad(&mut builder);
+    let document = json!({
+        "extensionsUsed": ["KHR_lights_punctual"],
+        "extensions": {"KHR_lights_punctual": {"lights": [{"type": "point", "color": [1, 1, 1], "intensity": 5}]}},
+        "scenes": [{"nodes": [0, 1, 2]}],
+        "nodes": [
+            {"mesh": 0},
+            {"camera": 0, "translation": [0, 0, 5]},
+            {"extensions": {"KHR_lights_punctual": {"light": 0}}, "translation": [0, 2, 1]}
+        ],
+        "meshes": [{"primitives": [primitive]}],
+        "materials": [{}],
+        "cameras": [{"type": "perspective", "perspective": {"yfov": 0.7, "znear": 0.1}}]
+    });
+    builder.write(dir.path(), document);
+    let from_gltf = Scene::load(dir.path()).unwrap();
+    assert_eq!(from_gltf.camera.as_ref().unwrap().at(0).position, Vec3::new(0.0, 0.0, 5.0));
+    assert!(
+        matches!(from_gltf.environment.lights[..], [scene::PunctualLight::Point { position, .. }] if position == Vec3::new(0.0, 2.0, 1.0))
+    );
+
+    std::fs::write(
+        dir.path().join("camera.toml"),
+        "fov_y_deg = 30\n[[key]]\nframe = 0\nposition = [1, 1, 9]\nlook_at = [0, 0, 0]\n",
+    )
+    .unwrap();
+    std::fs::write(dir.path().join("scene.toml"), "[sky]\nradiance = [0.5, 0.5, 0.5]\n").unwrap();
+    let scene = Scene::load(dir.path()).unwrap();
+    assert_eq!(scene.camera.unwrap().at(0).position, Vec3::new(1.0, 1.0, 9.0));
+    assert_eq!(scene.environment.lights.len(), 1, "the glTF light stays");
+    assert_eq!(scene.environment.sky, Some(Vec3::splat(0.5)));
+    assert!(
+        scene.files.iter().any(|f| f.ends_with("scene.toml")) && scene.files.iter().any(|f| f.ends_with("camera.toml"))
+    );
+}
