@@ -12,13 +12,40 @@ RUST_SOURCES := $(shell find src crates -name '*.rs') Cargo.toml Cargo.lock $(wi
 .DEFAULT_GOAL := demo
 .PHONY: demo test bench crosscheck scenes clean
 
-# Until the data set, training and evaluation stages exist, the demo renders
-# the shipped Cornell box's camera move.
-demo: $(OUT)/demo/cornell-box/complete
+DEMO_SCENES := classroom atrium courtyard
+DEMO_RENDER := --width 64 --height 64 --frames 0..8 --quiet --update
+DEMO_REFERENCE_SPP := 256
+
+# Until training exists, the demo renders the shipped Cornell box's camera
+# move, and for the classroom, atrium and courtyard short sequences at 1 spp and
+# at a reference spp, packed into data sets: their Table 1 (colour statistics and
+# histograms) and the "no denoising" scores of 1 spp against the reference.
+demo: $(OUT)/demo/cornell-box/complete $(OUT)/demo/table1/stats.md \
+	$(foreach scene,$(DEMO_SCENES),$(OUT)/demo/eval/$(scene)-no-denoising.json)
 
 $(SPPKIT): $(RUST_SOURCES)
 	$(CARGO) build --release --locked
 	@touch $@
+
+.SECONDEXPANSION:
+
+# One data set per scene and sample count; its frames stay beside it, so an
+# interrupted render resumes and a changed scene re-renders what it invalidates.
+$(OUT)/demo/data/%-1spp/manifest.json: $(SPPKIT) $$(wildcard scenes/$$*/*)
+	$(SPPKIT) render --scene scenes/$* --spp 1 --seed 1 $(DEMO_RENDER) --out $(OUT)/demo/frames/$*-1spp --dataset $(@D)
+
+$(OUT)/demo/data/%-reference/manifest.json: $(SPPKIT) $$(wildcard scenes/$$*/*)
+	$(SPPKIT) render --scene scenes/$* --spp $(DEMO_REFERENCE_SPP) --seed 2 $(DEMO_RENDER) \
+		--out $(OUT)/demo/frames/$*-reference --dataset $(@D)
+
+DEMO_DATA := $(foreach scene,$(DEMO_SCENES),$(OUT)/demo/data/$(scene)-1spp $(OUT)/demo/data/$(scene)-reference)
+
+$(OUT)/demo/table1/stats.md: $(SPPKIT) $(addsuffix /manifest.json,$(DEMO_DATA))
+	$(SPPKIT) dataset stats $(DEMO_DATA) --out $(@D)
+
+$(OUT)/demo/eval/%-no-denoising.json: $(SPPKIT) $(OUT)/demo/data/%-1spp/manifest.json $(OUT)/demo/data/%-reference/manifest.json
+	@mkdir -p $(@D)
+	$(SPPKIT) eval --input $(OUT)/demo/data/$*-1spp --target $(OUT)/demo/data/$*-reference --out $@
 
 $(OUT)/demo/cornell-box/complete: $(SPPKIT) $(wildcard scenes/cornell-box/*)
 	$(SPPKIT) render --scene scenes/cornell-box --width 256 --height 256 --spp 64 --seed 1 \

@@ -344,12 +344,12 @@ fn evaluate(args: EvalArgs) -> Result<()> {
     std::fs::write(&partial, text).with_context(|| format!("cannot write {}", partial.display()))?;
     std::fs::rename(&partial, &args.out).with_context(|| format!("cannot write {}", args.out.display()))?;
     let mean = &evaluation.mean;
+    let psnr = mean.psnr.as_f64().map_or("inf".to_string(), |psnr| format!("{psnr:.2}"));
+    let ssim = mean.ssim.map_or("n/a".to_string(), |ssim| format!("{ssim:.4}"));
     eprintln!(
-        "{} frames: mean PSNR {} dB, RMSE {:.5}, SSIM {}, global SSIM {:.4}",
+        "{} frames: mean PSNR {psnr} dB, RMSE {:.5}, SSIM {ssim}, global SSIM {:.4}",
         evaluation.frames.len(),
-        mean.psnr,
         mean.rmse,
-        mean.ssim.map_or("n/a".into(), |s| format!("{s:.4}")),
         mean.ssim_global
     );
     Ok(())
