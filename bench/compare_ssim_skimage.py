@@ -16,7 +16,10 @@ import subprocess
 import sys
 import tempfile
 
-import numpy as np
+try:
+    import numpy as np
+except ImportError:  # reported in main(), where --skip-without-* decides
+    np = None
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -34,6 +37,8 @@ def main():
     parser.add_argument("--skip-without-skimage", action="store_true")
     args = parser.parse_args()
     try:
+        if np is None:
+            raise ImportError("numpy is not installed")
         from skimage.metrics import structural_similarity
     except ImportError as err:
         if args.skip_without_skimage:

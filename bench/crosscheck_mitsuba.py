@@ -17,7 +17,10 @@ import subprocess
 import sys
 import tempfile
 
-import numpy as np
+try:
+    import numpy as np
+except ImportError:  # reported in main(), where --skip-without-* decides
+    np = None
 
 sys.path.insert(0, os.path.dirname(__file__))
 from mitsuba_scene import import_mitsuba, scene_dict  # noqa: E402
@@ -67,6 +70,8 @@ def main():
     args = parser.parse_args()
 
     try:
+        if np is None:
+            raise ImportError("numpy is not installed")
         mi = import_mitsuba(args.variant)
     except ImportError as err:
         if args.skip_without_mitsuba:
