@@ -306,7 +306,7 @@ fn dataset_stats(args: DatasetStatsArgs) -> Result<()> {
     if let Some(out) = &args.out {
         for (name, text) in [("stats.md", &markdown), ("stats.csv", &csv)] {
             let path = out.join(name);
-            std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))?;
+            write_atomically(&path, text)?;
         }
     }
     Ok(())
@@ -340,9 +340,7 @@ fn evaluate(args: EvalArgs) -> Result<()> {
     }
     let evaluation = eval::evaluate_input(&args.input, &args.target)?;
     let text = serde_json::to_string_pretty(&evaluation)? + "\n";
-    let partial = args.out.with_extension("json.partial");
-    std::fs::write(&partial, text).with_context(|| format!("cannot write {}", partial.display()))?;
-    std::fs::rename(&partial, &args.out).with_context(|| format!("cannot write {}", args.out.display()))?;
+    write_atomically(&args.out, &text)?;
     let mean = &evaluation.mean;
     let psnr = mean.psnr.as_f64().map_or("inf".to_string(), |psnr| format!("{psnr:.2}"));
     let ssim = mean.ssim.map_or("n/a".to_string(), |ssim| format!("{ssim:.4}"));
@@ -353,6 +351,14 @@ fn evaluate(args: EvalArgs) -> Result<()> {
         mean.ssim_global
     );
     Ok(())
+}
+
+/// Writes under a temporary name and renames, so `path` is never half-written.
+fn write_atomically(path: &std::path::Path, text: &str) -> Result<()> {
+    let mut partial = path.as_os_str().to_os_string();
+    partial.push(".partial");
+    std::fs::write(&partial, text).with_context(|| format!("cannot write {}", path.display()))?;
+    std::fs::rename(&partial, path).with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// Peak resident memory of this process, where the OS reports it (Linux).
