@@ -192,16 +192,7 @@ fn render(args: RenderArgs, quiet: bool) -> Result<()> {
         Some(file) => {
             (scene::CameraPath::load(file).context("cannot load the camera path")?, file.display().to_string())
         }
-        None => match &scene.camera {
-            Some(path) if args.scene.join("camera.toml").is_file() => {
-                (path.clone(), args.scene.join("camera.toml").display().to_string())
-            }
-            Some(path) => {
-                let name = args.camera_name.as_deref().unwrap_or("first");
-                (path.clone(), format!("glTF camera ({name}) at {} fps", args.fps))
-            }
-            None => (scene.camera_path(), "default framing of the scene bounds".to_string()),
-        },
+        None => (scene.camera_path(), scene.camera_path_source()),
     };
     let job = render::SequenceJob {
         scene: &scene,

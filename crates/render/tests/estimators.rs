@@ -50,6 +50,7 @@ fn scene(triangles: Vec<Triangle>, materials: Vec<Material>, environment: Enviro
         textures: Vec::new(),
         environment,
         camera: None,
+        camera_source: String::new(),
         warnings: Vec::new(),
         files: Vec::new(),
     }

@@ -86,7 +86,7 @@ pub fn load(path: &Path, options: &GltfOptions) -> Result<Scene, SceneError> {
     if document.materials().any(|m| m.normal_texture().is_some()) {
         loader.warnings.push(format!("{}: normal maps are not supported yet and are ignored", path.display()));
     }
-    let camera = loader.camera_path(&parents, options)?;
+    let (camera, camera_source) = loader.camera_path(&parents, options)?.unzip();
 
     let mut files = vec![path.to_path_buf()];
     for buffer in document.buffers() {
@@ -104,6 +104,7 @@ pub fn load(path: &Path, options: &GltfOptions) -> Result<Scene, SceneError> {
         textures,
         environment: Environment { lights, ..Environment::default() },
         camera,
+        camera_source: camera_source.unwrap_or_default(),
         warnings,
         files,
     })
@@ -458,13 +459,13 @@ impl Loader<'_> {
         Ok(())
     }
 
-    /// The chosen camera's path: one key per frame of the animations that move
+    /// The chosen camera's path, with a description of where it came from: one key per frame of the animations that move
     /// it or its ancestors, or a still camera.
     fn camera_path(
         &mut self,
         parents: &HashMap<usize, usize>,
         options: &GltfOptions,
-    ) -> Result<Option<CameraPath>, SceneError> {
+    ) -> Result<Option<(CameraPath, String)>, SceneError> {
         let chosen = match &options.camera_name {
             Some(name) => Some(
                 self.cameras.iter().find(|(_, node, camera, _)| node == name || camera == name).ok_or_else(|| {
@@ -478,7 +479,10 @@ impl Loader<'_> {
             ),
             None => self.cameras.first(),
         };
-        let Some(&(node, _, _, yfov)) = chosen else { return Ok(None) };
+        let Some((node, node_name, camera_name, yfov)) = chosen.cloned() else { return Ok(None) };
+        let label =
+            [node_name, camera_name].into_iter().find(|name| !name.is_empty()).unwrap_or(format!("node {node}"));
+        let source = format!("glTF camera `{label}` of {} at {} fps", self.path.display(), options.fps);
         let mut chain = vec![node];
         while let Some(&parent) = parents.get(chain.last().unwrap()) {
             chain.push(parent);
@@ -499,7 +503,7 @@ impl Loader<'_> {
             })
             .collect();
         CameraPath::new(yfov.to_degrees(), keys)
-            .map(Some)
+            .map(|path| Some((path, source)))
             .map_err(|message| SceneError::invalid(self.path, format!("camera: {message}")))
     }
 }

@@ -141,8 +141,10 @@ pub struct Scene {
     pub materials: Vec<Material>,
     pub textures: Vec<Texture>,
     pub environment: Environment,
-    /// The scene's own camera path (`camera.toml`), if it has one.
+    /// The scene's own camera path (`camera.toml`, or the glTF's camera), if it has one.
     pub camera: Option<CameraPath>,
+    /// Where `camera` came from, as frame headers record it.
+    pub camera_source: String,
     /// Things in the input that were ignored or replaced by a documented fallback.
     pub warnings: Vec<String>,
     /// Every file the scene was made from (geometry, materials, textures,
@@ -174,6 +176,7 @@ impl Scene {
             let camera_file = folder.join("camera.toml");
             if camera_file.is_file() {
                 scene.camera = Some(CameraPath::load(&camera_file)?);
+                scene.camera_source = camera_file.display().to_string();
                 scene.files.push(camera_file);
             }
             let environment_file = folder.join("scene.toml");
@@ -239,6 +242,14 @@ impl Scene {
     /// The camera path to render: the scene's own, or one framing its bounds.
     pub fn camera_path(&self) -> CameraPath {
         self.camera.clone().unwrap_or_else(|| CameraPath::framing(self.bounds()))
+    }
+
+    /// Where [`Scene::camera_path`] comes from.
+    pub fn camera_path_source(&self) -> String {
+        match self.camera {
+            Some(_) => self.camera_source.clone(),
+            None => "default framing of the scene bounds".to_string(),
+        }
     }
 
     /// Refuses non-finite vertices and empty scenes; drops zero-area triangles

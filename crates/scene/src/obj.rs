@@ -90,6 +90,7 @@ pub fn load(path: &Path) -> Result<Scene, SceneError> {
         textures: textures.textures,
         environment: Environment::default(),
         camera: None,
+        camera_source: String::new(),
         warnings,
     })
 }
