@@ -56,10 +56,10 @@ $(OUT)/demo/cornell-box/complete: $(SPPKIT) $(wildcard scenes/cornell-box/*)
 # metrics against scikit-image on rendered frames (these skip with a message where
 # the Python packages are missing; .ci/run installs them).
 test:
-	$(CARGO) test --workspace --locked
+	$(CARGO) test --workspace --release --locked
 	$(PYTHON) bench/crosscheck_mitsuba.py scenes/cornell-box --size 64 --spp 1024 --variant scalar_rgb \
-		--sppkit $(TARGET_DIR)/debug/sppkit --max-error 0.005 --skip-without-mitsuba
-	$(PYTHON) bench/compare_ssim_skimage.py --sppkit $(TARGET_DIR)/debug/sppkit --skip-without-skimage
+		--sppkit $(TARGET_DIR)/release/sppkit --max-error 0.005 --skip-without-mitsuba
+	$(PYTHON) bench/compare_ssim_skimage.py --sppkit $(TARGET_DIR)/release/sppkit --skip-without-skimage
 
 # Speed against Mitsuba's llvm variant (needs Mitsuba and Debian's libllvm19).
 bench: $(SPPKIT)

@@ -30,6 +30,37 @@ enum Command {
     Metrics(MetricsArgs),
     /// Per-frame and mean metrics of a data set (or a model's output on it) against a reference data set.
     Eval(EvalArgs),
+    /// Train (or resume training) the recurrent denoising autoencoder.
+    Train(TrainArgs),
+    /// Run a trained model over a whole data set; writes re-modulated EXR frames.
+    Denoise(DenoiseArgs),
+}
+
+#[derive(clap::Args)]
+struct TrainArgs {
+    /// The training configuration (TOML); saved into the model folder.
+    #[arg(long)]
+    config: PathBuf,
+    /// The model folder; rerunning with the same config resumes from its latest checkpoint.
+    #[arg(long)]
+    out: PathBuf,
+    /// Backend: cpu (burn flex), or cuda / wgpu in builds with those features.
+    #[arg(long, default_value = "cpu")]
+    device: String,
+}
+
+#[derive(clap::Args)]
+struct DenoiseArgs {
+    #[arg(long)]
+    model: PathBuf,
+    /// The data set to denoise (its colour, albedo and normal).
+    #[arg(long)]
+    input: PathBuf,
+    /// Folder for frame_NNNNN.exr outputs.
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, default_value = "cpu")]
+    device: String,
 }
 
 #[derive(clap::Args)]
@@ -53,6 +84,9 @@ struct EvalArgs {
     target: PathBuf,
     #[arg(long)]
     out: PathBuf,
+    /// Backend for the model: cpu, or cuda / wgpu in builds with those features.
+    #[arg(long, default_value = "cpu")]
+    device: String,
 }
 
 #[derive(Subcommand)]
@@ -159,7 +193,9 @@ fn main() -> ExitCode {
         Command::Dataset(DatasetCommand::Build(args)) => dataset_build(args, cli.quiet),
         Command::Dataset(DatasetCommand::Stats(args)) => dataset_stats(args),
         Command::Metrics(args) => metrics(args),
-        Command::Eval(args) => evaluate(args),
+        Command::Eval(args) => evaluate(args, cli.quiet),
+        Command::Train(args) => train(args, cli.quiet),
+        Command::Denoise(args) => denoise(args, cli.quiet),
     };
     match outcome {
         Ok(()) => ExitCode::SUCCESS,
@@ -322,14 +358,79 @@ fn metrics(args: MetricsArgs) -> Result<()> {
     Ok(())
 }
 
-fn evaluate(args: EvalArgs) -> Result<()> {
-    if let Some(model) = &args.model {
-        bail!(
-            "{}: scoring a model's output needs the denoiser, which is not built yet; run without --model to score the input",
-            model.display()
-        );
+fn device(name: &str) -> Result<denoise::Device> {
+    denoise::device(name).map_err(|message| anyhow::anyhow!("--device: {message}"))
+}
+
+fn bar(quiet: bool, template: &str) -> indicatif::ProgressBar {
+    if quiet {
+        return indicatif::ProgressBar::hidden();
     }
-    let evaluation = eval::evaluate_input(&args.input, &args.target)?;
+    let bar = indicatif::ProgressBar::new(0);
+    bar.set_style(indicatif::ProgressStyle::with_template(template).expect("a valid template"));
+    bar
+}
+
+fn train(args: TrainArgs, quiet: bool) -> Result<()> {
+    let config = denoise::TrainConfig::load(&args.config)?;
+    let device = device(&args.device)?.autodiff();
+    let progress = bar(quiet, "{msg} [{bar:30}] {pos}/{len} batches, {elapsed} (eta {eta})");
+    let summary = denoise::train(&config, &args.out, &device, &progress, |record| {
+        let validation = record.validation.map_or(String::new(), |s| {
+            format!(", validation PSNR {:.2} dB, RMSE {:.5}, SSIM {:.4}", s.psnr, s.rmse, s.ssim.unwrap_or(f64::NAN))
+        });
+        progress.suspend(|| {
+            eprintln!(
+                "epoch {}/{}: loss {:.5}, learning rate {:.3e}{validation} ({:.1} s)",
+                record.epoch, config.epochs, record.loss, record.learning_rate, record.seconds
+            )
+        });
+        std::ops::ControlFlow::Continue(())
+    })?;
+    progress.finish_and_clear();
+    match (summary.resumed_from, summary.epochs.is_empty()) {
+        (Some(epoch), true) => eprintln!("{}: already trained ({epoch} epochs)", args.out.display()),
+        (Some(epoch), false) => eprintln!("resumed after epoch {epoch}; {} epochs trained", summary.epochs.len()),
+        (None, _) => eprintln!("{} epochs trained into {}", summary.epochs.len(), args.out.display()),
+    }
+    Ok(())
+}
+
+fn denoise(args: DenoiseArgs, quiet: bool) -> Result<()> {
+    let device = device(&args.device)?;
+    let model = denoise::TrainedModel::load(&args.model, &device)?;
+    let progress = bar(quiet, "denoising [{bar:30}] {pos}/{len} frames, {elapsed} (eta {eta})");
+    let count = denoise::denoise_dataset(&model, &args.input, &args.out, &device, &progress)?;
+    progress.finish_and_clear();
+    eprintln!("{count} frames denoised into {}", args.out.display());
+    Ok(())
+}
+
+fn evaluate(args: EvalArgs, quiet: bool) -> Result<()> {
+    let evaluation = match &args.model {
+        None => eval::evaluate_input(&args.input, &args.target)?,
+        Some(model_dir) => {
+            let device = device(&args.device)?;
+            let model = denoise::TrainedModel::load(model_dir, &device)?;
+            let pair = dataset::Pair::new(
+                dataset::Dataset::open(&args.input)?,
+                dataset::Dataset::open(&args.target)?,
+                dataset::TargetKind::Clean,
+            )?;
+            let count = pair.input.manifest.frame_count();
+            let progress = bar(quiet, "evaluating [{bar:30}] {pos}/{len} frames, {elapsed} (eta {eta})");
+            progress.set_length(count as u64);
+            let mut sequence = model.sequence(&pair.input, 0..count, &device);
+            let scored = format!("model {} (epoch {})", model_dir.display(), model.epoch);
+            let evaluation =
+                eval::evaluate_outputs(&pair, count, &scored, |_| -> Result<eval::Image, denoise::DenoiseError> {
+                    progress.inc(1);
+                    sequence.next_frame().expect("one output per frame asked for").map(|(_, image)| image)
+                })?;
+            progress.finish_and_clear();
+            evaluation
+        }
+    };
     let text = serde_json::to_string_pretty(&evaluation)? + "\n";
     write_atomically(&args.out, &text)?;
     let mean = &evaluation.mean;

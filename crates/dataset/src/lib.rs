@@ -182,7 +182,8 @@ impl Dataset {
 }
 
 /// What the target of a training pair is meant to be.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum TargetKind {
     /// A converged reference (e.g. 4000 spp): its seed may be anything.
     Clean,

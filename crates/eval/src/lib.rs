@@ -93,10 +93,13 @@ pub struct Evaluation {
     pub frames: Vec<FrameScores>,
     /// Means over frames; PSNR is the mean of per-frame PSNRs, as the study averaged.
     pub mean: ScoresJson,
+    #[serde(skip)]
+    pub mean_scores: Scores,
     pub tpsnr: Option<serde_json::Value>,
 }
 
-fn dataset_frame(data: &dataset::Dataset, index: usize) -> Result<Image, EvalError> {
+/// Frame `index` of a data set's colour, as an image.
+pub fn dataset_frame(data: &dataset::Dataset, index: usize) -> Result<Image, EvalError> {
     let manifest = &data.manifest;
     let crop = dataset::Crop { frames: index..index + 1, rows: 0..manifest.height, columns: 0..manifest.width };
     let values = data.read_crop(dataset::Buffer::Color, &crop)?;
@@ -113,10 +116,24 @@ pub fn evaluate_input(input: &Path, target: &Path) -> Result<Evaluation, EvalErr
     let (input_set, target_set) = (dataset::Dataset::open(input)?, dataset::Dataset::open(target)?);
     let pair = dataset::Pair::new(input_set, target_set, dataset::TargetKind::Clean)?;
     let count = pair.input.manifest.frame_count();
+    evaluate_outputs(&pair, count, "input (no denoising)", |index| dataset_frame(&pair.input, index))
+}
+
+/// Scores the first `count` frames of some output of the pair's input (the
+/// input itself, or a denoiser's re-modulated output), asked for in order,
+/// against the pair's target.
+pub fn evaluate_outputs<E: From<EvalError>>(
+    pair: &dataset::Pair,
+    count: usize,
+    scored: &str,
+    mut output: impl FnMut(usize) -> Result<Image, E>,
+) -> Result<Evaluation, E> {
+    let (input, target) = (&pair.input.path, &pair.target.path);
     let mut temporal = metrics::TemporalError::default();
     let mut frames = Vec::with_capacity(count);
     for index in 0..count {
-        let (image, reference) = (dataset_frame(&pair.input, index)?, dataset_frame(&pair.target, index)?);
+        let (image, reference) = (output(index)?, dataset_frame(&pair.target, index)?);
+        check_same_size(&image, &reference, input, target)?;
         check_finite(&image, input)?;
         check_finite(&reference, target)?;
         let scores = metrics::score(&image, &reference);
@@ -126,8 +143,9 @@ pub fn evaluate_input(input: &Path, target: &Path) -> Result<Evaluation, EvalErr
     let n = frames.len() as f64;
     let mean_of = |f: &dyn Fn(&Scores) -> f64| frames.iter().map(|(_, s)| f(s)).sum::<f64>() / n;
     let ssim = frames.iter().map(|(_, s)| s.ssim).collect::<Option<Vec<f64>>>().map(|v| v.iter().sum::<f64>() / n);
-    let mean = ScoresJson {
-        psnr: number_or_inf(mean_of(&|s| s.psnr)),
+    let mean = Scores {
+        mse: mean_of(&|s| s.mse),
+        psnr: mean_of(&|s| s.psnr),
         rmse: mean_of(&|s| s.rmse),
         ssim,
         ssim_global: mean_of(&|s| s.ssim_global),
@@ -135,9 +153,10 @@ pub fn evaluate_input(input: &Path, target: &Path) -> Result<Evaluation, EvalErr
     Ok(Evaluation {
         input: input.display().to_string(),
         target: target.display().to_string(),
-        scored: "input (no denoising)".into(),
+        scored: scored.to_string(),
         frames: frames.into_iter().map(|(frame, scores)| FrameScores { frame, scores: scores.into() }).collect(),
-        mean,
+        mean_scores: mean,
+        mean: mean.into(),
         tpsnr: temporal.psnr().map(number_or_inf),
     })
 }

@@ -1,0 +1,193 @@
+//! Running a trained network over a whole sequence at full resolution.
+
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+
+use burn::module::Module;
+use burn::tensor::{Device, Tensor, TensorData};
+use dataset::{Buffer, Crop, Dataset, modulation};
+use eval::Image;
+
+use crate::DenoiseError;
+use crate::data::nonlinear;
+use crate::loss::{Loss, NONLINEAR_EXPONENT};
+use crate::model::{Denoiser, Features, Hidden, NetworkConfig};
+use crate::training::{ModelDir, TrainConfig};
+
+/// A trained model loaded from its folder: the network of its latest
+/// checkpoint and the configuration it was trained with.
+pub struct TrainedModel {
+    pub dir: PathBuf,
+    pub config: TrainConfig,
+    /// Epochs completed by the checkpoint loaded.
+    pub epoch: u32,
+    pub network: Denoiser,
+}
+
+impl TrainedModel {
+    pub fn load(dir: &Path, device: &Device) -> Result<Self, DenoiseError> {
+        let model_dir = ModelDir::new(dir);
+        let config = model_dir.read_config()?.ok_or_else(|| DenoiseError::Invalid {
+            path: dir.to_path_buf(),
+            message: "is not a model folder: it has no config.toml (train one with `sppkit train`)".into(),
+        })?;
+        let epoch = model_dir.latest()?.ok_or_else(|| DenoiseError::Invalid {
+            path: dir.to_path_buf(),
+            message: "has no checkpoint yet: no epoch of its training has finished".into(),
+        })?;
+        let network = model_dir.load_weights(config.network.init(config.seed, device), epoch)?;
+        Ok(Self { dir: dir.to_path_buf(), config, epoch, network: network.valid() })
+    }
+
+    pub fn sequence<'a>(&'a self, input: &'a Dataset, frames: Range<usize>, device: &Device) -> SequenceDenoiser<'a> {
+        SequenceDenoiser::new(&self.network, &self.config.network, self.config.loss, input, frames, device)
+    }
+}
+
+/// Denoises a data set's frames in order, carrying the recurrent state from
+/// one frame to the next; yields re-modulated radiance.
+pub struct SequenceDenoiser<'a> {
+    network: &'a Denoiser,
+    config: &'a NetworkConfig,
+    loss: Loss,
+    input: &'a Dataset,
+    frames: Range<usize>,
+    device: Device,
+    hidden: Option<Hidden>,
+}
+
+impl<'a> SequenceDenoiser<'a> {
+    pub fn new(
+        network: &'a Denoiser,
+        config: &'a NetworkConfig,
+        loss: Loss,
+        input: &'a Dataset,
+        frames: Range<usize>,
+        device: &Device,
+    ) -> Self {
+        Self { network, config, loss, input, frames, device: device.clone(), hidden: None }
+    }
+
+    /// The next frame's index and output; `None` after the last.
+    pub fn next_frame(&mut self) -> Option<Result<(usize, Image), DenoiseError>> {
+        let index = self.frames.next()?;
+        Some(self.denoise(index).map(|image| (index, image)))
+    }
+
+    fn denoise(&mut self, index: usize) -> Result<Image, DenoiseError> {
+        let manifest = &self.input.manifest;
+        let (width, height) = (manifest.width, manifest.height);
+        let multiple = self.config.size_multiple();
+        let (padded_width, padded_height) = (width.div_ceil(multiple) * multiple, height.div_ceil(multiple) * multiple);
+        let crop = Crop { frames: index..index + 1, rows: 0..height, columns: 0..width };
+        let color = self.input.read_crop(Buffer::DemodulatedColor, &crop)?;
+        let normal = self.input.read_crop(Buffer::Normal, &crop)?;
+        let albedo = self.input.read_crop(Buffer::Albedo, &crop)?;
+
+        let mut planes: Vec<(&[f32], InputTransform)> = vec![(&color, nonlinear), (&normal, identity)];
+        if self.config.features == Features::ColorNormalAlbedo {
+            planes.push((&albedo, identity));
+        }
+        let channels = self.config.features.channels();
+        let mut values = vec![0f32; channels * padded_height * padded_width];
+        for (plane, (buffer, transform)) in planes.iter().enumerate() {
+            for c in 0..3 {
+                let channel =
+                    &mut values[(plane * 3 + c) * padded_height * padded_width..][..padded_height * padded_width];
+                // Pixels beyond the frame repeat its last row and column.
+                for y in 0..padded_height {
+                    let sy = y.min(height - 1);
+                    for x in 0..padded_width {
+                        let sx = x.min(width - 1);
+                        channel[y * padded_width + x] = transform(buffer[(sy * width + sx) * 3 + c]);
+                    }
+                }
+            }
+        }
+        let tensor =
+            Tensor::<4>::from_data(TensorData::new(values, [1, channels, padded_height, padded_width]), &self.device);
+        let (output, hidden) = self.network.forward_frame(tensor, self.hidden.take());
+        self.hidden = Some(hidden);
+        let output: Vec<f32> = output.into_data().try_to_vec::<f32>().map_err(|err| DenoiseError::Invalid {
+            path: self.input.path.clone(),
+            message: format!("reading the network's output back: {err:?}"),
+        })?;
+
+        let epsilon = manifest.demodulation_epsilon;
+        let predicts_nonlinear = self.loss.predicts_nonlinear();
+        let plane = padded_height * padded_width;
+        let rgb = (0..height * width)
+            .map(|pixel| {
+                let (y, x) = (pixel / width, pixel % width);
+                std::array::from_fn(|c| {
+                    let value = output[c * plane + y * padded_width + x];
+                    let radiance =
+                        if predicts_nonlinear { value.max(0.0).powf(1.0 / NONLINEAR_EXPONENT) } else { value };
+                    modulation::remodulate(radiance, albedo[pixel * 3 + c], epsilon)
+                })
+            })
+            .collect();
+        Ok(Image { width, height, rgb })
+    }
+}
+
+/// How a buffer's values become network input.
+type InputTransform = fn(f32) -> f32;
+
+fn identity(value: f32) -> f32 {
+    value
+}
+
+/// Writes an RGB image as a 32-bit float OpenEXR file, under a temporary name
+/// renamed when complete.
+pub fn write_exr(path: &Path, image: &Image) -> Result<(), DenoiseError> {
+    use exr::prelude::{
+        AnyChannel, AnyChannels, Encoding, FlatSamples, Image as ExrImage, Layer, LayerAttributes, WritableImage,
+    };
+    let channels = ["R", "G", "B"]
+        .iter()
+        .enumerate()
+        .map(|(c, name)| AnyChannel::new(*name, FlatSamples::F32(image.rgb.iter().map(|p| p[c]).collect())))
+        .collect::<Vec<_>>();
+    let layer = Layer::new(
+        (image.width, image.height),
+        LayerAttributes::default(),
+        Encoding::SMALL_LOSSLESS,
+        AnyChannels::sort(channels.into()),
+    );
+    let partial = path.with_extension("exr.partial");
+    ExrImage::from_layer(layer)
+        .write()
+        .to_file(&partial)
+        .map_err(|err| DenoiseError::Invalid { path: partial.clone(), message: err.to_string() })?;
+    std::fs::rename(&partial, path).map_err(|err| DenoiseError::io(path, err))
+}
+
+/// `sppkit denoise`: every frame of `input` through the model, written as
+/// `frame_NNNNN.exr` (the input's frame numbers) into `out`.
+pub fn denoise_dataset(
+    model: &TrainedModel,
+    input: &Path,
+    out: &Path,
+    device: &Device,
+    progress: &indicatif::ProgressBar,
+) -> Result<usize, DenoiseError> {
+    let data = Dataset::open(input)?;
+    std::fs::create_dir_all(out).map_err(|err| DenoiseError::io(out, err))?;
+    let first = data.manifest.frames.start;
+    let count = data.manifest.frame_count();
+    progress.set_length(count as u64);
+    let mut sequence = model.sequence(&data, 0..count, device);
+    while let Some(frame) = sequence.next_frame() {
+        let (index, image) = frame?;
+        if let Some(bad) = image.rgb.iter().flatten().find(|v| !v.is_finite()) {
+            return Err(DenoiseError::Invalid {
+                path: model.dir.clone(),
+                message: format!("the network produced {bad} in frame {}", first + index as u32),
+            });
+        }
+        write_exr(&out.join(render::film::frame_file_name(first + index as u32)), &image)?;
+        progress.inc(1);
+    }
+    Ok(count)
+}

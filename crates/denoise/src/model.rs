@@ -1,0 +1,233 @@
+//! The recurrent denoising autoencoder of Chaitanya et al. (2017), as the study
+//! describes it.
+//!
+//! Level `i` of the U-net works at 1/2^i of the input resolution. Encoder level 0
+//! has two 3x3 convolutions, the others one; each is followed by a recurrent
+//! block whose output is both the level's skip connection and what is pooled
+//! for the next level. The decoder upsamples (nearest, x2), concatenates the
+//! skip of its level and applies two 3x3 convolutions; a linear 3x3
+//! convolution maps level 0 to RGB. Leaky ReLU (0.01) follows every other
+//! convolution.
+
+use burn::module::{Module, Param};
+use burn::nn::PaddingConfig2d;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::tensor::activation::leaky_relu;
+use burn::tensor::module::{interpolate, max_pool2d};
+use burn::tensor::ops::{InterpolateMode, InterpolateOptions, MaxPoolOptions};
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use rand_distr::{Distribution, Normal};
+use serde::{Deserialize, Serialize};
+
+const LEAKY_SLOPE: f64 = 0.01;
+
+/// Which per-pixel buffers the network sees, besides de-modulated colour.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Features {
+    /// De-modulated colour and normal: 6 channels (the study's input).
+    #[default]
+    ColorNormal,
+    /// De-modulated colour, normal and albedo: 9 channels.
+    ColorNormalAlbedo,
+}
+
+impl Features {
+    pub fn channels(self) -> usize {
+        match self {
+            Features::ColorNormal => 6,
+            Features::ColorNormalAlbedo => 9,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NetworkConfig {
+    pub features: Features,
+    /// Channels of encoder levels 0..n; the decoder mirrors them.
+    pub encoder_widths: Vec<usize>,
+    pub bottleneck_width: usize,
+}
+
+impl Default for NetworkConfig {
+    fn default() -> Self {
+        Self { features: Features::ColorNormal, encoder_widths: vec![32, 43, 57, 76, 101], bottleneck_width: 101 }
+    }
+}
+
+impl NetworkConfig {
+    /// Input sizes must be multiples of this: one 2x2 pooling per level.
+    pub fn size_multiple(&self) -> usize {
+        1 << self.encoder_widths.len()
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        if self.encoder_widths.is_empty() || self.encoder_widths.contains(&0) || self.bottleneck_width == 0 {
+            return Err(format!(
+                "network widths must be non-empty and positive: encoder {:?}, bottleneck {}",
+                self.encoder_widths, self.bottleneck_width
+            ));
+        }
+        Ok(())
+    }
+
+    /// A network with He-initialised weights drawn from `seed` (zero biases),
+    /// independent of the backend's own random generator.
+    pub fn init(&self, seed: u64, device: &Device) -> Denoiser {
+        let mut init = HeInit { rng: StdRng::seed_from_u64(seed), device: device.clone() };
+        let widths = &self.encoder_widths;
+        let mut encoder = Vec::with_capacity(widths.len());
+        for (level, &width) in widths.iter().enumerate() {
+            let input = if level == 0 { self.features.channels() } else { widths[level - 1] };
+            let mut convs = vec![init.conv(input, width, true)];
+            if level == 0 {
+                convs.push(init.conv(width, width, true));
+            }
+            let recurrent = RecurrentBlock {
+                input: init.conv(width, width, true),
+                mix_input: init.conv_split(width, 2 * width, width, true),
+                mix_hidden: init.conv_split(width, 2 * width, width, false),
+            };
+            encoder.push(EncoderLevel { convs, recurrent });
+        }
+        let deepest = *widths.last().expect("validated non-empty");
+        let bottleneck = init.conv(deepest, self.bottleneck_width, true);
+        let mut decoder = Vec::with_capacity(widths.len());
+        for level in (0..widths.len()).rev() {
+            let below = if level + 1 == widths.len() { self.bottleneck_width } else { widths[level + 1] };
+            let width = widths[level];
+            decoder.push(DecoderLevel {
+                mix_upsampled: init.conv_split(below, below + width, width, true),
+                mix_skip: init.conv_split(width, below + width, width, false),
+                conv: init.conv(width, width, true),
+            });
+        }
+        let output = init.conv(widths[0], 3, true);
+        Denoiser { encoder, bottleneck, decoder, output }
+    }
+}
+
+struct HeInit {
+    rng: StdRng,
+    device: Device,
+}
+
+impl HeInit {
+    fn conv(&mut self, input: usize, output: usize, bias: bool) -> Conv2d {
+        self.conv_split(input, input, output, bias)
+    }
+
+    /// A convolution over `input` channels that is one part of a convolution
+    /// over `fan_in_channels` (a concatenation computed as a sum of
+    /// convolutions): its weights are scaled for the whole fan-in.
+    fn conv_split(&mut self, input: usize, fan_in_channels: usize, output: usize, bias: bool) -> Conv2d {
+        let mut conv = Conv2dConfig::new([input, output], [3, 3])
+            .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+            .with_bias(bias)
+            .init(&self.device);
+        let std = (2.0 / (fan_in_channels * 9) as f64).sqrt() as f32;
+        let normal = Normal::new(0.0f32, std).expect("positive standard deviation");
+        let shape = [output, input, 3, 3];
+        let values: Vec<f32> = (0..shape.iter().product()).map(|_| normal.sample(&mut self.rng)).collect();
+        conv.weight = Param::from_tensor(Tensor::from_data(TensorData::new(values, shape), &self.device));
+        if let Some(bias) = conv.bias.as_mut() {
+            *bias = Param::from_tensor(Tensor::zeros([output], &self.device));
+        }
+        conv
+    }
+}
+
+/// a1 = conv(x); h' = conv(concat(a1, h)); the output is h'. The second
+/// convolution is computed as conv_a(a1) + conv_h(h), which is the same
+/// function and skips the hidden half entirely at a sequence's first frame,
+/// where h = 0.
+#[derive(Module, Debug)]
+pub struct RecurrentBlock {
+    input: Conv2d,
+    mix_input: Conv2d,
+    mix_hidden: Conv2d,
+}
+
+impl RecurrentBlock {
+    fn forward(&self, x: Tensor<4>, hidden: Option<Tensor<4>>) -> Tensor<4> {
+        let a1 = leaky_relu(self.input.forward(x), LEAKY_SLOPE);
+        let mixed = self.mix_input.forward(a1);
+        let mixed = match hidden {
+            Some(hidden) => mixed + self.mix_hidden.forward(hidden),
+            None => mixed,
+        };
+        leaky_relu(mixed, LEAKY_SLOPE)
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct EncoderLevel {
+    convs: Vec<Conv2d>,
+    recurrent: RecurrentBlock,
+}
+
+/// conv(concat(upsampled, skip)) computed as a sum of two convolutions, then a
+/// second convolution.
+#[derive(Module, Debug)]
+pub struct DecoderLevel {
+    mix_upsampled: Conv2d,
+    mix_skip: Conv2d,
+    conv: Conv2d,
+}
+
+#[derive(Module, Debug)]
+pub struct Denoiser {
+    encoder: Vec<EncoderLevel>,
+    bottleneck: Conv2d,
+    /// Deepest level first.
+    decoder: Vec<DecoderLevel>,
+    output: Conv2d,
+}
+
+/// The recurrent blocks' outputs of the previous frame, one per level.
+pub type Hidden = Vec<Tensor<4>>;
+
+impl Denoiser {
+    /// One frame, [batch, channels, height, width] with height and width
+    /// multiples of [`NetworkConfig::size_multiple`]; returns the RGB output
+    /// and the hidden state for the next frame.
+    pub fn forward_frame(&self, input: Tensor<4>, hidden: Option<Hidden>) -> (Tensor<4>, Hidden) {
+        let mut previous = hidden.map(|h| h.into_iter());
+        let mut skips = Vec::with_capacity(self.encoder.len());
+        let mut x = input;
+        for level in &self.encoder {
+            for conv in &level.convs {
+                x = leaky_relu(conv.forward(x), LEAKY_SLOPE);
+            }
+            let state = previous.as_mut().and_then(|h| h.next());
+            let skip = level.recurrent.forward(x, state);
+            x = max_pool2d(skip.clone(), MaxPoolOptions::new([2, 2]));
+            skips.push(skip);
+        }
+        x = leaky_relu(self.bottleneck.forward(x), LEAKY_SLOPE);
+        for (level, skip) in self.decoder.iter().zip(skips.iter().rev()) {
+            let upsampled =
+                interpolate(x, InterpolateOptions::new(InterpolateMode::Nearest).with_scale_factor([2.0, 2.0]));
+            let mixed = level.mix_upsampled.forward(upsampled) + level.mix_skip.forward(skip.clone());
+            x = leaky_relu(mixed, LEAKY_SLOPE);
+            x = leaky_relu(level.conv.forward(x), LEAKY_SLOPE);
+        }
+        (self.output.forward(x), skips)
+    }
+
+    /// A sequence of frames from a zero hidden state.
+    pub fn forward_sequence(&self, frames: Vec<Tensor<4>>) -> Vec<Tensor<4>> {
+        let mut hidden = None;
+        frames
+            .into_iter()
+            .map(|frame| {
+                let (output, next) = self.forward_frame(frame, hidden.take());
+                hidden = Some(next);
+                output
+            })
+            .collect()
+    }
+}

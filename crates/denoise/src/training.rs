@@ -1,0 +1,439 @@
+//! `sppkit train`: the configuration, the model folder and the training loop.
+//!
+//! A model folder holds `config.toml` (the configuration, written before
+//! training starts), `checkpoints/epoch-NNNN.bpk` (weights after each epoch),
+//! `checkpoints/optimizer-epoch-NNNN.bpk` (the optimizer state of the latest
+//! epoch only), `latest` (the name of the latest complete checkpoint) and
+//! `curves.csv`. Each file is written under a temporary name and renamed, and
+//! `latest` is updated last, so an interrupted run resumes from the last
+//! complete epoch. Every epoch's batches are drawn from a generator seeded by
+//! (seed, epoch), and the weights are initialised from the seed, so a resumed
+//! run computes what an uninterrupted one would have.
+
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::store::ModuleRecord;
+use burn::tensor::{Bytes, Device, Tensor, TensorData};
+use dataset::{Dataset, Pair, TargetKind};
+use serde::{Deserialize, Serialize};
+
+use crate::DenoiseError;
+use crate::data::{Batch, BatchShape, BatchStream, Prefetcher, TrainingPair};
+use crate::inference::SequenceDenoiser;
+use crate::loss::Loss;
+use crate::model::{Denoiser, NetworkConfig};
+use crate::schedule::Schedule;
+
+/// Everything a training run depends on; `sppkit train --config FILE.toml`.
+/// Paths are relative to the directory `sppkit train` runs in.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Seeds the weights and every epoch's batches.
+    pub seed: u64,
+    pub loss: Loss,
+    pub epochs: u32,
+    pub batches_per_epoch: u32,
+    /// A model folder whose latest weights this run starts from (fine-tuning).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_from: Option<PathBuf>,
+    pub schedule: Schedule,
+    #[serde(default)]
+    pub network: NetworkConfig,
+    #[serde(default)]
+    pub batch: BatchShape,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub validation: Option<ValidationConfig>,
+    /// One is drawn at random for each run of batches.
+    pub pairs: Vec<PairConfig>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PairConfig {
+    pub input: PathBuf,
+    pub target: PathBuf,
+    pub target_kind: TargetKind,
+}
+
+/// Scored after every epoch on the first `frames` frames (all if absent), at
+/// full resolution, the way `sppkit eval` scores.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ValidationConfig {
+    pub input: PathBuf,
+    pub target: PathBuf,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frames: Option<usize>,
+}
+
+impl TrainConfig {
+    pub fn load(path: &Path) -> Result<Self, DenoiseError> {
+        let text = std::fs::read_to_string(path).map_err(|err| DenoiseError::io(path, err))?;
+        let config: Self = toml::from_str(&text)
+            .map_err(|err| DenoiseError::Invalid { path: path.to_path_buf(), message: err.to_string() })?;
+        config.validate().map_err(|message| DenoiseError::Invalid { path: path.to_path_buf(), message })?;
+        Ok(config)
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        self.network.validate()?;
+        if self.pairs.is_empty() {
+            return Err("no [[pairs]] to train on".into());
+        }
+        if self.epochs == 0 || self.batches_per_epoch == 0 {
+            return Err("epochs and batches_per_epoch must be at least 1".into());
+        }
+        let multiple = self.network.size_multiple();
+        let BatchShape { crop, frames, size } = self.batch;
+        if crop == 0 || crop % multiple != 0 || frames == 0 || size == 0 {
+            return Err(format!(
+                "batch: crop {crop} must be a positive multiple of {multiple} (one halving per encoder level), \
+                 frames {frames} and size {size} positive"
+            ));
+        }
+        if !(self.schedule.learning_rate.is_finite() && self.schedule.learning_rate > 0.0) {
+            return Err(format!("schedule.learning_rate {} must be positive", self.schedule.learning_rate));
+        }
+        Ok(())
+    }
+
+    fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a training configuration always serialises")
+    }
+}
+
+/// The files of a model folder.
+pub struct ModelDir {
+    root: PathBuf,
+}
+
+const CURVES_HEADER: &str = "epoch,loss,learning_rate,val_psnr,val_rmse,val_ssim,val_ssim_global,seconds";
+
+impl ModelDir {
+    pub fn new(root: &Path) -> Self {
+        Self { root: root.to_path_buf() }
+    }
+
+    fn config_path(&self) -> PathBuf {
+        self.root.join("config.toml")
+    }
+
+    pub fn curves_path(&self) -> PathBuf {
+        self.root.join("curves.csv")
+    }
+
+    fn weights_path(&self, epoch: u32) -> PathBuf {
+        self.root.join("checkpoints").join(format!("epoch-{epoch:04}.bpk"))
+    }
+
+    fn optimizer_path(&self, epoch: u32) -> PathBuf {
+        self.root.join("checkpoints").join(format!("optimizer-epoch-{epoch:04}.bpk"))
+    }
+
+    pub fn read_config(&self) -> Result<Option<TrainConfig>, DenoiseError> {
+        let path = self.config_path();
+        if !path.exists() {
+            return Ok(None);
+        }
+        TrainConfig::load(&path).map(Some)
+    }
+
+    /// Epochs completed by the latest complete checkpoint.
+    pub fn latest(&self) -> Result<Option<u32>, DenoiseError> {
+        let path = self.root.join("latest");
+        let text = match std::fs::read_to_string(&path) {
+            Ok(text) => text,
+            Err(err) if err.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(err) => return Err(DenoiseError::io(&path, err)),
+        };
+        text.trim()
+            .strip_prefix("epoch-")
+            .and_then(|n| n.parse().ok())
+            .map(Some)
+            .ok_or_else(|| DenoiseError::Invalid { path, message: format!("{:?} is not `epoch-NNNN`", text.trim()) })
+    }
+
+    pub fn load_weights(&self, network: Denoiser, epoch: u32) -> Result<Denoiser, DenoiseError> {
+        let path = self.weights_path(epoch);
+        let bytes = std::fs::read(&path).map_err(|err| DenoiseError::io(&path, err))?;
+        let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes)).map_err(|err| record_error(&path, err))?;
+        network.try_load_record(record).map_err(|err| record_error(&path, err))
+    }
+
+    fn load_optimizer(&self, optimizer: ModuleOptimizer, epoch: u32) -> Result<ModuleOptimizer, DenoiseError> {
+        let path = self.optimizer_path(epoch);
+        let bytes = std::fs::read(&path).map_err(|err| DenoiseError::io(&path, err))?;
+        optimizer.from_bytes(Bytes::from_bytes_vec(bytes)).map_err(|err| record_error(&path, err))
+    }
+
+    fn save_checkpoint(
+        &self,
+        network: &Denoiser,
+        optimizer: &ModuleOptimizer,
+        epoch: u32,
+        curves_row: &str,
+    ) -> Result<(), DenoiseError> {
+        let weights = network.clone().into_record().into_bytes().map_err(|err| record_error(&self.root, err))?;
+        write_atomically(&self.weights_path(epoch), &weights)?;
+        let state = optimizer.into_bytes().map_err(|err| record_error(&self.root, err))?;
+        write_atomically(&self.optimizer_path(epoch), &state)?;
+        let mut curves = self.curves_up_to(epoch - 1)?;
+        curves.push_str(curves_row);
+        curves.push('\n');
+        write_atomically(&self.curves_path(), curves.as_bytes())?;
+        write_atomically(&self.root.join("latest"), format!("epoch-{epoch:04}\n").as_bytes())?;
+        if epoch > 1 {
+            let previous = self.optimizer_path(epoch - 1);
+            std::fs::remove_file(&previous)
+                .or_else(|err| if err.kind() == std::io::ErrorKind::NotFound { Ok(()) } else { Err(err) })
+                .map_err(|err| DenoiseError::io(&previous, err))?;
+        }
+        Ok(())
+    }
+
+    /// `curves.csv` with the rows of epochs after `epoch` dropped: those of a
+    /// run interrupted after writing its curves but before its checkpoint.
+    fn curves_up_to(&self, epoch: u32) -> Result<String, DenoiseError> {
+        let path = self.curves_path();
+        let text = match std::fs::read_to_string(&path) {
+            Ok(text) => text,
+            Err(err) if err.kind() == std::io::ErrorKind::NotFound => String::new(),
+            Err(err) => return Err(DenoiseError::io(&path, err)),
+        };
+        let mut kept = format!("{CURVES_HEADER}\n");
+        for line in text.lines().skip(1) {
+            let row_epoch: u32 =
+                line.split(',').next().and_then(|e| e.parse().ok()).ok_or_else(|| DenoiseError::Invalid {
+                    path: path.clone(),
+                    message: format!("row {line:?} does not start with an epoch"),
+                })?;
+            if row_epoch <= epoch {
+                kept.push_str(line);
+                kept.push('\n');
+            }
+        }
+        Ok(kept)
+    }
+}
+
+fn record_error(path: &Path, err: burn::store::RecordError) -> DenoiseError {
+    DenoiseError::Invalid { path: path.to_path_buf(), message: err.to_string() }
+}
+
+pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), DenoiseError> {
+    let parent = path.parent().unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent).map_err(|err| DenoiseError::io(parent, err))?;
+    let partial = path.with_extension("partial");
+    std::fs::write(&partial, bytes).map_err(|err| DenoiseError::io(&partial, err))?;
+    std::fs::rename(&partial, path).map_err(|err| DenoiseError::io(path, err))
+}
+
+/// The optimizer of the study: Adam with beta1 0.9, beta2 0.99, epsilon 1e-8.
+fn adam() -> ModuleOptimizer {
+    AdamConfig::new().with_beta_1(0.9).with_beta_2(0.99).with_epsilon(1e-8).init()
+}
+
+/// What one epoch measured; a row of `curves.csv`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpochRecord {
+    pub epoch: u32,
+    pub loss: f64,
+    pub learning_rate: f64,
+    pub validation: Option<eval::Scores>,
+    pub seconds: f64,
+}
+
+impl EpochRecord {
+    fn csv_row(&self) -> String {
+        let (psnr, rmse, ssim, ssim_global) = match &self.validation {
+            Some(s) => (
+                format!("{}", s.psnr),
+                format!("{}", s.rmse),
+                s.ssim.map(|v| v.to_string()).unwrap_or_default(),
+                format!("{}", s.ssim_global),
+            ),
+            None => Default::default(),
+        };
+        format!(
+            "{},{},{},{psnr},{rmse},{ssim},{ssim_global},{:.3}",
+            self.epoch, self.loss, self.learning_rate, self.seconds
+        )
+    }
+}
+
+/// How a run went: the epochs it trained (none when it was already complete).
+pub struct TrainSummary {
+    pub resumed_from: Option<u32>,
+    pub epochs: Vec<EpochRecord>,
+}
+
+fn epoch_seed(seed: u64, epoch: u32) -> u64 {
+    seed ^ u64::from(epoch + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+}
+
+fn open_pair(input: &Path, target: &Path, kind: TargetKind) -> Result<Pair, DenoiseError> {
+    Ok(Pair::new(Dataset::open(input)?, Dataset::open(target)?, kind)?)
+}
+
+fn frame_tensor(values: &[f32], shape: [usize; 4], device: &Device) -> Tensor<4> {
+    Tensor::from_data(TensorData::new(values.to_vec(), shape), device)
+}
+
+fn batch_loss(network: &Denoiser, loss: Loss, batch: &Batch, device: &Device) -> Tensor<1> {
+    let BatchShape { crop, frames, size } = batch.shape;
+    let inputs = (0..frames).map(|t| frame_tensor(batch.input_frame(t), [size, batch.channels, crop, crop], device));
+    let targets: Vec<_> =
+        (0..frames).map(|t| frame_tensor(batch.target_frame(t), [size, 3, crop, crop], device)).collect();
+    let outputs = network.forward_sequence(inputs.collect());
+    loss.sequence(&outputs, &targets)
+}
+
+/// Trains (or resumes training) into `out`. `device` must have autodiff
+/// enabled. `on_epoch` sees each finished epoch, after its checkpoint is
+/// written, and may stop the run there.
+pub fn train(
+    config: &TrainConfig,
+    out: &Path,
+    device: &Device,
+    progress: &indicatif::ProgressBar,
+    mut on_epoch: impl FnMut(&EpochRecord) -> ControlFlow<()>,
+) -> Result<TrainSummary, DenoiseError> {
+    config.validate().map_err(|message| DenoiseError::Invalid { path: out.to_path_buf(), message })?;
+    let dir = ModelDir::new(out);
+    let resumed_from = match dir.read_config()? {
+        Some(saved) if saved != *config => {
+            return Err(DenoiseError::Invalid {
+                path: dir.config_path(),
+                message: format!(
+                    "was trained with another configuration; refusing to resume with this one \
+                     (train into a new folder, or delete this one to start over)\n--- saved\n{}--- given\n{}",
+                    saved.to_toml(),
+                    config.to_toml()
+                ),
+            });
+        }
+        Some(_) => dir.latest()?,
+        None => {
+            write_atomically(&dir.config_path(), config.to_toml().as_bytes())?;
+            None
+        }
+    };
+
+    let pairs = config
+        .pairs
+        .iter()
+        .map(|p| Ok(TrainingPair { pair: open_pair(&p.input, &p.target, p.target_kind)?, kind: p.target_kind }))
+        .collect::<Result<Vec<_>, DenoiseError>>()?;
+    let pairs = Arc::new(pairs);
+    let validation = match &config.validation {
+        Some(v) => Some((open_pair(&v.input, &v.target, TargetKind::Clean)?, v.frames)),
+        None => None,
+    };
+
+    let mut network = config.network.init(config.seed, device);
+    let mut optimizer = adam();
+    match (resumed_from, &config.init_from) {
+        (Some(epoch), _) => {
+            network = dir.load_weights(network, epoch)?;
+            optimizer = dir.load_optimizer(optimizer, epoch)?;
+        }
+        (None, Some(source)) => network = load_initial_weights(source, config, network)?,
+        (None, None) => {}
+    }
+
+    let first_epoch = resumed_from.unwrap_or(0);
+    let mut epochs = Vec::new();
+    for epoch in first_epoch..config.epochs {
+        let started = Instant::now();
+        let learning_rate = config.schedule.learning_rate(epoch);
+        let stream = BatchStream::new(
+            pairs.clone(),
+            config.batch.clone(),
+            config.network.features,
+            epoch_seed(config.seed, epoch),
+        )?;
+        let mut batches = Prefetcher::spawn(stream, config.batches_per_epoch as usize);
+        progress.set_length(u64::from(config.batches_per_epoch));
+        progress.set_position(0);
+        progress.set_message(format!("epoch {}/{}", epoch + 1, config.epochs));
+        let mut loss_sum = 0.0;
+        while let Some(batch) = batches.next_batch() {
+            let batch = batch?;
+            let loss = batch_loss(&network, config.loss, &batch, device);
+            let value: f32 = loss.clone().into_scalar();
+            if !value.is_finite() {
+                return Err(DenoiseError::Invalid {
+                    path: out.to_path_buf(),
+                    message: format!("training diverged: the loss became {value} in epoch {}", epoch + 1),
+                });
+            }
+            loss_sum += f64::from(value);
+            let gradients = GradientsParams::from_grads(loss.backward(), &network);
+            network = optimizer.step(learning_rate, network, gradients);
+            progress.inc(1);
+        }
+        drop(batches);
+        let validation_scores = match &validation {
+            Some((pair, frames)) => Some(validate(&network.valid(), config, pair, *frames, device)?),
+            None => None,
+        };
+        let record = EpochRecord {
+            epoch: epoch + 1,
+            loss: loss_sum / f64::from(config.batches_per_epoch),
+            learning_rate,
+            validation: validation_scores,
+            seconds: started.elapsed().as_secs_f64(),
+        };
+        dir.save_checkpoint(&network, &optimizer, epoch + 1, &record.csv_row())?;
+        let flow = on_epoch(&record);
+        epochs.push(record);
+        if flow.is_break() {
+            break;
+        }
+    }
+    Ok(TrainSummary { resumed_from, epochs })
+}
+
+fn load_initial_weights(source: &Path, config: &TrainConfig, network: Denoiser) -> Result<Denoiser, DenoiseError> {
+    let source_dir = ModelDir::new(source);
+    let source_config = source_dir.read_config()?.ok_or_else(|| DenoiseError::Invalid {
+        path: source.to_path_buf(),
+        message: "init_from names no model folder (it has no config.toml)".into(),
+    })?;
+    if source_config.network != config.network {
+        return Err(DenoiseError::Invalid {
+            path: source.to_path_buf(),
+            message: format!(
+                "init_from's network {:?} differs from this configuration's {:?}",
+                source_config.network, config.network
+            ),
+        });
+    }
+    let epoch = source_dir.latest()?.ok_or_else(|| DenoiseError::Invalid {
+        path: source.to_path_buf(),
+        message: "init_from names a model with no finished epoch".into(),
+    })?;
+    source_dir.load_weights(network, epoch)
+}
+
+fn validate(
+    network: &Denoiser,
+    config: &TrainConfig,
+    pair: &Pair,
+    frames: Option<usize>,
+    device: &Device,
+) -> Result<eval::Scores, DenoiseError> {
+    let count = frames.unwrap_or(usize::MAX).min(pair.input.manifest.frame_count());
+    let plain = device.clone().without_autodiff();
+    let mut sequence = SequenceDenoiser::new(network, &config.network, config.loss, &pair.input, 0..count, &plain);
+    let evaluation = eval::evaluate_outputs(pair, count, "validation", |_| {
+        sequence.next_frame().expect("asked for no more frames than the sequence has").map(|(_, image)| image)
+    })?;
+    Ok(evaluation.mean_scores)
+}

@@ -1,0 +1,209 @@
+mod common;
+
+use std::ops::ControlFlow;
+use std::path::Path;
+
+use burn::tensor::Device;
+use common::{Pixel, hash01, write_dataset};
+use dataset::TargetKind;
+use denoise::data::BatchShape;
+use denoise::schedule::Schedule;
+use denoise::training::{PairConfig, ValidationConfig};
+use denoise::{Features, Loss, NetworkConfig, TrainConfig, TrainedModel, train};
+
+fn smooth(t: usize, y: usize, x: usize, c: usize) -> f32 {
+    0.5 + 0.4 * ((x as f32 * 0.3 + t as f32 * 0.2 + c as f32).sin() * (y as f32 * 0.25).cos())
+}
+
+/// A noisy input and its clean target, which is what the input averages to.
+fn write_pair(dir: &Path, width: usize, height: usize, frames: usize) {
+    let albedo = [0.8, 0.6, 0.4];
+    let normal = [0.0, 0.0, 1.0];
+    write_dataset(&dir.join("input"), frames, width, height, 1, |t, y, x| Pixel {
+        color: [0, 1, 2].map(|c| smooth(t, y, x, c) * 2.0 * hash01(t, y * 1000 + x, c, 9) * albedo[c]),
+        albedo,
+        normal,
+    });
+    write_dataset(&dir.join("target"), frames, width, height, 2, |t, y, x| Pixel {
+        color: [0, 1, 2].map(|c| smooth(t, y, x, c) * albedo[c]),
+        albedo,
+        normal,
+    });
+}
+
+fn config(dir: &Path, loss: Loss, epochs: u32) -> TrainConfig {
+    TrainConfig {
+        seed: 17,
+        loss,
+        epochs,
+        batches_per_epoch: 8,
+        init_from: None,
+        schedule: Schedule { learning_rate: 1e-2, ramp_up: false },
+        network: NetworkConfig { features: Features::ColorNormal, encoder_widths: vec![8, 8], bottleneck_width: 8 },
+        batch: BatchShape { crop: 16, frames: 3, size: 2 },
+        validation: Some(ValidationConfig { input: dir.join("input"), target: dir.join("target"), frames: Some(2) }),
+        pairs: vec![PairConfig {
+            input: dir.join("input"),
+            target: dir.join("target"),
+            target_kind: TargetKind::Clean,
+        }],
+    }
+}
+
+fn quiet() -> indicatif::ProgressBar {
+    indicatif::ProgressBar::hidden()
+}
+
+#[test]
+fn a_tiny_model_overfits_a_tiny_sequence() {
+    let dir = tempfile::tempdir().unwrap();
+    write_pair(dir.path(), 16, 16, 4);
+    let device = Device::flex().autodiff();
+    let summary = train(&config(dir.path(), Loss::L2, 30), &dir.path().join("model"), &device, &quiet(), |_| {
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    let first = summary.epochs.first().unwrap().loss;
+    let last = summary.epochs.last().unwrap().loss;
+    assert!(last * 10.0 < first, "loss went from {first} to {last}");
+    let validation = summary.epochs.last().unwrap().validation.unwrap();
+    let initial = summary.epochs.first().unwrap().validation.unwrap();
+    assert!(validation.psnr > initial.psnr, "validation PSNR {} -> {}", initial.psnr, validation.psnr);
+}
+
+#[test]
+fn an_interrupted_run_resumes_to_the_same_weights() {
+    let dir = tempfile::tempdir().unwrap();
+    write_pair(dir.path(), 32, 32, 5);
+    let config = config(dir.path(), Loss::Hdr, 4);
+    let device = Device::flex().autodiff();
+    let whole = dir.path().join("whole");
+    let resumed = dir.path().join("resumed");
+    train(&config, &whole, &device, &quiet(), |_| ControlFlow::Continue(())).unwrap();
+    let interrupted = train(&config, &resumed, &device, &quiet(), |record| {
+        if record.epoch == 2 { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
+    })
+    .unwrap();
+    assert_eq!(interrupted.epochs.len(), 2);
+    let rest = train(&config, &resumed, &device, &quiet(), |_| ControlFlow::Continue(())).unwrap();
+    assert_eq!(rest.resumed_from, Some(2));
+    assert_eq!(rest.epochs.iter().map(|e| e.epoch).collect::<Vec<_>>(), [3, 4]);
+
+    // Parameter ids differ between runs, so compare what the weights compute.
+    let output = |model: &Path| -> Vec<f32> {
+        let trained = TrainedModel::load(model, &Device::flex()).unwrap();
+        assert_eq!(trained.epoch, 4);
+        let input = dataset::Dataset::open(&dir.path().join("input")).unwrap();
+        let mut sequence = trained.sequence(&input, 0..2, &Device::flex());
+        let mut values = Vec::new();
+        while let Some(frame) = sequence.next_frame() {
+            values.extend(frame.unwrap().1.rgb.into_iter().flatten());
+        }
+        values
+    };
+    let (a, b) = (output(&whole), output(&resumed));
+    assert!(a == b, "resumed training computed other weights: first outputs {:?} vs {:?}", &a[..4], &b[..4]);
+    let curves = |model: &Path| -> Vec<String> {
+        let text = std::fs::read_to_string(model.join("curves.csv")).unwrap();
+        // Everything but the seconds column.
+        text.lines().map(|l| l.rsplit_once(',').unwrap().0.to_string()).collect()
+    };
+    assert_eq!(curves(&whole), curves(&resumed));
+    assert_eq!(curves(&whole).len(), 5);
+
+    // A finished run does nothing when run again.
+    let again = train(&config, &whole, &device, &quiet(), |_| ControlFlow::Continue(())).unwrap();
+    assert!(again.epochs.is_empty());
+}
+
+#[test]
+fn resuming_with_another_configuration_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    write_pair(dir.path(), 16, 16, 3);
+    let device = Device::flex().autodiff();
+    let model = dir.path().join("model");
+    train(&config(dir.path(), Loss::L1, 1), &model, &device, &quiet(), |_| ControlFlow::Continue(())).unwrap();
+    let err = train(&config(dir.path(), Loss::L2, 1), &model, &device, &quiet(), |_| ControlFlow::Continue(()))
+        .err()
+        .expect("a changed loss must not resume")
+        .to_string();
+    assert!(err.contains("another configuration"), "{err}");
+    assert!(err.contains("loss = \"l1\"") && err.contains("loss = \"l2\""), "{err}");
+}
+
+#[test]
+fn init_from_starts_from_another_models_weights() {
+    let dir = tempfile::tempdir().unwrap();
+    write_pair(dir.path(), 16, 16, 3);
+    let device = Device::flex().autodiff();
+    let pretrained = dir.path().join("pretrained");
+    train(&config(dir.path(), Loss::L1, 3), &pretrained, &device, &quiet(), |_| ControlFlow::Continue(())).unwrap();
+    let mut finetune = config(dir.path(), Loss::Hdr, 1);
+    finetune.init_from = Some(pretrained.clone());
+    finetune.seed = 99;
+    let tuned = dir.path().join("tuned");
+    let from_pretrained = train(&finetune, &tuned, &device, &quiet(), |_| ControlFlow::Continue(())).unwrap();
+    finetune.init_from = None;
+    let from_scratch =
+        train(&finetune, &dir.path().join("scratch"), &device, &quiet(), |_| ControlFlow::Continue(())).unwrap();
+    let psnr = |s: &denoise::training::TrainSummary| s.epochs[0].validation.unwrap().psnr;
+    assert!(psnr(&from_pretrained) > psnr(&from_scratch), "{} vs {}", psnr(&from_pretrained), psnr(&from_scratch));
+
+    let mut other_network = config(dir.path(), Loss::Hdr, 1);
+    other_network.init_from = Some(pretrained);
+    other_network.network.encoder_widths = vec![8, 12];
+    let err = train(&other_network, &dir.path().join("bad"), &device, &quiet(), |_| ControlFlow::Continue(()))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("init_from's network"), "{err}");
+}
+
+#[test]
+fn denoising_keeps_any_resolution_and_remodulates_by_the_input_albedo() {
+    let dir = tempfile::tempdir().unwrap();
+    write_pair(dir.path(), 16, 16, 3);
+    let device = Device::flex().autodiff();
+    let model = dir.path().join("model");
+    train(&config(dir.path(), Loss::L1, 1), &model, &device, &quiet(), |_| ControlFlow::Continue(())).unwrap();
+    let trained = TrainedModel::load(&model, &Device::flex()).unwrap();
+    assert_eq!(trained.epoch, 1);
+
+    // Two odd-sized sequences (not multiples of the network's 4) with the same
+    // de-modulated colour but different albedos: the network sees the same
+    // input, so the outputs differ exactly by the ratio of (albedo + eps).
+    let eps = dataset::modulation::DEFAULT_EPSILON;
+    let (bright, dark) = ([0.8f32, 0.6, 0.4], [0.2f32, 0.3, 0.1]);
+    let write = |name: &str, albedo: [f32; 3]| {
+        write_dataset(&dir.path().join(name), 2, 37, 21, 1, |t, y, x| Pixel {
+            color: [0, 1, 2].map(|c| smooth(t, y, x, c) * hash01(t, y * 1000 + x, c, 5) * (albedo[c] + eps)),
+            albedo,
+            normal: [0.0, 0.0, 1.0],
+        });
+    };
+    write("bright", bright);
+    write("dark", dark);
+    let out = |name: &str| {
+        let frames = dir.path().join(format!("{name}-frames"));
+        let count =
+            denoise::denoise_dataset(&trained, &dir.path().join(name), &frames, &Device::flex(), &quiet()).unwrap();
+        assert_eq!(count, 2);
+        ["frame_00000.exr", "frame_00001.exr"].map(|f| eval::read_exr_rgb(&frames.join(f)).unwrap())
+    };
+    for (a, b) in out("bright").iter().zip(&out("dark")) {
+        assert_eq!((a.width, a.height), (37, 21));
+        for (p, q) in a.rgb.iter().zip(&b.rgb) {
+            for c in 0..3 {
+                let ratio = (bright[c] + eps) / (dark[c] + eps);
+                assert!((p[c] - q[c] * ratio).abs() <= 1e-4 * p[c].abs().max(1e-3), "{} vs {} x {ratio}", p[c], q[c]);
+            }
+        }
+    }
+}
+
+#[test]
+fn a_model_folder_without_checkpoints_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let err = TrainedModel::load(dir.path(), &Device::flex()).err().unwrap().to_string();
+    assert!(err.contains("no config.toml"), "{err}");
+}
