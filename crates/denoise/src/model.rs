@@ -12,7 +12,7 @@
 use burn::module::{Module, Param};
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
-use burn::tensor::activation::leaky_relu;
+use burn::tensor::activation::relu;
 use burn::tensor::module::{interpolate, max_pool2d};
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions, MaxPoolOptions};
 use burn::tensor::{Device, Tensor, TensorData};
@@ -21,7 +21,15 @@ use rand::rngs::StdRng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
-const LEAKY_SLOPE: f64 = 0.01;
+const LEAKY_SLOPE: f32 = 0.01;
+
+/// Leaky ReLU written as slope * x + (1 - slope) * relu(x): the same function,
+/// but about twice as fast through flex's backward pass as `leaky_relu`, whose
+/// gradient goes through a masked select (measured with
+/// `cargo bench -p denoise --bench step`).
+fn leaky_relu(x: Tensor<4>, slope: f32) -> Tensor<4> {
+    relu(x.clone()).mul_scalar(1.0 - slope) + x.mul_scalar(slope)
+}
 
 /// Which per-pixel buffers the network sees, besides de-modulated colour.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -229,5 +237,23 @@ impl Denoiser {
                 output
             })
             .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn leaky_relu_is_burns_leaky_relu() {
+        let device = Device::flex();
+        let values: Vec<f32> = (-50..50).map(|i| i as f32 * 0.37).collect();
+        let x = Tensor::<4>::from_data(TensorData::new(values, [1, 1, 10, 10]), &device);
+        let ours: Vec<f32> = leaky_relu(x.clone(), LEAKY_SLOPE).into_data().try_to_vec().unwrap();
+        let burns: Vec<f32> =
+            burn::tensor::activation::leaky_relu(x, f64::from(LEAKY_SLOPE)).into_data().try_to_vec().unwrap();
+        for (a, b) in ours.iter().zip(&burns) {
+            assert!((a - b).abs() <= 1e-6 * b.abs().max(1.0), "{a} vs {b}");
+        }
     }
 }
