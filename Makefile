@@ -1,5 +1,6 @@
 # sppkit: `make` runs the demo on the shipped scenes, `make test` the tests.
-# Every step is a file target, so an interrupted `make` resumes where it stopped.
+# Every step is a file target, so an interrupted `make` resumes where it stopped,
+# and `make -j` runs independent renders and trainings side by side.
 
 CARGO ?= cargo
 PYTHON ?= python3
@@ -9,48 +10,31 @@ OUT ?= out
 
 RUST_SOURCES := $(shell find src crates -name '*.rs') Cargo.toml Cargo.lock $(wildcard crates/*/Cargo.toml)
 
-.DEFAULT_GOAL := demo
-.PHONY: demo test bench crosscheck scenes clean
+.DEFAULT_GOAL := reproduce
+.PHONY: reproduce demo test bench crosscheck scenes clean
 
-DEMO_SCENES := classroom atrium courtyard
-DEMO_RENDER := --width 64 --height 64 --frames 0..8 --quiet --update
-DEMO_REFERENCE_SPP := 256
+# The study's pipeline at one scale: pipelines/$(PROFILE).toml (demo, quick or
+# paper). `make` runs the demo; `make PROFILE=quick reproduce` the quick one.
+PROFILE ?= demo
+PIPELINE := pipelines/$(PROFILE).toml
+PIPELINE_MK := $(OUT)/$(PROFILE)/pipeline.mk
 
-# Until training exists, the demo renders the shipped Cornell box's camera
-# move, and for the classroom, atrium and courtyard short sequences at 1 spp and
-# at a reference spp, packed into data sets: their Table 1 (colour statistics and
-# histograms) and the "no denoising" scores of 1 spp against the reference.
-demo: $(OUT)/demo/cornell-box/complete $(OUT)/demo/table1/stats.md \
-	$(foreach scene,$(DEMO_SCENES),$(OUT)/demo/eval/$(scene)-no-denoising.json)
+reproduce: $(OUT)/$(PROFILE)/report/report.md
+demo:
+	$(MAKE) PROFILE=demo reproduce
 
 $(SPPKIT): $(RUST_SOURCES)
 	$(CARGO) build --release --locked
 	@touch $@
 
-.SECONDEXPANSION:
+# The pipeline's rules (one per render, data set, model, evaluation and the
+# report) are generated from its TOML, and regenerated when it changes.
+ifeq ($(filter test clean bench crosscheck scenes,$(MAKECMDGOALS)),)
+include $(PIPELINE_MK)
+endif
 
-# One data set per scene and sample count; its frames stay beside it, so an
-# interrupted render resumes and a changed scene re-renders what it invalidates.
-$(OUT)/demo/data/%-1spp/manifest.json: $(SPPKIT) $$(wildcard scenes/$$*/*)
-	$(SPPKIT) render --scene scenes/$* --spp 1 --seed 1 $(DEMO_RENDER) --out $(OUT)/demo/frames/$*-1spp --dataset $(@D)
-
-$(OUT)/demo/data/%-reference/manifest.json: $(SPPKIT) $$(wildcard scenes/$$*/*)
-	$(SPPKIT) render --scene scenes/$* --spp $(DEMO_REFERENCE_SPP) --seed 2 $(DEMO_RENDER) \
-		--out $(OUT)/demo/frames/$*-reference --dataset $(@D)
-
-DEMO_DATA := $(foreach scene,$(DEMO_SCENES),$(OUT)/demo/data/$(scene)-1spp $(OUT)/demo/data/$(scene)-reference)
-
-$(OUT)/demo/table1/stats.md: $(SPPKIT) $(addsuffix /manifest.json,$(DEMO_DATA))
-	$(SPPKIT) dataset stats $(DEMO_DATA) --out $(@D)
-
-$(OUT)/demo/eval/%-no-denoising.json: $(SPPKIT) $(OUT)/demo/data/%-1spp/manifest.json $(OUT)/demo/data/%-reference/manifest.json
-	@mkdir -p $(@D)
-	$(SPPKIT) eval --input $(OUT)/demo/data/$*-1spp --target $(OUT)/demo/data/$*-reference --out $@
-
-$(OUT)/demo/cornell-box/complete: $(SPPKIT) $(wildcard scenes/cornell-box/*)
-	$(SPPKIT) render --scene scenes/cornell-box --width 256 --height 256 --spp 64 --seed 1 \
-		--frames 0..24 --out $(@D) --update
-	@touch $@
+$(PIPELINE_MK): $(PIPELINE) $(SPPKIT)
+	$(SPPKIT) pipeline makefile --pipeline $(PIPELINE) --out $@
 
 # The Rust tests, then the renderer against Mitsuba 3 on the Cornell box and the
 # metrics against scikit-image on rendered frames (these skip with a message where

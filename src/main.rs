@@ -9,6 +9,9 @@ use std::process::ExitCode;
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 
+mod pipeline;
+mod report;
+
 #[derive(Parser)]
 #[command(name = "sppkit", version, about = "Renders its own training data and learns to denoise it")]
 struct Cli {
@@ -34,6 +37,35 @@ enum Command {
     Train(TrainArgs),
     /// Run a trained model over a whole data set; writes re-modulated EXR frames.
     Denoise(DenoiseArgs),
+    /// Experiment pipelines (pipelines/*.toml).
+    #[command(subcommand)]
+    Pipeline(PipelineCommand),
+    /// The study's tables and figures for a pipeline's results: report.md, report.html, PNGs.
+    Report(ReportArgs),
+}
+
+#[derive(Subcommand)]
+enum PipelineCommand {
+    /// Write the pipeline's Makefile rules (and its models' training configurations).
+    Makefile(PipelineMakefileArgs),
+}
+
+#[derive(clap::Args)]
+struct PipelineMakefileArgs {
+    #[arg(long)]
+    pipeline: PathBuf,
+    /// The Makefile fragment to write.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(clap::Args)]
+struct ReportArgs {
+    #[arg(long)]
+    pipeline: PathBuf,
+    /// Folder for report.md, report.html and the figures.
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(clap::Args)]
@@ -47,6 +79,10 @@ struct TrainArgs {
     /// Backend: cpu (burn flex), or cuda / wgpu in builds with those features.
     #[arg(long, default_value = "cpu")]
     device: String,
+    /// If the model folder was trained with another configuration, delete it
+    /// and start over (by default that is refused).
+    #[arg(long)]
+    restart_if_changed: bool,
 }
 
 #[derive(clap::Args)]
@@ -87,6 +123,9 @@ struct EvalArgs {
     /// Backend for the model: cpu, or cuda / wgpu in builds with those features.
     #[arg(long, default_value = "cpu")]
     device: String,
+    /// With --model: also write the model's re-modulated output frames here.
+    #[arg(long, requires = "model")]
+    frames_out: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -111,6 +150,9 @@ struct DatasetBuildArgs {
     /// Pack NaN or infinite colour values instead of refusing the frames.
     #[arg(long)]
     allow_nonfinite: bool,
+    /// Pack only frames A..B (half-open) of the folder, e.g. the first 400 of 1000.
+    #[arg(long, value_parser = parse_frame_range)]
+    range: Option<Range<u32>>,
 }
 
 #[derive(clap::Args)]
@@ -196,6 +238,8 @@ fn main() -> ExitCode {
         Command::Eval(args) => evaluate(args, cli.quiet),
         Command::Train(args) => train(args, cli.quiet),
         Command::Denoise(args) => denoise(args, cli.quiet),
+        Command::Pipeline(PipelineCommand::Makefile(args)) => pipeline_makefile(args),
+        Command::Report(args) => report(args),
     };
     match outcome {
         Ok(()) => ExitCode::SUCCESS,
@@ -272,6 +316,7 @@ fn render(args: RenderArgs, quiet: bool) -> Result<()> {
             demodulation_epsilon: dataset::modulation::DEFAULT_EPSILON,
             allow_nonfinite: false,
             show_progress: !quiet,
+            frame_range: Some(job.frames.clone()),
         };
         dataset::build(&job.out_dir, data_set, &options).context("cannot build the data set")?;
         eprintln!("packed {} into {}", job.out_dir.display(), data_set.display());
@@ -284,6 +329,7 @@ fn dataset_build(args: DatasetBuildArgs, quiet: bool) -> Result<()> {
         demodulation_epsilon: args.epsilon,
         allow_nonfinite: args.allow_nonfinite,
         show_progress: !quiet,
+        frame_range: args.range.clone(),
     };
     let start = std::time::Instant::now();
     let report = dataset::build(&args.frames, &args.out, &options).context("cannot build the data set")?;
@@ -371,8 +417,31 @@ fn bar(quiet: bool, template: &str) -> indicatif::ProgressBar {
     bar
 }
 
+fn pipeline_makefile(args: PipelineMakefileArgs) -> Result<()> {
+    let pipeline = pipeline::Pipeline::load(&args.pipeline)?;
+    let text = pipeline.makefile(&args.pipeline)?;
+    if let Some(parent) = args.out.parent() {
+        std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
+    }
+    write_atomically(&args.out, &text)
+}
+
+fn report(args: ReportArgs) -> Result<()> {
+    let pipeline = pipeline::Pipeline::load(&args.pipeline)?;
+    let written = report::write(&pipeline, &args.out)?;
+    eprintln!("report written to {}", written.display());
+    Ok(())
+}
+
 fn train(args: TrainArgs, quiet: bool) -> Result<()> {
     let config = denoise::TrainConfig::load(&args.config)?;
+    if args.restart_if_changed {
+        let saved = denoise::training::ModelDir::new(&args.out).read_config().ok().flatten();
+        if saved.is_some_and(|saved| saved != config) {
+            eprintln!("{}: trained with another configuration; starting over", args.out.display());
+            std::fs::remove_dir_all(&args.out).with_context(|| format!("cannot remove {}", args.out.display()))?;
+        }
+    }
     let device = device(&args.device)?.autodiff();
     let progress = bar(quiet, "{msg} [{bar:30}] {pos}/{len} batches, {elapsed} (eta {eta})");
     let summary = denoise::train(&config, &args.out, &device, &progress, |record| {
@@ -422,10 +491,19 @@ fn evaluate(args: EvalArgs, quiet: bool) -> Result<()> {
             progress.set_length(count as u64);
             let mut sequence = model.sequence(&pair.input, 0..count, &device);
             let scored = format!("model {} (epoch {})", model_dir.display(), model.epoch);
+            if let Some(dir) = &args.frames_out {
+                std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+            }
+            let first = pair.input.manifest.frames.start;
             let evaluation =
                 eval::evaluate_outputs(&pair, count, &scored, |_| -> Result<eval::Image, denoise::DenoiseError> {
                     progress.inc(1);
-                    sequence.next_frame().expect("one output per frame asked for").map(|(_, image)| image)
+                    let (index, image) = sequence.next_frame().expect("one output per frame asked for")?;
+                    if let Some(dir) = &args.frames_out {
+                        let path = dir.join(render::film::frame_file_name(first + index as u32));
+                        denoise::inference::write_exr(&path, &image)?;
+                    }
+                    Ok(image)
                 })?;
             progress.finish_and_clear();
             evaluation

@@ -49,7 +49,8 @@ fn build_throughput(work: &Path) {
         show_progress: false,
     };
     render::render_sequence(&job).unwrap();
-    let options = BuildOptions { demodulation_epsilon: 0.01, allow_nonfinite: false, show_progress: false };
+    let options =
+        BuildOptions { demodulation_epsilon: 0.01, allow_nonfinite: false, show_progress: false, frame_range: None };
     let start = Instant::now();
     let report = dataset::build(&frames, &work.join("built"), &options).unwrap();
     let seconds = start.elapsed().as_secs_f64();

@@ -13,6 +13,9 @@ pub struct BuildOptions {
     /// Pack frames with NaN or infinite values instead of refusing them.
     pub allow_nonfinite: bool,
     pub show_progress: bool,
+    /// Pack only these frame numbers (all of them must be present); by
+    /// default every frame in the folder.
+    pub frame_range: Option<std::ops::Range<u32>>,
 }
 
 #[derive(Clone, Debug)]
@@ -39,7 +42,16 @@ pub fn build(frames_dir: &Path, out: &Path, options: &BuildOptions) -> Result<Bu
             format!("the de-modulation epsilon must be positive, got {}", options.demodulation_epsilon),
         ));
     }
-    let files = frame_files(frames_dir)?;
+    let mut files = frame_files(frames_dir)?;
+    if let Some(range) = &options.frame_range {
+        files.retain(|(number, _)| range.contains(number));
+        if let Some(missing) = range.clone().find(|n| files.iter().all(|(number, _)| number != n)) {
+            return Err(DatasetError::invalid(
+                frames_dir,
+                format!("has no frame {missing} of the requested range {}..{}", range.start, range.end),
+            ));
+        }
+    }
     let (first_number, first_path) =
         files.first().cloned().ok_or_else(|| DatasetError::invalid(frames_dir, "holds no frame_NNNNN.exr files"))?;
     for (index, (number, path)) in files.iter().enumerate() {

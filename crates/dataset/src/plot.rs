@@ -9,10 +9,10 @@ use plotters::prelude::*;
 use crate::DatasetError;
 use crate::stats::{ColorStatistics, Histogram};
 
-const FONT: &str = "sppkit-sans";
+pub const FONT: &str = "sppkit-sans";
 
 /// plotters draws text only with a registered font; DejaVu Sans ships in `assets/`.
-fn register_font() {
+pub fn register_font() {
     static REGISTER: Once = Once::new();
     REGISTER.call_once(|| {
         let bytes = include_bytes!("../../../assets/fonts/DejaVuSans.ttf");

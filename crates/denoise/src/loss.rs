@@ -7,7 +7,7 @@ use burn::tensor::ops::ConvOptions;
 use serde::{Deserialize, Serialize};
 
 /// The exponent of the "non-linear" domain: network inputs, and for
-/// [`Loss::L1NonLinear`] targets and outputs, are radiance^0.2.
+/// [`Loss::L1Nonlinear`] targets and outputs, are radiance^0.2.
 pub const NONLINEAR_EXPONENT: f32 = 0.2;
 
 /// Denominator offset of L_HDR.
@@ -21,7 +21,7 @@ pub enum Loss {
     /// (x - y)^2 / (x + 0.01)^2, no gradient through the denominator.
     Hdr,
     /// L1 against targets raised to 0.2: the network predicts radiance^0.2.
-    L1NonLinear,
+    L1Nonlinear,
     /// Chaitanya et al.'s loss: 0.8 spatial L1 + 0.1 HFEN (L1 of
     /// Laplacian-of-Gaussian filtered images) + 0.1 temporal L1 of frame
     /// differences, frames weighted toward the end of the sequence.
@@ -31,7 +31,7 @@ pub enum Loss {
 impl Loss {
     /// Whether the network's output is radiance^0.2 rather than radiance.
     pub fn predicts_nonlinear(self) -> bool {
-        self == Loss::L1NonLinear
+        self == Loss::L1Nonlinear
     }
 
     /// The loss of a whole sequence, a scalar tensor. Per-frame losses are
@@ -54,7 +54,7 @@ impl Loss {
             Loss::L1 => l1(x, y),
             Loss::L2 => (x - y).powi_scalar(2).mean(),
             Loss::Hdr => hdr(x, y),
-            Loss::L1NonLinear => l1(x, y.clamp_min(0.0).powf_scalar(NONLINEAR_EXPONENT)),
+            Loss::L1Nonlinear => l1(x, y.clamp_min(0.0).powf_scalar(NONLINEAR_EXPONENT)),
             Loss::Chaitanya => unreachable!("handled over the whole sequence"),
         }
     }

@@ -41,7 +41,7 @@ fn l1_l2_and_nonlinear_l1_by_hand() {
     assert!((scalar(Loss::L1) - 2.0).abs() < 1e-6);
     assert!((scalar(Loss::L2) - 14.0 / 3.0).abs() < 1e-5);
     let nonlinear = (1.0 + (2.0 - 4f32.powf(0.2)).abs() + (4.0f32 - 1.0).abs()) / 3.0;
-    assert!((scalar(Loss::L1NonLinear) - nonlinear).abs() < 1e-5);
+    assert!((scalar(Loss::L1Nonlinear) - nonlinear).abs() < 1e-5);
 }
 
 #[test]

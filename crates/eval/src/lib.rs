@@ -2,6 +2,7 @@
 //! tonemapping, and a temporal PSNR), on EXR images and on data sets.
 
 pub mod metrics;
+pub mod report;
 
 use std::path::{Path, PathBuf};
 
@@ -19,7 +20,7 @@ pub enum EvalError {
     Exr(#[from] render::RenderError),
 }
 
-fn invalid(path: &Path, message: impl Into<String>) -> EvalError {
+pub(crate) fn invalid(path: &Path, message: impl Into<String>) -> EvalError {
     EvalError::Invalid { path: path.to_path_buf(), message: message.into() }
 }
 

@@ -1,0 +1,468 @@
+//! The study's tables and figures for a set of results: `report.md` beside
+//! its PNG figures, and `report.html` with the same content and the figures
+//! embedded, so that it can be mailed or opened anywhere.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use base64::Engine as _;
+use plotters::prelude::*;
+use serde::Deserialize;
+
+use crate::metrics::reinhard;
+use crate::{EvalError, Image, invalid, read_exr_rgb};
+
+/// A model's scores as the study printed them (Table 2).
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StudyScores {
+    pub psnr: f64,
+    pub rmse: f64,
+    pub ssim: f64,
+}
+
+/// One row of Table 2: the noisy input or a model.
+#[derive(Clone, Debug)]
+pub struct Entry {
+    pub name: String,
+    pub label: String,
+    /// What `sppkit eval` wrote for it.
+    pub evaluation: PathBuf,
+    /// A model's `curves.csv`.
+    pub curves: Option<PathBuf>,
+    /// A model's output frames on the validation set.
+    pub denoised: Option<PathBuf>,
+    pub study: Option<StudyScores>,
+}
+
+pub struct ReportInput {
+    pub title: String,
+    pub description: String,
+    /// What `sppkit dataset stats --out` wrote: stats.csv and histogram PNGs.
+    pub table1_dir: PathBuf,
+    /// The noisy input first, then the models.
+    pub entries: Vec<Entry>,
+    /// Titles and model names of the curve figures.
+    pub figures: Vec<(String, Vec<String>)>,
+    pub validation_input: PathBuf,
+    pub validation_target: PathBuf,
+    pub figure_frame: usize,
+    /// [x, y, size] of the square crop shown for every model.
+    pub figure_crop: [usize; 3],
+    /// Sentences saying whether each of the study's findings holds here.
+    pub findings: Vec<String>,
+}
+
+/// The mean scores `sppkit eval` wrote.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MeanScores {
+    pub psnr: f64,
+    pub rmse: f64,
+    pub ssim: Option<f64>,
+    pub ssim_global: f64,
+    pub tpsnr: Option<f64>,
+}
+
+fn number(value: &serde_json::Value) -> Option<f64> {
+    match value {
+        serde_json::Value::String(s) if s == "inf" => Some(f64::INFINITY),
+        other => other.as_f64(),
+    }
+}
+
+pub fn read_mean_scores(path: &Path) -> Result<MeanScores, EvalError> {
+    let text = std::fs::read_to_string(path).map_err(|err| invalid(path, err.to_string()))?;
+    let json: serde_json::Value = serde_json::from_str(&text).map_err(|err| invalid(path, err.to_string()))?;
+    let mean = &json["mean"];
+    let field = |name: &str| number(&mean[name]).ok_or_else(|| invalid(path, format!("has no mean {name}")));
+    Ok(MeanScores {
+        psnr: field("psnr")?,
+        rmse: field("rmse")?,
+        ssim: number(&mean["ssim"]),
+        ssim_global: field("ssim_global")?,
+        tpsnr: number(&json["tpsnr"]),
+    })
+}
+
+/// One row of `curves.csv`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CurvePoint {
+    pub epoch: f64,
+    pub psnr: f64,
+    pub rmse: f64,
+    pub ssim: f64,
+}
+
+pub fn read_curves(path: &Path) -> Result<Vec<CurvePoint>, EvalError> {
+    let text = std::fs::read_to_string(path).map_err(|err| invalid(path, err.to_string()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+    let column = |name: &str| {
+        header.iter().position(|h| *h == name).ok_or_else(|| invalid(path, format!("has no column {name}")))
+    };
+    let (epoch, psnr, rmse, ssim) =
+        (column("epoch")?, column("val_psnr")?, column("val_rmse")?, column("val_ssim_global")?);
+    lines
+        .map(|line| {
+            let cells: Vec<&str> = line.split(',').collect();
+            let cell = |i: usize| -> Result<f64, EvalError> {
+                cells.get(i).and_then(|c| c.parse().ok()).ok_or_else(|| invalid(path, format!("bad row {line:?}")))
+            };
+            Ok(CurvePoint { epoch: cell(epoch)?, psnr: cell(psnr)?, rmse: cell(rmse)?, ssim: cell(ssim)? })
+        })
+        .collect()
+}
+
+fn fmt(value: f64, digits: usize) -> String {
+    if value.is_infinite() { "inf".into() } else { format!("{value:.digits$}") }
+}
+
+fn optional(value: Option<f64>, digits: usize) -> String {
+    value.map_or("–".into(), |v| fmt(v, digits))
+}
+
+/// Writes the report into `out`; returns the path of report.md.
+pub fn write(input: &ReportInput, out: &Path) -> Result<PathBuf, EvalError> {
+    std::fs::create_dir_all(out).map_err(|err| invalid(out, err.to_string()))?;
+    let mut md = String::new();
+    let mut html = String::new();
+    let mut figures: Vec<(String, String)> = Vec::new(); // (file name, caption)
+    writeln!(md, "# {}\n\n{}\n", input.title, input.description).ok();
+    writeln!(html, "<h1>{}</h1>\n<p>{}</p>", escape(&input.title), escape(&input.description)).ok();
+
+    // Table 2 first: it is what the study concludes from.
+    let mut rows = Vec::new();
+    for entry in &input.entries {
+        rows.push((entry, read_mean_scores(&entry.evaluation)?));
+    }
+    let header = [
+        "Model",
+        "PSNR",
+        "RMSE",
+        "SSIM (study's, global)",
+        "SSIM (windowed)",
+        "tPSNR",
+        "study PSNR",
+        "study RMSE",
+        "study SSIM",
+    ];
+    let table: Vec<Vec<String>> = rows
+        .iter()
+        .map(|(entry, s)| {
+            vec![
+                entry.label.clone(),
+                fmt(s.psnr, 2),
+                fmt(s.rmse, 5),
+                fmt(s.ssim_global, 4),
+                optional(s.ssim, 4),
+                optional(s.tpsnr, 2),
+                optional(entry.study.map(|t| t.psnr), 2),
+                optional(entry.study.map(|t| t.rmse), 5),
+                optional(entry.study.map(|t| t.ssim), 4),
+            ]
+        })
+        .collect();
+    section(
+        &mut md,
+        &mut html,
+        "Table 2: validation scores",
+        &format!(
+            "Means over the frames of {} against {}, after re-modulation by the input's albedo and Reinhard tonemapping. \
+         The study's numbers are for San Miguel at 1024x1024 and 4000 spp; ours are for the scenes and scale of this pipeline.",
+            input.validation_input.display(),
+            input.validation_target.display()
+        ),
+    );
+    table_out(&mut md, &mut html, &header, &table);
+
+    if !input.findings.is_empty() {
+        section(&mut md, &mut html, "The study's findings, here", "");
+        for finding in &input.findings {
+            writeln!(md, "{finding}").ok();
+        }
+        writeln!(html, "{}", input.findings.iter().map(|f| format!("<p>{}</p>", escape(f))).collect::<String>()).ok();
+        md.push('\n');
+    }
+
+    // Table 1 and the histograms.
+    let stats_csv = input.table1_dir.join("stats.csv");
+    let text = std::fs::read_to_string(&stats_csv).map_err(|err| invalid(&stats_csv, err.to_string()))?;
+    let mut lines = text.lines();
+    lines.next();
+    let mut stats_rows = Vec::new();
+    let mut histograms = Vec::new();
+    for line in lines {
+        let cells: Vec<&str> = line.split(',').collect();
+        if cells.len() < 8 {
+            return Err(invalid(&stats_csv, format!("bad row {line:?}")));
+        }
+        let name = Path::new(cells[0]).file_name().map_or(cells[0].to_string(), |n| n.to_string_lossy().into_owned());
+        let num =
+            |i: usize| cells[i].parse::<f64>().map(|v| format!("{v:.4}")).unwrap_or_else(|_| cells[i].to_string());
+        stats_rows.push(vec![name.clone(), cells[1].into(), cells[2].into(), num(3), num(4), num(5), num(6), num(7)]);
+        let histogram = input.table1_dir.join(format!("histogram-{name}.png"));
+        if histogram.exists() {
+            let file = format!("histogram-{name}.png");
+            std::fs::copy(&histogram, out.join(&file)).map_err(|err| invalid(&histogram, err.to_string()))?;
+            histograms.push((file, format!("Colour values of {name}")));
+        }
+    }
+    section(
+        &mut md,
+        &mut html,
+        "Table 1: colour statistics of the data sets",
+        "Radiance of every pixel and channel of each data set's colour buffer.",
+    );
+    table_out(
+        &mut md,
+        &mut html,
+        &["Data set", "spp", "frames", "min", "max", "mean", "variance", "99.9th percentile"],
+        &stats_rows,
+    );
+
+    // Curves.
+    section(&mut md, &mut html, "Training curves", "Validation scores after each epoch (the study's Figures 14-17).");
+    for (index, (title, models)) in input.figures.iter().enumerate() {
+        let mut series = Vec::new();
+        for name in models {
+            let entry = input
+                .entries
+                .iter()
+                .find(|e| &e.name == name)
+                .ok_or_else(|| invalid(out, format!("figure {title:?}: no model {name}")))?;
+            if let Some(curves) = &entry.curves {
+                series.push((entry.label.clone(), read_curves(curves)?));
+            }
+        }
+        let file = format!("curves-{}.png", index + 1);
+        curves_png(&out.join(&file), title, &series)?;
+        figures.push((file.clone(), title.clone()));
+        image_out(&mut md, &mut html, out, &file, title)?;
+    }
+
+    section(
+        &mut md,
+        &mut html,
+        "Histograms",
+        "The study's Figures 9-12: how many colour values fall at each magnitude.",
+    );
+    for (file, caption) in &histograms {
+        image_out(&mut md, &mut html, out, file, caption)?;
+    }
+
+    // The crop strip.
+    let strip = crop_strip(input, out)?;
+    section(
+        &mut md,
+        &mut html,
+        "Reconstructions",
+        &format!(
+            "Frame {} of the validation sequence, crop {}x{} at ({}, {}), tonemapped (the study's Figure 18).",
+            input.figure_frame, input.figure_crop[2], input.figure_crop[2], input.figure_crop[0], input.figure_crop[1]
+        ),
+    );
+    writeln!(
+        md,
+        "| {} |\n|{}|\n| {} |\n",
+        strip.iter().map(|(_, c)| c.as_str()).collect::<Vec<_>>().join(" | "),
+        strip.iter().map(|_| "---").collect::<Vec<_>>().join("|"),
+        strip.iter().map(|(f, c)| format!("![{c}]({f})")).collect::<Vec<_>>().join(" | ")
+    )
+    .ok();
+    writeln!(html, "<div class=\"strip\">").ok();
+    for (file, caption) in &strip {
+        writeln!(
+            html,
+            "<figure><img src=\"{}\" alt=\"{}\"><figcaption>{}</figcaption></figure>",
+            data_uri(&out.join(file))?,
+            escape(caption),
+            escape(caption)
+        )
+        .ok();
+    }
+    writeln!(html, "</div>").ok();
+
+    let page = format!(
+        "<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>{}</title><style>\
+         body{{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}}\
+         table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #bbb;padding:3px 8px;text-align:right}}\
+         td:first-child,th:first-child{{text-align:left}}th{{background:#eee}}\
+         figure{{display:inline-block;margin:6px;text-align:center}}img{{max-width:100%}}\
+         .strip img{{image-rendering:pixelated;width:192px}}</style></head><body>\n{html}</body></html>\n",
+        escape(&input.title)
+    );
+    let md_path = out.join("report.md");
+    write_atomically(&out.join("report.html"), page.as_bytes())?;
+    write_atomically(&md_path, md.as_bytes())?;
+    Ok(md_path)
+}
+
+fn section(md: &mut String, html: &mut String, title: &str, text: &str) {
+    writeln!(md, "## {title}\n").ok();
+    writeln!(html, "<h2>{}</h2>", escape(title)).ok();
+    if !text.is_empty() {
+        writeln!(md, "{text}\n").ok();
+        writeln!(html, "<p>{}</p>", escape(text)).ok();
+    }
+}
+
+fn table_out(md: &mut String, html: &mut String, header: &[&str], rows: &[Vec<String>]) {
+    writeln!(md, "| {} |", header.join(" | ")).ok();
+    writeln!(
+        md,
+        "|{}|",
+        header.iter().enumerate().map(|(i, _)| if i == 0 { "---" } else { "---:" }).collect::<Vec<_>>().join("|")
+    )
+    .ok();
+    for row in rows {
+        writeln!(md, "| {} |", row.join(" | ")).ok();
+    }
+    md.push('\n');
+    writeln!(html, "<table><tr>{}</tr>", header.iter().map(|h| format!("<th>{}</th>", escape(h))).collect::<String>())
+        .ok();
+    for row in rows {
+        writeln!(html, "<tr>{}</tr>", row.iter().map(|c| format!("<td>{}</td>", escape(c))).collect::<String>()).ok();
+    }
+    writeln!(html, "</table>").ok();
+}
+
+fn image_out(md: &mut String, html: &mut String, out: &Path, file: &str, caption: &str) -> Result<(), EvalError> {
+    writeln!(md, "![{caption}]({file})\n").ok();
+    writeln!(
+        html,
+        "<figure><img src=\"{}\" alt=\"{}\"><figcaption>{}</figcaption></figure>",
+        data_uri(&out.join(file))?,
+        escape(caption),
+        escape(caption)
+    )
+    .ok();
+    Ok(())
+}
+
+fn escape(text: &str) -> String {
+    text.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+}
+
+fn data_uri(path: &Path) -> Result<String, EvalError> {
+    let bytes = std::fs::read(path).map_err(|err| invalid(path, err.to_string()))?;
+    Ok(format!("data:image/png;base64,{}", base64::engine::general_purpose::STANDARD.encode(bytes)))
+}
+
+fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), EvalError> {
+    let mut partial = path.as_os_str().to_os_string();
+    partial.push(".partial");
+    std::fs::write(&partial, bytes).map_err(|err| invalid(path, err.to_string()))?;
+    std::fs::rename(&partial, path).map_err(|err| invalid(path, err.to_string()))
+}
+
+const COLORS: [RGBColor; 7] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+];
+
+/// Which score of a curve point a panel plots.
+type CurveMetric = fn(&CurvePoint) -> f64;
+
+/// Validation PSNR, RMSE and SSIM against epoch, one line per model.
+fn curves_png(path: &Path, title: &str, series: &[(String, Vec<CurvePoint>)]) -> Result<(), EvalError> {
+    dataset::plot::register_font();
+    let font = dataset::plot::FONT;
+    let partial = path.with_extension("partial.png");
+    let draw = || -> Result<(), Box<dyn std::error::Error>> {
+        let root = BitMapBackend::new(&partial, (1080, 380)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let root = root.titled(title, (font, 20))?;
+        let panels = root.split_evenly((1, 3));
+        let metrics: [(&str, CurveMetric); 3] =
+            [("PSNR (dB)", |p| p.psnr), ("RMSE", |p| p.rmse), ("SSIM (global)", |p| p.ssim)];
+        for (panel, (name, value)) in panels.iter().zip(metrics) {
+            let points = series.iter().flat_map(|(_, s)| s.iter());
+            let (mut lo, mut hi, mut last_epoch) = (f64::INFINITY, f64::NEG_INFINITY, 1.0f64);
+            for p in points {
+                let v = value(p);
+                if v.is_finite() {
+                    lo = lo.min(v);
+                    hi = hi.max(v);
+                }
+                last_epoch = last_epoch.max(p.epoch);
+            }
+            if !lo.is_finite() {
+                (lo, hi) = (0.0, 1.0);
+            }
+            let pad = ((hi - lo) * 0.08).max(1e-6);
+            let mut chart = ChartBuilder::on(panel)
+                .margin(10)
+                .x_label_area_size(32)
+                .y_label_area_size(56)
+                .build_cartesian_2d(1.0..last_epoch.max(2.0), (lo - pad)..(hi + pad))?;
+            chart.configure_mesh().x_desc("epoch").y_desc(name).label_style((font, 12)).draw()?;
+            for (index, (label, points)) in series.iter().enumerate() {
+                let color = COLORS[index % COLORS.len()];
+                chart
+                    .draw_series(LineSeries::new(points.iter().map(|p| (p.epoch, value(p))), color.stroke_width(2)))?
+                    .label(label.clone())
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color.stroke_width(2)));
+            }
+            if name.starts_with("PSNR") {
+                chart
+                    .configure_series_labels()
+                    .label_font((font, 11))
+                    .background_style(WHITE.mix(0.8))
+                    .border_style(BLACK)
+                    .draw()?;
+            }
+        }
+        root.present()?;
+        Ok(())
+    };
+    draw().map_err(|err| invalid(path, format!("cannot draw the curves: {err}")))?;
+    std::fs::rename(&partial, path).map_err(|err| invalid(path, err.to_string()))
+}
+
+/// Tonemapped crops of the noisy input, each model's output and the
+/// reference, as PNGs; returns (file, caption) in that order.
+fn crop_strip(input: &ReportInput, out: &Path) -> Result<Vec<(String, String)>, EvalError> {
+    let noisy = dataset::Dataset::open(&input.validation_input)?;
+    let reference = dataset::Dataset::open(&input.validation_target)?;
+    let frame = input.figure_frame;
+    if frame >= noisy.manifest.frame_count() {
+        return Err(invalid(&input.validation_input, format!("has no frame index {frame} for the figure")));
+    }
+    let number = noisy.manifest.frames.start + frame as u32;
+    let mut images =
+        vec![("crop-input.png".to_string(), "Noisy input".to_string(), crate::dataset_frame(&noisy, frame)?)];
+    for entry in input.entries.iter() {
+        if let Some(dir) = &entry.denoised {
+            let path = dir.join(render::film::frame_file_name(number));
+            images.push((format!("crop-{}.png", entry.name), entry.label.clone(), read_exr_rgb(&path)?));
+        }
+    }
+    images.push(("crop-reference.png".into(), "Reference".into(), crate::dataset_frame(&reference, frame)?));
+    let mut strip = Vec::new();
+    for (file, caption, image) in images {
+        crop_png(&image, input.figure_crop, &out.join(&file))?;
+        strip.push((file, caption));
+    }
+    Ok(strip)
+}
+
+fn crop_png(image: &Image, [x, y, size]: [usize; 3], path: &Path) -> Result<(), EvalError> {
+    let (x0, y0) = (x.min(image.width.saturating_sub(1)), y.min(image.height.saturating_sub(1)));
+    let (w, h) = (size.min(image.width - x0), size.min(image.height - y0));
+    let mut pixels = Vec::with_capacity(w * h * 3);
+    for row in y0..y0 + h {
+        for column in x0..x0 + w {
+            let rgb = image.rgb[row * image.width + column];
+            pixels.extend(rgb.map(|v| (reinhard(v) * 255.0).round() as u8));
+        }
+    }
+    let buffer = image::RgbImage::from_raw(w as u32, h as u32, pixels).expect("sized to the crop");
+    let partial = path.with_extension("partial.png");
+    buffer.save(&partial).map_err(|err| invalid(path, err.to_string()))?;
+    std::fs::rename(&partial, path).map_err(|err| invalid(path, err.to_string()))
+}

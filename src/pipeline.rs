@@ -1,0 +1,415 @@
+//! Experiment pipelines (`pipelines/*.toml`): the renders, data sets, models
+//! and evaluation of the study at one scale, turned into Makefile rules.
+//!
+//! `sppkit pipeline makefile` writes one rule per render, data set, model,
+//! evaluation and report, with real file dependencies, and a training
+//! configuration per model (rewritten only when it changes, so that make
+//! retrains only what changed). Make then runs the steps; an interrupted step
+//! resumes where it stopped.
+
+use std::collections::BTreeSet;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use serde::Deserialize;
+
+/// One scale of the study's pipeline.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Pipeline {
+    pub name: String,
+    pub description: String,
+    /// Where its files go, relative to the repository root.
+    pub out: PathBuf,
+    pub render: RenderDefaults,
+    pub training: TrainingDefaults,
+    pub renders: Vec<RenderSpec>,
+    pub datasets: Vec<DatasetSpec>,
+    pub models: Vec<ModelSpec>,
+    pub evaluation: EvaluationSpec,
+    /// Data sets whose colour statistics make Table 1.
+    pub statistics: Vec<String>,
+    /// Models whose validation curves are drawn together (the study's Figures 14-17).
+    pub figures: Vec<FigureSpec>,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RenderDefaults {
+    pub width: u32,
+    pub height: u32,
+    pub max_bounces: u32,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainingDefaults {
+    pub seed: u64,
+    pub learning_rate: f64,
+    pub batch: denoise::data::BatchShape,
+    /// Frames of the validation sequence scored after each epoch.
+    pub validation_frames: usize,
+}
+
+/// A folder of rendered frames.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RenderSpec {
+    pub name: String,
+    pub scene: PathBuf,
+    /// A camera path other than the scene's own camera.toml.
+    pub camera: Option<PathBuf>,
+    /// Half-open, "A..B".
+    pub frames: String,
+    pub spp: u32,
+    pub seed: u64,
+}
+
+/// A data set packed from (a frame range of) a render.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DatasetSpec {
+    pub name: String,
+    pub render: String,
+    /// A sub-range of the render's frames; all of them by default.
+    pub frames: Option<String>,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PairSpec {
+    pub input: String,
+    pub target: String,
+    pub target_kind: dataset::TargetKind,
+}
+
+pub use eval::report::StudyScores;
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelSpec {
+    pub name: String,
+    /// The study's name for it.
+    pub label: String,
+    pub loss: denoise::Loss,
+    pub epochs: u32,
+    pub batches_per_epoch: u32,
+    #[serde(default = "yes")]
+    pub ramp_up: bool,
+    /// Another model of the pipeline whose weights this one starts from.
+    pub init_from: Option<String>,
+    pub pairs: Vec<PairSpec>,
+    pub study: Option<StudyScores>,
+}
+
+fn yes() -> bool {
+    true
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvaluationSpec {
+    /// The noisy validation data set and its reference.
+    pub input: String,
+    pub target: String,
+    /// The study's scores of the noisy input itself, where it gave them.
+    pub study_no_denoising: Option<StudyScores>,
+    /// The frame (index into the validation set) and square crop [x, y, size]
+    /// shown for every model (the study's Figure 18).
+    pub figure_frame: usize,
+    pub figure_crop: [usize; 3],
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FigureSpec {
+    pub title: String,
+    pub models: Vec<String>,
+}
+
+impl Pipeline {
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let pipeline: Self =
+            toml::from_str(&text).with_context(|| format!("{}: not a valid pipeline", path.display()))?;
+        pipeline.check().with_context(|| format!("{}: inconsistent pipeline", path.display()))?;
+        Ok(pipeline)
+    }
+
+    fn check(&self) -> Result<()> {
+        let names = |kind: &str, list: Vec<&str>| -> Result<BTreeSet<String>> {
+            let mut set = BTreeSet::new();
+            for name in list {
+                if name.is_empty() || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
+                    bail!("{kind} name {name:?} must be letters, digits, '-' or '_' (it names files and make targets)");
+                }
+                if !set.insert(name.to_string()) {
+                    bail!("two {kind}s are named {name:?}");
+                }
+            }
+            Ok(set)
+        };
+        let renders = names("render", self.renders.iter().map(|r| r.name.as_str()).collect())?;
+        let datasets = names("data set", self.datasets.iter().map(|d| d.name.as_str()).collect())?;
+        let models = names("model", self.models.iter().map(|m| m.name.as_str()).collect())?;
+        for render in &self.renders {
+            parse_range(&render.frames).with_context(|| format!("render {}", render.name))?;
+        }
+        for data in &self.datasets {
+            if !renders.contains(&data.render) {
+                bail!("data set {} names no render {:?}", data.name, data.render);
+            }
+            if let Some(frames) = &data.frames {
+                parse_range(frames).with_context(|| format!("data set {}", data.name))?;
+            }
+        }
+        let known = |name: &str, what: &str| -> Result<()> {
+            if datasets.contains(name) { Ok(()) } else { bail!("{what} names no data set {name:?}") }
+        };
+        for (index, model) in self.models.iter().enumerate() {
+            for pair in &model.pairs {
+                known(&pair.input, &format!("model {}", model.name))?;
+                known(&pair.target, &format!("model {}", model.name))?;
+            }
+            if let Some(source) = &model.init_from {
+                // Listed earlier, so that init_from can never form a cycle.
+                if !self.models[..index].iter().any(|m| &m.name == source) {
+                    bail!("model {} starts from {source:?}, which must be a model listed before it", model.name);
+                }
+            }
+        }
+        known(&self.evaluation.input, "evaluation")?;
+        known(&self.evaluation.target, "evaluation")?;
+        for name in &self.statistics {
+            known(name, "statistics")?;
+        }
+        for figure in &self.figures {
+            for model in &figure.models {
+                if !models.contains(model) {
+                    bail!("figure {:?} names no model {model:?}", figure.title);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    pub fn data_dir(&self, name: &str) -> PathBuf {
+        self.out.join("data").join(name)
+    }
+
+    pub fn model_dir(&self, name: &str) -> PathBuf {
+        self.out.join("models").join(name)
+    }
+
+    pub fn eval_file(&self, name: &str) -> PathBuf {
+        self.out.join("eval").join(format!("{name}.json"))
+    }
+
+    /// Where `sppkit eval` writes a model's output frames on the validation set.
+    pub fn denoised_dir(&self, name: &str) -> PathBuf {
+        self.out.join("denoised").join(name)
+    }
+
+    pub fn table1_dir(&self) -> PathBuf {
+        self.out.join("table1")
+    }
+
+    fn frames_dir(&self, render: &str) -> PathBuf {
+        self.out.join("frames").join(render)
+    }
+
+    fn config_file(&self, model: &str) -> PathBuf {
+        self.out.join("configs").join(format!("{model}.toml"))
+    }
+
+    /// The training configuration of one model.
+    pub fn train_config(&self, model: &ModelSpec) -> denoise::TrainConfig {
+        let training = &self.training;
+        denoise::TrainConfig {
+            seed: training.seed,
+            loss: model.loss,
+            epochs: model.epochs,
+            batches_per_epoch: model.batches_per_epoch,
+            init_from: model.init_from.as_ref().map(|m| self.model_dir(m)),
+            schedule: denoise::schedule::Schedule { learning_rate: training.learning_rate, ramp_up: model.ramp_up },
+            network: denoise::NetworkConfig::default(),
+            batch: training.batch.clone(),
+            validation: Some(denoise::training::ValidationConfig {
+                input: self.data_dir(&self.evaluation.input),
+                target: self.data_dir(&self.evaluation.target),
+                frames: Some(training.validation_frames),
+            }),
+            pairs: model
+                .pairs
+                .iter()
+                .map(|p| denoise::training::PairConfig {
+                    input: self.data_dir(&p.input),
+                    target: self.data_dir(&p.target),
+                    target_kind: p.target_kind,
+                })
+                .collect(),
+        }
+    }
+
+    /// Writes each model's training configuration (only where it changed) and
+    /// returns the Makefile rules of the whole pipeline.
+    pub fn makefile(&self, pipeline_path: &Path) -> Result<String> {
+        let mut mk = String::new();
+        let sppkit = "$(SPPKIT)";
+        // Order-only: the program must exist, but a rebuilt one does not
+        // invalidate results (see docs/DESIGN.md, "Pipelines").
+        let needs_sppkit = "| $(SPPKIT)";
+        let manifest = |name: &str| self.data_dir(name).join("manifest.json").display().to_string();
+        let out = self.out.display();
+        writeln!(mk, "# Generated by `sppkit pipeline makefile {}`; do not edit.", pipeline_path.display())?;
+        writeln!(mk, "# The rules of the {} pipeline: {}", self.name, self.description)?;
+
+        for render in &self.renders {
+            let dir = self.frames_dir(&render.name);
+            let mut inputs = scene_files(&render.scene)?;
+            if let Some(camera) = &render.camera {
+                inputs.push(camera.clone());
+            }
+            let inputs: Vec<String> = inputs.iter().map(|p| p.display().to_string()).collect();
+            let camera = render.camera.as_ref().map(|c| format!(" --camera {}", c.display())).unwrap_or_default();
+            writeln!(mk, "\n{}/complete: {} {needs_sppkit}", dir.display(), inputs.join(" "))?;
+            writeln!(
+                mk,
+                "\t{sppkit} render --quiet --update --scene {}{camera} --width {} --height {} --max-bounces {} --spp {} --seed {} --frames {} --out {}",
+                render.scene.display(),
+                self.render.width,
+                self.render.height,
+                self.render.max_bounces,
+                render.spp,
+                render.seed,
+                render.frames,
+                dir.display()
+            )?;
+            writeln!(mk, "\t@touch $@")?;
+        }
+
+        for data in &self.datasets {
+            let frames = self.frames_dir(&data.render);
+            let range = data.frames.as_ref().map(|r| format!(" --range {r}")).unwrap_or_default();
+            writeln!(mk, "\n{}: {}/complete {needs_sppkit}", manifest(&data.name), frames.display())?;
+            writeln!(
+                mk,
+                "\t{sppkit} dataset build --quiet --frames {}{range} --out {}",
+                frames.display(),
+                self.data_dir(&data.name).display()
+            )?;
+        }
+
+        let mut evaluations = Vec::new();
+        let validation = format!("{} {}", manifest(&self.evaluation.input), manifest(&self.evaluation.target));
+        for model in &self.models {
+            let config_path = self.config_file(&model.name);
+            let text = toml::to_string(&self.train_config(model)).context("serialising a training configuration")?;
+            write_if_changed(&config_path, &text)?;
+            let dir = self.model_dir(&model.name);
+            let mut inputs: BTreeSet<String> =
+                model.pairs.iter().flat_map(|p| [manifest(&p.input), manifest(&p.target)]).collect();
+            if let Some(source) = &model.init_from {
+                inputs.insert(self.model_dir(source).join("complete").display().to_string());
+            }
+            writeln!(
+                mk,
+                "\n{}/complete: {} {validation} {} {needs_sppkit}",
+                dir.display(),
+                config_path.display(),
+                inputs.into_iter().collect::<Vec<_>>().join(" ")
+            )?;
+            writeln!(
+                mk,
+                "\t{sppkit} train --quiet --restart-if-changed --config {} --out {}",
+                config_path.display(),
+                dir.display()
+            )?;
+            writeln!(mk, "\t@touch $@")?;
+
+            let eval = self.eval_file(&model.name);
+            writeln!(mk, "\n{}: {}/complete {validation} {needs_sppkit}", eval.display(), dir.display())?;
+            writeln!(mk, "\t@mkdir -p $(@D)")?;
+            writeln!(
+                mk,
+                "\t{sppkit} eval --quiet --model {} --input {} --target {} --frames-out {} --out $@",
+                dir.display(),
+                self.data_dir(&self.evaluation.input).display(),
+                self.data_dir(&self.evaluation.target).display(),
+                self.denoised_dir(&model.name).display()
+            )?;
+            evaluations.push(eval.display().to_string());
+        }
+        let no_denoising = self.eval_file("no-denoising");
+        writeln!(mk, "\n{}: {validation} {needs_sppkit}", no_denoising.display())?;
+        writeln!(mk, "\t@mkdir -p $(@D)")?;
+        writeln!(
+            mk,
+            "\t{sppkit} eval --input {} --target {} --out $@",
+            self.data_dir(&self.evaluation.input).display(),
+            self.data_dir(&self.evaluation.target).display()
+        )?;
+        evaluations.push(no_denoising.display().to_string());
+
+        let stats: Vec<String> = self.statistics.iter().map(|d| manifest(d)).collect();
+        let stats_dirs: Vec<String> = self.statistics.iter().map(|d| self.data_dir(d).display().to_string()).collect();
+        writeln!(mk, "\n{}/stats.csv: {} {needs_sppkit}", self.table1_dir().display(), stats.join(" "))?;
+        writeln!(mk, "\t{sppkit} dataset stats {} --out $(@D)", stats_dirs.join(" "))?;
+
+        writeln!(
+            mk,
+            "\n{out}/report/report.md: {} {}/stats.csv {} {needs_sppkit}",
+            pipeline_path.display(),
+            self.table1_dir().display(),
+            evaluations.join(" ")
+        )?;
+        writeln!(mk, "\t{sppkit} report --pipeline {} --out $(@D)", pipeline_path.display())?;
+        Ok(mk)
+    }
+}
+
+pub fn parse_range(text: &str) -> Result<std::ops::Range<u32>> {
+    let (start, end) = text.split_once("..").with_context(|| format!("`{text}` is not a range A..B"))?;
+    let range = start.trim().parse::<u32>()?..end.trim().parse::<u32>()?;
+    if range.is_empty() {
+        bail!("`{text}` is an empty range");
+    }
+    Ok(range)
+}
+
+/// The files a scene is made of: the scene file or every file of its folder.
+fn scene_files(scene: &Path) -> Result<Vec<PathBuf>> {
+    if scene.is_file() {
+        return Ok(vec![scene.to_path_buf()]);
+    }
+    let mut files = Vec::new();
+    let mut folders = vec![scene.to_path_buf()];
+    while let Some(folder) = folders.pop() {
+        for entry in std::fs::read_dir(&folder).with_context(|| format!("cannot list {}", folder.display()))? {
+            let path = entry?.path();
+            if path.is_dir() {
+                folders.push(path);
+            } else {
+                files.push(path);
+            }
+        }
+    }
+    files.sort();
+    if files.is_empty() {
+        bail!("{}: the scene folder is empty", scene.display());
+    }
+    Ok(files)
+}
+
+fn write_if_changed(path: &Path, text: &str) -> Result<()> {
+    if std::fs::read_to_string(path).is_ok_and(|old| old == text) {
+        return Ok(());
+    }
+    if let Some(parent) = path.parent() {
+        std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
+    }
+    let partial = path.with_extension("toml.partial");
+    std::fs::write(&partial, text).with_context(|| format!("cannot write {}", partial.display()))?;
+    std::fs::rename(&partial, path).with_context(|| format!("cannot write {}", path.display()))
+}
