@@ -413,3 +413,103 @@ fn write_if_changed(path: &Path, text: &str) -> Result<()> {
     std::fs::write(&partial, text).with_context(|| format!("cannot write {}", partial.display()))?;
     std::fs::rename(&partial, path).with_context(|| format!("cannot write {}", path.display()))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn load(profile: &str) -> Pipeline {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines").join(format!("{profile}.toml"));
+        Pipeline::load(&path).unwrap()
+    }
+
+    /// What a pipeline does, without its sizes.
+    fn structure(p: &Pipeline) -> String {
+        let renders: Vec<_> = p.renders.iter().map(|r| (&r.name, &r.scene, &r.camera, r.seed, r.spp == 1)).collect();
+        let datasets: Vec<_> = p.datasets.iter().map(|d| (&d.name, &d.render, d.frames.is_some())).collect();
+        let models: Vec<_> = p
+            .models
+            .iter()
+            .map(|m| {
+                let pairs: Vec<_> = m.pairs.iter().map(|q| (&q.input, &q.target, q.target_kind)).collect();
+                (&m.name, &m.label, m.loss, m.ramp_up, &m.init_from, pairs, m.study)
+            })
+            .collect();
+        let figures: Vec<_> = p.figures.iter().map(|f| (&f.title, &f.models)).collect();
+        format!("{renders:?} {datasets:?} {models:?} {figures:?} {:?} {:?}", p.statistics, p.evaluation.input)
+    }
+
+    #[test]
+    fn the_three_profiles_are_one_pipeline_at_three_scales() {
+        let (demo, quick, paper) = (load("demo"), load("quick"), load("paper"));
+        assert_eq!(structure(&demo), structure(&quick));
+        assert_eq!(structure(&demo), structure(&paper));
+        assert_eq!(demo.models.len(), 7, "the study's seven models");
+        // The paper profile is the study's setting.
+        assert_eq!((paper.render.width, paper.render.height), (1024, 1024));
+        let model = |name: &str| paper.models.iter().find(|m| m.name == name).unwrap();
+        assert_eq!((model("lhdr-1spp").epochs, model("lhdr-1spp").batches_per_epoch), (300, 150));
+        assert_eq!((model("lhdr-1000-1spp").epochs, model("lhdr-1000-1spp").batches_per_epoch), (74, 350));
+        let frames = |name: &str| {
+            let render = paper.renders.iter().find(|r| r.name == name).unwrap();
+            (parse_range(&render.frames).unwrap().len(), render.spp)
+        };
+        assert_eq!(frames("classroom-ref"), (200, 4000));
+        assert_eq!(frames("courtyard-1spp-b"), (1000, 1));
+        assert_eq!(frames("courtyard-8spp"), (400, 8));
+        assert_eq!(frames("courtyard-val-ref"), (100, 4000));
+        let batch = &paper.training.batch;
+        assert_eq!((batch.crop, batch.frames, batch.size), (128, 7, 4));
+    }
+
+    #[test]
+    fn the_makefile_has_a_rule_per_step_and_configs_are_rewritten_only_when_they_change() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut pipeline = load("demo");
+        pipeline.out = dir.path().join("demo");
+        let rules = pipeline.makefile(Path::new("pipelines/demo.toml")).unwrap();
+        for render in &pipeline.renders {
+            assert!(rules.contains(&format!("frames/{}/complete:", render.name)), "{}", render.name);
+        }
+        for data in &pipeline.datasets {
+            assert!(rules.contains(&format!("data/{}/manifest.json: ", data.name)), "{}", data.name);
+        }
+        for model in &pipeline.models {
+            assert!(rules.contains(&format!("models/{}/complete: ", model.name)));
+            assert!(rules.contains(&format!("eval/{}.json: ", model.name)));
+        }
+        // A fine-tuned model waits for the model it starts from.
+        let rule = rules.lines().find(|l| l.contains("models/lhdr-4000-1spp/complete:")).unwrap();
+        assert!(rule.contains("models/lhdr-linear/complete"), "{rule}");
+        assert!(rules.contains("report/report.md: "));
+
+        let config = dir.path().join("demo/configs/lhdr-1spp.toml");
+        let written = std::fs::metadata(&config).unwrap().modified().unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        pipeline.makefile(Path::new("pipelines/demo.toml")).unwrap();
+        assert_eq!(
+            std::fs::metadata(&config).unwrap().modified().unwrap(),
+            written,
+            "an unchanged config is left alone"
+        );
+        let saved = denoise::TrainConfig::load(&config).unwrap();
+        assert_eq!(saved, pipeline.train_config(&pipeline.models[2]));
+
+        pipeline.models[2].epochs += 1;
+        pipeline.makefile(Path::new("pipelines/demo.toml")).unwrap();
+        assert_eq!(denoise::TrainConfig::load(&config).unwrap().epochs, pipeline.models[2].epochs);
+    }
+
+    #[test]
+    fn a_pipeline_naming_a_missing_data_set_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines/demo.toml")).unwrap();
+        let path = dir.path().join("bad.toml");
+        std::fs::write(&path, text.replace("target = \"courtyard-8spp\"", "target = \"courtyard-16spp\"")).unwrap();
+        let err = format!("{:#}", Pipeline::load(&path).unwrap_err());
+        assert!(err.contains("bad.toml") && err.contains("names no data set \"courtyard-16spp\""), "{err}");
+        std::fs::write(&path, text.replace("init_from = \"lhdr-linear\"", "init_from = \"lhdr-8spp\"")).unwrap();
+        let err = format!("{:#}", Pipeline::load(&path).unwrap_err());
+        assert!(err.contains("must be a model listed before it"), "{err}");
+    }
+}
