@@ -29,12 +29,12 @@ pub fn write(pipeline: &Pipeline, out: &Path) -> Result<PathBuf> {
         });
     }
     let mut scores = HashMap::new();
-    for entry in &entries {
+    for entry in entries.iter().filter(|e| e.evaluation.exists()) {
         scores.insert(entry.name.clone(), read_mean_scores(&entry.evaluation)?);
     }
     let mut instability = HashMap::new();
     for entry in &entries {
-        if let Some(curves) = &entry.curves {
+        if let Some(curves) = entry.curves.as_ref().filter(|c| c.exists()) {
             instability.insert(entry.name.clone(), late_psnr_spread(&read_curves(curves)?));
         }
     }

@@ -130,10 +130,16 @@ pub fn write(input: &ReportInput, out: &Path) -> Result<PathBuf, EvalError> {
     writeln!(md, "# {}\n\n{}\n", input.title, input.description).ok();
     writeln!(html, "<h1>{}</h1>\n<p>{}</p>", escape(&input.title), escape(&input.description)).ok();
 
-    // Table 2 first: it is what the study concludes from.
+    // Table 2 first: it is what the study concludes from. Entries not yet
+    // evaluated are listed, not fatal: a report can be made mid-way.
     let mut rows = Vec::new();
+    let mut missing = Vec::new();
     for entry in &input.entries {
-        rows.push((entry, read_mean_scores(&entry.evaluation)?));
+        if entry.evaluation.exists() {
+            rows.push((entry, read_mean_scores(&entry.evaluation)?));
+        } else {
+            missing.push(entry.label.as_str());
+        }
     }
     let header = [
         "Model",
@@ -174,6 +180,11 @@ pub fn write(input: &ReportInput, out: &Path) -> Result<PathBuf, EvalError> {
         ),
     );
     table_out(&mut md, &mut html, &header, &table);
+    if !missing.is_empty() {
+        let text = format!("Not evaluated yet: {}.", missing.join(", "));
+        writeln!(md, "{text}\n").ok();
+        writeln!(html, "<p>{}</p>", escape(&text)).ok();
+    }
 
     if !input.findings.is_empty() {
         section(&mut md, &mut html, "The study's findings, here", "");
@@ -230,7 +241,7 @@ pub fn write(input: &ReportInput, out: &Path) -> Result<PathBuf, EvalError> {
                 .iter()
                 .find(|e| &e.name == name)
                 .ok_or_else(|| invalid(out, format!("figure {title:?}: no model {name}")))?;
-            if let Some(curves) = &entry.curves {
+            if let Some(curves) = entry.curves.as_ref().filter(|c| c.exists()) {
                 series.push((entry.label.clone(), read_curves(curves)?));
             }
         }
@@ -436,7 +447,7 @@ fn crop_strip(input: &ReportInput, out: &Path) -> Result<Vec<(String, String)>, 
     let number = noisy.manifest.frames.start + frame as u32;
     let mut images =
         vec![("crop-input.png".to_string(), "Noisy input".to_string(), crate::dataset_frame(&noisy, frame)?)];
-    for entry in input.entries.iter() {
+    for entry in input.entries.iter().filter(|e| e.evaluation.exists()) {
         if let Some(dir) = &entry.denoised {
             let path = dir.join(render::film::frame_file_name(number));
             images.push((format!("crop-{}.png", entry.name), entry.label.clone(), read_exr_rgb(&path)?));

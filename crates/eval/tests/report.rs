@@ -178,3 +178,14 @@ fn a_missing_output_frame_or_a_bad_evaluation_is_an_error_naming_the_file() {
     let err = eval::report::write(&fixture.input, &out).unwrap_err().to_string();
     assert!(err.contains("model.json") && err.contains("rmse"), "{err}");
 }
+
+#[test]
+fn models_not_evaluated_yet_are_listed_not_fatal() {
+    let mut fixture = fixture();
+    fixture.input.entries[1].evaluation = fixture.root.join("not-yet.json");
+    let out = fixture.root.join("report");
+    let md = std::fs::read_to_string(eval::report::write(&fixture.input, &out).unwrap()).unwrap();
+    assert!(md.contains("Not evaluated yet: Perfect model."), "{md}");
+    assert!(md.contains("| No denoising | 12.35 |"));
+    assert!(!out.join("crop-perfect.png").exists());
+}
