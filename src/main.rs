@@ -335,6 +335,10 @@ fn dataset_build(args: DatasetBuildArgs, quiet: bool) -> Result<()> {
     let report = dataset::build(&args.frames, &args.out, &options).context("cannot build the data set")?;
     let seconds = start.elapsed().as_secs_f64();
     let manifest = &report.manifest;
+    if report.unchanged {
+        eprintln!("{}: unchanged (the frames are the ones it was built from); kept as it was", args.out.display());
+        return Ok(());
+    }
     eprintln!(
         "packed frames {}..{} ({}x{}, {} spp, seed {}) into {} in {seconds:.2} s ({:.0} MB/s written)",
         manifest.frames.start,

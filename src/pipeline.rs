@@ -320,6 +320,10 @@ impl Pipeline {
                 config_path.display(),
                 inputs.into_iter().collect::<Vec<_>>().join(" ")
             )?;
+            // With `complete` there, make re-runs this rule only because a data
+            // set or the model it starts from changed: train afresh. Without it,
+            // training was interrupted (or never started): resume.
+            writeln!(mk, "\t@if [ -e $@ ]; then rm -rf $(@D); fi")?;
             writeln!(
                 mk,
                 "\t{sppkit} train --quiet --restart-if-changed --config {} --out {}",

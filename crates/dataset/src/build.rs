@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use render::film::{Frame, FrameInfo};
 
 use crate::npy::ArrayWriter;
-use crate::{DatasetError, FORMAT_VERSION, MANIFEST, Manifest};
+use crate::{Dataset, DatasetError, FORMAT_VERSION, MANIFEST, Manifest};
 
 #[derive(Clone, Debug)]
 pub struct BuildOptions {
@@ -24,6 +24,8 @@ pub struct BuildReport {
     pub bytes_written: u64,
     /// Positions (frame, x, y, channel) of the first NaN or infinite colour values.
     pub nonfinite_examples: Vec<(u32, usize, usize, usize)>,
+    /// The data set already there had this manifest, so it was kept untouched.
+    pub unchanged: bool,
 }
 
 /// How many non-finite positions an error or report lists.
@@ -72,7 +74,17 @@ pub fn build(frames_dir: &Path, out: &Path, options: &BuildOptions) -> Result<Bu
     std::fs::create_dir_all(&partial).map_err(|err| DatasetError::io(&partial, err))?;
     let result = pack(&files, &first_info, width, height, frames_dir, &partial, options);
     match result {
-        Ok(report) => {
+        Ok(mut report) => {
+            // Frames with the same headers are the same renders (rendering is
+            // deterministic), so a data set whose manifest would not change is
+            // left as it is, files and modification times: make then sees
+            // nothing new downstream of a render that changed nothing.
+            let existing = Manifest::load(&out.join(MANIFEST)).ok();
+            if existing.as_ref() == Some(&report.manifest) && Dataset::open(out).is_ok() {
+                std::fs::remove_dir_all(&partial).map_err(|err| DatasetError::io(&partial, err))?;
+                report.unchanged = true;
+                return Ok(report);
+            }
             if out.exists() {
                 std::fs::remove_dir_all(out).map_err(|err| DatasetError::io(out, err))?;
             }
@@ -164,7 +176,7 @@ fn pack(
     let text = serde_json::to_string_pretty(&manifest).expect("a manifest serialises");
     std::fs::write(&manifest_path, text + "\n").map_err(|err| DatasetError::io(&manifest_path, err))?;
     let bytes_written = 3 * (files.len() * height * width * 3 * 4) as u64;
-    Ok(BuildReport { manifest, bytes_written, nonfinite_examples })
+    Ok(BuildReport { manifest, bytes_written, nonfinite_examples, unchanged: false })
 }
 
 fn check_same_origin(

@@ -223,3 +223,24 @@ fn pairs_must_show_the_same_frames_and_noisy_pairs_need_independent_seeds() {
     let err = Pair::new(open(&a), open(&wide), TargetKind::Clean).err().unwrap().to_string();
     assert!(err.contains("resolution 8x6 vs 10x6"), "{err}");
 }
+
+#[test]
+fn rebuilding_from_the_same_frames_leaves_the_data_set_untouched() {
+    let dir = tempfile::tempdir().unwrap();
+    let (frames, out) = (dir.path().join("frames"), dir.path().join("data"));
+    render_frames(&frames, 8, 8, 1, 2);
+    let first = dataset::build(&frames, &out, &options()).unwrap();
+    assert!(!first.unchanged);
+    let manifest = out.join("manifest.json");
+    let written = std::fs::metadata(&manifest).unwrap().modified().unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(20));
+    let again = dataset::build(&frames, &out, &options()).unwrap();
+    assert!(again.unchanged);
+    assert_eq!(std::fs::metadata(&manifest).unwrap().modified().unwrap(), written);
+    assert!(!dir.path().join("data.partial").exists());
+    // Other frames (another seed) do replace it.
+    render_frames(&frames, 8, 8, 2, 2);
+    let other = dataset::build(&frames, &out, &options()).unwrap();
+    assert!(!other.unchanged);
+    assert_eq!(dataset::Dataset::open(&out).unwrap().manifest.seed, 2);
+}
