@@ -477,5 +477,70 @@ fn eval_scores_a_noisy_data_set_against_its_reference_frame_by_frame() {
     let model = dir.path().join("model");
     let mut with_model = args.to_vec();
     with_model.extend(["--model", model.to_str().unwrap()]);
-    assert_failure_mentioning(&sppkit(&with_model, &[]), "denoiser");
+    assert_failure_mentioning(&sppkit(&with_model, &[]), "is not a model folder");
+
+    // Train a small network on the pair, then score it and denoise with it.
+    let config = dir.path().join("train.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "seed = 3\nloss = \"hdr\"\nepochs = 2\nbatches_per_epoch = 2\n\
+             [schedule]\nlearning_rate = 0.001\nramp_up = true\n\
+             [network]\nencoder_widths = [4, 6]\nbottleneck_width = 6\n\
+             [batch]\ncrop = 16\nframes = 2\nsize = 1\n\
+             [validation]\ninput = {noisy:?}\ntarget = {clean:?}\n\
+             [[pairs]]\ninput = {noisy:?}\ntarget = {clean:?}\ntarget_kind = \"clean\"\n"
+        ),
+    )
+    .unwrap();
+    let train = ["train", "--config", config.to_str().unwrap(), "--out", model.to_str().unwrap()];
+    assert_success(&sppkit(&train, &[]));
+    let curves = std::fs::read_to_string(model.join("curves.csv")).unwrap();
+    assert_eq!(curves.lines().count(), 3, "{curves}");
+    let again = sppkit(&train, &[]);
+    assert_success(&again);
+    assert!(String::from_utf8_lossy(&again.stderr).contains("already trained (2 epochs)"));
+
+    let frames_out = dir.path().join("denoised");
+    with_model.extend(["--frames-out", frames_out.to_str().unwrap()]);
+    assert_success(&sppkit(&with_model, &[]));
+    let scored: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert!(scored["scored"].as_str().unwrap().contains("epoch 2"));
+    // The last epoch's validation row of curves.csv is the same computation as eval.
+    let last = curves.lines().last().unwrap().split(',').collect::<Vec<_>>();
+    let psnr: f64 = last[3].parse().unwrap();
+    assert!((psnr - scored["mean"]["psnr"].as_f64().unwrap()).abs() < 1e-9, "{psnr} vs {}", scored["mean"]);
+    let denoised = dir.path().join("denoise-out");
+    assert_success(&sppkit(
+        &[
+            "denoise",
+            "--model",
+            model.to_str().unwrap(),
+            "--input",
+            noisy.to_str().unwrap(),
+            "--out",
+            denoised.to_str().unwrap(),
+        ],
+        &[],
+    ));
+    for frame in ["frame_00000.exr", "frame_00001.exr", "frame_00002.exr"] {
+        let a = std::fs::read(frames_out.join(frame)).unwrap();
+        let b = std::fs::read(denoised.join(frame)).unwrap();
+        assert_eq!(a, b, "eval --frames-out and denoise write the same {frame}");
+    }
+    let bad_device = sppkit(
+        &[
+            "denoise",
+            "--model",
+            model.to_str().unwrap(),
+            "--input",
+            noisy.to_str().unwrap(),
+            "--out",
+            denoised.to_str().unwrap(),
+            "--device",
+            "tpu",
+        ],
+        &[],
+    );
+    assert_failure_mentioning(&bad_device, "unknown device \"tpu\"");
 }
