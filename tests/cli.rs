@@ -511,36 +511,21 @@ fn eval_scores_a_noisy_data_set_against_its_reference_frame_by_frame() {
     let psnr: f64 = last[3].parse().unwrap();
     assert!((psnr - scored["mean"]["psnr"].as_f64().unwrap()).abs() < 1e-9, "{psnr} vs {}", scored["mean"]);
     let denoised = dir.path().join("denoise-out");
-    assert_success(&sppkit(
-        &[
-            "denoise",
-            "--model",
-            model.to_str().unwrap(),
-            "--input",
-            noisy.to_str().unwrap(),
-            "--out",
-            denoised.to_str().unwrap(),
-        ],
-        &[],
-    ));
+    let denoise = [
+        "denoise",
+        "--model",
+        model.to_str().unwrap(),
+        "--input",
+        noisy.to_str().unwrap(),
+        "--out",
+        denoised.to_str().unwrap(),
+    ];
+    assert_success(&sppkit(&denoise, &[]));
     for frame in ["frame_00000.exr", "frame_00001.exr", "frame_00002.exr"] {
         let a = std::fs::read(frames_out.join(frame)).unwrap();
         let b = std::fs::read(denoised.join(frame)).unwrap();
         assert_eq!(a, b, "eval --frames-out and denoise write the same {frame}");
     }
-    let bad_device = sppkit(
-        &[
-            "denoise",
-            "--model",
-            model.to_str().unwrap(),
-            "--input",
-            noisy.to_str().unwrap(),
-            "--out",
-            denoised.to_str().unwrap(),
-            "--device",
-            "tpu",
-        ],
-        &[],
-    );
+    let bad_device = sppkit(&[&denoise[..], &["--device", "tpu"]].concat(), &[]);
     assert_failure_mentioning(&bad_device, "unknown device \"tpu\"");
 }

@@ -282,14 +282,7 @@ pub fn write(input: &ReportInput, out: &Path) -> Result<PathBuf, EvalError> {
     .ok();
     writeln!(html, "<div class=\"strip\">").ok();
     for (file, caption) in &strip {
-        writeln!(
-            html,
-            "<figure><img src=\"{}\" alt=\"{}\"><figcaption>{}</figcaption></figure>",
-            data_uri(&out.join(file))?,
-            escape(caption),
-            escape(caption)
-        )
-        .ok();
+        writeln!(html, "{}", html_figure(out, file, caption)?).ok();
     }
     writeln!(html, "</div>").ok();
 
@@ -339,15 +332,17 @@ fn table_out(md: &mut String, html: &mut String, header: &[&str], rows: &[Vec<St
 
 fn image_out(md: &mut String, html: &mut String, out: &Path, file: &str, caption: &str) -> Result<(), EvalError> {
     writeln!(md, "![{caption}]({file})\n").ok();
-    writeln!(
-        html,
-        "<figure><img src=\"{}\" alt=\"{}\"><figcaption>{}</figcaption></figure>",
-        data_uri(&out.join(file))?,
-        escape(caption),
-        escape(caption)
-    )
-    .ok();
+    writeln!(html, "{}", html_figure(out, file, caption)?).ok();
     Ok(())
+}
+
+/// A captioned figure with the PNG embedded.
+fn html_figure(out: &Path, file: &str, caption: &str) -> Result<String, EvalError> {
+    let caption = escape(caption);
+    Ok(format!(
+        "<figure><img src=\"{}\" alt=\"{caption}\"><figcaption>{caption}</figcaption></figure>",
+        data_uri(&out.join(file))?
+    ))
 }
 
 fn escape(text: &str) -> String {
