@@ -222,7 +222,8 @@ impl BatchStream {
 /// Reads batches on another thread, a few ahead, so that loading never stalls
 /// a training step.
 pub struct Prefetcher {
-    receiver: Receiver<Result<Batch, DatasetError>>,
+    /// Taken on drop, before the worker is joined.
+    receiver: Option<Receiver<Result<Batch, DatasetError>>>,
     worker: Option<JoinHandle<()>>,
 }
 
@@ -241,12 +242,12 @@ impl Prefetcher {
                 }
             }
         });
-        Self { receiver, worker: Some(worker) }
+        Self { receiver: Some(receiver), worker: Some(worker) }
     }
 
     /// The next batch; `None` once all `count` have been taken.
     pub fn next_batch(&mut self) -> Option<Result<Batch, DatasetError>> {
-        self.receiver.recv().ok()
+        self.receiver.as_ref()?.recv().ok()
     }
 }
 
@@ -254,9 +255,8 @@ impl Drop for Prefetcher {
     fn drop(&mut self) {
         // The worker stops at its next send once the receiver is gone; join it
         // so its memory maps are released before the caller goes on.
-        let Prefetcher { receiver, worker } = self;
-        drop(std::mem::replace(receiver, sync_channel(0).1));
-        if let Some(worker) = worker.take() {
+        drop(self.receiver.take());
+        if let Some(worker) = self.worker.take() {
             let _ = worker.join();
         }
     }
