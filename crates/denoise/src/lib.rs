@@ -3,6 +3,7 @@
 //! inference, in burn. The CPU backend is burn's pure-Rust `flex`; the `cuda`
 //! and `wgpu` features run the same code on a GPU.
 
+pub mod conv;
 pub mod data;
 pub mod inference;
 pub mod loss;

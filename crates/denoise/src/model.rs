@@ -10,8 +10,6 @@
 //! convolution.
 
 use burn::module::{Module, Param};
-use burn::nn::PaddingConfig2d;
-use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::tensor::activation::relu;
 use burn::tensor::module::{interpolate, max_pool2d};
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions, MaxPoolOptions};
@@ -20,6 +18,8 @@ use rand::SeedableRng;
 use rand::rngs::StdRng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
+
+use crate::conv::conv3x3;
 
 const LEAKY_SLOPE: f32 = 0.01;
 
@@ -124,27 +124,43 @@ struct HeInit {
 }
 
 impl HeInit {
-    fn conv(&mut self, input: usize, output: usize, bias: bool) -> Conv2d {
+    fn conv(&mut self, input: usize, output: usize, bias: bool) -> Conv3x3 {
         self.conv_split(input, input, output, bias)
     }
 
     /// A convolution over `input` channels that is one part of a convolution
     /// over `fan_in_channels` (a concatenation computed as a sum of
     /// convolutions): its weights are scaled for the whole fan-in.
-    fn conv_split(&mut self, input: usize, fan_in_channels: usize, output: usize, bias: bool) -> Conv2d {
-        let mut conv = Conv2dConfig::new([input, output], [3, 3])
-            .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
-            .with_bias(bias)
-            .init(&self.device);
+    fn conv_split(&mut self, input: usize, fan_in_channels: usize, output: usize, bias: bool) -> Conv3x3 {
         let std = (2.0 / (fan_in_channels * 9) as f64).sqrt() as f32;
         let normal = Normal::new(0.0f32, std).expect("positive standard deviation");
         let shape = [output, input, 3, 3];
         let values: Vec<f32> = (0..shape.iter().product()).map(|_| normal.sample(&mut self.rng)).collect();
-        conv.weight = Param::from_tensor(Tensor::from_data(TensorData::new(values, shape), &self.device));
-        if let Some(bias) = conv.bias.as_mut() {
-            *bias = Param::from_tensor(Tensor::zeros([output], &self.device));
+        Conv3x3 {
+            weight: Param::from_tensor(Tensor::from_data(TensorData::new(values, shape), &self.device)),
+            bias: bias.then(|| Param::from_tensor(Tensor::zeros([output], &self.device))),
         }
-        conv
+    }
+}
+
+/// A 3x3 convolution with zero padding 1, through [`conv3x3`].
+#[derive(Module, Debug)]
+pub struct Conv3x3 {
+    /// [output channels, input channels, 3, 3]
+    weight: Param<Tensor<4>>,
+    bias: Option<Param<Tensor<1>>>,
+}
+
+impl Conv3x3 {
+    fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let y = conv3x3(x, self.weight.val());
+        match &self.bias {
+            Some(bias) => {
+                let channels = bias.dims()[0];
+                y + bias.val().reshape([1, channels, 1, 1])
+            }
+            None => y,
+        }
     }
 }
 
@@ -154,9 +170,9 @@ impl HeInit {
 /// where h = 0.
 #[derive(Module, Debug)]
 pub struct RecurrentBlock {
-    input: Conv2d,
-    mix_input: Conv2d,
-    mix_hidden: Conv2d,
+    input: Conv3x3,
+    mix_input: Conv3x3,
+    mix_hidden: Conv3x3,
 }
 
 impl RecurrentBlock {
@@ -173,7 +189,7 @@ impl RecurrentBlock {
 
 #[derive(Module, Debug)]
 pub struct EncoderLevel {
-    convs: Vec<Conv2d>,
+    convs: Vec<Conv3x3>,
     recurrent: RecurrentBlock,
 }
 
@@ -181,18 +197,18 @@ pub struct EncoderLevel {
 /// second convolution.
 #[derive(Module, Debug)]
 pub struct DecoderLevel {
-    mix_upsampled: Conv2d,
-    mix_skip: Conv2d,
-    conv: Conv2d,
+    mix_upsampled: Conv3x3,
+    mix_skip: Conv3x3,
+    conv: Conv3x3,
 }
 
 #[derive(Module, Debug)]
 pub struct Denoiser {
     encoder: Vec<EncoderLevel>,
-    bottleneck: Conv2d,
+    bottleneck: Conv3x3,
     /// Deepest level first.
     decoder: Vec<DecoderLevel>,
-    output: Conv2d,
+    output: Conv3x3,
 }
 
 /// The recurrent blocks' outputs of the previous frame, one per level.
