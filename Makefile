@@ -44,6 +44,8 @@ test:
 	$(PYTHON) bench/crosscheck_mitsuba.py scenes/cornell-box --size 64 --spp 1024 --variant scalar_rgb \
 		--sppkit $(TARGET_DIR)/release/sppkit --max-error 0.005 --skip-without-mitsuba
 	$(PYTHON) bench/compare_ssim_skimage.py --sppkit $(TARGET_DIR)/release/sppkit --skip-without-skimage
+	$(PYTHON) bench/crosscheck_gltf_obj.py --size 64 --spp 64 --sppkit $(TARGET_DIR)/release/sppkit --max-error 0.005 \
+		--skip-if-missing
 
 # Speed against Mitsuba's llvm variant (needs Mitsuba and Debian's libllvm19).
 bench: $(SPPKIT)
