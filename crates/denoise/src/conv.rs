@@ -283,6 +283,8 @@ fn forward(x: &[f32], dims: [usize; 4], weight: &[f32], out_channels: usize) -> 
     y
 }
 
+const WEIGHT_GRAD_PARTS: usize = 8;
+
 /// d loss / d weight [C_out, C_in, 3, 3] from the input x [B, C_in, H, W] and
 /// the output gradient [B, C_out, H, W].
 fn weight_grad(x: &[f32], dims: [usize; 4], output_grad: &[f32], out_channels: usize) -> Vec<f32> {
@@ -302,11 +304,11 @@ fn weight_grad(x: &[f32], dims: [usize; 4], output_grad: &[f32], out_channels: u
     });
     // The products are [C_out, 3 C_in] with all pixels as the inner
     // dimension, too small to split across threads by rows and columns:
-    // split the pixels instead and add the parts.
-    let parts = rayon::current_num_threads().max(1);
-    let part_pixels = pixels.div_ceil(parts);
+    // split the pixels instead and add the parts. A fixed number of parts,
+    // added in order, keeps the sums the same for any number of threads.
+    let part_pixels = pixels.div_ceil(WEIGHT_GRAD_PARTS);
     let kernel_size = out_channels * 9 * in_channels;
-    let partial: Vec<Vec<f32>> = (0..parts)
+    let partial: Vec<Vec<f32>> = (0..WEIGHT_GRAD_PARTS)
         .into_par_iter()
         .map(|part| {
             let start = part * part_pixels;

@@ -176,3 +176,27 @@ fn inference_without_autodiff_gives_the_same_output() {
     );
     assert_close("output", &tensor_values(y), &case.direct(&x, &w));
 }
+
+#[test]
+fn output_and_gradients_are_the_same_bits_on_one_and_two_threads() {
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let device = Device::flex().autodiff();
+            let shape = [2, 16, 40, 40];
+            let x = Tensor::<4>::from_data(TensorData::new(values(2 * 16 * 40 * 40, 5), shape), &device).require_grad();
+            let w =
+                Tensor::<4>::from_data(TensorData::new(values(24 * 16 * 9, 6), [24, 16, 3, 3]), &device).require_grad();
+            let g = Tensor::<4>::from_data(TensorData::new(values(2 * 24 * 40 * 40, 7), [2, 24, 40, 40]), &device);
+            let y = conv3x3(x.clone(), w.clone());
+            let grads = (y.clone() * g).sum().backward();
+            let bits = |v: Vec<f32>| v.into_iter().map(f32::to_bits).collect::<Vec<_>>();
+            (
+                bits(tensor_values(y)),
+                bits(tensor_values(x.grad(&grads).unwrap())),
+                bits(tensor_values(w.grad(&grads).unwrap())),
+            )
+        })
+    };
+    assert!(run(1) == run(2), "results differ between one and two threads");
+}
