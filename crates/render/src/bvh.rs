@@ -1,22 +1,26 @@
-//! Ray queries over the scene's triangles through an obvhs compressed wide BVH,
-//! with cut-out surfaces skipped where their opacity is below the cutoff.
+//! Ray queries over the scene's triangles through a 4-wide BVH traversed with
+//! SIMD, with cut-out surfaces skipped where their opacity is below the cutoff.
+//!
+//! obvhs builds the tree (PLOC, reinsertion, SAH leaf collapse to at most four
+//! triangles per leaf) as a binary BVH; it is collapsed here to nodes of four
+//! children whose boxes are stored lane by lane, so that one ray meets all
+//! four boxes, and a leaf's four triangles, in a few 4-wide operations (SSE on
+//! x86-64, NEON on aarch64, through the `wide` crate). Against obvhs's own
+//! compressed wide BVH, whose traversal tests a leaf's triangles one at a
+//! time, one-bounce paths render 23% faster on the Cornell box and 15% faster
+//! in Sponza (bench/README.md).
 
 use std::time::{Duration, Instant};
 
 use glam::{Vec2, Vec3, Vec3A};
-use obvhs::{BvhBuildParams, cwbvh::CwBvh, cwbvh::builder::build_cwbvh_from_tris, ray::Ray, ray::RayHit};
+use obvhs::{BvhBuildParams, bvh2::Bvh2, bvh2::builder::build_bvh2_from_tris};
 use scene::Scene;
+use wide::{CmpGe, CmpGt, CmpLe, CmpLt, f32x4};
 
 use crate::material;
 use crate::sampler::hash_unit;
 
-/// A triangle as the intersection test wants it, in BVH leaf order.
-#[derive(Clone, Copy)]
-struct PackedTriangle {
-    v0: Vec3A,
-    edge1: Vec3A,
-    edge2: Vec3A,
-}
+const LANES: usize = 4;
 
 /// The closest surface along a ray.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -28,14 +32,149 @@ pub struct Hit {
     pub barycentric: Vec2,
 }
 
+/// A child reference: an inner node's index, a leaf's index with
+/// [`LEAF`] set, or [`EMPTY`].
+type Child = u32;
+const LEAF: Child = 1 << 31;
+const EMPTY: Child = u32::MAX;
+
+/// Four children's boxes, lane i for child i; two cache lines.
+#[derive(Clone, Copy)]
+#[repr(C, align(64))]
+struct Node {
+    min: [f32x4; 3],
+    max: [f32x4; 3],
+    children: [Child; LANES],
+    /// Bit i set where lane i holds a child.
+    used_lanes: i32,
+}
+
+/// Up to four triangles as Möller-Trumbore wants them, lane by lane. Unused
+/// lanes hold a triangle with zero edges, which no ray hits.
+#[derive(Clone, Copy)]
+#[repr(C, align(64))]
+struct Leaf {
+    v0: [f32x4; 3],
+    edge1: [f32x4; 3],
+    edge2: [f32x4; 3],
+}
+
+/// Per leaf lane: the scene triangle, and whether its material is a cut-out
+/// that rays must test.
+#[derive(Clone, Copy)]
+struct LeafTriangle {
+    scene_index: u32,
+    cut_out: bool,
+}
+
 pub struct Bvh {
-    cwbvh: CwBvh,
-    packed: Vec<PackedTriangle>,
-    /// Leaf order to scene triangle index.
-    scene_index: Vec<u32>,
-    /// Per leaf: whether its material is a cut-out that rays must test.
-    cut_out: Vec<bool>,
+    nodes: Vec<Node>,
+    leaves: Vec<Leaf>,
+    leaf_triangles: Vec<[LeafTriangle; LANES]>,
+    /// The root: a node, a leaf, or `EMPTY` for a scene without triangles.
+    root: Child,
     pub build_time: Duration,
+}
+
+/// One ray, splatted across lanes for the box and triangle tests.
+struct Ray4 {
+    origin: Vec3,
+    direction: Vec3,
+    origin4: [f32x4; 3],
+    direction4: [f32x4; 3],
+    inverse_direction4: [f32x4; 3],
+}
+
+impl Ray4 {
+    fn new(origin: Vec3, direction: Vec3) -> Self {
+        // A zero component would make 0 * inf = NaN in the slab test; a tiny
+        // one gives the same boxes hit and finite products.
+        let safe = |d: f32| if d.abs() < 1e-30 { 1e-30f32.copysign(d) } else { d };
+        let inverse = [direction.x, direction.y, direction.z].map(|d| f32x4::splat(1.0 / safe(d)));
+        Self {
+            origin,
+            direction,
+            origin4: origin.to_array().map(f32x4::splat),
+            direction4: direction.to_array().map(f32x4::splat),
+            inverse_direction4: inverse,
+        }
+    }
+
+    /// Entry distance into each of a node's four boxes, and the lanes whose
+    /// box the ray meets within (0, max_distance).
+    #[inline(always)]
+    fn boxes(&self, node: &Node, max_distance: f32) -> (f32x4, i32) {
+        let mut enter = f32x4::splat(0.0);
+        let mut exit = f32x4::splat(max_distance);
+        for axis in 0..3 {
+            let near = (node.min[axis] - self.origin4[axis]) * self.inverse_direction4[axis];
+            let far = (node.max[axis] - self.origin4[axis]) * self.inverse_direction4[axis];
+            enter = enter.fast_max(near.fast_min(far));
+            exit = exit.fast_min(near.fast_max(far));
+        }
+        (enter, enter.cmp_le(exit).move_mask() & node.used_lanes)
+    }
+
+    /// Möller-Trumbore against a leaf's four triangles: distances,
+    /// barycentrics and the lanes hit within (0, max_distance).
+    #[inline(always)]
+    fn triangles(&self, leaf: &Leaf, max_distance: f32) -> (f32x4, f32x4, f32x4, i32) {
+        let [dx, dy, dz] = self.direction4;
+        let [e1x, e1y, e1z] = leaf.edge1;
+        let [e2x, e2y, e2z] = leaf.edge2;
+        let (px, py, pz) = (dy * e2z - dz * e2y, dz * e2x - dx * e2z, dx * e2y - dy * e2x);
+        let determinant = e1x * px + e1y * py + e1z * pz;
+        let inverse = f32x4::splat(1.0) / determinant;
+        let (sx, sy, sz) = (self.origin4[0] - leaf.v0[0], self.origin4[1] - leaf.v0[1], self.origin4[2] - leaf.v0[2]);
+        let b1 = (sx * px + sy * py + sz * pz) * inverse;
+        let (qx, qy, qz) = (sy * e1z - sz * e1y, sz * e1x - sx * e1z, sx * e1y - sy * e1x);
+        let b2 = (dx * qx + dy * qy + dz * qz) * inverse;
+        let t = (e2x * qx + e2y * qy + e2z * qz) * inverse;
+        let zero = f32x4::splat(0.0);
+        let hit = determinant.abs().cmp_ge(f32x4::splat(f32::MIN_POSITIVE))
+            & b1.cmp_ge(zero)
+            & b2.cmp_ge(zero)
+            & (b1 + b2).cmp_le(f32x4::splat(1.0))
+            & t.cmp_gt(zero)
+            & t.cmp_lt(f32x4::splat(max_distance));
+        (t, b1, b2, hit.move_mask())
+    }
+}
+
+/// A traversal stack that lives on the machine stack, spilling to the heap
+/// only for trees deeper than any real scene's.
+struct Stack {
+    fixed: [(Child, f32); 64],
+    len: usize,
+    spilled: Vec<(Child, f32)>,
+}
+
+impl Stack {
+    fn new() -> Self {
+        Self { fixed: [(EMPTY, 0.0); 64], len: 0, spilled: Vec::new() }
+    }
+
+    #[inline(always)]
+    fn push(&mut self, child: Child, distance: f32) {
+        if self.len < self.fixed.len() {
+            self.fixed[self.len] = (child, distance);
+            self.len += 1;
+        } else {
+            self.spilled.push((child, distance));
+        }
+    }
+
+    #[inline(always)]
+    fn pop(&mut self) -> Option<(Child, f32)> {
+        if let Some(entry) = self.spilled.pop() {
+            return Some(entry);
+        }
+        if self.len == 0 {
+            return None;
+        }
+        self.len -= 1;
+        Some(self.fixed[self.len])
+    }
 }
 
 impl Bvh {
@@ -50,92 +189,257 @@ impl Bvh {
                 obvhs::triangle::Triangle { v0, v1, v2 }
             })
             .collect();
-        let cwbvh = build_cwbvh_from_tris(&triangles, BvhBuildParams::medium_build(), &mut Duration::default());
-        let scene_index = cwbvh.primitive_indices.clone();
-        let packed = scene_index
-            .iter()
-            .map(|&i| {
-                let t = triangles[i as usize];
-                PackedTriangle { v0: t.v0, edge1: t.v1 - t.v0, edge2: t.v2 - t.v0 }
-            })
-            .collect();
-        let cut_out = scene_index
-            .iter()
-            .map(|&i| scene.materials[scene.triangles[i as usize].material as usize].is_cut_out())
-            .collect();
-        Self { cwbvh, packed, scene_index, cut_out, build_time: start.elapsed() }
+        let params = BvhBuildParams { max_prims_per_leaf: LANES as u32, ..BvhBuildParams::medium_build() };
+        let mut builder =
+            Builder { scene, triangles: &triangles, nodes: Vec::new(), leaves: Vec::new(), leaf_triangles: Vec::new() };
+        let root = if triangles.is_empty() {
+            EMPTY
+        } else {
+            let bvh2 = build_bvh2_from_tris(&triangles, params, &mut Duration::default());
+            builder.child(&bvh2, 0)
+        };
+        let Builder { nodes, leaves, leaf_triangles, .. } = builder;
+        Self { nodes, leaves, leaf_triangles, root, build_time: start.elapsed() }
     }
 
     /// The nearest opaque surface in (0, max_distance).
     pub fn closest_hit(&self, scene: &Scene, origin: Vec3, direction: Vec3, max_distance: f32) -> Option<Hit> {
-        let ray = Ray::new(origin.into(), direction.into(), 0.0, max_distance);
-        let mut ray_hit = RayHit::none();
-        let mut barycentric = Vec2::ZERO;
-        self.cwbvh.ray_traverse(ray, &mut ray_hit, |ray, leaf| match self.intersect(scene, ray, leaf) {
-            Some((t, b)) if t < ray.tmax => {
-                barycentric = b;
-                t
+        let ray = Ray4::new(origin, direction);
+        let mut hit = None;
+        self.traverse(&ray, max_distance, |leaf, closest| {
+            let (t, b1, b2, mut mask) = ray.triangles(&self.leaves[leaf], *closest);
+            let (t, b1, b2) = (t.to_array(), b1.to_array(), b2.to_array());
+            while mask != 0 {
+                let lane = mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                let triangle = self.leaf_triangles[leaf][lane];
+                let barycentric = Vec2::new(b1[lane], b2[lane]);
+                if t[lane] < *closest && self.opaque_at(scene, &ray, triangle, barycentric) {
+                    *closest = t[lane];
+                    hit = Some(Hit { triangle: triangle.scene_index, distance: t[lane], barycentric });
+                }
             }
-            _ => f32::INFINITY,
+            false
         });
-        (ray_hit.t < max_distance).then(|| Hit {
-            triangle: self.scene_index[ray_hit.primitive_id as usize],
-            distance: ray_hit.t,
-            barycentric,
-        })
+        hit
     }
 
     /// Whether any opaque surface lies in (0, max_distance).
     pub fn occluded(&self, scene: &Scene, origin: Vec3, direction: Vec3, max_distance: f32) -> bool {
-        let ray = Ray::new(origin.into(), direction.into(), 0.0, max_distance);
-        !self
-            .cwbvh
-            .ray_traverse_miss(ray, |ray, leaf| self.intersect(scene, ray, leaf).map_or(f32::INFINITY, |(t, _)| t))
+        let ray = Ray4::new(origin, direction);
+        let mut occluded = false;
+        self.traverse(&ray, max_distance, |leaf, max_distance| {
+            let (_, b1, b2, mut mask) = ray.triangles(&self.leaves[leaf], *max_distance);
+            let (b1, b2) = (b1.to_array(), b2.to_array());
+            while mask != 0 {
+                let lane = mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                if self.opaque_at(scene, &ray, self.leaf_triangles[leaf][lane], Vec2::new(b1[lane], b2[lane])) {
+                    occluded = true;
+                    return true;
+                }
+            }
+            false
+        });
+        occluded
     }
 
-    /// Möller-Trumbore, then the cut-out test for masked materials.
+    /// Calls `visit(leaf, max_distance)` for every leaf whose box the ray
+    /// enters before `max_distance`, nearest box first; `visit` may shorten
+    /// `max_distance` (a closer hit) and returns true to stop.
     #[inline(always)]
-    fn intersect(&self, scene: &Scene, ray: &Ray, leaf: usize) -> Option<(f32, Vec2)> {
-        let PackedTriangle { v0, edge1, edge2 } = self.packed[leaf];
-        let p = ray.direction.cross(edge2);
-        let determinant = edge1.dot(p);
-        if determinant.abs() < f32::MIN_POSITIVE {
-            return None;
+    fn traverse(&self, ray: &Ray4, max_distance: f32, mut visit: impl FnMut(usize, &mut f32) -> bool) {
+        let mut max_distance = max_distance;
+        let mut stack = Stack::new();
+        let mut current = self.root;
+        if current == EMPTY {
+            return;
         }
-        let inverse = 1.0 / determinant;
-        let to_origin = ray.origin - v0;
-        let b1 = to_origin.dot(p) * inverse;
-        if !(0.0..=1.0).contains(&b1) {
-            return None;
-        }
-        let q = to_origin.cross(edge1);
-        let b2 = ray.direction.dot(q) * inverse;
-        if b2 < 0.0 || b1 + b2 > 1.0 {
-            return None;
-        }
-        let t = edge2.dot(q) * inverse;
-        if !(t > ray.tmin && t < ray.tmax) {
-            return None;
-        }
-        let barycentric = Vec2::new(b1, b2);
-        if self.cut_out[leaf] {
-            let triangle_index = self.scene_index[leaf];
-            let triangle = &scene.triangles[triangle_index as usize];
-            let uv = triangle.uvs.map(|set| interpolate(set, barycentric));
-            let material = &scene.materials[triangle.material as usize];
-            let threshold = if material.stochastic_opacity {
-                let [ox, oy, oz] = ray.origin.to_array().map(|v| v.to_bits() as u64);
-                let [dx, dy, dz] = ray.direction.to_array().map(|v| v.to_bits() as u64);
-                hash_unit(&[ox | (oy << 32), oz | (dx << 32), dy | (dz << 32), triangle_index as u64])
+        loop {
+            if current & LEAF != 0 {
+                if visit((current & !LEAF) as usize, &mut max_distance) {
+                    return;
+                }
             } else {
-                0.0
+                let node = &self.nodes[current as usize];
+                let (enter, mask) = ray.boxes(node, max_distance);
+                if mask != 0 {
+                    current = self.descend(&mut stack, node, enter, mask);
+                    continue;
+                }
+            }
+            current = loop {
+                match stack.pop() {
+                    None => return,
+                    Some((child, distance)) if distance < max_distance => break child,
+                    Some(_) => {}
+                }
             };
-            if !material::is_opaque(material, &scene.textures, uv, threshold) {
-                return None;
+        }
+    }
+
+    /// The nearest of a node's hit children, to visit next; the others are
+    /// pushed farthest first, and their loads started.
+    #[inline(always)]
+    fn descend(&self, stack: &mut Stack, node: &Node, enter: f32x4, mut mask: i32) -> Child {
+        if mask & (mask - 1) == 0 {
+            return node.children[mask.trailing_zeros() as usize];
+        }
+        let distances = enter.to_array();
+        let mut hits = [(EMPTY, 0.0f32); LANES];
+        let mut count = 0;
+        while mask != 0 {
+            let lane = mask.trailing_zeros() as usize;
+            mask &= mask - 1;
+            let entry = (node.children[lane], distances[lane]);
+            self.prefetch(entry.0);
+            // Insertion into `hits`, kept in decreasing distance.
+            let mut at = count;
+            while at > 0 && hits[at - 1].1 < entry.1 {
+                hits[at] = hits[at - 1];
+                at -= 1;
+            }
+            hits[at] = entry;
+            count += 1;
+        }
+        for &(child, distance) in &hits[..count - 1] {
+            stack.push(child, distance);
+        }
+        hits[count - 1].0
+    }
+
+    /// Starts loading a child that traversal will visit, so that the loads of
+    /// all of a node's hit children overlap instead of each waiting in turn.
+    #[inline(always)]
+    fn prefetch(&self, child: Child) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+            let lines: &[i8] = if child & LEAF == 0 {
+                bytes_of(&self.nodes[child as usize])
+            } else {
+                bytes_of(&self.leaves[(child & !LEAF) as usize])
+            };
+            for line in lines.chunks(64) {
+                // SAFETY: a prefetch is a hint that never faults; the address
+                // is inside a live allocation.
+                unsafe { _mm_prefetch::<_MM_HINT_T0>(line.as_ptr()) };
             }
         }
-        Some((t, barycentric))
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = child;
     }
+
+    /// The cut-out test for masked materials; other surfaces are opaque.
+    #[inline(always)]
+    fn opaque_at(&self, scene: &Scene, ray: &Ray4, leaf_triangle: LeafTriangle, barycentric: Vec2) -> bool {
+        if !leaf_triangle.cut_out {
+            return true;
+        }
+        let triangle_index = leaf_triangle.scene_index;
+        let triangle = &scene.triangles[triangle_index as usize];
+        let uv = triangle.uvs.map(|set| interpolate(set, barycentric));
+        let material = &scene.materials[triangle.material as usize];
+        let threshold = if material.stochastic_opacity {
+            let [ox, oy, oz] = ray.origin.to_array().map(|v| v.to_bits() as u64);
+            let [dx, dy, dz] = ray.direction.to_array().map(|v| v.to_bits() as u64);
+            hash_unit(&[ox | (oy << 32), oz | (dx << 32), dy | (dz << 32), triangle_index as u64])
+        } else {
+            0.0
+        };
+        material::is_opaque(material, &scene.textures, uv, threshold)
+    }
+}
+
+/// Collapses obvhs's binary tree into 4-wide nodes and leaves.
+struct Builder<'a> {
+    scene: &'a Scene,
+    triangles: &'a [obvhs::triangle::Triangle],
+    nodes: Vec<Node>,
+    leaves: Vec<Leaf>,
+    leaf_triangles: Vec<[LeafTriangle; LANES]>,
+}
+
+impl Builder<'_> {
+    /// The reference to binary node `index`, built with everything below it.
+    fn child(&mut self, bvh2: &Bvh2, index: usize) -> Child {
+        let node = &bvh2.nodes[index];
+        if node.prim_count > 0 {
+            let first = node.first_index as usize;
+            let primitives = &bvh2.primitive_indices[first..first + node.prim_count as usize];
+            return self.leaf(primitives);
+        }
+        // Open the largest inner child until there are four.
+        let mut children = vec![node.first_index as usize, node.first_index as usize + 1];
+        while children.len() < LANES {
+            let widest = children
+                .iter()
+                .enumerate()
+                .filter(|&(_, &c)| bvh2.nodes[c].prim_count == 0)
+                .max_by(|(_, a), (_, b)| bvh2.nodes[**a].aabb.half_area().total_cmp(&bvh2.nodes[**b].aabb.half_area()))
+                .map(|(position, _)| position);
+            let Some(position) = widest else { break };
+            let opened = children.swap_remove(position);
+            let first = bvh2.nodes[opened].first_index as usize;
+            children.extend([first, first + 1]);
+        }
+        let slot = self.nodes.len();
+        // A placeholder, so that children get the later slots.
+        self.nodes.push(Node {
+            min: [f32x4::splat(0.0); 3],
+            max: [f32x4::splat(0.0); 3],
+            children: [EMPTY; LANES],
+            used_lanes: 0,
+        });
+        let mut min = [[f32::INFINITY; LANES]; 3];
+        let mut max = [[f32::INFINITY; LANES]; 3];
+        let mut references = [EMPTY; LANES];
+        for (lane, &c) in children.iter().enumerate() {
+            let aabb = bvh2.nodes[c].aabb;
+            for axis in 0..3 {
+                min[axis][lane] = aabb.min[axis];
+                max[axis][lane] = aabb.max[axis];
+            }
+            references[lane] = self.child(bvh2, c);
+        }
+        self.nodes[slot] = Node {
+            min: min.map(f32x4::new),
+            max: max.map(f32x4::new),
+            children: references,
+            used_lanes: (1 << children.len()) - 1,
+        };
+        slot as Child
+    }
+
+    fn leaf(&mut self, primitives: &[u32]) -> Child {
+        debug_assert!(primitives.len() <= LANES, "obvhs collapses leaves to at most {LANES} triangles");
+        let mut lanes = [[[0.0f32; LANES]; 3]; 3];
+        let mut leaf_triangles = [LeafTriangle { scene_index: u32::MAX, cut_out: false }; LANES];
+        for (lane, &primitive) in primitives.iter().take(LANES).enumerate() {
+            let t = self.triangles[primitive as usize];
+            let corners = [t.v0, t.v1 - t.v0, t.v2 - t.v0];
+            for (part, corner) in corners.iter().enumerate() {
+                for axis in 0..3 {
+                    lanes[part][axis][lane] = corner[axis];
+                }
+            }
+            let triangle = &self.scene.triangles[primitive as usize];
+            leaf_triangles[lane] = LeafTriangle {
+                scene_index: primitive,
+                cut_out: self.scene.materials[triangle.material as usize].is_cut_out(),
+            };
+        }
+        let [v0, edge1, edge2] = lanes.map(|part| part.map(f32x4::new));
+        self.leaves.push(Leaf { v0, edge1, edge2 });
+        self.leaf_triangles.push(leaf_triangles);
+        LEAF | (self.leaves.len() - 1) as Child
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+fn bytes_of<T>(value: &T) -> &[i8] {
+    // SAFETY: any initialised value can be viewed as bytes for its size.
+    unsafe { std::slice::from_raw_parts((value as *const T).cast::<i8>(), std::mem::size_of::<T>()) }
 }
 
 /// Attribute at barycentric (b1, b2) of the second and third vertex.
