@@ -57,10 +57,9 @@ fn brute_force(scene: &Scene, origin: Vec3, direction: Vec3, max_distance: f32) 
         let q = s.cross(e1);
         let b2 = direction.dot(q) * inverse;
         let distance = e2.dot(q) * inverse;
-        if b1 >= 0.0 && b2 >= 0.0 && b1 + b2 <= 1.0 && distance > 0.0 && distance < max_distance {
-            if best.is_none_or(|b| distance < b.distance) {
-                best = Some(Hit { triangle: index as u32, distance, barycentric: Vec2::new(b1, b2) });
-            }
+        let inside = b1 >= 0.0 && b2 >= 0.0 && b1 + b2 <= 1.0 && distance > 0.0 && distance < max_distance;
+        if inside && best.is_none_or(|b| distance < b.distance) {
+            best = Some(Hit { triangle: index as u32, distance, barycentric: Vec2::new(b1, b2) });
         }
     }
     best
