@@ -21,12 +21,11 @@ import json
 import math
 import os
 import shutil
-import subprocess
 import sys
 import tempfile
 
 sys.path.insert(0, os.path.dirname(__file__))
-from crosscheck_mitsuba import compare, read_rgb  # noqa: E402
+from crosscheck_mitsuba import compare, read_rgb, render_sppkit  # noqa: E402
 from mitsuba_scene import import_mitsuba  # noqa: E402
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -102,16 +101,6 @@ def write_obj(trimesh, gltf_path, document, directory):
     return os.path.join(directory, "scene.obj")
 
 
-def render(binary, scene, camera, args, seed, out):
-    subprocess.run(
-        [binary, "render", "--scene", scene, "--camera", camera, "--width", str(args.size), "--height",
-         str(args.size * 3 // 4), "--spp", str(args.spp), "--seed", str(seed), "--frames", "0..1", "--out", out,
-         "--max-bounces", "1", "--force", "--quiet"],
-        check=True,
-    )
-    return os.path.join(out, "frame_00000.exr")
-
-
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scene", default=SCENE)
@@ -140,9 +129,13 @@ def main():
         camera = os.path.join(work, "camera.toml")
         camera_toml(document, camera)
         obj_path = write_obj(trimesh, gltf_path, document, os.path.join(work, "obj"))
-        from_gltf = read_rgb(mi, render(args.sppkit, gltf_path, camera, args, 1, os.path.join(work, "a")))
-        from_gltf_again = read_rgb(mi, render(args.sppkit, gltf_path, camera, args, 2, os.path.join(work, "b")))
-        from_obj = read_rgb(mi, render(args.sppkit, obj_path, camera, args, 1, os.path.join(work, "c")))
+        def render(scene, seed, out):
+            return read_rgb(mi, render_sppkit(args.sppkit, scene, args.size, args.spp, seed, os.path.join(work, out),
+                                              height=args.size * 3 // 4, extra=("--camera", camera)))
+
+        from_gltf = render(gltf_path, 1, "a")
+        from_gltf_again = render(gltf_path, 2, "b")
+        from_obj = render(obj_path, 1, "c")
 
     mean_rel, block_rel = compare(from_obj, from_gltf)
     noise_mean_rel, noise_block_rel = compare(from_gltf_again, from_gltf)

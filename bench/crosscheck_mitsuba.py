@@ -28,10 +28,11 @@ from mitsuba_scene import import_mitsuba, scene_dict  # noqa: E402
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def render_sppkit(binary, scene, size, spp, seed, out):
+def render_sppkit(binary, scene, size, spp, seed, out, height=None, extra=()):
+    """Frame 0 of `scene`, size x height (square by default), one bounce."""
     subprocess.run(
-        [binary, "render", "--scene", scene, "--width", str(size), "--height", str(size), "--spp", str(spp),
-         "--seed", str(seed), "--frames", "0..1", "--out", out, "--max-bounces", "1", "--force", "--quiet"],
+        [binary, "render", "--scene", scene, *extra, "--width", str(size), "--height", str(height or size), "--spp",
+         str(spp), "--seed", str(seed), "--frames", "0..1", "--out", out, "--max-bounces", "1", "--force", "--quiet"],
         check=True,
     )
     return os.path.join(out, "frame_00000.exr")

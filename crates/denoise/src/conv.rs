@@ -19,6 +19,8 @@
 //!
 //! Other backends (cuda, wgpu) use burn's `conv2d`.
 
+use std::borrow::Cow;
+
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
@@ -69,13 +71,13 @@ pub trait Conv3x3Backend: Backend {
 }
 
 /// f32 values of a flex tensor in row-major order, or `None` for other dtypes.
-fn flex_values(tensor: &FlexTensor) -> Option<std::borrow::Cow<'_, [f32]>> {
+fn flex_values(tensor: &FlexTensor) -> Option<Cow<'_, [f32]>> {
     if tensor.dtype() != DType::F32 {
         return None;
     }
     Some(match tensor.as_slice::<f32>() {
-        Some(values) => std::borrow::Cow::Borrowed(values),
-        None => std::borrow::Cow::Owned(tensor.to_contiguous().as_slice::<f32>()?.to_vec()),
+        Some(values) => Cow::Borrowed(values),
+        None => Cow::Owned(tensor.to_contiguous().as_slice::<f32>()?.to_vec()),
     })
 }
 

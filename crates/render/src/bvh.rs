@@ -315,15 +315,15 @@ impl Bvh {
         #[cfg(target_arch = "x86_64")]
         {
             use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
-            let lines: &[i8] = if child & LEAF == 0 {
-                bytes_of(&self.nodes[child as usize])
+            let (start, size) = if child & LEAF == 0 {
+                (std::ptr::from_ref(&self.nodes[child as usize]).cast::<i8>(), size_of::<Node>())
             } else {
-                bytes_of(&self.leaves[(child & !LEAF) as usize])
+                (std::ptr::from_ref(&self.leaves[(child & !LEAF) as usize]).cast::<i8>(), size_of::<Leaf>())
             };
-            for line in lines.chunks(64) {
-                // SAFETY: a prefetch is a hint that never faults; the address
-                // is inside a live allocation.
-                unsafe { _mm_prefetch::<_MM_HINT_T0>(line.as_ptr()) };
+            for offset in (0..size).step_by(64) {
+                // SAFETY: a prefetch is a hint that never faults, and the
+                // address lies inside the node or leaf.
+                unsafe { _mm_prefetch::<_MM_HINT_T0>(start.wrapping_add(offset)) };
             }
         }
         #[cfg(not(target_arch = "x86_64"))]
@@ -412,10 +412,12 @@ impl Builder<'_> {
     }
 
     fn leaf(&mut self, primitives: &[u32]) -> Child {
-        debug_assert!(primitives.len() <= LANES, "obvhs collapses leaves to at most {LANES} triangles");
+        // obvhs's collapse honours max_prims_per_leaf; a larger leaf would
+        // lose triangles here, so it is a broken invariant, not a case.
+        assert!(primitives.len() <= LANES, "obvhs made a leaf of {} triangles, above {LANES}", primitives.len());
         let mut lanes = [[[0.0f32; LANES]; 3]; 3];
         let mut leaf_triangles = [LeafTriangle { scene_index: u32::MAX, cut_out: false }; LANES];
-        for (lane, &primitive) in primitives.iter().take(LANES).enumerate() {
+        for (lane, &primitive) in primitives.iter().enumerate() {
             let t = self.triangles[primitive as usize];
             let corners = [t.v0, t.v1 - t.v0, t.v2 - t.v0];
             for (part, corner) in corners.iter().enumerate() {
@@ -434,12 +436,6 @@ impl Builder<'_> {
         self.leaf_triangles.push(leaf_triangles);
         LEAF | (self.leaves.len() - 1) as Child
     }
-}
-
-#[cfg(target_arch = "x86_64")]
-fn bytes_of<T>(value: &T) -> &[i8] {
-    // SAFETY: any initialised value can be viewed as bytes for its size.
-    unsafe { std::slice::from_raw_parts((value as *const T).cast::<i8>(), std::mem::size_of::<T>()) }
 }
 
 /// Attribute at barycentric (b1, b2) of the second and third vertex.
