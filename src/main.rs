@@ -126,6 +126,11 @@ struct EvalArgs {
     /// With --model: also write the model's re-modulated output frames here.
     #[arg(long, requires = "model")]
     frames_out: Option<PathBuf>,
+    /// Score another denoiser's output instead (e.g. OIDN's, from
+    /// bench/oidn_denoise.py): radiance, float32 [frames, height, width, 3]
+    /// in .npy, one frame per input frame.
+    #[arg(long, conflicts_with = "model")]
+    outputs: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -153,6 +158,11 @@ struct DatasetBuildArgs {
     /// Pack only frames A..B (half-open) of the folder, e.g. the first 400 of 1000.
     #[arg(long, value_parser = parse_frame_range)]
     range: Option<Range<u32>>,
+    /// Take albedo and normal from this frame folder instead: a render of the
+    /// same scene and camera path at many samples (the study's clean albedo
+    /// renders), shared by every render of that path.
+    #[arg(long)]
+    guides: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -317,6 +327,7 @@ fn render(args: RenderArgs, quiet: bool) -> Result<()> {
             allow_nonfinite: false,
             show_progress: !quiet,
             frame_range: Some(job.frames.clone()),
+            guides: None,
         };
         dataset::build(&job.out_dir, data_set, &options).context("cannot build the data set")?;
         eprintln!("packed {} into {}", job.out_dir.display(), data_set.display());
@@ -330,6 +341,7 @@ fn dataset_build(args: DatasetBuildArgs, quiet: bool) -> Result<()> {
         allow_nonfinite: args.allow_nonfinite,
         show_progress: !quiet,
         frame_range: args.range.clone(),
+        guides: args.guides.clone(),
     };
     let start = std::time::Instant::now();
     let report = dataset::build(&args.frames, &args.out, &options).context("cannot build the data set")?;
@@ -480,9 +492,10 @@ fn denoise(args: DenoiseArgs, quiet: bool) -> Result<()> {
 }
 
 fn evaluate(args: EvalArgs, quiet: bool) -> Result<()> {
-    let evaluation = match &args.model {
-        None => eval::evaluate_input(&args.input, &args.target)?,
-        Some(model_dir) => {
+    let evaluation = match (&args.model, &args.outputs) {
+        (None, None) => eval::evaluate_input(&args.input, &args.target)?,
+        (None, Some(outputs)) => eval::evaluate_array(&args.input, &args.target, outputs)?,
+        (Some(model_dir), _) => {
             let device = device(&args.device)?;
             let model = denoise::TrainedModel::load(model_dir, &device)?;
             let pair = dataset::Pair::new(

@@ -46,7 +46,9 @@ pub struct RenderDefaults {
 #[serde(deny_unknown_fields)]
 pub struct TrainingDefaults {
     pub seed: u64,
-    pub learning_rate: f64,
+    /// The epochs of the study's 10-epoch ramp-up at this scale (10 x epochs
+    /// / 300, see `denoise::schedule`); they set the clock of the decay too.
+    pub ramp_up_epochs: f64,
     pub batch: denoise::data::BatchShape,
     /// Frames of the validation sequence scored after each epoch.
     pub validation_frames: usize,
@@ -74,6 +76,9 @@ pub struct DatasetSpec {
     pub render: String,
     /// A sub-range of the render's frames; all of them by default.
     pub frames: Option<String>,
+    /// A render of the same camera path whose albedo and normal the data set
+    /// uses (`dataset build --guides`).
+    pub guides: Option<String>,
 }
 
 #[derive(Clone, Debug, Deserialize)]
@@ -95,10 +100,15 @@ pub struct ModelSpec {
     pub loss: denoise::Loss,
     pub epochs: u32,
     pub batches_per_epoch: u32,
+    /// The peak of its learning-rate schedule (the study's, per model).
+    pub learning_rate: f64,
     #[serde(default = "yes")]
     pub ramp_up: bool,
     /// Another model of the pipeline whose weights this one starts from.
     pub init_from: Option<String>,
+    /// A seed other than `[training] seed` (weights and batches): the same
+    /// recipe again measures the run-to-run spread.
+    pub seed: Option<u64>,
     pub pairs: Vec<PairSpec>,
     pub study: Option<StudyScores>,
 }
@@ -163,6 +173,11 @@ impl Pipeline {
             if let Some(frames) = &data.frames {
                 parse_range(frames).with_context(|| format!("data set {}", data.name))?;
             }
+            if let Some(guides) = &data.guides
+                && !renders.contains(guides)
+            {
+                bail!("data set {} takes its guides from no render {guides:?}", data.name);
+            }
         }
         let known = |name: &str, what: &str| -> Result<()> {
             if datasets.contains(name) { Ok(()) } else { bail!("{what} names no data set {name:?}") }
@@ -211,6 +226,11 @@ impl Pipeline {
         self.out.join("denoised").join(name)
     }
 
+    /// OIDN's scores on the validation set, or why it was skipped.
+    pub fn oidn_eval_file(&self) -> PathBuf {
+        self.eval_file("oidn")
+    }
+
     pub fn table1_dir(&self) -> PathBuf {
         self.out.join("table1")
     }
@@ -227,12 +247,16 @@ impl Pipeline {
     pub fn train_config(&self, model: &ModelSpec) -> denoise::TrainConfig {
         let training = &self.training;
         denoise::TrainConfig {
-            seed: training.seed,
+            seed: model.seed.unwrap_or(training.seed),
             loss: model.loss,
             epochs: model.epochs,
             batches_per_epoch: model.batches_per_epoch,
             init_from: model.init_from.as_ref().map(|m| self.model_dir(m)),
-            schedule: denoise::schedule::Schedule { learning_rate: training.learning_rate, ramp_up: model.ramp_up },
+            schedule: denoise::schedule::Schedule {
+                learning_rate: model.learning_rate,
+                ramp_up: model.ramp_up,
+                ramp_up_epochs: training.ramp_up_epochs,
+            },
             network: denoise::NetworkConfig::default(),
             batch: training.batch.clone(),
             validation: Some(denoise::training::ValidationConfig {
@@ -292,10 +316,13 @@ impl Pipeline {
         for data in &self.datasets {
             let frames = self.frames_dir(&data.render);
             let range = data.frames.as_ref().map(|r| format!(" --range {r}")).unwrap_or_default();
-            writeln!(mk, "\n{}: {}/complete {needs_sppkit}", manifest(&data.name), frames.display())?;
+            let guides = data.guides.as_ref().map(|g| self.frames_dir(g));
+            let guides_input = guides.as_ref().map(|g| format!(" {}/complete", g.display())).unwrap_or_default();
+            let guides_flag = guides.as_ref().map(|g| format!(" --guides {}", g.display())).unwrap_or_default();
+            writeln!(mk, "\n{}: {}/complete{guides_input} {needs_sppkit}", manifest(&data.name), frames.display())?;
             writeln!(
                 mk,
-                "\t{sppkit} dataset build --quiet --frames {}{range} --out {}",
+                "\t{sppkit} dataset build --quiet --frames {}{range}{guides_flag} --out {}",
                 frames.display(),
                 self.data_dir(&data.name).display()
             )?;
@@ -355,6 +382,24 @@ impl Pipeline {
             self.data_dir(&self.evaluation.target).display()
         )?;
         evaluations.push(no_denoising.display().to_string());
+
+        // OIDN, where the pyoidn package is installed (exit 75 otherwise: the
+        // row is recorded as skipped, with the reason).
+        let oidn = self.oidn_eval_file();
+        let oidn_dir = self.denoised_dir("oidn");
+        writeln!(mk, "\n{}: {validation} {needs_sppkit}", oidn.display())?;
+        writeln!(mk, "\t@mkdir -p $(@D)")?;
+        writeln!(
+            mk,
+            "\t@status=0; $(PYTHON) bench/oidn_denoise.py --input {input} --out {dir} || status=$$?; \\\n\
+             \tif [ $$status -eq 75 ]; then echo '{{\"skipped\": \"the pyoidn package is not installed\"}}' > $@.partial && mv $@.partial $@; \\\n\
+             \telif [ $$status -ne 0 ]; then exit $$status; \\\n\
+             \telse {sppkit} eval --input {input} --target {target} --outputs {dir}/outputs.npy --out $@; fi",
+            input = self.data_dir(&self.evaluation.input).display(),
+            target = self.data_dir(&self.evaluation.target).display(),
+            dir = oidn_dir.display(),
+        )?;
+        evaluations.push(oidn.display().to_string());
 
         let stats: Vec<String> = self.statistics.iter().map(|d| manifest(d)).collect();
         let stats_dirs: Vec<String> = self.statistics.iter().map(|d| self.data_dir(d).display().to_string()).collect();
@@ -428,13 +473,13 @@ mod tests {
     /// What a pipeline does, without its sizes.
     fn structure(p: &Pipeline) -> String {
         let renders: Vec<_> = p.renders.iter().map(|r| (&r.name, &r.scene, &r.camera, r.seed, r.spp == 1)).collect();
-        let datasets: Vec<_> = p.datasets.iter().map(|d| (&d.name, &d.render, d.frames.is_some())).collect();
+        let datasets: Vec<_> = p.datasets.iter().map(|d| (&d.name, &d.render, d.frames.is_some(), &d.guides)).collect();
         let models: Vec<_> = p
             .models
             .iter()
             .map(|m| {
                 let pairs: Vec<_> = m.pairs.iter().map(|q| (&q.input, &q.target, q.target_kind)).collect();
-                (&m.name, &m.label, m.loss, m.ramp_up, &m.init_from, pairs, m.study)
+                (&m.name, &m.label, m.loss, m.learning_rate, m.ramp_up, &m.init_from, m.seed, pairs, m.study)
             })
             .collect();
         let figures: Vec<_> = p.figures.iter().map(|f| (&f.title, &f.models)).collect();
@@ -442,11 +487,12 @@ mod tests {
     }
 
     #[test]
-    fn the_three_profiles_are_one_pipeline_at_three_scales() {
-        let (demo, quick, paper) = (load("demo"), load("quick"), load("paper"));
+    fn the_profiles_are_one_pipeline_at_four_scales() {
+        let (demo, quick, study, paper) = (load("demo"), load("quick"), load("study"), load("paper"));
         assert_eq!(structure(&demo), structure(&quick));
+        assert_eq!(structure(&demo), structure(&study));
         assert_eq!(structure(&demo), structure(&paper));
-        assert_eq!(demo.models.len(), 7, "the study's seven models");
+        assert_eq!(demo.models.len(), 8, "the study's seven models and one of them with another seed");
         // The paper profile is the study's setting.
         assert_eq!((paper.render.width, paper.render.height), (1024, 1024));
         let model = |name: &str| paper.models.iter().find(|m| m.name == name).unwrap();

@@ -529,3 +529,330 @@ fn eval_scores_a_noisy_data_set_against_its_reference_frame_by_frame() {
     let bad_device = sppkit(&[&denoise[..], &["--device", "tpu"]].concat(), &[]);
     assert_failure_mentioning(&bad_device, "unknown device \"tpu\"");
 }
+
+/// Renders `frames` of the shipped courtyard at 64x64 along `camera` (its
+/// own path by default) and packs them, albedo and normal taken from `guides`.
+fn courtyard_dataset(
+    dir: &Path,
+    name: &str,
+    spp: u32,
+    seed: u64,
+    frames: &str,
+    camera: Option<&str>,
+    guides: Option<&Path>,
+) -> PathBuf {
+    let scene = repo().join("scenes/courtyard");
+    let frames_dir = dir.join(format!("{name}-frames"));
+    let (spp, seed) = (spp.to_string(), seed.to_string());
+    let mut args = vec![
+        "render",
+        "--scene",
+        scene.to_str().unwrap(),
+        "--width",
+        "64",
+        "--height",
+        "64",
+        "--spp",
+        &spp,
+        "--seed",
+        &seed,
+        "--frames",
+        frames,
+        "--out",
+        frames_dir.to_str().unwrap(),
+    ];
+    let camera_path = camera.map(|c| scene.join(c));
+    if let Some(camera) = &camera_path {
+        args.extend(["--camera", camera.to_str().unwrap()]);
+    }
+    assert_success(&sppkit(&args, &[]));
+    let out = dir.join(name);
+    let mut build = vec!["dataset", "build", "--frames", frames_dir.to_str().unwrap(), "--out", out.to_str().unwrap()];
+    let guide_frames = guides.map(|g| g.with_file_name(format!("{}-frames", g.file_name().unwrap().to_str().unwrap())));
+    if let Some(guide_frames) = &guide_frames {
+        build.extend(["--guides", guide_frames.to_str().unwrap()]);
+    }
+    assert_success(&sppkit(&build, &[]));
+    out
+}
+
+/// L_HDR, as `denoise::loss` defines it, of `output` against `target`
+/// (de-modulated colour), over every value.
+fn hdr_loss(output: &dataset::Dataset, target: &dataset::Dataset) -> f64 {
+    let m = &output.manifest;
+    let crop = dataset::Crop { frames: 0..m.frame_count(), rows: 0..m.height, columns: 0..m.width };
+    let x = output.read_crop(dataset::Buffer::DemodulatedColor, &crop).unwrap();
+    let y = target.read_crop(dataset::Buffer::DemodulatedColor, &crop).unwrap();
+    let sum: f64 = x.iter().zip(&y).map(|(x, y)| f64::from((x - y).powi(2) / (x.abs() + 0.01).powi(2))).sum();
+    sum / x.len() as f64
+}
+
+fn train_config(dir: &Path, name: &str, body: &str) -> PathBuf {
+    let config = dir.join(format!("{name}.toml"));
+    std::fs::write(&config, body).unwrap();
+    let model = dir.join(name);
+    assert_success(&sppkit(&["train", "--config", config.to_str().unwrap(), "--out", model.to_str().unwrap()], &[]));
+    model
+}
+
+fn curve_column(model: &Path, column: &str) -> Vec<f64> {
+    let curves = std::fs::read_to_string(model.join("curves.csv")).unwrap();
+    let mut lines = curves.lines();
+    let index = lines.next().unwrap().split(',').position(|h| h == column).unwrap();
+    lines.map(|line| line.split(',').nth(index).unwrap().parse().unwrap()).collect()
+}
+
+#[test]
+fn lhdr_starts_near_its_converged_loss_on_real_renders() {
+    let dir = tempfile::tempdir().unwrap();
+    let guides = courtyard_dataset(dir.path(), "guides", 64, 7, "0..7", None, None);
+    let input = courtyard_dataset(dir.path(), "input", 1, 3, "0..7", None, Some(&guides));
+    let target = courtyard_dataset(dir.path(), "target", 1, 4, "0..7", None, Some(&guides));
+    // What a perfect denoiser would score against the noisy target: the
+    // 64 spp render stands in for the expected value.
+    let converged = hdr_loss(&dataset::Dataset::open(&guides).unwrap(), &dataset::Dataset::open(&target).unwrap());
+    let first_loss = |loss: &str| {
+        let body = format!(
+            "seed = 1\nloss = \"{loss}\"\nepochs = 1\nbatches_per_epoch = 1\n\
+             [schedule]\nlearning_rate = 0.0003\nramp_up = true\n\
+             [batch]\ncrop = 64\nframes = 7\nsize = 2\n\
+             [[pairs]]\ninput = {input:?}\ntarget = {target:?}\ntarget_kind = \"noisy\"\n"
+        );
+        curve_column(&train_config(dir.path(), loss, &body), "loss")[0]
+    };
+    let (absolute, clamped) = (first_loss("hdr"), first_loss("hdr-clamped"));
+    assert!(absolute < 10.0 * converged, "first L_HDR {absolute} vs converged {converged}");
+    // The reading that clamps negative outputs at zero starts thousands of times higher.
+    assert!(clamped > 1000.0 * converged, "first clamped L_HDR {clamped} vs converged {converged}");
+}
+
+#[test]
+fn a_hundred_steps_of_lhdr_beat_the_noisy_input_with_clean_and_with_noisy_targets() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path();
+    let guides = courtyard_dataset(path, "guides", 64, 7, "0..16", None, None);
+    let noisy_a = courtyard_dataset(path, "noisy-a", 1, 3, "0..16", None, Some(&guides));
+    let noisy_b = courtyard_dataset(path, "noisy-b", 1, 4, "0..16", None, Some(&guides));
+    let val_camera = Some("camera-validation.toml");
+    let val_ref = courtyard_dataset(path, "val-ref", 256, 1006, "0..4", val_camera, None);
+    let val_ref = {
+        // The reference is its own guide: rebuild it so that its manifest says so.
+        let frames = path.join("val-ref-frames");
+        assert_success(&sppkit(
+            &[
+                "dataset",
+                "build",
+                "--frames",
+                frames.to_str().unwrap(),
+                "--guides",
+                frames.to_str().unwrap(),
+                "--out",
+                val_ref.to_str().unwrap(),
+            ],
+            &[],
+        ));
+        val_ref
+    };
+    let val_input = courtyard_dataset(path, "val-input", 1, 6, "0..4", val_camera, Some(&val_ref));
+    let no_denoising = path.join("no-denoising.json");
+    assert_success(&sppkit(
+        &[
+            "eval",
+            "--input",
+            val_input.to_str().unwrap(),
+            "--target",
+            val_ref.to_str().unwrap(),
+            "--out",
+            no_denoising.to_str().unwrap(),
+        ],
+        &[],
+    ));
+    let noisy_psnr = serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(&no_denoising).unwrap())
+        .unwrap()["mean"]["psnr"]
+        .as_f64()
+        .unwrap();
+    // The demo's batch shape, the study's learning rate and schedule shape,
+    // 10 epochs of 10 batches; clean targets are the 64 spp renders.
+    for (name, target, kind) in [("noisy-target", &noisy_b, "noisy"), ("clean-target", &guides, "clean")] {
+        let body = format!(
+            "seed = 1\nloss = \"hdr\"\nepochs = 10\nbatches_per_epoch = 10\n\
+             [schedule]\nlearning_rate = 0.0003\nramp_up = true\nramp_up_epochs = 0.33\n\
+             [batch]\ncrop = 64\nframes = 4\nsize = 2\n\
+             [validation]\ninput = {val_input:?}\ntarget = {val_ref:?}\n\
+             [[pairs]]\ninput = {noisy_a:?}\ntarget = {target:?}\ntarget_kind = \"{kind}\"\n"
+        );
+        let psnr = curve_column(&train_config(path, name, &body), "val_psnr");
+        let last = *psnr.last().unwrap();
+        assert!(
+            last > noisy_psnr + 1.0,
+            "{name}: validation PSNR {last:.2} dB after 100 steps vs the input's {noisy_psnr:.2} dB ({psnr:?})"
+        );
+    }
+}
+
+#[test]
+fn dataset_guides_replace_albedo_and_normal_and_must_show_the_same_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let (noisy, guides) = (dir.path().join("noisy"), dir.path().join("guides"));
+    assert_success(&render(&cornell_box(), &noisy, 1, 1, "0..2", &[]));
+    assert_success(&render(&cornell_box(), &guides, 16, 9, "0..2", &[]));
+    let out = dir.path().join("data");
+    let build = |guides: &Path| {
+        sppkit(
+            &[
+                "dataset",
+                "build",
+                "--frames",
+                noisy.to_str().unwrap(),
+                "--guides",
+                guides.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+            ],
+            &[],
+        )
+    };
+    assert_success(&build(&guides));
+    let data = dataset::Dataset::open(&out).unwrap();
+    let guide_record = data.manifest.guides.clone().expect("the manifest records the guides");
+    assert_eq!((guide_record.spp, guide_record.seed), (16, 9));
+    for frame in 0..2 {
+        let (noisy_frame, _) = read_frame(&noisy, frame);
+        let (guide_frame, _) = read_frame(&guides, frame);
+        let crop = dataset::Crop { frames: frame as usize..frame as usize + 1, rows: 0..20, columns: 0..24 };
+        let albedo = data.read_crop(dataset::Buffer::Albedo, &crop).unwrap();
+        let normal = data.read_crop(dataset::Buffer::Normal, &crop).unwrap();
+        let color = data.read_crop(dataset::Buffer::Color, &crop).unwrap();
+        assert_eq!(albedo, guide_frame.albedo.as_flattened());
+        assert_eq!(normal, guide_frame.normal.as_flattened());
+        assert_eq!(color, noisy_frame.color.as_flattened(), "the colour stays the frames' own");
+        assert_ne!(albedo, noisy_frame.albedo.as_flattened(), "a 1 spp albedo is not the 16 spp one");
+    }
+    drop(data);
+
+    // Guides of another resolution, or missing a frame, are refused by name.
+    let small = dir.path().join("small-guides");
+    assert_success(&sppkit(
+        &[
+            "render",
+            "--scene",
+            cornell_box().to_str().unwrap(),
+            "--width",
+            "20",
+            "--height",
+            "20",
+            "--spp",
+            "4",
+            "--seed",
+            "9",
+            "--frames",
+            "0..2",
+            "--out",
+            small.to_str().unwrap(),
+        ],
+        &[],
+    ));
+    assert_failure_mentioning(&build(&small), "resolution 20x20 vs 24x20");
+    let short = dir.path().join("short-guides");
+    assert_success(&render(&cornell_box(), &short, 4, 9, "0..1", &[]));
+    assert_failure_mentioning(&build(&short), "frame_00001.exr");
+}
+
+#[test]
+fn eval_scores_another_denoisers_outputs_from_an_npy_array() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut sets = Vec::new();
+    for (name, spp, seed) in [("noisy", 1, 1), ("clean", 16, 2)] {
+        let frames = dir.path().join(format!("{name}-frames"));
+        assert_success(&render(&cornell_box(), &frames, spp, seed, "0..2", &[]));
+        let ds = dir.path().join(name);
+        assert_success(&sppkit(
+            &["dataset", "build", "--frames", frames.to_str().unwrap(), "--out", ds.to_str().unwrap()],
+            &[],
+        ));
+        sets.push(ds);
+    }
+    let write_array = |path: &Path, frames: u64, values: &[f32]| {
+        let mut writer = dataset::npy::ArrayWriter::create(path, [frames, 20, 24, 3]).unwrap();
+        for frame in values.chunks(20 * 24 * 3).take(frames as usize) {
+            writer.write_frame(frame).unwrap();
+        }
+        writer.finish().unwrap();
+    };
+    let clean = dataset::Dataset::open(&sets[1]).unwrap();
+    let reference: Vec<f32> = (0..2).flat_map(|t| clean.color().frame(t)).collect();
+    let outputs = dir.path().join("outputs.npy");
+    write_array(&outputs, 2, &reference);
+    let out = dir.path().join("eval.json");
+    let eval = |outputs: &Path| {
+        sppkit(
+            &[
+                "eval",
+                "--input",
+                sets[0].to_str().unwrap(),
+                "--target",
+                sets[1].to_str().unwrap(),
+                "--outputs",
+                outputs.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+            ],
+            &[],
+        )
+    };
+    assert_success(&eval(&outputs));
+    let scored: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(scored["mean"]["psnr"], "inf", "the reference scored against itself");
+    assert_eq!(scored["frames"].as_array().unwrap().len(), 2);
+    // One frame short of the input: refused, naming the array.
+    let short = dir.path().join("short.npy");
+    write_array(&short, 1, &reference);
+    assert_failure_mentioning(&eval(&short), "short.npy");
+}
+
+#[test]
+fn oidn_denoises_a_noisy_data_set_better_than_the_input_scores() {
+    let has_oidn =
+        Command::new("python3").args(["-c", "import numpy, pyoidn"]).output().is_ok_and(|o| o.status.success());
+    if !has_oidn {
+        eprintln!("skipped: python3 with numpy and pyoidn is not installed (pip install -r bench/requirements.txt)");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let guides = dir.path().join("guides-frames");
+    assert_success(&render(&cornell_box(), &guides, 64, 5, "0..2", &[]));
+    let mut sets = Vec::new();
+    for (name, spp, seed) in [("noisy", 2, 1), ("clean", 64, 2)] {
+        let frames = dir.path().join(format!("{name}-frames"));
+        assert_success(&render(&cornell_box(), &frames, spp, seed, "0..2", &[]));
+        let ds = dir.path().join(name);
+        let (frames, guides, ds_str) = (frames.to_str().unwrap(), guides.to_str().unwrap(), ds.to_str().unwrap());
+        assert_success(&sppkit(&["dataset", "build", "--frames", frames, "--guides", guides, "--out", ds_str], &[]));
+        sets.push(ds);
+    }
+    let oidn_dir = dir.path().join("oidn");
+    let script = repo().join("bench/oidn_denoise.py");
+    let run = Command::new("python3")
+        .args([script.to_str().unwrap(), "--input", sets[0].to_str().unwrap(), "--out", oidn_dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "oidn_denoise.py failed: {}", String::from_utf8_lossy(&run.stderr));
+    let timing: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(oidn_dir.join("timing.json")).unwrap()).unwrap();
+    assert_eq!(timing["clean_aux"], true, "guide buffers are clean");
+    assert!(timing["seconds_per_frame"].as_f64().unwrap() > 0.0);
+    let psnr = |outputs: Option<&Path>| {
+        let out = dir.path().join("scores.json");
+        let mut args = vec!["eval", "--input", sets[0].to_str().unwrap(), "--target", sets[1].to_str().unwrap()];
+        let outputs = outputs.map(|p| p.to_str().unwrap().to_string());
+        if let Some(outputs) = &outputs {
+            args.extend(["--outputs", outputs]);
+        }
+        args.extend(["--out", out.to_str().unwrap()]);
+        assert_success(&sppkit(&args, &[]));
+        let scores: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+        scores["mean"]["psnr"].as_f64().unwrap()
+    };
+    let (noisy, denoised) = (psnr(None), psnr(Some(&oidn_dir.join("outputs.npy"))));
+    assert!(denoised > noisy + 3.0, "OIDN {denoised:.2} dB vs the 2 spp input {noisy:.2} dB");
+}

@@ -49,8 +49,13 @@ fn build_throughput(work: &Path) {
         show_progress: false,
     };
     render::render_sequence(&job).unwrap();
-    let options =
-        BuildOptions { demodulation_epsilon: 0.01, allow_nonfinite: false, show_progress: false, frame_range: None };
+    let options = BuildOptions {
+        demodulation_epsilon: 0.01,
+        allow_nonfinite: false,
+        show_progress: false,
+        frame_range: None,
+        guides: None,
+    };
     let start = Instant::now();
     let report = dataset::build(&frames, &work.join("built"), &options).unwrap();
     let seconds = start.elapsed().as_secs_f64();
@@ -93,6 +98,7 @@ fn crop_reads(work: &Path, gigabytes: f64) {
         demodulation_epsilon: 0.01,
         nonfinite_values: 0,
         source: String::new(),
+        guides: None,
     };
     std::fs::write(folder.join(dataset::MANIFEST), serde_json::to_string(&manifest).unwrap()).unwrap();
     let dataset = Dataset::open(&folder).unwrap();

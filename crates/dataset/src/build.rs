@@ -2,10 +2,10 @@
 
 use std::path::{Path, PathBuf};
 
-use render::film::{Frame, FrameInfo};
+use render::film::{Frame, FrameInfo, frame_file_name};
 
 use crate::npy::ArrayWriter;
-use crate::{Dataset, DatasetError, FORMAT_VERSION, MANIFEST, Manifest};
+use crate::{Dataset, DatasetError, FORMAT_VERSION, Guides, MANIFEST, Manifest};
 
 #[derive(Clone, Debug)]
 pub struct BuildOptions {
@@ -16,6 +16,10 @@ pub struct BuildOptions {
     /// Pack only these frame numbers (all of them must be present); by
     /// default every frame in the folder.
     pub frame_range: Option<std::ops::Range<u32>>,
+    /// A frame folder of the same scene, camera path and resolution whose
+    /// albedo and normal buffers replace the frames' own (see
+    /// [`crate::Guides`]).
+    pub guides: Option<PathBuf>,
 }
 
 #[derive(Clone, Debug)]
@@ -108,6 +112,7 @@ fn pack(
     options: &BuildOptions,
 ) -> Result<BuildReport, DatasetError> {
     let shape = [files.len() as u64, height as u64, width as u64, 3];
+    let mut guides = None;
     let mut color = ArrayWriter::create(&folder.join("color.npy"), shape)?;
     let mut albedo = ArrayWriter::create(&folder.join("albedo.npy"), shape)?;
     let mut normal = ArrayWriter::create(&folder.join("normal.npy"), shape)?;
@@ -119,8 +124,20 @@ fn pack(
         indicatif::ProgressBar::hidden()
     };
     for (number, path) in files {
-        let (frame, info) = Frame::read(path)?;
+        let (mut frame, info) = Frame::read(path)?;
         check_same_origin(path, first, &info, (width, height), (frame.width, frame.height))?;
+        if let Some(guide_dir) = &options.guides {
+            let guide_path = guide_dir.join(frame_file_name(*number));
+            let (guide, guide_info) = Frame::read(&guide_path)?;
+            check_same_path(&guide_path, &info, &guide_info, (width, height), (guide.width, guide.height))?;
+            guides.get_or_insert(Guides {
+                source: guide_dir.display().to_string(),
+                spp: guide_info.spp,
+                seed: guide_info.seed,
+            });
+            frame.albedo = guide.albedo;
+            frame.normal = guide.normal;
+        }
         for (pixel, value) in frame.color.iter().enumerate() {
             for (channel, v) in value.iter().enumerate() {
                 if !v.is_finite() {
@@ -171,6 +188,7 @@ fn pack(
         demodulation_epsilon: options.demodulation_epsilon,
         nonfinite_values,
         source: frames_dir.display().to_string(),
+        guides,
     };
     let manifest_path = folder.join(MANIFEST);
     let text = serde_json::to_string_pretty(&manifest).expect("a manifest serialises");
@@ -194,6 +212,38 @@ fn check_same_origin(
         Ok(())
     } else {
         Err(DatasetError::invalid(path, format!("differs from the first frame: {}", differences.join(", "))))
+    }
+}
+
+/// A guide frame must show the same frame of the same scene along the same
+/// camera path, at the same resolution; its spp, seed and bounces are its own.
+fn check_same_path(
+    path: &Path,
+    frame: &FrameInfo,
+    guide: &FrameInfo,
+    size: (usize, usize),
+    guide_size: (usize, usize),
+) -> Result<(), DatasetError> {
+    let mut differences = Vec::new();
+    if guide.frame != frame.frame {
+        differences.push(format!("frame {} vs {}", guide.frame, frame.frame));
+    }
+    if guide.scene_digest != frame.scene_digest {
+        differences.push(format!("scene {} vs {} (or its files changed)", guide.scene, frame.scene));
+    }
+    if guide.camera_digest != frame.camera_digest {
+        differences.push(format!("camera path {} vs {}", guide.camera, frame.camera));
+    }
+    if guide_size != size {
+        differences.push(format!("resolution {}x{} vs {}x{}", guide_size.0, guide_size.1, size.0, size.1));
+    }
+    if differences.is_empty() {
+        Ok(())
+    } else {
+        Err(DatasetError::invalid(
+            path,
+            format!("cannot guide frame {} of this data set: {}", frame.frame, differences.join(", ")),
+        ))
     }
 }
 

@@ -65,6 +65,24 @@ pub struct Manifest {
     pub nonfinite_values: u64,
     /// The frame folder the data set was built from.
     pub source: String,
+    /// Where `albedo.npy` and `normal.npy` come from, when not from the
+    /// frames themselves.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub guides: Option<Guides>,
+}
+
+/// A render of the same camera path whose albedo and normal buffers a data set
+/// uses instead of its frames' own. The study de-modulated with separate,
+/// clean albedo renders; a 1 spp render's own albedo is a one-sample average,
+/// and de-modulating and re-modulating with it caps every score (see
+/// docs/DESIGN.md, "Clean guide buffers").
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Guides {
+    /// The guide render's frame folder.
+    pub source: String,
+    pub spp: u32,
+    pub seed: u64,
 }
 
 pub const FORMAT_VERSION: u32 = 1;

@@ -29,7 +29,13 @@ fn render_frames(out: &Path, width: u32, height: u32, seed: u64, count: u32) {
 }
 
 fn options() -> BuildOptions {
-    BuildOptions { demodulation_epsilon: 0.01, allow_nonfinite: false, show_progress: false, frame_range: None }
+    BuildOptions {
+        demodulation_epsilon: 0.01,
+        allow_nonfinite: false,
+        show_progress: false,
+        frame_range: None,
+        guides: None,
+    }
 }
 
 fn bits(values: &[f32]) -> Vec<u32> {

@@ -56,7 +56,7 @@ fn main() {
     // One warm-up step, then the timed ones.
     for step in 0..=steps {
         let started = Instant::now();
-        let outputs = network.forward_sequence(inputs.clone());
+        let outputs = network.forward_sequence(inputs.clone(), None).0;
         let loss = Loss::Hdr.sequence(&outputs, &targets);
         let forward = started.elapsed().as_secs_f64();
         let gradients = GradientsParams::from_grads(loss.backward(), &network);

@@ -2,12 +2,15 @@
 //! consecutive frames, augmented, laid out as the network wants them.
 //!
 //! A batch is `size` crops of `frames` consecutive frames of one (input,
-//! target) pair, drawn at random among the pairs. The next batches continue the
-//! same crops with the following frames until the sequence ends; then a new
-//! pair, new positions and new augmentations are drawn. Each crop gets its own
-//! rotation by a multiple of 90 degrees, applied alike to input, features and
-//! target, and, for clean targets only, a per-channel gain in [0, 2] on input
-//! and target colour (a noisy target's noise must stay that of a render).
+//! target) pair, drawn at random among the pairs. In [`BatchOrder::Independent`]
+//! order every batch draws new crops, each with its own start frame, drawn
+//! uniformly; in [`BatchOrder::Sequential`] order (the study's) the next
+//! batches continue the same crops with the following frames until the
+//! sequence ends, and only then are a new pair, new positions and new
+//! augmentations drawn. Each crop gets its own rotation by a multiple of 90
+//! degrees, applied alike to input, features and target, and, for clean
+//! targets only, a per-channel gain in [0, 2] on input and target colour (a
+//! noisy target's noise must stay that of a render).
 
 use std::ops::Range;
 use std::sync::Arc;
@@ -36,12 +39,28 @@ pub struct BatchShape {
     pub frames: usize,
     /// Crops per batch.
     pub size: usize,
+    pub order: BatchOrder,
 }
 
 impl Default for BatchShape {
     fn default() -> Self {
-        Self { crop: 128, frames: 7, size: 4 }
+        Self { crop: 128, frames: 7, size: 4, order: BatchOrder::default() }
     }
+}
+
+/// How consecutive batches relate (see docs/DESIGN.md, "Batches").
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum BatchOrder {
+    /// Every batch draws new crops, each starting at a frame drawn uniformly,
+    /// and the recurrent state starts at zero for each.
+    #[default]
+    Independent,
+    /// The study's "batches after each other were using the same sequence
+    /// until it ends": the following batches continue the crops with the next
+    /// frames, and training carries the recurrent state, detached, from one
+    /// batch to the next.
+    Sequential,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -66,6 +85,9 @@ pub struct CropOrigin {
 /// crop, crop] and `target` [frames, size, 3, crop, crop], C order.
 pub struct Batch {
     pub shape: BatchShape,
+    /// The crops are those of the previous batch, at the frames that follow
+    /// its frames: its last recurrent state is this batch's first.
+    pub continues: bool,
     pub channels: usize,
     pub input: Vec<f32>,
     pub target: Vec<f32>,
@@ -100,10 +122,18 @@ pub fn rotated_source(quarter_turns: u8, n: usize, row: usize, column: usize) ->
     }
 }
 
+/// Crops of one pair being read: where each is and the frame it reads next.
 struct Run {
     pair: usize,
+    crops: Vec<RunCrop>,
+}
+
+#[derive(Clone, Copy)]
+struct RunCrop {
     next_frame: usize,
-    crops: Vec<(usize, usize, Augmentation)>,
+    row: usize,
+    column: usize,
+    augmentation: Augmentation,
 }
 
 /// An endless, seeded stream of batches.
@@ -150,9 +180,14 @@ impl BatchStream {
         let pair = self.rng.random_range(0..self.pairs.len());
         let training = &self.pairs[pair];
         let manifest = &training.pair.input.manifest;
-        let next_frame = self.rng.random_range(0..=manifest.frame_count() - self.shape.frames);
+        let last_start = manifest.frame_count() - self.shape.frames;
+        let shared_start = self.rng.random_range(0..=last_start);
         let crops = (0..self.shape.size)
             .map(|_| {
+                let next_frame = match self.shape.order {
+                    BatchOrder::Independent => self.rng.random_range(0..=last_start),
+                    BatchOrder::Sequential => shared_start,
+                };
                 let row = self.rng.random_range(0..=manifest.height - self.shape.crop);
                 let column = self.rng.random_range(0..=manifest.width - self.shape.crop);
                 let quarter_turns = self.rng.random_range(0..4u8);
@@ -160,32 +195,39 @@ impl BatchStream {
                     TargetKind::Clean => std::array::from_fn(|_| self.rng.random_range(0.0..=2.0f32)),
                     TargetKind::Noisy => [1.0; 3],
                 };
-                (row, column, Augmentation { quarter_turns, gain })
+                RunCrop { next_frame, row, column, augmentation: Augmentation { quarter_turns, gain } }
             })
             .collect();
-        Run { pair, next_frame, crops }
+        Run { pair, crops }
     }
 
     pub fn next_batch(&mut self) -> Result<Batch, DatasetError> {
-        let frames_in_pair = |run: &Run| self.pairs[run.pair].pair.input.manifest.frame_count();
-        let run = match self.run.take() {
-            Some(run) if run.next_frame + self.shape.frames <= frames_in_pair(&run) => run,
-            _ => self.start_run(),
+        let frames = self.shape.frames;
+        let continued = match (self.run.take(), self.shape.order) {
+            (Some(run), BatchOrder::Sequential) => {
+                let count = self.pairs[run.pair].pair.input.manifest.frame_count();
+                run.crops.iter().all(|crop| crop.next_frame + frames <= count).then_some(run)
+            }
+            _ => None,
         };
-        let frames = run.next_frame..run.next_frame + self.shape.frames;
-        let batch = self.read(&run, frames.clone())?;
-        self.run = Some(Run { next_frame: frames.end, ..run });
+        let continues = continued.is_some();
+        let run = continued.unwrap_or_else(|| self.start_run());
+        let mut batch = self.read(&run)?;
+        batch.continues = continues;
+        let crops = run.crops.iter().map(|crop| RunCrop { next_frame: crop.next_frame + frames, ..*crop }).collect();
+        self.run = Some(Run { crops, ..run });
         Ok(batch)
     }
 
-    fn read(&self, run: &Run, frames: Range<usize>) -> Result<Batch, DatasetError> {
-        let BatchShape { crop: n, frames: t_count, size } = self.shape.clone();
+    fn read(&self, run: &Run) -> Result<Batch, DatasetError> {
+        let BatchShape { crop: n, frames: t_count, size, .. } = self.shape.clone();
         let channels = self.features.channels();
         let pair = &self.pairs[run.pair].pair;
         let mut input = vec![0f32; t_count * size * channels * n * n];
         let mut target = vec![0f32; t_count * size * 3 * n * n];
         let mut origins = Vec::with_capacity(size);
-        for (item, &(row, column, augmentation)) in run.crops.iter().enumerate() {
+        for (item, &RunCrop { next_frame, row, column, augmentation }) in run.crops.iter().enumerate() {
+            let frames = next_frame..next_frame + t_count;
             let crop = Crop { frames: frames.clone(), rows: row..row + n, columns: column..column + n };
             let color = pair.input.read_crop(Buffer::DemodulatedColor, &crop)?;
             let normal = pair.input.read_crop(Buffer::Normal, &crop)?;
@@ -213,9 +255,9 @@ impl BatchStream {
                     }
                 }
             }
-            origins.push(CropOrigin { pair: run.pair, frames: frames.clone(), row, column, augmentation });
+            origins.push(CropOrigin { pair: run.pair, frames, row, column, augmentation });
         }
-        Ok(Batch { shape: self.shape.clone(), channels, input, target, origins })
+        Ok(Batch { shape: self.shape.clone(), continues: false, channels, input, target, origins })
     }
 }
 

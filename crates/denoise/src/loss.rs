@@ -18,8 +18,17 @@ pub const HDR_EPSILON: f32 = 0.01;
 pub enum Loss {
     L1,
     L2,
-    /// (x - y)^2 / (x + 0.01)^2, no gradient through the denominator.
+    /// L_HDR, (x - y)^2 / (|x| + 0.01)^2, no gradient through the
+    /// denominator: the study's formula wherever the output is a radiance
+    /// (x >= 0), and bounded below by 0.01^2 where it is not. The default.
     Hdr,
+    /// L_HDR with the denominator (max(x, 0) + 0.01)^2: every negative output
+    /// divides by 1e-4 (sppkit's reading before it measured the effect; see
+    /// docs/DESIGN.md, "L_HDR below zero").
+    HdrClamped,
+    /// The study's formula taken literally, (x + 0.01)^2: the denominator
+    /// vanishes at x = -0.01 and grows again below it.
+    HdrLiteral,
     /// L1 against targets raised to 0.2: the network predicts radiance^0.2.
     L1Nonlinear,
     /// Chaitanya et al.'s loss: 0.8 spatial L1 + 0.1 HFEN (L1 of
@@ -53,7 +62,9 @@ impl Loss {
         match self {
             Loss::L1 => l1(x, y),
             Loss::L2 => (x - y).powi_scalar(2).mean(),
-            Loss::Hdr => hdr(x, y),
+            Loss::Hdr => hdr(x, y, HdrDenominator::Absolute),
+            Loss::HdrClamped => hdr(x, y, HdrDenominator::ClampedAtZero),
+            Loss::HdrLiteral => hdr(x, y, HdrDenominator::Literal),
             Loss::L1Nonlinear => l1(x, y.clamp_min(0.0).powf_scalar(NONLINEAR_EXPONENT)),
             Loss::Chaitanya => unreachable!("handled over the whole sequence"),
         }
@@ -64,11 +75,29 @@ fn l1(x: Tensor<4>, y: Tensor<4>) -> Tensor<1> {
     (x - y).abs().mean()
 }
 
-/// L_HDR with the denominator detached. Outputs below zero would make the
-/// denominator vanish or change sign; it is computed from max(x, 0), which is
-/// the formula itself wherever the output is a radiance.
-pub fn hdr(x: Tensor<4>, y: Tensor<4>) -> Tensor<1> {
-    let denominator = (x.clone().detach().clamp_min(0.0) + HDR_EPSILON).powi_scalar(2);
+/// How L_HDR's denominator treats the output x, which the study's formula
+/// (x + 0.01)^2 assumes is a radiance, for outputs below zero.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum HdrDenominator {
+    /// |x| + 0.01.
+    Absolute,
+    /// max(x, 0) + 0.01.
+    ClampedAtZero,
+    /// x + 0.01.
+    Literal,
+}
+
+/// L_HDR with the denominator detached (the study: "the gradient of the
+/// denominator is considered to be zero", which is what makes its minimiser
+/// the expected target).
+pub fn hdr(x: Tensor<4>, y: Tensor<4>, denominator: HdrDenominator) -> Tensor<1> {
+    let detached = x.clone().detach();
+    let base = match denominator {
+        HdrDenominator::Absolute => detached.abs(),
+        HdrDenominator::ClampedAtZero => detached.clamp_min(0.0),
+        HdrDenominator::Literal => detached,
+    };
+    let denominator = (base + HDR_EPSILON).powi_scalar(2);
     ((x - y).powi_scalar(2) / denominator).mean()
 }
 

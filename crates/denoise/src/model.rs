@@ -58,11 +58,26 @@ pub struct NetworkConfig {
     /// Channels of encoder levels 0..n; the decoder mirrors them.
     pub encoder_widths: Vec<usize>,
     pub bottleneck_width: usize,
+    /// Convolutions of a recurrent block after the concatenation with its
+    /// state: 2 in Chaitanya et al.'s Figure 3, 1 in a literal reading of the
+    /// study's Figure 8 caption.
+    pub recurrent_convs: usize,
+    /// Factor on the He standard deviation of the linear output layer's
+    /// weights: 1 is the study's He initialisation; below 1 the initial
+    /// output starts closer to the data's scale (see docs/DESIGN.md, "L_HDR
+    /// below zero").
+    pub output_init_scale: f32,
 }
 
 impl Default for NetworkConfig {
     fn default() -> Self {
-        Self { features: Features::ColorNormal, encoder_widths: vec![32, 43, 57, 76, 101], bottleneck_width: 101 }
+        Self {
+            features: Features::ColorNormal,
+            encoder_widths: vec![32, 43, 57, 76, 101],
+            bottleneck_width: 101,
+            recurrent_convs: 2,
+            output_init_scale: 1.0,
+        }
     }
 }
 
@@ -78,6 +93,12 @@ impl NetworkConfig {
                 "network widths must be non-empty and positive: encoder {:?}, bottleneck {}",
                 self.encoder_widths, self.bottleneck_width
             ));
+        }
+        if !(self.output_init_scale.is_finite() && self.output_init_scale > 0.0) {
+            return Err(format!("network.output_init_scale must be positive, got {}", self.output_init_scale));
+        }
+        if !(1..=2).contains(&self.recurrent_convs) {
+            return Err(format!("network.recurrent_convs must be 1 or 2, got {}", self.recurrent_convs));
         }
         Ok(())
     }
@@ -98,6 +119,7 @@ impl NetworkConfig {
                 input: init.conv(width, width, true),
                 mix_input: init.conv_split(width, 2 * width, width, true),
                 mix_hidden: init.conv_split(width, 2 * width, width, false),
+                after_mix: (self.recurrent_convs == 2).then(|| init.conv(width, width, true)),
             };
             encoder.push(EncoderLevel { convs, recurrent });
         }
@@ -113,7 +135,7 @@ impl NetworkConfig {
                 conv: init.conv(width, width, true),
             });
         }
-        let output = init.conv(widths[0], 3, true);
+        let output = init.conv_scaled(widths[0], widths[0], 3, true, self.output_init_scale);
         Denoiser { encoder, bottleneck, decoder, output }
     }
 }
@@ -132,7 +154,12 @@ impl HeInit {
     /// over `fan_in_channels` (a concatenation computed as a sum of
     /// convolutions): its weights are scaled for the whole fan-in.
     fn conv_split(&mut self, input: usize, fan_in_channels: usize, output: usize, bias: bool) -> Conv3x3 {
-        let std = (2.0 / (fan_in_channels * 9) as f64).sqrt() as f32;
+        self.conv_scaled(input, fan_in_channels, output, bias, 1.0)
+    }
+
+    /// [`Self::conv_split`] with the standard deviation multiplied by `scale`.
+    fn conv_scaled(&mut self, input: usize, fan_in_channels: usize, output: usize, bias: bool, scale: f32) -> Conv3x3 {
+        let std = (2.0 / (fan_in_channels * 9) as f64).sqrt() as f32 * scale;
         let normal = Normal::new(0.0f32, std).expect("positive standard deviation");
         let shape = [output, input, 3, 3];
         let values: Vec<f32> = (0..shape.iter().product()).map(|_| normal.sample(&mut self.rng)).collect();
@@ -164,15 +191,17 @@ impl Conv3x3 {
     }
 }
 
-/// a1 = conv(x); h' = conv(concat(a1, h)); the output is h'. The second
-/// convolution is computed as conv_a(a1) + conv_h(h), which is the same
-/// function and skips the hidden half entirely at a sequence's first frame,
-/// where h = 0.
+/// a1 = conv(x); a2 = conv(concat(a1, h)); h' = conv(a2) (Chaitanya et al.,
+/// Figure 3; without the last convolution h' = a2); the output is h'. The
+/// convolution over the concatenation is computed as conv_a(a1) + conv_h(h),
+/// which is the same function and skips the hidden half entirely at a
+/// sequence's first frame, where h = 0.
 #[derive(Module, Debug)]
 pub struct RecurrentBlock {
     input: Conv3x3,
     mix_input: Conv3x3,
     mix_hidden: Conv3x3,
+    after_mix: Option<Conv3x3>,
 }
 
 impl RecurrentBlock {
@@ -183,7 +212,11 @@ impl RecurrentBlock {
             Some(hidden) => mixed + self.mix_hidden.forward(hidden),
             None => mixed,
         };
-        leaky_relu(mixed, LEAKY_SLOPE)
+        let mixed = leaky_relu(mixed, LEAKY_SLOPE);
+        match &self.after_mix {
+            Some(conv) => leaky_relu(conv.forward(mixed), LEAKY_SLOPE),
+            None => mixed,
+        }
     }
 }
 
@@ -242,17 +275,19 @@ impl Denoiser {
         (self.output.forward(x), skips)
     }
 
-    /// A sequence of frames from a zero hidden state.
-    pub fn forward_sequence(&self, frames: Vec<Tensor<4>>) -> Vec<Tensor<4>> {
-        let mut hidden = None;
-        frames
+    /// A sequence of frames from the hidden state `hidden` (zero if `None`);
+    /// returns the outputs and the hidden state after the last frame.
+    pub fn forward_sequence(&self, frames: Vec<Tensor<4>>, hidden: Option<Hidden>) -> (Vec<Tensor<4>>, Option<Hidden>) {
+        let mut hidden = hidden;
+        let outputs = frames
             .into_iter()
             .map(|frame| {
                 let (output, next) = self.forward_frame(frame, hidden.take());
                 hidden = Some(next);
                 output
             })
-            .collect()
+            .collect();
+        (outputs, hidden)
     }
 }
 

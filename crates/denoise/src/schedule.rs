@@ -1,34 +1,65 @@
 //! The study's learning-rate schedule: ramped up tenfold geometrically over
 //! the first 10 epochs, then decayed as 1/sqrt(t - 10).
+//!
+//! A shortened profile runs the same schedule on a compressed clock: with a
+//! ramp-up of R epochs, each of its epochs counts as 10 / R of the study's, so
+//! a model trained for E epochs with R = 10 E / 300 sees the study's 300-epoch
+//! schedule from start to end, ramp-up and decay alike. The rate is evaluated
+//! at every step, on the fraction of epochs done.
 
 use serde::{Deserialize, Serialize};
 
-pub const RAMP_UP_EPOCHS: u32 = 10;
+/// The study's ramp-up, in its epochs.
+pub const STUDY_RAMP_UP_EPOCHS: f64 = 10.0;
+
+fn study_ramp_up_epochs() -> f64 {
+    STUDY_RAMP_UP_EPOCHS
+}
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Schedule {
     /// The rate reached at the end of the ramp-up.
     pub learning_rate: f64,
-    /// False for fine-tuning: start at the peak and decay from the first epoch.
+    /// False for fine-tuning: start at the peak and decay from the first step.
     pub ramp_up: bool,
+    /// This run's epochs that make the study's 10 of ramp-up; it sets the
+    /// clock of the decay too.
+    #[serde(default = "study_ramp_up_epochs")]
+    pub ramp_up_epochs: f64,
 }
 
 impl Schedule {
-    /// The learning rate of epoch `epoch` (0-based).
-    ///
-    /// With ramp-up: peak * 10^((epoch - 10) / 10) before epoch 10, then
-    /// peak / sqrt(max(1, epoch - 10)), so epochs 10 and 11 both run at the
-    /// peak (1/sqrt(0) is not a rate). Without: peak / sqrt(max(1, epoch)).
-    pub fn learning_rate(&self, epoch: u32) -> f64 {
-        let peak = self.learning_rate;
-        if !self.ramp_up {
-            return peak / f64::from(epoch.max(1)).sqrt();
+    /// The study's schedule at peak `learning_rate`.
+    pub fn study(learning_rate: f64, ramp_up: bool) -> Self {
+        Self { learning_rate, ramp_up, ramp_up_epochs: STUDY_RAMP_UP_EPOCHS }
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            return Err(format!("schedule.learning_rate {} must be positive", self.learning_rate));
         }
-        if epoch < RAMP_UP_EPOCHS {
-            peak * 10f64.powf((f64::from(epoch) - f64::from(RAMP_UP_EPOCHS)) / f64::from(RAMP_UP_EPOCHS))
+        if !(self.ramp_up_epochs.is_finite() && self.ramp_up_epochs > 0.0) {
+            return Err(format!("schedule.ramp_up_epochs {} must be positive", self.ramp_up_epochs));
+        }
+        Ok(())
+    }
+
+    /// The learning rate after `epochs` epochs (fractional: epoch + batch /
+    /// batches per epoch), on the study's clock t = epochs x 10 / R:
+    /// peak x 10^((t - 10) / 10) for t < 10, then peak / sqrt(max(1, t - 10)),
+    /// so the decay starts at the peak (1/sqrt(0) is not a rate). Without
+    /// ramp-up: peak / sqrt(max(1, t)).
+    pub fn learning_rate(&self, epochs: f64) -> f64 {
+        let peak = self.learning_rate;
+        let t = epochs * STUDY_RAMP_UP_EPOCHS / self.ramp_up_epochs;
+        if !self.ramp_up {
+            return peak / t.max(1.0).sqrt();
+        }
+        if t < STUDY_RAMP_UP_EPOCHS {
+            peak * 10f64.powf((t - STUDY_RAMP_UP_EPOCHS) / STUDY_RAMP_UP_EPOCHS)
         } else {
-            peak / f64::from((epoch - RAMP_UP_EPOCHS).max(1)).sqrt()
+            peak / (t - STUDY_RAMP_UP_EPOCHS).max(1.0).sqrt()
         }
     }
 }
@@ -43,24 +74,38 @@ mod tests {
 
     #[test]
     fn ramps_up_tenfold_then_decays_as_inverse_square_root() {
-        let schedule = Schedule { learning_rate: 1e-3, ramp_up: true };
-        assert!(close(schedule.learning_rate(0), 1e-4));
-        assert!(close(schedule.learning_rate(5), 1e-3 / 10f64.sqrt()));
-        assert!(close(schedule.learning_rate(10), 1e-3));
-        assert!(close(schedule.learning_rate(11), 1e-3));
-        assert!(close(schedule.learning_rate(100), 1e-3 / 90f64.sqrt()));
-        for epoch in 0..RAMP_UP_EPOCHS {
-            let ratio = schedule.learning_rate(epoch + 1) / schedule.learning_rate(epoch);
+        let schedule = Schedule::study(1e-3, true);
+        assert!(close(schedule.learning_rate(0.0), 1e-4));
+        assert!(close(schedule.learning_rate(5.0), 1e-3 / 10f64.sqrt()));
+        assert!(close(schedule.learning_rate(10.0), 1e-3));
+        assert!(close(schedule.learning_rate(11.0), 1e-3));
+        assert!(close(schedule.learning_rate(100.0), 1e-3 / 90f64.sqrt()));
+        for epoch in 0..10 {
+            let ratio = schedule.learning_rate(f64::from(epoch + 1)) / schedule.learning_rate(f64::from(epoch));
             assert!(close(ratio, 10f64.powf(0.1)), "epoch {epoch}: ratio {ratio}");
         }
     }
 
     #[test]
+    fn a_compressed_clock_runs_the_study_schedule_in_fewer_epochs() {
+        let study = Schedule::study(3e-4, true);
+        // 30 epochs playing the study's 300.
+        let short = Schedule { ramp_up_epochs: 1.0, ..study.clone() };
+        for t in [0.0, 0.25, 0.5, 1.0, 1.1, 2.0, 17.3, 30.0] {
+            assert!(close(short.learning_rate(t), study.learning_rate(10.0 * t)), "epoch {t}");
+        }
+        assert!(close(short.learning_rate(30.0), 3e-4 / 290f64.sqrt()));
+        let finetune = Schedule { ramp_up: false, ..short };
+        assert!(close(finetune.learning_rate(0.05), 3e-4));
+        assert!(close(finetune.learning_rate(0.4), 3e-4 / 2.0));
+    }
+
+    #[test]
     fn fine_tuning_starts_at_the_peak() {
-        let schedule = Schedule { learning_rate: 2e-4, ramp_up: false };
-        assert!(close(schedule.learning_rate(0), 2e-4));
-        assert!(close(schedule.learning_rate(1), 2e-4));
-        assert!(close(schedule.learning_rate(4), 1e-4));
-        assert!(close(schedule.learning_rate(100), 2e-5));
+        let schedule = Schedule::study(2e-4, false);
+        assert!(close(schedule.learning_rate(0.0), 2e-4));
+        assert!(close(schedule.learning_rate(1.0), 2e-4));
+        assert!(close(schedule.learning_rate(4.0), 1e-4));
+        assert!(close(schedule.learning_rate(100.0), 2e-5));
     }
 }

@@ -26,7 +26,7 @@ use crate::DenoiseError;
 use crate::data::{Batch, BatchShape, BatchStream, Prefetcher, TrainingPair};
 use crate::inference::SequenceDenoiser;
 use crate::loss::Loss;
-use crate::model::{Denoiser, NetworkConfig};
+use crate::model::{Denoiser, Hidden, NetworkConfig};
 use crate::schedule::Schedule;
 
 /// Everything a training run depends on; `sppkit train --config FILE.toml`.
@@ -90,17 +90,14 @@ impl TrainConfig {
             return Err("epochs and batches_per_epoch must be at least 1".into());
         }
         let multiple = self.network.size_multiple();
-        let BatchShape { crop, frames, size } = self.batch;
+        let BatchShape { crop, frames, size, .. } = self.batch;
         if crop == 0 || crop % multiple != 0 || frames == 0 || size == 0 {
             return Err(format!(
                 "batch: crop {crop} must be a positive multiple of {multiple} (one halving per encoder level), \
                  frames {frames} and size {size} positive"
             ));
         }
-        if !(self.schedule.learning_rate.is_finite() && self.schedule.learning_rate > 0.0) {
-            return Err(format!("schedule.learning_rate {} must be positive", self.schedule.learning_rate));
-        }
-        Ok(())
+        self.schedule.validate()
     }
 
     fn to_toml(&self) -> String {
@@ -244,6 +241,7 @@ fn adam() -> ModuleOptimizer {
 pub struct EpochRecord {
     pub epoch: u32,
     pub loss: f64,
+    /// The rate of the epoch's first step (it changes at every step).
     pub learning_rate: f64,
     pub validation: Option<eval::Scores>,
     pub seconds: f64,
@@ -285,13 +283,22 @@ fn frame_tensor(values: &[f32], shape: [usize; 4], device: &Device) -> Tensor<4>
     Tensor::from_data(TensorData::new(values.to_vec(), shape), device)
 }
 
-fn batch_loss(network: &Denoiser, loss: Loss, batch: &Batch, device: &Device) -> Tensor<1> {
-    let BatchShape { crop, frames, size } = batch.shape;
+/// The batch's loss and the recurrent state after its last frame, detached
+/// from the graph, for a batch that continues this one.
+fn batch_loss(
+    network: &Denoiser,
+    loss: Loss,
+    batch: &Batch,
+    hidden: Option<Hidden>,
+    device: &Device,
+) -> (Tensor<1>, Option<Hidden>) {
+    let BatchShape { crop, frames, size, .. } = batch.shape;
     let inputs = (0..frames).map(|t| frame_tensor(batch.input_frame(t), [size, batch.channels, crop, crop], device));
     let targets: Vec<_> =
         (0..frames).map(|t| frame_tensor(batch.target_frame(t), [size, 3, crop, crop], device)).collect();
-    let outputs = network.forward_sequence(inputs.collect());
-    loss.sequence(&outputs, &targets)
+    let (outputs, last) = network.forward_sequence(inputs.collect(), hidden);
+    let detached = last.map(|state| state.into_iter().map(Tensor::detach).collect());
+    (loss.sequence(&outputs, &targets), detached)
 }
 
 /// Trains (or resumes training) into `out`. `device` must have autodiff
@@ -351,7 +358,7 @@ pub fn train(
     let mut epochs = Vec::new();
     for epoch in first_epoch..config.epochs {
         let started = Instant::now();
-        let learning_rate = config.schedule.learning_rate(epoch);
+        let first_learning_rate = config.schedule.learning_rate(f64::from(epoch));
         let stream = BatchStream::new(
             pairs.clone(),
             config.batch.clone(),
@@ -363,9 +370,13 @@ pub fn train(
         progress.set_position(0);
         progress.set_message(format!("epoch {}/{}", epoch + 1, config.epochs));
         let mut loss_sum = 0.0;
+        let mut hidden: Option<Hidden> = None;
+        let mut step = 0u32;
         while let Some(batch) = batches.next_batch() {
             let batch = batch?;
-            let loss = batch_loss(&network, config.loss, &batch, device);
+            let carried = if batch.continues { hidden.take() } else { None };
+            let (loss, last) = batch_loss(&network, config.loss, &batch, carried, device);
+            hidden = last;
             let value: f32 = loss.clone().into_scalar();
             if !value.is_finite() {
                 return Err(DenoiseError::Invalid {
@@ -375,7 +386,9 @@ pub fn train(
             }
             loss_sum += f64::from(value);
             let gradients = GradientsParams::from_grads(loss.backward(), &network);
-            network = optimizer.step(learning_rate, network, gradients);
+            let progress_in_epochs = f64::from(epoch) + f64::from(step) / f64::from(config.batches_per_epoch);
+            network = optimizer.step(config.schedule.learning_rate(progress_in_epochs), network, gradients);
+            step += 1;
             progress.inc(1);
         }
         drop(batches);
@@ -386,7 +399,7 @@ pub fn train(
         let record = EpochRecord {
             epoch: epoch + 1,
             loss: loss_sum / f64::from(config.batches_per_epoch),
-            learning_rate,
+            learning_rate: first_learning_rate,
             validation: validation_scores,
             seconds: started.elapsed().as_secs_f64(),
         };

@@ -6,7 +6,7 @@ use common::{Pixel, hash01, write_dataset};
 use dataset::modulation::demodulate;
 use dataset::{Dataset, Pair, TargetKind};
 use denoise::Features;
-use denoise::data::{BatchShape, BatchStream, TrainingPair, nonlinear, rotated_source};
+use denoise::data::{BatchOrder, BatchShape, BatchStream, TrainingPair, nonlinear, rotated_source};
 
 const SIZE: usize = 24;
 const FRAMES: usize = 9;
@@ -50,7 +50,7 @@ fn quarter_turns_are_counter_clockwise() {
 fn a_rotated_batch_rotates_input_features_and_target_together() {
     let dir = tempfile::tempdir().unwrap();
     let pairs = pair(dir.path(), TargetKind::Clean);
-    let shape = BatchShape { crop: 8, frames: 3, size: 4 };
+    let shape = BatchShape { crop: 8, frames: 3, size: 4, order: BatchOrder::Independent };
     let mut stream = BatchStream::new(pairs, shape.clone(), Features::ColorNormalAlbedo, 7).unwrap();
     let n = shape.crop;
     let eps = dataset::modulation::DEFAULT_EPSILON;
@@ -93,8 +93,13 @@ fn a_rotated_batch_rotates_input_features_and_target_together() {
 fn noisy_targets_get_no_gain() {
     let dir = tempfile::tempdir().unwrap();
     let pairs = pair(dir.path(), TargetKind::Noisy);
-    let mut stream =
-        BatchStream::new(pairs, BatchShape { crop: 8, frames: 3, size: 4 }, Features::ColorNormal, 3).unwrap();
+    let mut stream = BatchStream::new(
+        pairs,
+        BatchShape { crop: 8, frames: 3, size: 4, order: BatchOrder::Independent },
+        Features::ColorNormal,
+        3,
+    )
+    .unwrap();
     for _ in 0..5 {
         let batch = stream.next_batch().unwrap();
         assert!(batch.origins.iter().all(|o| o.augmentation.gain == [1.0; 3]));
@@ -105,13 +110,15 @@ fn noisy_targets_get_no_gain() {
 fn consecutive_batches_continue_the_same_crops_until_the_sequence_ends() {
     let dir = tempfile::tempdir().unwrap();
     let pairs = pair(dir.path(), TargetKind::Clean);
-    let shape = BatchShape { crop: 8, frames: 2, size: 3 };
+    let shape = BatchShape { crop: 8, frames: 2, size: 3, order: BatchOrder::Sequential };
     let mut stream = BatchStream::new(pairs, shape, Features::ColorNormal, 11).unwrap();
     let mut previous = stream.next_batch().unwrap().origins;
     let mut continued = 0;
     for _ in 0..30 {
-        let origins = stream.next_batch().unwrap().origins;
+        let batch = stream.next_batch().unwrap();
+        let origins = batch.origins;
         let end = previous[0].frames.end;
+        assert_eq!(batch.continues, end + 2 <= FRAMES);
         if end + 2 <= FRAMES {
             continued += 1;
             for (a, b) in previous.iter().zip(&origins) {
@@ -128,7 +135,7 @@ fn consecutive_batches_continue_the_same_crops_until_the_sequence_ends() {
 fn the_same_seed_gives_the_same_batches() {
     let dir = tempfile::tempdir().unwrap();
     let pairs = pair(dir.path(), TargetKind::Clean);
-    let shape = BatchShape { crop: 8, frames: 2, size: 2 };
+    let shape = BatchShape { crop: 8, frames: 2, size: 2, order: BatchOrder::Independent };
     let mut a = BatchStream::new(pairs.clone(), shape.clone(), Features::ColorNormal, 5).unwrap();
     let mut b = BatchStream::new(pairs.clone(), shape.clone(), Features::ColorNormal, 5).unwrap();
     let mut c = BatchStream::new(pairs, shape, Features::ColorNormal, 6).unwrap();
@@ -141,9 +148,37 @@ fn the_same_seed_gives_the_same_batches() {
 fn pairs_smaller_than_a_crop_are_refused() {
     let dir = tempfile::tempdir().unwrap();
     let pairs = pair(dir.path(), TargetKind::Clean);
-    let err = BatchStream::new(pairs, BatchShape { crop: 32, frames: 2, size: 1 }, Features::ColorNormal, 1)
-        .err()
-        .expect("24x24 frames cannot give 32x32 crops")
-        .to_string();
+    let err = BatchStream::new(
+        pairs,
+        BatchShape { crop: 32, frames: 2, size: 1, order: BatchOrder::Independent },
+        Features::ColorNormal,
+        1,
+    )
+    .err()
+    .expect("24x24 frames cannot give 32x32 crops")
+    .to_string();
     assert!(err.contains("too small for 32x32 crops"), "{err}");
+}
+
+#[test]
+fn independent_batches_draw_every_start_frame_about_equally_often() {
+    let dir = tempfile::tempdir().unwrap();
+    let pairs = pair(dir.path(), TargetKind::Noisy);
+    let shape = BatchShape { crop: 8, frames: 3, size: 4, order: BatchOrder::Independent };
+    let mut stream = BatchStream::new(pairs, shape, Features::ColorNormal, 21).unwrap();
+    let starts = FRAMES - 3 + 1;
+    let mut counts = vec![0usize; starts];
+    let batches = 600;
+    for _ in 0..batches {
+        let batch = stream.next_batch().unwrap();
+        assert!(!batch.continues);
+        for origin in &batch.origins {
+            counts[origin.frames.start] += 1;
+        }
+    }
+    // 2400 crops over 7 start frames: about 343 each, standard deviation 17.
+    let expected = (batches * 4) as f64 / starts as f64;
+    for (start, &count) in counts.iter().enumerate() {
+        assert!((count as f64 - expected).abs() < 5.0 * expected.sqrt(), "start {start}: {count} of {expected}");
+    }
 }

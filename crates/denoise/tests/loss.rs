@@ -26,11 +26,24 @@ fn hdr_loss_gradient_stops_at_the_denominator() {
 }
 
 #[test]
-fn hdr_loss_stays_finite_for_negative_outputs() {
+fn hdr_readings_differ_only_below_zero() {
     let device = Device::flex();
-    let loss = Loss::Hdr.sequence(&[tensor(&[-0.01, -0.5, -3.0], &device)], &[tensor(&[0.0, 1.0, 2.0], &device)]);
-    let value: f32 = loss.into_scalar();
-    assert!(value.is_finite(), "{value}");
+    let x = [-0.5f32, -3.0, -0.2, 0.0, 0.5, 2.0];
+    let y = [0.0f32, 1.0, 2.0, 0.0, 0.1, 2.5];
+    let value = |loss: Loss| -> f32 { loss.sequence(&[tensor(&x, &device)], &[tensor(&y, &device)]).into_scalar() };
+    let expected = |base: fn(f32) -> f32| -> f32 {
+        x.iter().zip(&y).map(|(x, y)| (x - y).powi(2) / (base(*x) + HDR_EPSILON).powi(2)).sum::<f32>() / 6.0
+    };
+    for (loss, formula) in [
+        (Loss::Hdr, expected(f32::abs)),
+        (Loss::HdrClamped, expected(|x| x.max(0.0))),
+        (Loss::HdrLiteral, expected(|x| x)),
+    ] {
+        let got = value(loss);
+        assert!(got.is_finite() && (got - formula).abs() <= 1e-5 * formula, "{loss:?}: {got} vs {formula}");
+    }
+    // The clamped reading divides every negative output by 1e-4; |x| does not.
+    assert!(value(Loss::HdrClamped) > 1000.0 * value(Loss::Hdr));
 }
 
 #[test]

@@ -1,10 +1,10 @@
 mod common;
 
 use burn::tensor::{Device, Tensor, TensorData};
-use denoise::{Features, NetworkConfig};
+use denoise::NetworkConfig;
 
 fn tiny() -> NetworkConfig {
-    NetworkConfig { features: Features::ColorNormal, encoder_widths: vec![4, 6], bottleneck_width: 8 }
+    NetworkConfig { encoder_widths: vec![4, 6], bottleneck_width: 8, ..NetworkConfig::default() }
 }
 
 fn frame(seed: u64, size: usize, device: &Device) -> Tensor<4> {
@@ -34,9 +34,9 @@ fn the_recurrence_is_live_and_causal() {
     let device = Device::flex();
     let network = tiny().init(3, &device);
     let (a, a2, b) = (frame(1, 16, &device), frame(2, 16, &device), frame(3, 16, &device));
-    let first = network.forward_sequence(vec![a.clone(), b.clone()]);
-    let changed_past = network.forward_sequence(vec![a2.clone(), b.clone()]);
-    let changed_future = network.forward_sequence(vec![a.clone(), a2]);
+    let first = network.forward_sequence(vec![a.clone(), b.clone()], None).0;
+    let changed_past = network.forward_sequence(vec![a2.clone(), b.clone()], None).0;
+    let changed_future = network.forward_sequence(vec![a.clone(), a2], None).0;
     assert_ne!(values(&first[1]), values(&changed_past[1]), "frame t depends on frame t-1");
     assert_eq!(values(&first[0]), values(&changed_future[0]), "frame t does not depend on frame t+1");
     let (alone, _) = network.forward_frame(a, None);

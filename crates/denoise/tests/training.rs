@@ -6,10 +6,10 @@ use std::path::Path;
 use burn::tensor::Device;
 use common::{Pixel, hash01, write_dataset};
 use dataset::TargetKind;
-use denoise::data::BatchShape;
+use denoise::data::{BatchOrder, BatchShape};
 use denoise::schedule::Schedule;
 use denoise::training::{PairConfig, ValidationConfig};
-use denoise::{Features, Loss, NetworkConfig, TrainConfig, TrainedModel, train};
+use denoise::{Loss, NetworkConfig, TrainConfig, TrainedModel, train};
 
 fn smooth(t: usize, y: usize, x: usize, c: usize) -> f32 {
     0.5 + 0.4 * ((x as f32 * 0.3 + t as f32 * 0.2 + c as f32).sin() * (y as f32 * 0.25).cos())
@@ -38,9 +38,9 @@ fn config(dir: &Path, loss: Loss, epochs: u32) -> TrainConfig {
         epochs,
         batches_per_epoch: 8,
         init_from: None,
-        schedule: Schedule { learning_rate: 1e-2, ramp_up: false },
-        network: NetworkConfig { features: Features::ColorNormal, encoder_widths: vec![8, 8], bottleneck_width: 8 },
-        batch: BatchShape { crop: 16, frames: 3, size: 2 },
+        schedule: Schedule::study(1e-2, false),
+        network: NetworkConfig { encoder_widths: vec![8, 8], bottleneck_width: 8, ..NetworkConfig::default() },
+        batch: BatchShape { crop: 16, frames: 3, size: 2, order: BatchOrder::Independent },
         validation: Some(ValidationConfig { input: dir.join("input"), target: dir.join("target"), frames: Some(2) }),
         pairs: vec![PairConfig {
             input: dir.join("input"),
@@ -65,7 +65,11 @@ fn a_tiny_model_overfits_a_tiny_sequence() {
     .unwrap();
     let first = summary.epochs.first().unwrap().loss;
     let last = summary.epochs.last().unwrap().loss;
-    assert!(last * 10.0 < first, "loss went from {first} to {last}");
+    let losses: Vec<f64> = summary.epochs.iter().map(|e| e.loss).collect();
+    // From the He-initialised output to the level of a small network on a
+    // 16x16 sequence (the real-data check is the command line's test that 100
+    // steps beat the noisy input).
+    assert!(last * 5.0 < first, "loss went from {first} to {last}: {losses:?}");
     let validation = summary.epochs.last().unwrap().validation.unwrap();
     let initial = summary.epochs.first().unwrap().validation.unwrap();
     assert!(validation.psnr > initial.psnr, "validation PSNR {} -> {}", initial.psnr, validation.psnr);
@@ -75,7 +79,9 @@ fn a_tiny_model_overfits_a_tiny_sequence() {
 fn an_interrupted_run_resumes_to_the_same_weights() {
     let dir = tempfile::tempdir().unwrap();
     write_pair(dir.path(), 32, 32, 5);
-    let config = config(dir.path(), Loss::Hdr, 4);
+    let mut config = config(dir.path(), Loss::Hdr, 4);
+    // Sequential batches carry the recurrent state from batch to batch.
+    config.batch.order = BatchOrder::Sequential;
     let device = Device::flex().autodiff();
     let whole = dir.path().join("whole");
     let resumed = dir.path().join("resumed");

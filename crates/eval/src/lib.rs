@@ -120,6 +120,28 @@ pub fn evaluate_input(input: &Path, target: &Path) -> Result<Evaluation, EvalErr
     evaluate_outputs(&pair, count, "input (no denoising)", |index| dataset_frame(&pair.input, index))
 }
 
+/// Scores another denoiser's output, radiance in a float32 [frames, height,
+/// width, 3] `.npy` array holding one frame per input frame, against the target.
+pub fn evaluate_array(input: &Path, target: &Path, outputs: &Path) -> Result<Evaluation, EvalError> {
+    let (input_set, target_set) = (dataset::Dataset::open(input)?, dataset::Dataset::open(target)?);
+    let pair = dataset::Pair::new(input_set, target_set, dataset::TargetKind::Clean)?;
+    let array = dataset::npy::MappedArray::open(outputs)?;
+    let manifest = &pair.input.manifest;
+    let expected = [manifest.frame_count(), manifest.height, manifest.width, 3];
+    if array.shape != expected {
+        return Err(invalid(
+            outputs,
+            format!("shape {:?} is not the input's {expected:?} ({})", array.shape, input.display()),
+        ));
+    }
+    let (width, height) = (manifest.width, manifest.height);
+    let scored = format!("outputs {}", outputs.display());
+    evaluate_outputs(&pair, manifest.frame_count(), &scored, |index| -> Result<Image, EvalError> {
+        let values = array.frame(index);
+        Ok(Image { width, height, rgb: values.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect() })
+    })
+}
+
 /// Scores the first `count` frames of some output of the pair's input (the
 /// input itself, or a denoiser's re-modulated output), asked for in order,
 /// against the pair's target.

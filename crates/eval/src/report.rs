@@ -51,6 +51,8 @@ pub struct ReportInput {
     pub figure_crop: [usize; 3],
     /// Sentences saying whether each of the study's findings holds here.
     pub findings: Vec<String>,
+    /// Printed under Table 2 (e.g. why a row is absent).
+    pub table_notes: Vec<String>,
 }
 
 /// The mean scores `sppkit eval` wrote.
@@ -184,6 +186,10 @@ pub fn write(input: &ReportInput, out: &Path) -> Result<PathBuf, EvalError> {
         let text = format!("Not evaluated yet: {}.", missing.join(", "));
         writeln!(md, "{text}\n").ok();
         writeln!(html, "<p>{}</p>", escape(&text)).ok();
+    }
+    for note in &input.table_notes {
+        writeln!(md, "{note}\n").ok();
+        writeln!(html, "<p>{}</p>", escape(note)).ok();
     }
 
     if !input.findings.is_empty() {

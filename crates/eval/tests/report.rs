@@ -38,6 +38,7 @@ fn write_dataset(dir: &Path, seed: u64, value: impl Fn(usize, usize, usize) -> f
         demodulation_epsilon: 0.01,
         nonfinite_values: 0,
         source: "synthetic".into(),
+        guides: None,
     };
     std::fs::write(dir.join(dataset::MANIFEST), serde_json::to_string(&manifest).unwrap()).unwrap();
 }
@@ -130,6 +131,7 @@ fn fixture() -> Fixture {
         figure_frame: 1,
         figure_crop: [4, 6, 12],
         findings: vec!["1. Something holds.".into()],
+        table_notes: vec!["OIDN: skipped (a reason).".into()],
     };
     Fixture { _dir: dir, root, input }
 }
@@ -147,6 +149,7 @@ fn the_report_has_both_tables_the_figures_and_a_self_contained_page() {
     );
     assert!(md.contains("| noisy | 1 | 2 | 0.0000 | 1.6000 | 0.8000 | 0.3200 | 1.6000 |"), "{md}");
     assert!(md.contains("1. Something holds."));
+    assert!(md.contains("OIDN: skipped (a reason)."), "notes under Table 2");
     for file in ["curves-1.png", "crop-input.png", "crop-perfect.png", "crop-reference.png"] {
         assert!(md.contains(&format!("({file})")), "{file} is linked");
         let image = image::open(out.join(file)).unwrap();

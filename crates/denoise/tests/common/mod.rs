@@ -61,6 +61,7 @@ pub fn write_dataset(
         demodulation_epsilon: dataset::modulation::DEFAULT_EPSILON,
         nonfinite_values: 0,
         source: "synthetic".into(),
+        guides: None,
     };
     std::fs::write(dir.join(dataset::MANIFEST), serde_json::to_string_pretty(&manifest).unwrap()).unwrap();
 }
