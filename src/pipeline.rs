@@ -173,9 +173,7 @@ impl Pipeline {
             if let Some(frames) = &data.frames {
                 parse_range(frames).with_context(|| format!("data set {}", data.name))?;
             }
-            if let Some(guides) = &data.guides
-                && !renders.contains(guides)
-            {
+            if let Some(guides) = data.guides.as_ref().filter(|g| !renders.contains(*g)) {
                 bail!("data set {} takes its guides from no render {guides:?}", data.name);
             }
         }

@@ -134,10 +134,11 @@ fn findings(scores: &HashMap<String, MeanScores>, late_spread: &HashMap<String, 
             "undecided (within the spread)"
         }
     };
+    // "Adds little" holds when even gain + spread stays under SMALL_DB.
     let little = |gain: f64, spread: f64| {
-        if gain < SMALL_DB {
+        if gain + spread < SMALL_DB {
             "holds"
-        } else if gain > SMALL_DB + spread {
+        } else if gain - spread > SMALL_DB {
             "does not hold"
         } else {
             "undecided (within the spread)"
@@ -171,7 +172,7 @@ fn findings(scores: &HashMap<String, MeanScores>, late_spread: &HashMap<String, 
         let s = spread(&["lhdr-1spp", "lhdr-1000-1spp"]);
         findings.push(format!(
             "3. More frames (the #1000 model) add little: {} ({long:.2} dB vs {short:.2} dB: {:+.2} dB; spread {s:.2} dB; \
-             it holds when the gain is under {SMALL_DB} dB).",
+             it holds when the gain plus the spread is under {SMALL_DB} dB).",
             little(long - short, s),
             long - short
         ));
@@ -180,7 +181,7 @@ fn findings(scores: &HashMap<String, MeanScores>, late_spread: &HashMap<String, 
         let s = spread(&["lhdr-4000-1spp", "lhdr-4000-8spp"]);
         findings.push(format!(
             "4. 8 spp targets add little over 1 spp targets after clean pretraining: {} ({eight:.2} dB vs {one:.2} dB: \
-             {:+.2} dB; spread {s:.2} dB; it holds when the gain is under {SMALL_DB} dB).",
+             {:+.2} dB; spread {s:.2} dB; it holds when the gain plus the spread is under {SMALL_DB} dB).",
             little(eight - one, s),
             eight - one
         ));

@@ -611,19 +611,24 @@ fn lhdr_starts_near_its_converged_loss_on_real_renders() {
     // What a perfect denoiser would score against the noisy target: the
     // 64 spp render stands in for the expected value.
     let converged = hdr_loss(&dataset::Dataset::open(&guides).unwrap(), &dataset::Dataset::open(&target).unwrap());
-    let first_loss = |loss: &str| {
+    let first_loss = |loss: &str, output_init: &str| {
         let body = format!(
             "seed = 1\nloss = \"{loss}\"\nepochs = 1\nbatches_per_epoch = 1\n\
              [schedule]\nlearning_rate = 0.0003\nramp_up = true\n\
+             [network]\noutput_init = \"{output_init}\"\n\
              [batch]\ncrop = 64\nframes = 7\nsize = 2\n\
              [[pairs]]\ninput = {input:?}\ntarget = {target:?}\ntarget_kind = \"noisy\"\n"
         );
-        curve_column(&train_config(dir.path(), loss, &body), "loss")[0]
+        curve_column(&train_config(dir.path(), &format!("{loss}-{output_init}"), &body), "loss")[0]
     };
-    let (absolute, clamped) = (first_loss("hdr"), first_loss("hdr-clamped"));
-    assert!(absolute < 10.0 * converged, "first L_HDR {absolute} vs converged {converged}");
-    // The reading that clamps negative outputs at zero starts thousands of times higher.
-    assert!(clamped > 1000.0 * converged, "first clamped L_HDR {clamped} vs converged {converged}");
+    let default = first_loss("hdr", "target-mean");
+    let he = first_loss("hdr", "he");
+    let clamped = first_loss("hdr-clamped", "he");
+    eprintln!("converged {converged:.3}, first L_HDR {default:.3} (He output layer {he:.3}, clamped {clamped:.1})");
+    assert!(default < 3.0 * converged, "first L_HDR {default} vs converged {converged}");
+    assert!(he < 30.0 * converged, "first L_HDR with the study's initialisation {he} vs converged {converged}");
+    // The reading that clamps negative outputs at zero starts hundreds of times higher.
+    assert!(clamped > 300.0 * converged, "first clamped L_HDR {clamped} vs converged {converged}");
 }
 
 #[test]
@@ -855,4 +860,52 @@ fn oidn_denoises_a_noisy_data_set_better_than_the_input_scores() {
     };
     let (noisy, denoised) = (psnr(None), psnr(Some(&oidn_dir.join("outputs.npy"))));
     assert!(denoised > noisy + 3.0, "OIDN {denoised:.2} dB vs the 2 spp input {noisy:.2} dB");
+}
+
+#[test]
+fn dataset_build_never_replaces_a_folder_it_did_not_make() {
+    let dir = tempfile::tempdir().unwrap();
+    let frames = dir.path().join("frames");
+    assert_success(&render(&cornell_box(), &frames, 1, 3, "0..2", &[]));
+    let build = |out: &Path| {
+        sppkit(&["dataset", "build", "--frames", frames.to_str().unwrap(), "--out", out.to_str().unwrap()], &[])
+    };
+    // A user's folder: refused, and every file of it is still there.
+    let notes = dir.path().join("notes");
+    std::fs::create_dir(&notes).unwrap();
+    std::fs::write(notes.join("thesis.tex"), "chapter one").unwrap();
+    assert_failure_mentioning(&build(&notes), "is not a data set made by sppkit");
+    assert_eq!(std::fs::read_to_string(notes.join("thesis.tex")).unwrap(), "chapter one");
+    // The frame folder itself, a folder inside it, and one holding it.
+    for out in [frames.clone(), frames.join("data"), dir.path().to_path_buf()] {
+        assert_failure_mentioning(&build(&out), "frame folder");
+    }
+    let rendered = sppkit(
+        &[
+            "render",
+            "--scene",
+            cornell_box().to_str().unwrap(),
+            "--width",
+            "24",
+            "--height",
+            "20",
+            "--spp",
+            "1",
+            "--seed",
+            "3",
+            "--frames",
+            "0..2",
+            "--out",
+            frames.to_str().unwrap(),
+            "--dataset",
+            frames.to_str().unwrap(),
+        ],
+        &[],
+    );
+    assert_failure_mentioning(&rendered, "frame folder");
+    assert!(frames.join("frame_00001.exr").exists(), "the frames survive");
+    // A data set sppkit made is replaced as before.
+    let data = dir.path().join("data");
+    assert_success(&build(&data));
+    assert_success(&build(&data));
 }

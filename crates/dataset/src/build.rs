@@ -48,6 +48,7 @@ pub fn build(frames_dir: &Path, out: &Path, options: &BuildOptions) -> Result<Bu
             format!("the de-modulation epsilon must be positive, got {}", options.demodulation_epsilon),
         ));
     }
+    check_replaceable(frames_dir, out)?;
     let mut files = frame_files(frames_dir)?;
     if let Some(range) = &options.frame_range {
         files.retain(|(number, _)| range.contains(number));
@@ -262,6 +263,32 @@ fn frame_files(folder: &Path) -> Result<Vec<(u32, PathBuf)>, DatasetError> {
     }
     files.sort();
     Ok(files)
+}
+
+/// `build` replaces `out` only when it is a data set sppkit made (its
+/// `manifest.json` reads as one) and it neither is, holds nor lies inside the
+/// frame folder: any other folder is a user's, and is never deleted.
+fn check_replaceable(frames_dir: &Path, out: &Path) -> Result<(), DatasetError> {
+    let absolute = |path: &Path| std::path::absolute(path).map_err(|err| DatasetError::io(path, err));
+    let (frames, target) = (absolute(frames_dir)?, absolute(out)?);
+    let (frames, target) = (frames.canonicalize().unwrap_or(frames), target.canonicalize().unwrap_or(target));
+    if frames.starts_with(&target) || target.starts_with(&frames) {
+        return Err(DatasetError::invalid(
+            out,
+            format!(
+                "is, holds or lies inside the frame folder {}; write the data set to a folder of its own",
+                frames_dir.display()
+            ),
+        ));
+    }
+    if out.exists() && Manifest::load(&out.join(MANIFEST)).is_err() {
+        return Err(DatasetError::invalid(
+            out,
+            "exists and is not a data set made by sppkit (it has no manifest.json of ours); \
+             refusing to replace it: choose another --out or remove it yourself",
+        ));
+    }
+    Ok(())
 }
 
 fn partial_folder(out: &Path) -> PathBuf {

@@ -261,6 +261,33 @@ impl BatchStream {
     }
 }
 
+/// Frames read per pair by [`target_mean`]: evenly spaced, enough for a mean.
+const MEAN_FRAMES: usize = 16;
+
+/// The mean of the pairs' de-modulated targets per channel, in the domain the
+/// network predicts (radiance, or radiance^0.2 when `nonlinear`), over up to
+/// [`MEAN_FRAMES`] evenly spaced frames of each pair.
+pub fn target_mean(pairs: &[TrainingPair], nonlinear_domain: bool) -> Result<[f32; 3], DatasetError> {
+    let mut sums = [0f64; 3];
+    let mut count = 0u64;
+    for training in pairs {
+        let manifest = &training.pair.target.manifest;
+        let frames = manifest.frame_count();
+        for index in 0..frames.min(MEAN_FRAMES) {
+            let frame = index * frames / frames.min(MEAN_FRAMES);
+            let crop = Crop { frames: frame..frame + 1, rows: 0..manifest.height, columns: 0..manifest.width };
+            let values = training.pair.target.read_crop(Buffer::DemodulatedColor, &crop)?;
+            for pixel in values.chunks_exact(3) {
+                for (sum, &value) in sums.iter_mut().zip(pixel) {
+                    *sum += f64::from(if nonlinear_domain { nonlinear(value) } else { value });
+                }
+            }
+            count += (values.len() / 3) as u64;
+        }
+    }
+    Ok(sums.map(|sum| (sum / count.max(1) as f64) as f32))
+}
+
 /// Reads batches on another thread, a few ahead, so that loading never stalls
 /// a training step.
 pub struct Prefetcher {

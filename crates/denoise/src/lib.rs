@@ -17,7 +17,7 @@ pub use burn::tensor::Device;
 
 pub use inference::{SequenceDenoiser, TrainedModel, denoise_dataset};
 pub use loss::Loss;
-pub use model::{Denoiser, Features, NetworkConfig};
+pub use model::{Denoiser, Features, NetworkConfig, OutputInit};
 pub use training::{TrainConfig, train};
 
 #[derive(Debug, thiserror::Error)]

@@ -62,11 +62,33 @@ pub struct NetworkConfig {
     /// state: 2 in Chaitanya et al.'s Figure 3, 1 in a literal reading of the
     /// study's Figure 8 caption.
     pub recurrent_convs: usize,
-    /// Factor on the He standard deviation of the linear output layer's
-    /// weights: 1 is the study's He initialisation; below 1 the initial
-    /// output starts closer to the data's scale (see docs/DESIGN.md, "L_HDR
-    /// below zero").
-    pub output_init_scale: f32,
+    /// How the linear output layer starts.
+    pub output_init: OutputInit,
+}
+
+/// The linear output layer's initial weights and bias.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum OutputInit {
+    /// He-initialised like every other layer, zero bias (the study's): the
+    /// initial outputs spread about 5 around zero, against targets of mean
+    /// 0.36 on the quick data.
+    He,
+    /// Weights at a tenth of He's standard deviation and the bias at the mean
+    /// of the training targets (in the domain the network predicts), so that
+    /// the first outputs are of the data's scale (measured in docs/DESIGN.md,
+    /// "L_HDR below zero").
+    #[default]
+    TargetMean,
+}
+
+impl OutputInit {
+    fn weight_scale(self) -> f32 {
+        match self {
+            OutputInit::He => 1.0,
+            OutputInit::TargetMean => 0.1,
+        }
+    }
 }
 
 impl Default for NetworkConfig {
@@ -76,7 +98,7 @@ impl Default for NetworkConfig {
             encoder_widths: vec![32, 43, 57, 76, 101],
             bottleneck_width: 101,
             recurrent_convs: 2,
-            output_init_scale: 1.0,
+            output_init: OutputInit::default(),
         }
     }
 }
@@ -94,17 +116,16 @@ impl NetworkConfig {
                 self.encoder_widths, self.bottleneck_width
             ));
         }
-        if !(self.output_init_scale.is_finite() && self.output_init_scale > 0.0) {
-            return Err(format!("network.output_init_scale must be positive, got {}", self.output_init_scale));
-        }
         if !(1..=2).contains(&self.recurrent_convs) {
             return Err(format!("network.recurrent_convs must be 1 or 2, got {}", self.recurrent_convs));
         }
         Ok(())
     }
 
-    /// A network with He-initialised weights drawn from `seed` (zero biases),
-    /// independent of the backend's own random generator.
+    /// A network with He-initialised weights drawn from `seed` (zero biases;
+    /// the output layer's weights as `output_init` says, its bias set by
+    /// [`Denoiser::with_output_bias`]), independent of the backend's own
+    /// random generator.
     pub fn init(&self, seed: u64, device: &Device) -> Denoiser {
         let mut init = HeInit { rng: StdRng::seed_from_u64(seed), device: device.clone() };
         let widths = &self.encoder_widths;
@@ -135,7 +156,7 @@ impl NetworkConfig {
                 conv: init.conv(width, width, true),
             });
         }
-        let output = init.conv_scaled(widths[0], widths[0], 3, true, self.output_init_scale);
+        let output = init.conv_scaled(widths[0], widths[0], 3, true, self.output_init.weight_scale());
         Denoiser { encoder, bottleneck, decoder, output }
     }
 }
@@ -248,6 +269,13 @@ pub struct Denoiser {
 pub type Hidden = Vec<Tensor<4>>;
 
 impl Denoiser {
+    /// The same network with the output layer's bias set to `bias` (RGB).
+    pub fn with_output_bias(mut self, bias: [f32; 3]) -> Self {
+        let device = self.output.weight.val().device();
+        self.output.bias = Some(Param::from_tensor(Tensor::from_data(TensorData::new(bias.to_vec(), [3]), &device)));
+        self
+    }
+
     /// One frame, [batch, channels, height, width] with height and width
     /// multiples of [`NetworkConfig::size_multiple`]; returns the RGB output
     /// and the hidden state for the next frame.

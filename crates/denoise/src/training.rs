@@ -23,10 +23,10 @@ use dataset::{Dataset, Pair, TargetKind};
 use serde::{Deserialize, Serialize};
 
 use crate::DenoiseError;
-use crate::data::{Batch, BatchShape, BatchStream, Prefetcher, TrainingPair};
+use crate::data::{Batch, BatchShape, BatchStream, Prefetcher, TrainingPair, target_mean};
 use crate::inference::SequenceDenoiser;
 use crate::loss::Loss;
-use crate::model::{Denoiser, Hidden, NetworkConfig};
+use crate::model::{Denoiser, Hidden, NetworkConfig, OutputInit};
 use crate::schedule::Schedule;
 
 /// Everything a training run depends on; `sppkit train --config FILE.toml`.
@@ -351,7 +351,11 @@ pub fn train(
             optimizer = dir.load_optimizer(optimizer, epoch)?;
         }
         (None, Some(source)) => network = load_initial_weights(source, config, network)?,
-        (None, None) => {}
+        (None, None) => {
+            if config.network.output_init == OutputInit::TargetMean {
+                network = network.with_output_bias(target_mean(&pairs, config.loss.predicts_nonlinear())?);
+            }
+        }
     }
 
     let first_epoch = resumed_from.unwrap_or(0);

@@ -175,7 +175,7 @@ pub fn write(input: &ReportInput, out: &Path) -> Result<PathBuf, EvalError> {
         &mut html,
         "Table 2: validation scores",
         &format!(
-            "Means over the frames of {} against {}, after re-modulation by the input's albedo and Reinhard tonemapping. \
+            "Means over the frames of {} against {}, after re-modulation by the input data set's albedo and Reinhard tonemapping. \
          The study's numbers are for San Miguel at 1024x1024 and 4000 spp; ours are for the scenes and scale of this pipeline.",
             input.validation_input.display(),
             input.validation_target.display()
