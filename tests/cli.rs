@@ -530,13 +530,14 @@ fn eval_scores_a_noisy_data_set_against_its_reference_frame_by_frame() {
     assert_failure_mentioning(&bad_device, "unknown device \"tpu\"");
 }
 
-/// Renders `frames` of the shipped courtyard at 64x64 along `camera` (its
-/// own path by default) and packs them, albedo and normal taken from `guides`.
+/// Renders `frames` of the shipped courtyard at 64x64 along `camera` (its own
+/// path by default) into `DIR/NAME-frames` and packs them into `DIR/NAME`,
+/// albedo and normal taken from the frame folder `guides` (which may be the
+/// one just rendered).
 fn courtyard_dataset(
     dir: &Path,
     name: &str,
-    spp: u32,
-    seed: u64,
+    (spp, seed): (u32, u64),
     frames: &str,
     camera: Option<&str>,
     guides: Option<&Path>,
@@ -544,23 +545,8 @@ fn courtyard_dataset(
     let scene = repo().join("scenes/courtyard");
     let frames_dir = dir.join(format!("{name}-frames"));
     let (spp, seed) = (spp.to_string(), seed.to_string());
-    let mut args = vec![
-        "render",
-        "--scene",
-        scene.to_str().unwrap(),
-        "--width",
-        "64",
-        "--height",
-        "64",
-        "--spp",
-        &spp,
-        "--seed",
-        &seed,
-        "--frames",
-        frames,
-        "--out",
-        frames_dir.to_str().unwrap(),
-    ];
+    let mut args = vec!["render", "--scene", scene.to_str().unwrap(), "--width", "64", "--height", "64"];
+    args.extend(["--spp", &spp, "--seed", &seed, "--frames", frames, "--out", frames_dir.to_str().unwrap()]);
     let camera_path = camera.map(|c| scene.join(c));
     if let Some(camera) = &camera_path {
         args.extend(["--camera", camera.to_str().unwrap()]);
@@ -568,12 +554,22 @@ fn courtyard_dataset(
     assert_success(&sppkit(&args, &[]));
     let out = dir.join(name);
     let mut build = vec!["dataset", "build", "--frames", frames_dir.to_str().unwrap(), "--out", out.to_str().unwrap()];
-    let guide_frames = guides.map(|g| g.with_file_name(format!("{}-frames", g.file_name().unwrap().to_str().unwrap())));
-    if let Some(guide_frames) = &guide_frames {
-        build.extend(["--guides", guide_frames.to_str().unwrap()]);
+    if let Some(guides) = guides {
+        build.extend(["--guides", guides.to_str().unwrap()]);
     }
     assert_success(&sppkit(&build, &[]));
     out
+}
+
+/// The mean PSNR `eval` gives against `target`: the input itself, or what
+/// `extra` flags name (e.g. `--outputs FILE`).
+fn eval_psnr(input: &Path, target: &Path, extra: &[&str], out: &Path) -> f64 {
+    let (input, target, out_str) = (input.to_str().unwrap(), target.to_str().unwrap(), out.to_str().unwrap());
+    let mut args = vec!["eval", "--input", input, "--target", target, "--out", out_str];
+    args.extend_from_slice(extra);
+    assert_success(&sppkit(&args, &[]));
+    let scores: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out).unwrap()).unwrap();
+    scores["mean"]["psnr"].as_f64().unwrap()
 }
 
 /// L_HDR, as `denoise::loss` defines it, of `output` against `target`
@@ -605,9 +601,10 @@ fn curve_column(model: &Path, column: &str) -> Vec<f64> {
 #[test]
 fn lhdr_starts_near_its_converged_loss_on_real_renders() {
     let dir = tempfile::tempdir().unwrap();
-    let guides = courtyard_dataset(dir.path(), "guides", 64, 7, "0..7", None, None);
-    let input = courtyard_dataset(dir.path(), "input", 1, 3, "0..7", None, Some(&guides));
-    let target = courtyard_dataset(dir.path(), "target", 1, 4, "0..7", None, Some(&guides));
+    let guide_frames = dir.path().join("guides-frames");
+    let guides = courtyard_dataset(dir.path(), "guides", (64, 7), "0..7", None, None);
+    let input = courtyard_dataset(dir.path(), "input", (1, 3), "0..7", None, Some(&guide_frames));
+    let target = courtyard_dataset(dir.path(), "target", (1, 4), "0..7", None, Some(&guide_frames));
     // What a perfect denoiser would score against the noisy target: the
     // 64 spp render stands in for the expected value.
     let converged = hdr_loss(&dataset::Dataset::open(&guides).unwrap(), &dataset::Dataset::open(&target).unwrap());
@@ -635,47 +632,15 @@ fn lhdr_starts_near_its_converged_loss_on_real_renders() {
 fn a_hundred_steps_of_lhdr_beat_the_noisy_input_with_clean_and_with_noisy_targets() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path();
-    let guides = courtyard_dataset(path, "guides", 64, 7, "0..16", None, None);
-    let noisy_a = courtyard_dataset(path, "noisy-a", 1, 3, "0..16", None, Some(&guides));
-    let noisy_b = courtyard_dataset(path, "noisy-b", 1, 4, "0..16", None, Some(&guides));
-    let val_camera = Some("camera-validation.toml");
-    let val_ref = courtyard_dataset(path, "val-ref", 256, 1006, "0..4", val_camera, None);
-    let val_ref = {
-        // The reference is its own guide: rebuild it so that its manifest says so.
-        let frames = path.join("val-ref-frames");
-        assert_success(&sppkit(
-            &[
-                "dataset",
-                "build",
-                "--frames",
-                frames.to_str().unwrap(),
-                "--guides",
-                frames.to_str().unwrap(),
-                "--out",
-                val_ref.to_str().unwrap(),
-            ],
-            &[],
-        ));
-        val_ref
-    };
-    let val_input = courtyard_dataset(path, "val-input", 1, 6, "0..4", val_camera, Some(&val_ref));
-    let no_denoising = path.join("no-denoising.json");
-    assert_success(&sppkit(
-        &[
-            "eval",
-            "--input",
-            val_input.to_str().unwrap(),
-            "--target",
-            val_ref.to_str().unwrap(),
-            "--out",
-            no_denoising.to_str().unwrap(),
-        ],
-        &[],
-    ));
-    let noisy_psnr = serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(&no_denoising).unwrap())
-        .unwrap()["mean"]["psnr"]
-        .as_f64()
-        .unwrap();
+    let guide_frames = path.join("guides-frames");
+    let guides = courtyard_dataset(path, "guides", (64, 7), "0..16", None, None);
+    let noisy_a = courtyard_dataset(path, "noisy-a", (1, 3), "0..16", None, Some(&guide_frames));
+    let noisy_b = courtyard_dataset(path, "noisy-b", (1, 4), "0..16", None, Some(&guide_frames));
+    // The validation path's reference is its own guide render.
+    let (val_camera, val_guides) = (Some("camera-validation.toml"), path.join("val-ref-frames"));
+    let val_ref = courtyard_dataset(path, "val-ref", (256, 1006), "0..4", val_camera, Some(&val_guides));
+    let val_input = courtyard_dataset(path, "val-input", (1, 6), "0..4", val_camera, Some(&val_guides));
+    let noisy_psnr = eval_psnr(&val_input, &val_ref, &[], &path.join("no-denoising.json"));
     // The demo's batch shape, the study's learning rate and schedule shape,
     // 10 epochs of 10 batches; clean targets are the 64 spp renders.
     for (name, target, kind) in [("noisy-target", &noisy_b, "noisy"), ("clean-target", &guides, "clean")] {
@@ -846,19 +811,10 @@ fn oidn_denoises_a_noisy_data_set_better_than_the_input_scores() {
         serde_json::from_str(&std::fs::read_to_string(oidn_dir.join("timing.json")).unwrap()).unwrap();
     assert_eq!(timing["clean_aux"], true, "guide buffers are clean");
     assert!(timing["seconds_per_frame"].as_f64().unwrap() > 0.0);
-    let psnr = |outputs: Option<&Path>| {
-        let out = dir.path().join("scores.json");
-        let mut args = vec!["eval", "--input", sets[0].to_str().unwrap(), "--target", sets[1].to_str().unwrap()];
-        let outputs = outputs.map(|p| p.to_str().unwrap().to_string());
-        if let Some(outputs) = &outputs {
-            args.extend(["--outputs", outputs]);
-        }
-        args.extend(["--out", out.to_str().unwrap()]);
-        assert_success(&sppkit(&args, &[]));
-        let scores: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
-        scores["mean"]["psnr"].as_f64().unwrap()
-    };
-    let (noisy, denoised) = (psnr(None), psnr(Some(&oidn_dir.join("outputs.npy"))));
+    let scores = dir.path().join("scores.json");
+    let outputs = oidn_dir.join("outputs.npy");
+    let noisy = eval_psnr(&sets[0], &sets[1], &[], &scores);
+    let denoised = eval_psnr(&sets[0], &sets[1], &["--outputs", outputs.to_str().unwrap()], &scores);
     assert!(denoised > noisy + 3.0, "OIDN {denoised:.2} dB vs the 2 spp input {noisy:.2} dB");
 }
 

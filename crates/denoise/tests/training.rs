@@ -9,7 +9,7 @@ use dataset::TargetKind;
 use denoise::data::{BatchOrder, BatchShape};
 use denoise::schedule::Schedule;
 use denoise::training::{PairConfig, ValidationConfig};
-use denoise::{Loss, NetworkConfig, TrainConfig, TrainedModel, train};
+use denoise::{Loss, NetworkConfig, OutputInit, TrainConfig, TrainedModel, train};
 
 fn smooth(t: usize, y: usize, x: usize, c: usize) -> f32 {
     0.5 + 0.4 * ((x as f32 * 0.3 + t as f32 * 0.2 + c as f32).sin() * (y as f32 * 0.25).cos())
@@ -59,10 +59,12 @@ fn a_tiny_model_overfits_a_tiny_sequence() {
     let dir = tempfile::tempdir().unwrap();
     write_pair(dir.path(), 16, 16, 4);
     let device = Device::flex().autodiff();
-    let summary = train(&config(dir.path(), Loss::L2, 30), &dir.path().join("model"), &device, &quiet(), |_| {
-        ControlFlow::Continue(())
-    })
-    .unwrap();
+    // The study's He-initialised output layer, so that the loss starts far
+    // from where training takes it (a target-mean start is already near the
+    // best constant output).
+    let mut config = config(dir.path(), Loss::L2, 30);
+    config.network.output_init = OutputInit::He;
+    let summary = train(&config, &dir.path().join("model"), &device, &quiet(), |_| ControlFlow::Continue(())).unwrap();
     let first = summary.epochs.first().unwrap().loss;
     let last = summary.epochs.last().unwrap().loss;
     let losses: Vec<f64> = summary.epochs.iter().map(|e| e.loss).collect();
