@@ -91,11 +91,11 @@ fn oidn_entry(pipeline: &Pipeline) -> Result<std::result::Result<Entry, String>>
     }))
 }
 
-/// Standard deviation of validation PSNR over the last fifth of training: how
-/// much a run still moves from epoch to epoch.
+/// Standard deviation of validation PSNR over the last fifth of training (at
+/// least its last two epochs): how much a run still moves from epoch to epoch.
 fn late_psnr_spread(curves: &[eval::report::CurvePoint]) -> f64 {
-    let late: Vec<f64> =
-        curves[curves.len() - curves.len() / 5..].iter().map(|p| p.psnr).filter(|v| v.is_finite()).collect();
+    let epochs = (curves.len() / 5).max(2).min(curves.len());
+    let late: Vec<f64> = curves[curves.len() - epochs..].iter().map(|p| p.psnr).filter(|v| v.is_finite()).collect();
     if late.len() < 2 {
         return f64::NAN;
     }
@@ -156,7 +156,9 @@ fn findings(scores: &HashMap<String, MeanScores>, late_spread: &HashMap<String, 
         ));
     }
     if let (Some(noisy), Some(pretrained)) = (psnr("lhdr-1spp"), psnr("lhdr-4000-1spp")) {
-        let late = |name: &str| late_spread.get(name).map_or("n/a".to_string(), |v| format!("{v:.2}"));
+        let late = |name: &str| {
+            late_spread.get(name).filter(|v| v.is_finite()).map_or("n/a".to_string(), |v| format!("{v:.2}"))
+        };
         let s = spread(&["lhdr-1spp", "lhdr-4000-1spp"]);
         findings.push(format!(
             "2. Clean pretraining fixes the instability of noisy-only training: {} (4000 spp + 1 spp target {pretrained:.2} dB \
