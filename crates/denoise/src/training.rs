@@ -97,6 +97,9 @@ impl TrainConfig {
                  frames {frames} and size {size} positive"
             ));
         }
+        if self.validation.as_ref().is_some_and(|v| v.frames == Some(0)) {
+            return Err("validation.frames must be at least 1 (or absent, for every frame)".into());
+        }
         self.schedule.validate()
     }
 
@@ -312,6 +315,27 @@ pub fn train(
     mut on_epoch: impl FnMut(&EpochRecord) -> ControlFlow<()>,
 ) -> Result<TrainSummary, DenoiseError> {
     config.validate().map_err(|message| DenoiseError::Invalid { path: out.to_path_buf(), message })?;
+    let pairs = config
+        .pairs
+        .iter()
+        .map(|p| Ok(TrainingPair { pair: open_pair(&p.input, &p.target, p.target_kind)?, kind: p.target_kind }))
+        .collect::<Result<Vec<_>, DenoiseError>>()?;
+    let pairs = Arc::new(pairs);
+    let validation = match &config.validation {
+        Some(v) => {
+            let pair = open_pair(&v.input, &v.target, TargetKind::Clean)?;
+            let available = pair.input.manifest.frame_count();
+            if let Some(frames) = v.frames.filter(|&frames| frames > available) {
+                return Err(DenoiseError::Invalid {
+                    path: v.input.clone(),
+                    message: format!("validation.frames is {frames} but this data set has {available} frames"),
+                });
+            }
+            Some((pair, v.frames))
+        }
+        None => None,
+    };
+
     let dir = ModelDir::new(out);
     let resumed_from = match dir.read_config()? {
         Some(saved) if saved != *config => {
@@ -330,17 +354,6 @@ pub fn train(
             write_atomically(&dir.config_path(), config.to_toml().as_bytes())?;
             None
         }
-    };
-
-    let pairs = config
-        .pairs
-        .iter()
-        .map(|p| Ok(TrainingPair { pair: open_pair(&p.input, &p.target, p.target_kind)?, kind: p.target_kind }))
-        .collect::<Result<Vec<_>, DenoiseError>>()?;
-    let pairs = Arc::new(pairs);
-    let validation = match &config.validation {
-        Some(v) => Some((open_pair(&v.input, &v.target, TargetKind::Clean)?, v.frames)),
-        None => None,
     };
 
     let mut network = config.network.init(config.seed, device);

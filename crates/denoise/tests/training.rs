@@ -140,6 +140,26 @@ fn resuming_with_another_configuration_is_refused() {
 }
 
 #[test]
+fn validation_frames_beyond_the_data_set_or_zero_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    write_pair(dir.path(), 16, 16, 3);
+    let device = Device::flex().autodiff();
+    let run = |frames: usize| {
+        let mut config = config(dir.path(), Loss::L1, 1);
+        config.validation.as_mut().unwrap().frames = Some(frames);
+        train(&config, &dir.path().join(format!("model-{frames}")), &device, &quiet(), |_| ControlFlow::Continue(()))
+            .err()
+            .map(|err| err.to_string())
+    };
+    let beyond = run(4).expect("4 validation frames of a 3-frame data set");
+    assert!(beyond.contains("validation.frames is 4 but this data set has 3 frames"), "{beyond}");
+    assert!(!dir.path().join("model-4").exists(), "a refused run leaves no model folder");
+    let zero = run(0).expect("zero validation frames");
+    assert!(zero.contains("validation.frames must be at least 1"), "{zero}");
+    assert_eq!(run(3), None, "every frame is allowed");
+}
+
+#[test]
 fn init_from_starts_from_another_models_weights() {
     let dir = tempfile::tempdir().unwrap();
     write_pair(dir.path(), 16, 16, 3);
