@@ -260,10 +260,19 @@ fn main() -> ExitCode {
     }
 }
 
+/// The most `--threads` a render accepts, per core.
+const MAX_THREADS_PER_CORE: usize = 8;
+
 fn render(args: RenderArgs, quiet: bool) -> Result<()> {
     if let Some(threads) = args.threads {
-        if threads == 0 {
-            bail!("--threads must be at least 1");
+        // More threads than this only queue behind each other and cost a
+        // stack each; a typo like 100000 would spend minutes starting them.
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let most = MAX_THREADS_PER_CORE * cores;
+        if threads == 0 || threads > most {
+            bail!(
+                "--threads must be between 1 and {most} ({MAX_THREADS_PER_CORE} per core of this machine's {cores}), got {threads}"
+            );
         }
         rayon::ThreadPoolBuilder::new().num_threads(threads).build_global().context("cannot start worker threads")?;
     }

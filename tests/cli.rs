@@ -219,6 +219,14 @@ fn wrong_flags_are_refused_with_the_flag_named() {
     assert_failure_mentioning(&render(&cornell_box(), &out, 1, 1, "5..2", &[]), "half-open");
     assert_failure_mentioning(&render(&cornell_box(), &out, 1, 1, "3..3", &[]), "half-open");
     assert_failure_mentioning(&render(&cornell_box(), &out, 1, 1, "zero..2", &[]), "--frames");
+    assert_failure_mentioning(
+        &render(&cornell_box(), &out, 1, 1, "0..1", &["--threads", "100000"]),
+        "--threads must be between 1 and",
+    );
+    assert_failure_mentioning(
+        &render(&cornell_box(), &out, 1, 1, "0..1", &["--threads", "0"]),
+        "--threads must be between 1 and",
+    );
     let output = sppkit(&["render", "--scene", "x", "--width", "8"], &[]);
     assert_eq!(output.status.code(), Some(2));
     assert!(!out.exists(), "nothing is written for refused flags");
