@@ -108,6 +108,35 @@ impl TrainConfig {
     }
 }
 
+/// The keys whose values differ between two configurations, one line each:
+/// `key: saved VALUE, given VALUE` (dotted paths into tables; arrays of
+/// tables by index).
+fn config_differences(saved: &TrainConfig, given: &TrainConfig) -> Vec<String> {
+    fn walk(path: &str, saved: Option<&toml::Value>, given: Option<&toml::Value>, out: &mut Vec<String>) {
+        let show = |value: Option<&toml::Value>| value.map_or("absent".to_string(), |v| v.to_string());
+        match (saved, given) {
+            (Some(toml::Value::Table(a)), Some(toml::Value::Table(b))) => {
+                let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+                for key in keys {
+                    let child = if path.is_empty() { key.clone() } else { format!("{path}.{key}") };
+                    walk(&child, a.get(key), b.get(key), out);
+                }
+            }
+            (Some(toml::Value::Array(a)), Some(toml::Value::Array(b))) if a.len() == b.len() => {
+                for (index, (x, y)) in a.iter().zip(b).enumerate() {
+                    walk(&format!("{path}[{index}]"), Some(x), Some(y), out);
+                }
+            }
+            (a, b) if a != b => out.push(format!("{path}: saved {}, given {}", show(a), show(b))),
+            _ => {}
+        }
+    }
+    let value = |config: &TrainConfig| toml::Value::try_from(config).expect("a training configuration serialises");
+    let mut out = Vec::new();
+    walk("", Some(&value(saved)), Some(&value(given)), &mut out);
+    out
+}
+
 /// The files of a model folder.
 pub struct ModelDir {
     root: PathBuf,
@@ -343,9 +372,8 @@ pub fn train(
                 path: dir.config_path(),
                 message: format!(
                     "was trained with another configuration; refusing to resume with this one \
-                     (train into a new folder, or delete this one to start over)\n--- saved\n{}--- given\n{}",
-                    saved.to_toml(),
-                    config.to_toml()
+                     (train into a new folder, or delete this one to start over). What differs:\n{}",
+                    config_differences(&saved, config).join("\n")
                 ),
             });
         }

@@ -136,7 +136,8 @@ fn resuming_with_another_configuration_is_refused() {
         .expect("a changed loss must not resume")
         .to_string();
     assert!(err.contains("another configuration"), "{err}");
-    assert!(err.contains("loss = \"l1\"") && err.contains("loss = \"l2\""), "{err}");
+    assert!(err.contains("loss: saved \"l1\", given \"l2\""), "{err}");
+    assert_eq!(err.matches(", given ").count(), 1, "only the key that differs: {err}");
 }
 
 #[test]
