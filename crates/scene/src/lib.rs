@@ -152,6 +152,11 @@ pub struct Scene {
     pub files: Vec<PathBuf>,
 }
 
+/// The largest emitted radiance a material may have: far above any light a
+/// scene needs (the sun is about 1e9 in these units at most), and far enough
+/// below f32's range that a pixel's sums over thousands of samples stay finite.
+pub const MAX_EMISSION: f32 = 1e12;
+
 impl Scene {
     /// Loads a scene file, or a folder holding one scene file plus optional
     /// `camera.toml` and `scene.toml`.
@@ -184,6 +189,7 @@ impl Scene {
                 scene.set_environment_file(&environment_file)?;
             }
         }
+        scene.validate_materials(&geometry_path)?;
         scene.validate_geometry(&geometry_path)?;
         if !scene.has_emitters() {
             scene.warnings.push(format!(
@@ -250,6 +256,51 @@ impl Scene {
             Some(_) => self.camera_source.clone(),
             None => "default framing of the scene bounds".to_string(),
         }
+    }
+
+    /// Refuses materials whose colours are not numbers, whose emission is
+    /// negative or above [`MAX_EMISSION`], and clamps reflectance and opacity
+    /// to [0, 1] with one warning per material: a renderer that took them as
+    /// they are would drop most samples as non-finite or reflect more light
+    /// than arrives, and exit as if nothing were wrong.
+    fn validate_materials(&mut self, geometry_path: &Path) -> Result<(), SceneError> {
+        for material in &mut self.materials {
+            let name = &material.name;
+            let values = [material.base_color.to_array(), material.emission.to_array(), [material.opacity; 3]];
+            if values.iter().flatten().any(|v| !v.is_finite()) {
+                return Err(SceneError::invalid(
+                    geometry_path,
+                    format!(
+                        "material `{name}` has a value that is not a finite number (base colour {:?}, emission {:?}, opacity {})",
+                        material.base_color.to_array(),
+                        material.emission.to_array(),
+                        material.opacity
+                    ),
+                ));
+            }
+            if material.emission.min_element() < 0.0 || material.emission.max_element() > MAX_EMISSION {
+                return Err(SceneError::invalid(
+                    geometry_path,
+                    format!(
+                        "material `{name}` emits {:?}: emission must lie in [0, {MAX_EMISSION:e}]",
+                        material.emission.to_array()
+                    ),
+                ));
+            }
+            let base_color = material.base_color.clamp(Vec3::ZERO, Vec3::ONE);
+            let opacity = material.opacity.clamp(0.0, 1.0);
+            if base_color != material.base_color || opacity != material.opacity {
+                self.warnings.push(format!(
+                    "{}: material `{name}` has base colour {:?} and opacity {}; clamped to [0, 1]",
+                    geometry_path.display(),
+                    material.base_color.to_array(),
+                    material.opacity
+                ));
+                material.base_color = base_color;
+                material.opacity = opacity;
+            }
+        }
+        Ok(())
     }
 
     /// Refuses non-finite vertices and empty scenes; drops zero-area triangles

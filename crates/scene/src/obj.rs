@@ -192,6 +192,31 @@ mod tests {
                         usemtl lamp\nf 1/1 2/2 3/3 4/4\n";
 
     #[test]
+    fn materials_that_are_not_numbers_or_emit_out_of_range_are_refused_and_colours_clamped() {
+        let dir = tempfile::tempdir().unwrap();
+        let obj = write(dir.path(), "quad.obj", QUAD);
+        for (mtl, needle) in [
+            ("Kd nan 0.5 0.5\nKe 1 1 1", "not a finite number"),
+            ("Kd 0.5 0.5 0.5\nKe 1e39 1 1", "not a finite number"),
+            ("Kd 0.5 0.5 0.5\nKe 1e20 1 1", "emission must lie in"),
+            ("Kd 0.5 0.5 0.5\nKe -1 2 2", "emission must lie in"),
+        ] {
+            write(dir.path(), "quad.mtl", &format!("newmtl lamp\n{mtl}\n"));
+            let err = crate::Scene::load(&obj).err().unwrap_or_else(|| panic!("{mtl:?} accepted")).to_string();
+            assert!(
+                err.contains("quad.obj") && err.contains("material `lamp`") && err.contains(needle),
+                "{mtl:?}: {err}"
+            );
+        }
+        write(dir.path(), "quad.mtl", "newmtl lamp\nKd 1e30 5 -3\nKe 1 1 1\n");
+        let scene = crate::Scene::load(&obj).unwrap();
+        assert_eq!(scene.materials[0].base_color, Vec3::new(1.0, 1.0, 0.0));
+        let warnings: Vec<_> = scene.warnings.iter().filter(|w| w.contains("clamped to [0, 1]")).collect();
+        assert_eq!(warnings.len(), 1, "{:?}", scene.warnings);
+        assert!(warnings[0].contains("material `lamp`"), "{warnings:?}");
+    }
+
+    #[test]
     fn a_quad_becomes_two_triangles_with_flat_normals_flipped_uvs_and_its_material() {
         let dir = tempfile::tempdir().unwrap();
         write(dir.path(), "quad.mtl", "newmtl lamp\nKd 0.5 0.25 0.125\nKe 4 3 2\n");
