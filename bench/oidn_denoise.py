@@ -7,7 +7,8 @@ with the data set's albedo and normal buffers, marked clean (`clean_aux`) when
 the data set takes them from a guide render. It writes OUT/outputs.npy
 (float32 [frames, height, width, 3], radiance, which `sppkit eval --outputs`
 scores exactly as it scores the models) and OUT/timing.json (seconds per frame,
-OIDN's version, the settings).
+OIDN's version, the settings). An outputs.npy it did not write is never
+replaced.
 
 Exits 75 (EX_TEMPFAIL) with a message when the `pyoidn` package is missing, so
 that a pipeline can record the row as skipped; any other failure exits 1.
@@ -43,6 +44,13 @@ def load(dataset, name, expected_shape):
     return array
 
 
+def made_by_this_script(timing_path):
+    try:
+        return json.loads(timing_path.read_text()).get("denoiser", "").startswith("OIDN")
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
 def write_atomically(path, write):
     partial = path.with_name(path.name + ".partial")
     with open(partial, "wb") as file:
@@ -75,31 +83,43 @@ def main():
     color = load(args.input, "color.npy", None)
     albedo = load(args.input, "albedo.npy", color.shape)
     normal = load(args.input, "normal.npy", color.shape)
-    for name, array in [("color", color), ("albedo", albedo), ("normal", normal)]:
-        if not np.isfinite(array).all():
-            fail(f"{args.input / (name + '.npy')}: holds NaN or infinite values")
     clean_aux = manifest.get("guides") is not None
 
-    outputs = np.empty(color.shape, dtype=np.float32)
-    # The first call creates OIDN's device and filter; time the frames after it.
-    pyoidn.denoise(np.ascontiguousarray(color[0]), np.ascontiguousarray(albedo[0]),
-                   np.ascontiguousarray(normal[0]), hdr=True, clean_aux=clean_aux, quality=args.quality)
-    start = time.perf_counter()
-    for index in range(color.shape[0]):
-        outputs[index] = pyoidn.denoise(
-            np.ascontiguousarray(color[index]),
-            np.ascontiguousarray(albedo[index]),
-            np.ascontiguousarray(normal[index]),
-            hdr=True,
-            clean_aux=clean_aux,
-            quality=args.quality,
-        )
-    seconds = time.perf_counter() - start
-    if not np.isfinite(outputs).all():
-        fail("OIDN produced NaN or infinite values")
-
     args.out.mkdir(parents=True, exist_ok=True)
-    write_atomically(args.out / "outputs.npy", lambda file: np.save(file, outputs))
+    outputs_path, timing_path = args.out / "outputs.npy", args.out / "timing.json"
+    if outputs_path.exists() and not made_by_this_script(timing_path):
+        fail(f"{outputs_path}: exists and was not written by oidn_denoise.py (no timing.json of ours); refusing to replace it")
+
+    def frame(index):
+        buffers = [np.ascontiguousarray(array[index]) for array in (color, albedo, normal)]
+        for name, buffer in zip(("color", "albedo", "normal"), buffers):
+            if not np.isfinite(buffer).all():
+                fail(f"{args.input / (name + '.npy')}: frame {index} holds NaN or infinite values")
+        return buffers
+
+    # Written frame by frame into a memory map under a temporary name, so that
+    # a long sequence never has to fit in memory and a killed run leaves no
+    # outputs.npy behind.
+    partial = outputs_path.with_name(outputs_path.name + ".partial")
+    outputs = np.lib.format.open_memmap(partial, mode="w+", dtype=np.float32, shape=color.shape)
+    try:
+        # The first call creates OIDN's device and filter; time the frames after it.
+        pyoidn.denoise(*frame(0), hdr=True, clean_aux=clean_aux, quality=args.quality)
+        start = time.perf_counter()
+        for index in range(color.shape[0]):
+            denoised = pyoidn.denoise(*frame(index), hdr=True, clean_aux=clean_aux, quality=args.quality)
+            if not np.isfinite(denoised).all():
+                fail(f"OIDN produced NaN or infinite values in frame {index}")
+            outputs[index] = denoised
+        seconds = time.perf_counter() - start
+        outputs.flush()
+        del outputs
+        with open(partial, "rb+") as file:
+            os.fsync(file.fileno())
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
+
     timing = {
         "denoiser": f"OIDN {oidn_version} (pyoidn)",
         "quality": args.quality,
@@ -111,7 +131,9 @@ def main():
         "threads": os.cpu_count(),
     }
     text = json.dumps(timing, indent=2) + "\n"
-    write_atomically(args.out / "timing.json", lambda file: file.write(text.encode()))
+    # timing.json first: it is what marks outputs.npy as this script's.
+    write_atomically(timing_path, lambda file: file.write(text.encode()))
+    os.replace(partial, outputs_path)
     print(f"OIDN: {color.shape[0]} frames, {timing['seconds_per_frame'] * 1000:.1f} ms per frame", file=sys.stderr)
 
 

@@ -390,7 +390,7 @@ impl Pipeline {
         writeln!(
             mk,
             "\t@status=0; $(PYTHON) bench/oidn_denoise.py --input {input} --out {dir} || status=$$?; \\\n\
-             \tif [ $$status -eq 75 ]; then echo '{{\"skipped\": \"the pyoidn package is not installed\"}}' > $@.partial && mv $@.partial $@; \\\n\
+             \tif [ $$status -eq 75 ]; then echo '{{\"skipped\": \"numpy or pyoidn is not installed\"}}' > $@.partial && mv $@.partial $@; \\\n\
              \telif [ $$status -ne 0 ]; then exit $$status; \\\n\
              \telse {sppkit} eval --input {input} --target {target} --outputs {dir}/outputs.npy --out $@; fi",
             input = self.data_dir(&self.evaluation.input).display(),

@@ -782,6 +782,12 @@ fn eval_scores_another_denoisers_outputs_from_an_npy_array() {
     let scored: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
     assert_eq!(scored["mean"]["psnr"], "inf", "the reference scored against itself");
     assert_eq!(scored["frames"].as_array().unwrap().len(), 2);
+    // A NaN in the outputs is an error naming the array, not the input.
+    let nan = dir.path().join("nan.npy");
+    let mut with_nan = reference.clone();
+    with_nan[7] = f32::NAN;
+    write_array(&nan, 2, &with_nan);
+    assert_failure_mentioning(&eval(&nan), "nan.npy: 1 NaN or infinite values");
     // One frame short of the input: refused, naming the array.
     let short = dir.path().join("short.npy");
     write_array(&short, 1, &reference);
@@ -823,6 +829,20 @@ fn oidn_denoises_a_noisy_data_set_better_than_the_input_scores() {
     let outputs = oidn_dir.join("outputs.npy");
     let noisy = eval_psnr(&sets[0], &sets[1], &[], &scores);
     let denoised = eval_psnr(&sets[0], &sets[1], &["--outputs", outputs.to_str().unwrap()], &scores);
+    // Its own outputs are replaced by a second run; a user's outputs.npy never is.
+    let oidn = |out: &Path| {
+        Command::new("python3")
+            .args([script.to_str().unwrap(), "--input", sets[0].to_str().unwrap(), "--out", out.to_str().unwrap()])
+            .output()
+            .unwrap()
+    };
+    assert!(oidn(&oidn_dir).status.success());
+    let users = dir.path().join("users");
+    std::fs::create_dir(&users).unwrap();
+    std::fs::write(users.join("outputs.npy"), "mine").unwrap();
+    let refused = oidn(&users);
+    assert!(!refused.status.success() && String::from_utf8_lossy(&refused.stderr).contains("refusing to replace it"));
+    assert_eq!(std::fs::read_to_string(users.join("outputs.npy")).unwrap(), "mine");
     assert!(denoised > noisy + 3.0, "OIDN {denoised:.2} dB vs the 2 spp input {noisy:.2} dB");
 }
 

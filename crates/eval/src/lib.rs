@@ -99,23 +99,30 @@ pub struct Evaluation {
     pub tpsnr: Option<serde_json::Value>,
 }
 
+/// An image from RGB values interleaved row by row, as data sets and `.npy`
+/// frames hold them.
+fn interleaved_image(width: usize, height: usize, values: &[f32]) -> Image {
+    Image { width, height, rgb: values.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect() }
+}
+
 /// Frame `index` of a data set's colour, as an image.
 pub fn dataset_frame(data: &dataset::Dataset, index: usize) -> Result<Image, EvalError> {
     let manifest = &data.manifest;
     let crop = dataset::Crop { frames: index..index + 1, rows: 0..manifest.height, columns: 0..manifest.width };
     let values = data.read_crop(dataset::Buffer::Color, &crop)?;
-    Ok(Image {
-        width: manifest.width,
-        height: manifest.height,
-        rgb: values.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
-    })
+    Ok(interleaved_image(manifest.width, manifest.height, &values))
+}
+
+/// The validation pair `eval` scores: a noisy input and its clean reference.
+pub fn open_validation_pair(input: &Path, target: &Path) -> Result<dataset::Pair, EvalError> {
+    let (input_set, target_set) = (dataset::Dataset::open(input)?, dataset::Dataset::open(target)?);
+    Ok(dataset::Pair::new(input_set, target_set, dataset::TargetKind::Clean)?)
 }
 
 /// Scores the input data set's colour against the target's, frame by frame:
 /// the "no denoising" row.
 pub fn evaluate_input(input: &Path, target: &Path) -> Result<Evaluation, EvalError> {
-    let (input_set, target_set) = (dataset::Dataset::open(input)?, dataset::Dataset::open(target)?);
-    let pair = dataset::Pair::new(input_set, target_set, dataset::TargetKind::Clean)?;
+    let pair = open_validation_pair(input, target)?;
     let count = pair.input.manifest.frame_count();
     evaluate_outputs(&pair, count, "input (no denoising)", |index| dataset_frame(&pair.input, index))
 }
@@ -123,8 +130,7 @@ pub fn evaluate_input(input: &Path, target: &Path) -> Result<Evaluation, EvalErr
 /// Scores another denoiser's output, radiance in a float32 [frames, height,
 /// width, 3] `.npy` array holding one frame per input frame, against the target.
 pub fn evaluate_array(input: &Path, target: &Path, outputs: &Path) -> Result<Evaluation, EvalError> {
-    let (input_set, target_set) = (dataset::Dataset::open(input)?, dataset::Dataset::open(target)?);
-    let pair = dataset::Pair::new(input_set, target_set, dataset::TargetKind::Clean)?;
+    let pair = open_validation_pair(input, target)?;
     let array = dataset::npy::MappedArray::open(outputs)?;
     let manifest = &pair.input.manifest;
     let expected = [manifest.frame_count(), manifest.height, manifest.width, 3];
@@ -134,11 +140,12 @@ pub fn evaluate_array(input: &Path, target: &Path, outputs: &Path) -> Result<Eva
             format!("shape {:?} is not the input's {expected:?} ({})", array.shape, input.display()),
         ));
     }
-    let (width, height) = (manifest.width, manifest.height);
     let scored = format!("outputs {}", outputs.display());
     evaluate_outputs(&pair, manifest.frame_count(), &scored, |index| -> Result<Image, EvalError> {
-        let values = array.frame(index);
-        Ok(Image { width, height, rgb: values.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect() })
+        let image = interleaved_image(manifest.width, manifest.height, &array.frame(index));
+        // Checked here, naming the array: evaluate_outputs would blame the input.
+        check_finite(&image, outputs)?;
+        Ok(image)
     })
 }
 

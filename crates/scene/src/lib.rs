@@ -152,9 +152,9 @@ pub struct Scene {
     pub files: Vec<PathBuf>,
 }
 
-/// The largest emitted radiance a material may have: far above any light a
-/// scene needs (the sun is about 1e9 in these units at most), and far enough
-/// below f32's range that a pixel's sums over thousands of samples stay finite.
+/// The largest emitted radiance a material may have: far above any emitter of
+/// the shipped and external scenes, and far enough below f32's range (3.4e38)
+/// that a sample's product with throughput and inverse pdf stays finite.
 pub const MAX_EMISSION: f32 = 1e12;
 
 impl Scene {
