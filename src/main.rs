@@ -507,11 +507,7 @@ fn evaluate(args: EvalArgs, quiet: bool) -> Result<()> {
         (Some(model_dir), _) => {
             let device = device(&args.device)?;
             let model = denoise::TrainedModel::load(model_dir, &device)?;
-            let pair = dataset::Pair::new(
-                dataset::Dataset::open(&args.input)?,
-                dataset::Dataset::open(&args.target)?,
-                dataset::TargetKind::Clean,
-            )?;
+            let pair = eval::open_validation_pair(&args.input, &args.target)?;
             let count = pair.input.manifest.frame_count();
             let progress = bar(quiet, "evaluating [{bar:30}] {pos}/{len} frames, {elapsed} (eta {eta})");
             progress.set_length(count as u64);

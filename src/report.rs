@@ -29,9 +29,9 @@ pub fn write(pipeline: &Pipeline, out: &Path) -> Result<PathBuf> {
         });
     }
     let mut table_notes = Vec::new();
-    match oidn_entry(pipeline)? {
-        Ok(entry) => entries.push(entry),
-        Err(note) => table_notes.push(note),
+    match oidn_row(pipeline)? {
+        OidnRow::Scored(entry) => entries.push(entry),
+        OidnRow::Absent(note) => table_notes.push(note),
     }
     let mut scores = HashMap::new();
     for entry in entries.iter().filter(|e| e.evaluation.exists()) {
@@ -59,18 +59,24 @@ pub fn write(pipeline: &Pipeline, out: &Path) -> Result<PathBuf> {
     Ok(eval::report::write(&input, out)?)
 }
 
-/// OIDN's row of Table 2, or why there is none: `sppkit eval --outputs` wrote
-/// its scores, or the pipeline recorded that OIDN was skipped.
-fn oidn_entry(pipeline: &Pipeline) -> Result<std::result::Result<Entry, String>> {
+/// OIDN's row of Table 2, or the note that says why there is none.
+enum OidnRow {
+    Scored(Entry),
+    Absent(String),
+}
+
+/// `sppkit eval --outputs` wrote OIDN's scores, or the pipeline recorded that
+/// OIDN was skipped, or it has not run yet.
+fn oidn_row(pipeline: &Pipeline) -> Result<OidnRow> {
     let evaluation = pipeline.oidn_eval_file();
     let Ok(text) = std::fs::read_to_string(&evaluation) else {
-        return Ok(Err("OIDN: not evaluated yet.".into()));
+        return Ok(OidnRow::Absent("OIDN: not evaluated yet.".into()));
     };
     let json: serde_json::Value = serde_json::from_str(&text)
         .with_context(|| format!("{}: not the JSON `sppkit eval` writes", evaluation.display()))?;
     if let Some(reason) = json.get("skipped").and_then(|r| r.as_str()) {
-        return Ok(Err(format!(
-            "OIDN: skipped ({reason}; `pip install pyoidn`, then delete {} and rerun).",
+        return Ok(OidnRow::Absent(format!(
+            "OIDN: skipped ({reason}; `pip install numpy pyoidn`, then delete {} and rerun).",
             evaluation.display()
         )));
     }
@@ -81,7 +87,7 @@ fn oidn_entry(pipeline: &Pipeline) -> Result<std::result::Result<Entry, String>>
         .with_context(|| format!("{}: missing or not JSON", timing_path.display()))?;
     let denoiser = timing["denoiser"].as_str().unwrap_or("OIDN");
     let milliseconds = timing["seconds_per_frame"].as_f64().unwrap_or(f64::NAN) * 1e3;
-    Ok(Ok(Entry {
+    Ok(OidnRow::Scored(Entry {
         name: "oidn".into(),
         label: format!("{denoiser}, prebuilt weights, albedo + normal, high quality ({milliseconds:.0} ms/frame)"),
         evaluation,
