@@ -379,7 +379,7 @@ fn dataset_build(args: DatasetBuildArgs, quiet: bool) -> Result<()> {
 
 fn dataset_stats(args: DatasetStatsArgs) -> Result<()> {
     let mut markdown = String::from(
-        "| data set | spp | frames | min | max | mean | variance | 99.9th percentile |\n|---|---|---|---|---|---|---|---|\n",
+        "| data set | spp | frames | min | max | mean | variance | 99.9th percentile | NaN or infinite |\n|---|---|---|---|---|---|---|---|---|\n",
     );
     let mut csv = String::from("dataset,spp,frames,min,max,mean,variance,p999,nonfinite\n");
     if let Some(out) = &args.out {
@@ -397,14 +397,20 @@ fn dataset_stats(args: DatasetStatsArgs) -> Result<()> {
         let values = [stats.min, stats.max, stats.mean, stats.variance, stats.p999];
         let rounded: Vec<String> = values.iter().map(|v| format!("{v:.4}")).collect();
         let exact: Vec<String> = values.iter().map(f64::to_string).collect();
-        markdown += &format!("| {name} | {} | {} | {} |\n", manifest.spp, manifest.frame_count(), rounded.join(" | "));
+        markdown += &format!(
+            "| {name} | {} | {} | {} | {} |\n",
+            manifest.spp,
+            manifest.frame_count(),
+            rounded.join(" | "),
+            stats.nonfinite
+        );
         csv += &format!("{name},{},{},{},{}\n", manifest.spp, manifest.frame_count(), exact.join(","), stats.nonfinite);
     }
     print!("{markdown}");
     if let Some(out) = &args.out {
         for (name, text) in [("stats.md", &markdown), ("stats.csv", &csv)] {
             let path = out.join(name);
-            write_atomically(&path, text)?;
+            files::write(&path, text)?;
         }
     }
     Ok(())
@@ -448,7 +454,7 @@ fn pipeline_makefile(args: PipelineMakefileArgs) -> Result<()> {
     if let Some(parent) = args.out.parent() {
         std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
     }
-    write_atomically(&args.out, &text)
+    Ok(files::write(&args.out, &text)?)
 }
 
 fn report(args: ReportArgs) -> Result<()> {
@@ -460,12 +466,8 @@ fn report(args: ReportArgs) -> Result<()> {
 
 fn train(args: TrainArgs, quiet: bool) -> Result<()> {
     let config = denoise::TrainConfig::load(&args.config)?;
-    if args.restart_if_changed {
-        let saved = denoise::training::ModelDir::new(&args.out).read_config().ok().flatten();
-        if saved.is_some_and(|saved| saved != config) {
-            eprintln!("{}: trained with another configuration; starting over", args.out.display());
-            std::fs::remove_dir_all(&args.out).with_context(|| format!("cannot remove {}", args.out.display()))?;
-        }
+    if args.restart_if_changed && denoise::training::ModelDir::new(&args.out).remove_if_trained_otherwise(&config)? {
+        eprintln!("{}: trained with another configuration; started over", args.out.display());
     }
     let device = device(&args.device)?.autodiff();
     let progress = bar(quiet, "{msg} [{bar:30}] {pos}/{len} batches, {elapsed} (eta {eta})");
@@ -508,6 +510,7 @@ fn evaluate(args: EvalArgs, quiet: bool) -> Result<()> {
             let device = device(&args.device)?;
             let model = denoise::TrainedModel::load(model_dir, &device)?;
             let pair = eval::open_validation_pair(&args.input, &args.target)?;
+            pair.input.check_finite_color()?;
             let count = pair.input.manifest.frame_count();
             let progress = bar(quiet, "evaluating [{bar:30}] {pos}/{len} frames, {elapsed} (eta {eta})");
             progress.set_length(count as u64);
@@ -517,8 +520,12 @@ fn evaluate(args: EvalArgs, quiet: bool) -> Result<()> {
                 std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
             }
             let first = pair.input.manifest.frames.start;
-            let evaluation =
-                eval::evaluate_outputs(&pair, count, &scored, |_| -> Result<eval::Image, denoise::DenoiseError> {
+            let evaluation = eval::evaluate_outputs(
+                &pair,
+                count,
+                &scored,
+                model_dir,
+                |_| -> Result<eval::Image, denoise::DenoiseError> {
                     progress.inc(1);
                     let (index, image) = sequence.next_frame().expect("one output per frame asked for")?;
                     if let Some(dir) = &args.frames_out {
@@ -526,13 +533,14 @@ fn evaluate(args: EvalArgs, quiet: bool) -> Result<()> {
                         denoise::inference::write_exr(&path, &image)?;
                     }
                     Ok(image)
-                })?;
+                },
+            )?;
             progress.finish_and_clear();
             evaluation
         }
     };
     let text = serde_json::to_string_pretty(&evaluation)? + "\n";
-    write_atomically(&args.out, &text)?;
+    files::write(&args.out, &text)?;
     let mean = &evaluation.mean;
     let psnr = mean.psnr.as_f64().map_or("inf".to_string(), |psnr| format!("{psnr:.2}"));
     let ssim = mean.ssim.map_or("n/a".to_string(), |ssim| format!("{ssim:.4}"));
@@ -543,14 +551,6 @@ fn evaluate(args: EvalArgs, quiet: bool) -> Result<()> {
         mean.ssim_global
     );
     Ok(())
-}
-
-/// Writes under a temporary name and renames, so `path` is never half-written.
-fn write_atomically(path: &std::path::Path, text: &str) -> Result<()> {
-    let mut partial = path.as_os_str().to_os_string();
-    partial.push(".partial");
-    std::fs::write(&partial, text).with_context(|| format!("cannot write {}", path.display()))?;
-    std::fs::rename(&partial, path).with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// Peak resident memory of this process, where the OS reports it (Linux).

@@ -456,7 +456,7 @@ fn write_if_changed(path: &Path, text: &str) -> Result<()> {
     if let Some(parent) = path.parent() {
         std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
     }
-    crate::write_atomically(path, text)
+    Ok(files::write(path, text)?)
 }
 
 #[cfg(test)]

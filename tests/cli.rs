@@ -174,11 +174,11 @@ fn an_interrupted_render_resumes_and_refuses_to_mix_settings() {
     assert_success(&render(&cornell_box(), &out, 2, 1, "0..2", &[]));
     let first = std::fs::read(out.join("frame_00000.exr")).unwrap();
     // A partial file left by a crash does not count as a frame.
-    std::fs::write(out.join("frame_00002.exr.partial"), b"half a frame").unwrap();
+    std::fs::write(out.join("frame_00002.partial.exr"), b"half a frame").unwrap();
     let output = render(&cornell_box(), &out, 2, 1, "0..3", &[]);
     assert_success(&output);
     assert!(stderr(&output).contains("2 frames already rendered"), "{}", stderr(&output));
-    assert!(!out.join("frame_00002.exr.partial").exists());
+    assert!(!out.join("frame_00002.partial.exr").exists());
     read_frame(&out, 2);
     assert_eq!(std::fs::read(out.join("frame_00000.exr")).unwrap(), first);
 
@@ -786,8 +786,13 @@ fn eval_scores_another_denoisers_outputs_from_an_npy_array() {
     let nan = dir.path().join("nan.npy");
     let mut with_nan = reference.clone();
     with_nan[7] = f32::NAN;
+    with_nan[20 * 24 * 3 + 5] = f32::INFINITY;
+    with_nan[20 * 24 * 3 + 9] = f32::NAN;
     write_array(&nan, 2, &with_nan);
-    assert_failure_mentioning(&eval(&nan), "nan.npy: 1 NaN or infinite values");
+    assert_failure_mentioning(
+        &eval(&nan),
+        "nan.npy: NaN or infinite colour values in 2 of 2 frames: frame 0 (1 value), frame 1 (2 values)",
+    );
     // One frame short of the input: refused, naming the array.
     let short = dir.path().join("short.npy");
     write_array(&short, 1, &reference);
@@ -892,4 +897,182 @@ fn dataset_build_never_replaces_a_folder_it_did_not_make() {
     let data = dir.path().join("data");
     assert_success(&build(&data));
     assert_success(&build(&data));
+}
+
+#[test]
+fn a_data_set_replacement_killed_at_any_step_leaves_the_old_or_the_new_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let (old_frames, new_frames) = (dir.path().join("old"), dir.path().join("new"));
+    assert_success(&render(&cornell_box(), &old_frames, 1, 3, "0..2", &[]));
+    assert_success(&render(&cornell_box(), &new_frames, 1, 4, "0..2", &[]));
+    let data = dir.path().join("data");
+    let build = |frames: &Path, envs: &[(&str, &str)]| {
+        sppkit(&["dataset", "build", "--frames", frames.to_str().unwrap(), "--out", data.to_str().unwrap()], envs)
+    };
+    let color = || std::fs::read(data.join("color.npy")).unwrap();
+    let seed = || dataset::Dataset::open(&data).unwrap().manifest.seed;
+    assert_success(&build(&new_frames, &[]));
+    let new_color = color();
+    assert_success(&build(&old_frames, &[]));
+    let old_color = color();
+    assert_ne!(old_color, new_color);
+
+    let mut aborted_steps = 0;
+    for step in 1.. {
+        assert!(step < 100, "a data set build takes fewer than 100 filesystem steps");
+        assert_success(&build(&old_frames, &[]));
+        assert_eq!((seed(), color()), (3, old_color.clone()), "the old data set is back before step {step}");
+        let output = build(&new_frames, &[("SPPKIT_ABORT_BEFORE_STEP", &step.to_string())]);
+        if output.status.success() {
+            break;
+        }
+        assert!(stderr(&output).contains(&format!("aborting before step {step}")), "{}", stderr(&output));
+        aborted_steps += 1;
+        // A whole data set under the final name, old or new, never a mix.
+        let expected = if seed() == 3 { &old_color } else { &new_color };
+        assert_eq!(&color(), expected, "killed before step {step}");
+    }
+    assert!(aborted_steps >= 5, "only {aborted_steps} steps were tried");
+    assert_eq!((seed(), color()), (4, new_color));
+    for leftover in ["data.partial", "data.replaced"] {
+        assert!(!dir.path().join(leftover).exists(), "{leftover} is left over");
+    }
+}
+
+#[test]
+fn a_second_process_writing_into_a_locked_folder_is_refused_at_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let frames = dir.path().join("frames");
+    let held = files::lock(&frames).unwrap();
+    let output = render(&cornell_box(), &frames, 1, 3, "0..1", &[]);
+    assert_failure_mentioning(&output, &format!("is in use by process {}", std::process::id()));
+    assert!(!frames.join("frame_00000.exr").exists());
+    drop(held);
+    assert_success(&render(&cornell_box(), &frames, 1, 3, "0..1", &[]));
+}
+
+#[test]
+fn errors_say_the_problem_once_and_name_what_is_wrong() {
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("missing");
+    let output = sppkit(&["dataset", "stats", missing.to_str().unwrap()], &[]);
+    assert_failure_mentioning(&output, "missing/manifest.json");
+    assert_eq!(stderr(&output).matches("No such file or directory").count(), 1, "{}", stderr(&output));
+
+    let file = dir.path().join("notes.txt");
+    std::fs::write(&file, "mine").unwrap();
+    assert_failure_mentioning(&render(&cornell_box(), &file, 1, 1, "0..1", &[]), "notes.txt is a file, not a folder");
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "mine");
+
+    let out = dir.path().join("frames");
+    let classroom = repo().join("scenes/classroom");
+    let no_cameras = render(&classroom, &out, 1, 1, "0..1", &["--camera-name", "Nope"]);
+    assert_failure_mentioning(&no_cameras, "no camera named `Nope`; the file has no cameras");
+    let obj = render(&cornell_box(), &out, 1, 1, "0..1", &["--camera-name", "Nope"]);
+    assert_failure_mentioning(&obj, "--camera-name chooses a glTF camera, but this is an OBJ scene");
+
+    // Valid at both keys, but frame 1 looks from the camera's own position.
+    let turning = dir.path().join("turning.toml");
+    let key = |frame: u32, z: f32| {
+        format!("[[key]]\nframe = {frame}\nposition = [0.278, 0.273, -0.8]\nlook_at = [0.278, 0.273, {}]\n", -0.8 + z)
+    };
+    std::fs::write(&turning, format!("fov_y_deg = 39.3\n{}{}", key(0, -1.0), key(2, 1.0))).unwrap();
+    let degenerate = render(&cornell_box(), &out, 1, 1, "0..3", &["--camera", turning.to_str().unwrap()]);
+    assert_failure_mentioning(&degenerate, "frame 1, between the camera path's keys: look_at must differ");
+    assert!(!out.join("frame_00000.exr").exists(), "nothing is rendered before the check");
+}
+
+#[test]
+fn nan_in_a_data_set_is_counted_in_stats_and_refused_by_eval_and_denoise_naming_every_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let frames = dir.path().join("frames");
+    assert_success(&render(&cornell_box(), &frames, 1, 1, "0..3", &[]));
+    for (frame, pixels) in [(0, 1), (2, 3)] {
+        let (mut image, info) = read_frame(&frames, frame);
+        for pixel in 0..pixels {
+            image.color[pixel * 7][1] = f32::NAN;
+        }
+        image.write(&frames.join(render::film::frame_file_name(frame)), &info).unwrap();
+    }
+    let nan_set = dir.path().join("nan-set");
+    let build = ["dataset", "build", "--frames", frames.to_str().unwrap(), "--out", nan_set.to_str().unwrap()];
+    assert_success(&sppkit(&[&build[..], &["--allow-nonfinite"]].concat(), &[]));
+    let clean_frames = dir.path().join("clean-frames");
+    assert_success(&render(&cornell_box(), &clean_frames, 4, 2, "0..3", &[]));
+    let clean = dir.path().join("clean");
+    assert_success(&sppkit(
+        &["dataset", "build", "--frames", clean_frames.to_str().unwrap(), "--out", clean.to_str().unwrap()],
+        &[],
+    ));
+
+    let stats = sppkit(&["dataset", "stats", nan_set.to_str().unwrap()], &[]);
+    assert_success(&stats);
+    let markdown = String::from_utf8_lossy(&stats.stdout).into_owned();
+    assert!(markdown.contains("| NaN or infinite |") && markdown.trim_end().ends_with("| 4 |"), "{markdown}");
+
+    let listing = "nan-set: NaN or infinite colour values in 2 of 3 frames: frame 0 (1 value), frame 2 (3 values)";
+    let out = dir.path().join("eval.json");
+    let (input, target) = (nan_set.to_str().unwrap(), clean.to_str().unwrap());
+    let eval = sppkit(&["eval", "--input", input, "--target", target, "--out", out.to_str().unwrap()], &[]);
+    assert_failure_mentioning(&eval, listing);
+    assert!(!out.exists());
+
+    let body = format!(
+        "seed = 1\nloss = \"l1\"\nepochs = 1\nbatches_per_epoch = 1\n[schedule]\nlearning_rate = 0.001\nramp_up = true\n[network]\nencoder_widths = [8]\nbottleneck_width = 8\n\
+         [batch]\ncrop = 16\nframes = 2\nsize = 1\n[[pairs]]\ninput = {clean:?}\ntarget = {clean:?}\ntarget_kind = \"clean\"\n"
+    );
+    let model = train_config(dir.path(), "model", &body);
+    let denoised = dir.path().join("denoised");
+    let denoise = sppkit(
+        &["denoise", "--model", model.to_str().unwrap(), "--input", input, "--out", denoised.to_str().unwrap()],
+        &[],
+    );
+    assert_failure_mentioning(&denoise, listing);
+    assert!(!stderr(&denoise).contains("the network produced"), "the input is to blame: {}", stderr(&denoise));
+    let with_model = sppkit(
+        &[
+            "eval",
+            "--model",
+            model.to_str().unwrap(),
+            "--input",
+            input,
+            "--target",
+            target,
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &[],
+    );
+    assert_failure_mentioning(&with_model, listing);
+}
+
+#[test]
+fn scene_files_that_are_devices_fifos_or_out_of_bounds_are_refused_without_reading_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("frames");
+    let triangle = "v 0 0 0\nv 1 0 0\nv 0 1 0\n";
+    // An MTL library that never ends: refused at once, naming it.
+    let endless_library = dir.path().join("endless.obj");
+    std::fs::write(&endless_library, format!("mtllib /dev/zero\n{triangle}usemtl m\nf 1 2 3\n")).unwrap();
+    assert_failure_mentioning(&render(&endless_library, &out, 1, 1, "0..1", &[]), "/dev/zero: is not a regular file");
+    // A texture that is a device: ignored with a warning, the frame renders.
+    let folder = dir.path().join("scene");
+    std::fs::create_dir(&folder).unwrap();
+    std::fs::write(folder.join("a.mtl"), "newmtl m\nKd 0.5 0.5 0.5\nKe 1 1 1\nmap_Kd /dev/urandom\n").unwrap();
+    std::fs::write(folder.join("a.obj"), format!("mtllib a.mtl\n{triangle}usemtl m\nf 1 2 3\n")).unwrap();
+    let output = render(&folder.join("a.obj"), &out, 1, 1, "0..1", &[]);
+    assert_success(&output);
+    assert!(stderr(&output).contains("/dev/urandom: is not a regular file"), "{}", stderr(&output));
+    assert!(stderr(&output).contains("`/dev/urandom` is outside the scene's folder"), "{}", stderr(&output));
+    // A glTF buffer that is a device, however short it claims to be.
+    let gltf = dir.path().join("zero.gltf");
+    let document = serde_json::json!({
+        "asset": {"version": "2.0"},
+        "buffers": [{"uri": "../../../../../../dev/zero", "byteLength": 36}],
+        "scenes": [{"nodes": []}],
+        "scene": 0
+    });
+    std::fs::write(&gltf, document.to_string()).unwrap();
+    let output = render(&gltf, &out, 1, 1, "0..1", &[]);
+    assert_failure_mentioning(&output, "is not a regular file");
 }

@@ -72,35 +72,19 @@ pub fn build(frames_dir: &Path, out: &Path, options: &BuildOptions) -> Result<Bu
     }
     let (first_info, [width, height]) = FrameInfo::read(&first_path)?;
 
-    let partial = partial_folder(out);
-    if partial.exists() {
-        std::fs::remove_dir_all(&partial).map_err(|err| DatasetError::io(&partial, err))?;
+    let staged = files::StagedFolder::new(out)?;
+    let mut report = pack(&files, &first_info, width, height, frames_dir, staged.path(), options)?;
+    // Frames with the same headers are the same renders (rendering is
+    // deterministic), so a data set whose manifest would not change is left as
+    // it is, files and modification times: make then sees nothing new
+    // downstream of a render that changed nothing.
+    let existing = Manifest::load(&out.join(MANIFEST)).ok();
+    if existing.as_ref() == Some(&report.manifest) && Dataset::open(out).is_ok() {
+        report.unchanged = true;
+        return Ok(report);
     }
-    std::fs::create_dir_all(&partial).map_err(|err| DatasetError::io(&partial, err))?;
-    let result = pack(&files, &first_info, width, height, frames_dir, &partial, options);
-    match result {
-        Ok(mut report) => {
-            // Frames with the same headers are the same renders (rendering is
-            // deterministic), so a data set whose manifest would not change is
-            // left as it is, files and modification times: make then sees
-            // nothing new downstream of a render that changed nothing.
-            let existing = Manifest::load(&out.join(MANIFEST)).ok();
-            if existing.as_ref() == Some(&report.manifest) && Dataset::open(out).is_ok() {
-                std::fs::remove_dir_all(&partial).map_err(|err| DatasetError::io(&partial, err))?;
-                report.unchanged = true;
-                return Ok(report);
-            }
-            if out.exists() {
-                std::fs::remove_dir_all(out).map_err(|err| DatasetError::io(out, err))?;
-            }
-            std::fs::rename(&partial, out).map_err(|err| DatasetError::io(out, err))?;
-            Ok(report)
-        }
-        Err(err) => {
-            let _ = std::fs::remove_dir_all(&partial);
-            Err(err)
-        }
-    }
+    staged.commit()?;
+    Ok(report)
 }
 
 fn pack(
@@ -289,10 +273,4 @@ fn check_replaceable(frames_dir: &Path, out: &Path) -> Result<(), DatasetError> 
         ));
     }
     Ok(())
-}
-
-fn partial_folder(out: &Path) -> PathBuf {
-    let mut name = out.file_name().unwrap_or_default().to_os_string();
-    name.push(".partial");
-    out.with_file_name(name)
 }

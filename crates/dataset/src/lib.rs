@@ -24,17 +24,19 @@ use crate::npy::MappedArray;
 
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetError {
-    #[error("{}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    #[error("{}: {error}", path.display())]
+    Io { path: PathBuf, error: std::io::Error },
     #[error("{}: {message}", path.display())]
     Invalid { path: PathBuf, message: String },
     #[error(transparent)]
     Frame(#[from] render::RenderError),
+    #[error(transparent)]
+    Files(#[from] files::Error),
 }
 
 impl DatasetError {
-    pub fn io(path: &Path, source: std::io::Error) -> Self {
-        Self::Io { path: path.to_path_buf(), source }
+    pub fn io(path: &Path, error: std::io::Error) -> Self {
+        Self::Io { path: path.to_path_buf(), error }
     }
 
     pub fn invalid(path: &Path, message: impl Into<String>) -> Self {
@@ -197,6 +199,35 @@ impl Dataset {
     pub fn color(&self) -> &MappedArray {
         &self.color
     }
+
+    /// Refuses a data set whose colour holds NaN or infinite values (packed
+    /// with --allow-nonfinite, or written by another tool), listing the frames.
+    pub fn check_finite_color(&self) -> Result<(), DatasetError> {
+        let bad: Vec<(u32, usize)> = (0..self.manifest.frame_count())
+            .map(|index| {
+                let count = self.color.frame(index).iter().filter(|v| !v.is_finite()).count();
+                (self.manifest.frames.start + index as u32, count)
+            })
+            .filter(|&(_, count)| count > 0)
+            .collect();
+        if bad.is_empty() {
+            return Ok(());
+        }
+        Err(DatasetError::invalid(&self.path, describe_nonfinite_frames(&bad, self.manifest.frame_count())))
+    }
+}
+
+/// "NaN or infinite colour values in 2 of 8 frames: frame 3 (12 values), ..."
+/// for (frame number, count) pairs; the first twenty frames are listed.
+pub fn describe_nonfinite_frames(bad: &[(u32, usize)], frames: usize) -> String {
+    const LISTED: usize = 20;
+    let listed: Vec<String> = bad
+        .iter()
+        .take(LISTED)
+        .map(|&(frame, count)| format!("frame {frame} ({count} value{})", if count == 1 { "" } else { "s" }))
+        .collect();
+    let more = if bad.len() > LISTED { format!(" and {} more", bad.len() - LISTED) } else { String::new() };
+    format!("NaN or infinite colour values in {} of {frames} frames: {}{more}", bad.len(), listed.join(", "))
 }
 
 /// What the target of a training pair is meant to be.

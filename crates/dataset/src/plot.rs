@@ -44,10 +44,9 @@ pub fn histogram_png(stats: &ColorStatistics, title: &str, path: &Path) -> Resul
     let y_max = points.iter().map(|(_, y)| *y).fold(1.0, f64::max);
     let (x_min, x_max) = if points.is_empty() { (-1.0, 1.0) } else { (x_min.floor(), x_max.ceil()) };
 
-    // Drawn under a temporary name (still .png, which tells plotters the format) and renamed.
-    let partial = path.with_extension("partial.png");
+    let staged = files::StagedFile::new(path)?;
     let draw = || -> Result<(), Box<dyn std::error::Error>> {
-        let root = BitMapBackend::new(&partial, (720, 420)).into_drawing_area();
+        let root = BitMapBackend::new(staged.path(), (720, 420)).into_drawing_area();
         root.fill(&WHITE)?;
         let mut chart = ChartBuilder::on(&root)
             .caption(title, (FONT, 18))
@@ -61,5 +60,5 @@ pub fn histogram_png(stats: &ColorStatistics, title: &str, path: &Path) -> Resul
         Ok(())
     };
     draw().map_err(|err| DatasetError::invalid(path, format!("cannot draw the histogram: {err}")))?;
-    std::fs::rename(&partial, path).map_err(|err| DatasetError::io(path, err))
+    Ok(staged.commit()?)
 }

@@ -155,12 +155,12 @@ pub fn write_exr(path: &Path, image: &Image) -> Result<(), DenoiseError> {
         Encoding::SMALL_LOSSLESS,
         AnyChannels::sort(channels.into()),
     );
-    let partial = path.with_extension("exr.partial");
+    let staged = files::StagedFile::new(path)?;
     ExrImage::from_layer(layer)
         .write()
-        .to_file(&partial)
-        .map_err(|err| DenoiseError::Invalid { path: partial.clone(), message: err.to_string() })?;
-    std::fs::rename(&partial, path).map_err(|err| DenoiseError::io(path, err))
+        .to_file(staged.path())
+        .map_err(|err| DenoiseError::Invalid { path: path.to_path_buf(), message: err.to_string() })?;
+    Ok(staged.commit()?)
 }
 
 /// `sppkit denoise`: every frame of `input` through the model, written as
@@ -173,6 +173,8 @@ pub fn denoise_dataset(
     progress: &indicatif::ProgressBar,
 ) -> Result<usize, DenoiseError> {
     let data = Dataset::open(input)?;
+    data.check_finite_color()?;
+    let _lock = files::lock(out)?;
     std::fs::create_dir_all(out).map_err(|err| DenoiseError::io(out, err))?;
     let first = data.manifest.frames.start;
     let count = data.manifest.frame_count();

@@ -4,12 +4,14 @@
 //! training starts), `checkpoints/epoch-NNNN.bpk` (weights after each epoch),
 //! `checkpoints/optimizer-epoch-NNNN.bpk` (the optimizer state of the latest
 //! epoch only), `latest` (the name of the latest complete checkpoint) and
-//! `curves.csv`. Each file is written under a temporary name and renamed, and
-//! `latest` is updated last, so an interrupted run resumes from the last
+//! `curves.csv`; `checkpoints/SHA256SUMS` holds the checkpoints' digests, and a
+//! checkpoint that does not match is refused. Each file is written atomically
+//! and durably (the `files` crate), and `latest` is updated last, so an interrupted run resumes from the last
 //! complete epoch. Every epoch's batches are drawn from a generator seeded by
 //! (seed, epoch), and the weights are initialised from the seed, so a resumed
 //! run computes what an uninterrupted one would have.
 
+use std::collections::BTreeMap;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -21,6 +23,7 @@ use burn::store::ModuleRecord;
 use burn::tensor::{Bytes, Device, Tensor, TensorData};
 use dataset::{Dataset, Pair, TargetKind};
 use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
 
 use crate::DenoiseError;
 use crate::data::{Batch, BatchShape, BatchStream, Prefetcher, TrainingPair, target_mean};
@@ -142,6 +145,7 @@ pub struct ModelDir {
     root: PathBuf,
 }
 
+const CHECKSUMS: &str = "SHA256SUMS";
 const CURVES_HEADER: &str = "epoch,loss,learning_rate,val_psnr,val_rmse,val_ssim,val_ssim_global,seconds";
 
 impl ModelDir {
@@ -173,6 +177,17 @@ impl ModelDir {
         TrainConfig::load(&path).map(Some)
     }
 
+    /// Removes a model folder trained with a configuration other than
+    /// `config`, under the folder's lock; says whether it did.
+    pub fn remove_if_trained_otherwise(&self, config: &TrainConfig) -> Result<bool, DenoiseError> {
+        let _lock = files::lock(&self.root)?;
+        if !self.read_config().ok().flatten().is_some_and(|saved| saved != *config) {
+            return Ok(false);
+        }
+        std::fs::remove_dir_all(&self.root).map_err(|err| DenoiseError::io(&self.root, err))?;
+        Ok(true)
+    }
+
     /// Epochs completed by the latest complete checkpoint.
     pub fn latest(&self) -> Result<Option<u32>, DenoiseError> {
         let path = self.root.join("latest");
@@ -188,16 +203,59 @@ impl ModelDir {
             .ok_or_else(|| DenoiseError::Invalid { path, message: format!("{:?} is not `epoch-NNNN`", text.trim()) })
     }
 
+    fn checksums_path(&self) -> PathBuf {
+        self.root.join("checkpoints").join(CHECKSUMS)
+    }
+
+    /// `checkpoints/SHA256SUMS`, by file name (the format `sha256sum -c` reads);
+    /// `None` for a folder trained before checkpoints had checksums.
+    fn read_checksums(&self) -> Result<Option<BTreeMap<String, String>>, DenoiseError> {
+        let path = self.checksums_path();
+        let text = match std::fs::read_to_string(&path) {
+            Ok(text) => text,
+            Err(err) if err.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(err) => return Err(DenoiseError::io(&path, err)),
+        };
+        let mut sums = BTreeMap::new();
+        for line in text.lines() {
+            let (digest, name) = line.split_once("  ").ok_or_else(|| DenoiseError::Invalid {
+                path: path.clone(),
+                message: format!("line {line:?} is not `DIGEST  NAME`"),
+            })?;
+            sums.insert(name.to_string(), digest.to_string());
+        }
+        Ok(Some(sums))
+    }
+
+    /// A checkpoint's bytes, refused where they do not match the checksum
+    /// written with them.
+    fn read_checkpoint(&self, path: &Path) -> Result<Vec<u8>, DenoiseError> {
+        let bytes = std::fs::read(path).map_err(|err| DenoiseError::io(path, err))?;
+        let Some(sums) = self.read_checksums()? else { return Ok(bytes) };
+        let name = path.file_name().unwrap_or_default().to_string_lossy();
+        let invalid = |message: String| DenoiseError::Invalid { path: path.to_path_buf(), message };
+        match sums.get(name.as_ref()) {
+            None => {
+                Err(invalid(format!("has no checksum in {}; refusing to load it", self.checksums_path().display())))
+            }
+            Some(expected) if *expected != sha256_hex(&bytes) => Err(invalid(format!(
+                "does not match its SHA-256 in {}: the file is damaged; refusing to load it",
+                self.checksums_path().display()
+            ))),
+            Some(_) => Ok(bytes),
+        }
+    }
+
     pub fn load_weights(&self, network: Denoiser, epoch: u32) -> Result<Denoiser, DenoiseError> {
         let path = self.weights_path(epoch);
-        let bytes = std::fs::read(&path).map_err(|err| DenoiseError::io(&path, err))?;
+        let bytes = self.read_checkpoint(&path)?;
         let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes)).map_err(|err| record_error(&path, err))?;
         network.try_load_record(record).map_err(|err| record_error(&path, err))
     }
 
     fn load_optimizer(&self, optimizer: ModuleOptimizer, epoch: u32) -> Result<ModuleOptimizer, DenoiseError> {
         let path = self.optimizer_path(epoch);
-        let bytes = std::fs::read(&path).map_err(|err| DenoiseError::io(&path, err))?;
+        let bytes = self.read_checkpoint(&path)?;
         optimizer.from_bytes(Bytes::from_bytes_vec(bytes)).map_err(|err| record_error(&path, err))
     }
 
@@ -212,6 +270,15 @@ impl ModelDir {
         write_atomically(&self.weights_path(epoch), &weights)?;
         let state = optimizer.into_bytes().map_err(|err| record_error(&self.root, err))?;
         write_atomically(&self.optimizer_path(epoch), &state)?;
+        let mut sums = self.read_checksums()?.unwrap_or_default();
+        let file_name = |path: PathBuf| path.file_name().unwrap_or_default().to_string_lossy().into_owned();
+        sums.insert(file_name(self.weights_path(epoch)), sha256_hex(&weights));
+        sums.insert(file_name(self.optimizer_path(epoch)), sha256_hex(&state));
+        if epoch > 1 {
+            sums.remove(&file_name(self.optimizer_path(epoch - 1)));
+        }
+        let listing: String = sums.iter().map(|(name, digest)| format!("{digest}  {name}\n")).collect();
+        write_atomically(&self.checksums_path(), listing.as_bytes())?;
         let mut curves = self.curves_up_to(epoch - 1)?;
         curves.push_str(curves_row);
         curves.push('\n');
@@ -255,12 +322,14 @@ fn record_error(path: &Path, err: burn::store::RecordError) -> DenoiseError {
     DenoiseError::Invalid { path: path.to_path_buf(), message: err.to_string() }
 }
 
-pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), DenoiseError> {
+fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), DenoiseError> {
     let parent = path.parent().unwrap_or(Path::new("."));
     std::fs::create_dir_all(parent).map_err(|err| DenoiseError::io(parent, err))?;
-    let partial = path.with_extension("partial");
-    std::fs::write(&partial, bytes).map_err(|err| DenoiseError::io(&partial, err))?;
-    std::fs::rename(&partial, path).map_err(|err| DenoiseError::io(path, err))
+    Ok(files::write(path, bytes)?)
+}
+
+fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes).iter().map(|byte| format!("{byte:02x}")).collect()
 }
 
 /// The optimizer of the study: Adam with beta1 0.9, beta2 0.99, epsilon 1e-8.
@@ -366,6 +435,7 @@ pub fn train(
     };
 
     let dir = ModelDir::new(out);
+    let _lock = files::lock(out)?;
     let resumed_from = match dir.read_config()? {
         Some(saved) if saved != *config => {
             return Err(DenoiseError::Invalid {
@@ -490,7 +560,7 @@ fn validate(
     let count = frames.unwrap_or(usize::MAX).min(pair.input.manifest.frame_count());
     let plain = device.clone().without_autodiff();
     let mut sequence = SequenceDenoiser::new(network, &config.network, config.loss, &pair.input, 0..count, &plain);
-    let evaluation = eval::evaluate_outputs(pair, count, "validation", |_| {
+    let evaluation = eval::evaluate_outputs(pair, count, "validation", &pair.input.path, |_| {
         sequence.next_frame().expect("asked for no more frames than the sequence has").map(|(_, image)| image)
     })?;
     Ok(evaluation.mean_scores)

@@ -236,3 +236,30 @@ fn a_model_folder_without_checkpoints_is_a_clear_error() {
     let err = TrainedModel::load(dir.path(), &Device::flex()).err().unwrap().to_string();
     assert!(err.contains("no config.toml"), "{err}");
 }
+
+#[test]
+fn a_damaged_checkpoint_is_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    write_pair(dir.path(), 16, 16, 3);
+    let device = Device::flex().autodiff();
+    let model = dir.path().join("model");
+    train(&config(dir.path(), Loss::L1, 2), &model, &device, &quiet(), |_| ControlFlow::Continue(())).unwrap();
+    let sums = std::fs::read_to_string(model.join("checkpoints/SHA256SUMS")).unwrap();
+    let names: Vec<&str> = sums.lines().map(|line| line.split_once("  ").unwrap().1).collect();
+    // Every epoch's weights, and the optimizer state of the last epoch only.
+    assert_eq!(names, ["epoch-0001.bpk", "epoch-0002.bpk", "optimizer-epoch-0002.bpk"]);
+    TrainedModel::load(&model, &Device::flex()).unwrap();
+
+    let weights = model.join("checkpoints/epoch-0002.bpk");
+    let mut bytes = std::fs::read(&weights).unwrap();
+    let middle = bytes.len() / 2;
+    bytes[middle] ^= 0x10;
+    std::fs::write(&weights, &bytes).unwrap();
+    let err = TrainedModel::load(&model, &Device::flex()).err().expect("a flipped bit must not load").to_string();
+    assert!(err.contains("epoch-0002.bpk") && err.contains("does not match its SHA-256"), "{err}");
+    let err = train(&config(dir.path(), Loss::L1, 2), &model, &device, &quiet(), |_| ControlFlow::Continue(()))
+        .err()
+        .expect("resuming from a damaged checkpoint must fail")
+        .to_string();
+    assert!(err.contains("does not match its SHA-256"), "{err}");
+}

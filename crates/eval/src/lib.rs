@@ -18,6 +18,8 @@ pub enum EvalError {
     Dataset(#[from] dataset::DatasetError),
     #[error(transparent)]
     Exr(#[from] render::RenderError),
+    #[error(transparent)]
+    Files(#[from] files::Error),
 }
 
 pub(crate) fn invalid(path: &Path, message: impl Into<String>) -> EvalError {
@@ -33,11 +35,15 @@ pub fn read_exr_rgb(path: &Path) -> Result<Image, EvalError> {
 /// Refuses images with NaN or infinite values: they would otherwise tonemap
 /// to a number and could score well.
 pub fn check_finite(image: &Image, path: &Path) -> Result<(), EvalError> {
-    let bad = image.rgb.iter().flatten().filter(|v| !v.is_finite()).count();
+    let bad = nonfinite_count(image);
     if bad > 0 {
         return Err(invalid(path, format!("{bad} NaN or infinite values")));
     }
     Ok(())
+}
+
+fn nonfinite_count(image: &Image) -> usize {
+    image.rgb.iter().flatten().filter(|v| !v.is_finite()).count()
 }
 
 pub fn check_same_size(image: &Image, reference: &Image, path: &Path, reference_path: &Path) -> Result<(), EvalError> {
@@ -124,7 +130,7 @@ pub fn open_validation_pair(input: &Path, target: &Path) -> Result<dataset::Pair
 pub fn evaluate_input(input: &Path, target: &Path) -> Result<Evaluation, EvalError> {
     let pair = open_validation_pair(input, target)?;
     let count = pair.input.manifest.frame_count();
-    evaluate_outputs(&pair, count, "input (no denoising)", |index| dataset_frame(&pair.input, index))
+    evaluate_outputs(&pair, count, "input (no denoising)", input, |index| dataset_frame(&pair.input, index))
 }
 
 /// Scores another denoiser's output, radiance in a float32 [frames, height,
@@ -141,34 +147,48 @@ pub fn evaluate_array(input: &Path, target: &Path, outputs: &Path) -> Result<Eva
         ));
     }
     let scored = format!("outputs {}", outputs.display());
-    evaluate_outputs(&pair, manifest.frame_count(), &scored, |index| -> Result<Image, EvalError> {
-        let image = interleaved_image(manifest.width, manifest.height, &array.frame(index));
-        // Checked here, naming the array: evaluate_outputs would blame the input.
-        check_finite(&image, outputs)?;
-        Ok(image)
+    evaluate_outputs(&pair, manifest.frame_count(), &scored, outputs, |index| -> Result<Image, EvalError> {
+        Ok(interleaved_image(manifest.width, manifest.height, &array.frame(index)))
     })
 }
 
 /// Scores the first `count` frames of some output of the pair's input (the
 /// input itself, or a denoiser's re-modulated output), asked for in order,
-/// against the pair's target.
+/// against the pair's target. NaN or infinite values are refused after every
+/// frame is seen, listing the frames that hold them and naming `outputs_source`
+/// (what made the outputs) or the target.
 pub fn evaluate_outputs<E: From<EvalError>>(
     pair: &dataset::Pair,
     count: usize,
     scored: &str,
+    outputs_source: &Path,
     mut output: impl FnMut(usize) -> Result<Image, E>,
 ) -> Result<Evaluation, E> {
     let (input, target) = (&pair.input.path, &pair.target.path);
     let mut temporal = metrics::TemporalError::default();
     let mut frames = Vec::with_capacity(count);
+    let (mut bad_outputs, mut bad_targets) = (Vec::new(), Vec::new());
     for index in 0..count {
         let (image, reference) = (output(index)?, dataset_frame(&pair.target, index)?);
         check_same_size(&image, &reference, input, target)?;
-        check_finite(&image, input)?;
-        check_finite(&reference, target)?;
-        let scores = metrics::score(&image, &reference);
-        frames.push((pair.input.manifest.frames.start + index as u32, scores));
+        let frame = pair.input.manifest.frames.start + index as u32;
+        let (bad_output, bad_target) = (nonfinite_count(&image), nonfinite_count(&reference));
+        if bad_output > 0 {
+            bad_outputs.push((frame, bad_output));
+        }
+        if bad_target > 0 {
+            bad_targets.push((pair.target.manifest.frames.start + index as u32, bad_target));
+        }
+        if bad_output + bad_target > 0 {
+            continue;
+        }
+        frames.push((frame, metrics::score(&image, &reference)));
         temporal.add(&image, &reference);
+    }
+    for (bad, path) in [(&bad_targets, target), (&bad_outputs, &outputs_source.to_path_buf())] {
+        if !bad.is_empty() {
+            return Err(invalid(path, dataset::describe_nonfinite_frames(bad, count)).into());
+        }
     }
     let n = frames.len() as f64;
     let mean_of = |f: &dyn Fn(&Scores) -> f64| frames.iter().map(|(_, s)| f(s)).sum::<f64>() / n;

@@ -302,8 +302,8 @@ pub fn write(input: &ReportInput, out: &Path) -> Result<PathBuf, EvalError> {
         escape(&input.title)
     );
     let md_path = out.join("report.md");
-    write_atomically(&out.join("report.html"), page.as_bytes())?;
-    write_atomically(&md_path, md.as_bytes())?;
+    files::write(&out.join("report.html"), page.as_bytes())?;
+    files::write(&md_path, md.as_bytes())?;
     Ok(md_path)
 }
 
@@ -360,13 +360,6 @@ fn data_uri(path: &Path) -> Result<String, EvalError> {
     Ok(format!("data:image/png;base64,{}", base64::engine::general_purpose::STANDARD.encode(bytes)))
 }
 
-fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), EvalError> {
-    let mut partial = path.as_os_str().to_os_string();
-    partial.push(".partial");
-    std::fs::write(&partial, bytes).map_err(|err| invalid(path, err.to_string()))?;
-    std::fs::rename(&partial, path).map_err(|err| invalid(path, err.to_string()))
-}
-
 const COLORS: [RGBColor; 7] = [
     RGBColor(31, 119, 180),
     RGBColor(255, 127, 14),
@@ -384,9 +377,9 @@ type CurveMetric = fn(&CurvePoint) -> f64;
 fn curves_png(path: &Path, title: &str, series: &[(String, Vec<CurvePoint>)]) -> Result<(), EvalError> {
     dataset::plot::register_font();
     let font = dataset::plot::FONT;
-    let partial = path.with_extension("partial.png");
+    let staged = files::StagedFile::new(path)?;
     let draw = || -> Result<(), Box<dyn std::error::Error>> {
-        let root = BitMapBackend::new(&partial, (1080, 380)).into_drawing_area();
+        let root = BitMapBackend::new(staged.path(), (1080, 380)).into_drawing_area();
         root.fill(&WHITE)?;
         let root = root.titled(title, (font, 20))?;
         let panels = root.split_evenly((1, 3));
@@ -433,7 +426,7 @@ fn curves_png(path: &Path, title: &str, series: &[(String, Vec<CurvePoint>)]) ->
         Ok(())
     };
     draw().map_err(|err| invalid(path, format!("cannot draw the curves: {err}")))?;
-    std::fs::rename(&partial, path).map_err(|err| invalid(path, err.to_string()))
+    Ok(staged.commit()?)
 }
 
 /// Tonemapped crops of the noisy input, each model's output and the
@@ -474,7 +467,7 @@ fn crop_png(image: &Image, [x, y, size]: [usize; 3], path: &Path) -> Result<(), 
         }
     }
     let buffer = image::RgbImage::from_raw(w as u32, h as u32, pixels).expect("sized to the crop");
-    let partial = path.with_extension("partial.png");
-    buffer.save(&partial).map_err(|err| invalid(path, err.to_string()))?;
-    std::fs::rename(&partial, path).map_err(|err| invalid(path, err.to_string()))
+    let staged = files::StagedFile::new(path)?;
+    buffer.save(staged.path()).map_err(|err| invalid(path, err.to_string()))?;
+    Ok(staged.commit()?)
 }

@@ -85,12 +85,12 @@ impl Frame {
             Encoding::SMALL_LOSSLESS,
             AnyChannels::sort(channels.into()),
         );
-        let partial = partial_path(path);
+        let staged = files::StagedFile::new(path)?;
         Image::from_layer(layer)
             .write()
-            .to_file(&partial)
-            .map_err(|err| RenderError::Exr { path: partial.clone(), message: err.to_string() })?;
-        std::fs::rename(&partial, path).map_err(|err| RenderError::io(path, err))
+            .to_file(staged.path())
+            .map_err(|err| RenderError::Exr { path: path.to_path_buf(), message: err.to_string() })?;
+        Ok(staged.commit()?)
     }
 
     /// Reads a frame written by [`Frame::write`], with its header.
@@ -227,12 +227,6 @@ impl FrameInfo {
     }
 }
 
-fn partial_path(path: &Path) -> PathBuf {
-    let mut name = path.file_name().unwrap_or_default().to_os_string();
-    name.push(".partial");
-    path.with_file_name(name)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -268,7 +262,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join(frame_file_name(12));
         frame.write(&path, &info()).unwrap();
-        assert!(!partial_path(&path).exists());
+        assert!(!files::partial_path(&path).exists());
         let (read, read_info) = Frame::read(&path).unwrap();
         assert_eq!(read, frame);
         assert_eq!(read_info, info());

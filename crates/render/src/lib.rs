@@ -31,8 +31,8 @@ use crate::sampler::Sampler;
 
 #[derive(Debug, thiserror::Error)]
 pub enum RenderError {
-    #[error("{}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    #[error("{}: {error}", path.display())]
+    Io { path: PathBuf, error: std::io::Error },
     #[error("{}: {message}", path.display())]
     Exr { path: PathBuf, message: String },
     #[error("{}: already holds a frame rendered otherwise ({difference}); pass --update to replace such frames or --force to re-render all", path.display())]
@@ -41,11 +41,13 @@ pub enum RenderError {
     Settings(String),
     #[error(transparent)]
     Scene(#[from] scene::SceneError),
+    #[error(transparent)]
+    Files(#[from] files::Error),
 }
 
 impl RenderError {
-    pub fn io(path: &Path, source: std::io::Error) -> Self {
-        Self::Io { path: path.to_path_buf(), source }
+    pub fn io(path: &Path, error: std::io::Error) -> Self {
+        Self::Io { path: path.to_path_buf(), error }
     }
 }
 
@@ -71,8 +73,36 @@ impl RenderSettings {
         if self.spp == 0 {
             return Err(RenderError::Settings("--spp must be at least 1".into()));
         }
+        let pixels = u64::from(self.width) * u64::from(self.height);
+        let needed = pixels * FRAME_BYTES_PER_PIXEL;
+        if let Some(available) = available_memory_bytes().filter(|&available| needed > available) {
+            return Err(RenderError::Settings(format!(
+                "a {}x{} frame needs about {:.1} GiB while it is rendered and written, \
+                 and this machine has {:.1} GiB available",
+                self.width,
+                self.height,
+                needed as f64 / GIB,
+                available as f64 / GIB
+            )));
+        }
         Ok(())
     }
+}
+
+/// Peak bytes per pixel of a frame being rendered and written: the tiles'
+/// results, the frame's ten floats, and the EXR encoder's copy of them; a
+/// bound on the peak memory `sppkit render` reports (docs/DESIGN.md).
+pub const FRAME_BYTES_PER_PIXEL: u64 = 160;
+
+const GIB: f64 = (1u64 << 30) as f64;
+
+/// The memory the system says it can give without swapping (Linux's
+/// `MemAvailable`); `None` where it does not say.
+fn available_memory_bytes() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|line| line.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
 }
 
 /// A frame with the count of samples that were NaN or infinite and left out.
@@ -122,7 +152,7 @@ impl<'a> Renderer<'a> {
             })
             .collect();
 
-        let n = (width * height) as usize;
+        let n = width as usize * height as usize;
         let mut frame = Frame {
             width: width as usize,
             height: height as usize,
@@ -136,7 +166,7 @@ impl<'a> Renderer<'a> {
             let tile_width = (x0 + TILE).min(width) - x0;
             for (i, sums) in pixels.into_iter().enumerate() {
                 let (x, y) = (x0 + i as u32 % tile_width, y0 + i as u32 / tile_width);
-                let index = (y * width + x) as usize;
+                let index = y as usize * width as usize + x as usize;
                 nonfinite_samples += sums.nonfinite as u64;
                 let finite = (settings.spp - sums.nonfinite).max(1) as f32;
                 let samples = settings.spp as f32;
@@ -240,6 +270,10 @@ pub fn render_sequence(job: &SequenceJob) -> Result<SequenceReport, RenderError>
             job.frames.start, job.frames.end
         )));
     }
+    job.camera_path
+        .check_frames(job.frames.clone())
+        .map_err(|problem| RenderError::Settings(format!("camera {}: {problem}", job.camera_name)))?;
+    let _lock = files::lock(&job.out_dir)?;
     std::fs::create_dir_all(&job.out_dir).map_err(|err| RenderError::io(&job.out_dir, err))?;
     let scene_name = job.scene.source.display().to_string();
     let scene_digest = job.scene.digest()?;

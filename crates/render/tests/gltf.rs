@@ -371,7 +371,12 @@ fn a_gltf_scene_and_its_obj_export_render_the_same_image() {
     gltf_scene.write_obj(dir.path(), "atrium").unwrap();
     let mut obj_scene = Scene::load(&dir.path().join("atrium.obj")).unwrap();
     obj_scene.set_environment_file(&atrium.join("scene.toml")).unwrap();
-    assert!(obj_scene.warnings.is_empty(), "{:?}", obj_scene.warnings);
+    // The export names the glTF's textures where they are, outside its folder,
+    // which is said once per texture; anything else would be a failure.
+    let (outside, other): (Vec<&String>, Vec<&String>) =
+        obj_scene.warnings.iter().partition(|warning| warning.contains("is outside the scene's folder"));
+    assert!(other.is_empty(), "{other:?}");
+    assert_eq!(outside.len(), gltf_scene.textures.len(), "{outside:?}");
     assert_eq!(obj_scene.triangles.len(), gltf_scene.triangles.len());
     let pose = gltf_scene.camera_path().at(60);
     let settings = RenderSettings { width: 48, height: 48, spp: 8, seed: 3, max_bounces: 1 };

@@ -59,7 +59,7 @@ const DEFAULT_FOV_Y_DEG: f32 = 40.0;
 
 impl CameraPath {
     pub fn load(path: &Path) -> Result<Self, SceneError> {
-        let text = std::fs::read_to_string(path).map_err(|err| SceneError::io(path, err))?;
+        let text = crate::reading::read_text(path)?;
         Self::parse(&text).map_err(|message| SceneError::invalid(path, message))
     }
 
@@ -82,17 +82,23 @@ impl CameraPath {
             }
         }
         for key in &keys {
-            let forward = key.look_at - key.position;
-            let finite = key.position.is_finite() && key.look_at.is_finite() && key.up.is_finite();
-            if !finite || forward.length() == 0.0 || forward.cross(key.up).length() == 0.0 {
-                return Err(format!(
-                    "key at frame {}: position, look_at and up must be finite, look_at must differ \
-                     from position, and up must not be parallel to the view direction",
-                    key.frame
-                ));
+            if let Some(problem) = pose_problem(key.position, key.look_at, key.up) {
+                return Err(format!("key at frame {}: {problem}", key.frame));
             }
         }
         Ok(Self { fov_y_deg, keys })
+    }
+
+    /// Checks the pose of every frame of `frames`: a path valid at its keys can
+    /// still pass its look direction through zero or along up between them.
+    pub fn check_frames(&self, frames: std::ops::Range<u32>) -> Result<(), String> {
+        for frame in frames {
+            let pose = self.at(frame);
+            if let Some(problem) = pose_problem(pose.position, pose.look_at, pose.up) {
+                return Err(format!("frame {frame}, between the camera path's keys: {problem}"));
+            }
+        }
+        Ok(())
     }
 
     /// SHA-256 of the path's values (exact, as Rust prints floats to round-trip).
@@ -134,6 +140,24 @@ impl CameraPath {
     }
 }
 
+/// What makes a camera pose unusable, if anything. The tolerances are
+/// relative: a look direction shorter than a millionth of the camera's
+/// distance from the origin, or within about 0.006 degrees of up.
+fn pose_problem(position: Vec3, look_at: Vec3, up: Vec3) -> Option<&'static str> {
+    if !(position.is_finite() && look_at.is_finite() && up.is_finite()) {
+        return Some("position, look_at and up must be finite");
+    }
+    let forward = look_at - position;
+    let scale = position.length().max(look_at.length()).max(1.0);
+    if forward.length() <= 1e-6 * scale {
+        return Some("look_at must differ from position");
+    }
+    if up.length() == 0.0 || forward.normalize().cross(up.normalize()).length() < 1e-4 {
+        return Some("up must not be zero or parallel to the view direction");
+    }
+    None
+}
+
 /// Uniform Catmull-Rom spline through p1 (t = 0) and p2 (t = 1).
 fn catmull_rom(p0: Vec3, p1: Vec3, p2: Vec3, p3: Vec3, t: f32) -> Vec3 {
     let t2 = t * t;
@@ -160,6 +184,23 @@ mod tests {
         look_at = [1.0, 2.0, 2.0]
         up = [0.0, 1.0, 0.0]
     "#;
+
+    #[test]
+    fn a_path_that_turns_its_view_through_zero_between_keys_names_the_frame() {
+        // Two keys looking in opposite directions from one point: the
+        // interpolated look-at passes through the position at the midpoint.
+        let keys = [(0, -1.0), (2, 1.0)].map(|(frame, z)| CameraKey {
+            frame,
+            position: Vec3::ZERO,
+            look_at: Vec3::new(0.0, 0.0, z),
+            up: Vec3::Y,
+        });
+        let path = CameraPath::new(40.0, keys.to_vec()).unwrap();
+        let message = path.check_frames(0..3).unwrap_err();
+        assert!(message.starts_with("frame 1,") && message.contains("look_at must differ"), "{message}");
+        path.check_frames(2..3).unwrap();
+        CameraPath::parse(TWO_KEYS).unwrap().check_frames(0..20).unwrap();
+    }
 
     #[test]
     fn keys_are_hit_exactly_and_held_outside_the_path() {

@@ -3,15 +3,17 @@ use std::path::{Path, PathBuf};
 /// Every failure names the file it comes from.
 #[derive(Debug, thiserror::Error)]
 pub enum SceneError {
-    #[error("{}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    #[error("{}: {error}", path.display())]
+    Io { path: PathBuf, error: std::io::Error },
     #[error("{}: {message}", path.display())]
     Invalid { path: PathBuf, message: String },
+    #[error(transparent)]
+    Files(#[from] files::Error),
 }
 
 impl SceneError {
-    pub fn io(path: &Path, source: std::io::Error) -> Self {
-        Self::Io { path: path.to_path_buf(), source }
+    pub fn io(path: &Path, error: std::io::Error) -> Self {
+        Self::Io { path: path.to_path_buf(), error }
     }
 
     pub fn invalid(path: &Path, message: impl Into<String>) -> Self {
@@ -21,6 +23,7 @@ impl SceneError {
     pub fn path(&self) -> &Path {
         match self {
             Self::Io { path, .. } | Self::Invalid { path, .. } => path,
+            Self::Files(error) => error.path(),
         }
     }
 }

@@ -17,7 +17,7 @@ use gltf::json::validation::Validate;
 use crate::cameras::{CameraKey, CameraPath};
 use crate::lights::PunctualLight;
 use crate::textures::{IDENTITY_UV_TRANSFORM, Texture, TextureChannel, TextureRef, Wrap};
-use crate::{Environment, Material, Scene, SceneError, Triangle};
+use crate::{Environment, Material, Scene, SceneError, Triangle, reading};
 
 /// How a glTF camera becomes a camera path.
 #[derive(Clone, Debug)]
@@ -37,18 +37,79 @@ impl Default for GltfOptions {
 const SUPPORTED_EXTENSIONS: [&str; 3] =
     ["KHR_lights_punctual", "KHR_materials_emissive_strength", "KHR_texture_transform"];
 
+/// Where a glTF URI that is not a `data:` URI points: `file:` URIs as they
+/// are, others percent-decoded relative to the file's folder (as the gltf
+/// crate reads them).
+fn uri_file(folder: &Path, uri: &str) -> Option<(String, PathBuf)> {
+    if uri.starts_with("data:") {
+        return None;
+    }
+    let reference = match uri.strip_prefix("file://").or_else(|| uri.strip_prefix("file:")) {
+        Some(file) => file.to_string(),
+        None => percent_encoding::percent_decode_str(uri).decode_utf8_lossy().into_owned(),
+    };
+    let file = folder.join(&reference);
+    Some((reference, file))
+}
+
+/// Every buffer's bytes: a file's first `byteLength` bytes (only a regular
+/// file, and never more than the buffer declares), a `data:` URI, or the
+/// GLB's binary chunk.
+fn load_buffers(
+    document: &gltf::Document,
+    path: &Path,
+    folder: &Path,
+    mut blob: Option<Vec<u8>>,
+    warnings: &mut Vec<String>,
+) -> Result<Vec<gltf::buffer::Data>, SceneError> {
+    let mut buffers = Vec::new();
+    for buffer in document.buffers() {
+        let declared = buffer.length() as u64;
+        let source = buffer.source();
+        let mut bytes = match source {
+            gltf::buffer::Source::Uri(uri) if let Some((reference, file)) = uri_file(folder, uri) => {
+                if reading::leaves_folder(Path::new(&reference)) {
+                    warnings.push(crate::obj::outside_warning(path, &reference, &file));
+                }
+                let bytes = reading::read_prefix(&file, declared, reading::MAX_GEOMETRY_BYTES)?;
+                if (bytes.len() as u64) < declared {
+                    return Err(SceneError::invalid(
+                        &file,
+                        format!(
+                            "holds {} bytes, fewer than the byteLength {declared} that buffer {} of {} declares",
+                            bytes.len(),
+                            buffer.index(),
+                            path.display()
+                        ),
+                    ));
+                }
+                bytes
+            }
+            source => {
+                gltf::buffer::Data::from_source_and_blob(source, None, &mut blob)
+                    .map_err(|err| SceneError::invalid(path, format!("cannot load buffer {}: {err}", buffer.index())))?
+                    .0
+            }
+        };
+        while bytes.len() % 4 != 0 {
+            bytes.push(0);
+        }
+        buffers.push(gltf::buffer::Data(bytes));
+    }
+    Ok(buffers)
+}
+
 /// Deepest node hierarchy accepted; deeper ones are cycles in a broken file.
 const MAX_DEPTH: usize = 256;
 
 pub fn load(path: &Path, options: &GltfOptions) -> Result<Scene, SceneError> {
-    let bytes = std::fs::read(path).map_err(|err| SceneError::io(path, err))?;
+    let bytes = reading::read_file(path, reading::MAX_GEOMETRY_BYTES)?;
     let gltf::Gltf { document, blob } = gltf::Gltf::from_slice_without_validation(&bytes)
         .map_err(|err| SceneError::invalid(path, format!("cannot parse glTF: {err}")))?;
     let mut warnings = Vec::new();
     let missing_images = validate(&document, path, &mut warnings)?;
     let folder = path.parent().unwrap_or(Path::new("."));
-    let buffers = gltf::import_buffers(&document, Some(folder), blob)
-        .map_err(|err| SceneError::invalid(path, format!("cannot load its buffers: {err}")))?;
+    let buffers = load_buffers(&document, path, folder, blob, &mut warnings)?;
 
     let mut loader = Loader {
         path,
@@ -90,8 +151,10 @@ pub fn load(path: &Path, options: &GltfOptions) -> Result<Scene, SceneError> {
 
     let mut files = vec![path.to_path_buf()];
     for buffer in document.buffers() {
-        if let gltf::buffer::Source::Uri(uri) = buffer.source() {
-            files.push(folder.join(uri));
+        if let gltf::buffer::Source::Uri(uri) = buffer.source()
+            && let Some((_, file)) = uri_file(folder, uri)
+        {
+            files.push(file);
         }
     }
     files.extend(loader.textures.iter().map(|t| t.path.clone()).filter(|p| p.is_file()));
@@ -262,12 +325,22 @@ impl Loader<'_> {
             return *decoded;
         }
         let image = self.document.images().nth(image_index)?;
-        let (label, file) = match image.source() {
-            gltf::image::Source::Uri { uri, .. } if !uri.starts_with("data:") => {
-                (uri.to_string(), self.folder.join(uri))
+        let (label, file, checked) = match image.source() {
+            gltf::image::Source::Uri { uri, .. } if let Some((reference, file)) = uri_file(self.folder, uri) => {
+                if reading::leaves_folder(Path::new(&reference)) {
+                    self.warnings.push(crate::obj::outside_warning(self.path, &reference, &file));
+                }
+                let checked = reading::check_regular_file(&file, reading::MAX_IMAGE_BYTES).map(|_| ());
+                (uri.to_string(), file, checked)
             }
-            _ => (format!("image {image_index}"), self.path.to_path_buf()),
+            _ => (format!("image {image_index}"), self.path.to_path_buf(), Ok(())),
         };
+        if let Err(err) = checked {
+            self.warnings
+                .push(format!("{}: cannot load {label} ({err}); textures using it are ignored", self.path.display()));
+            self.decoded_images.insert(image_index, None);
+            return None;
+        }
         let decoded = match gltf::image::Data::from_source(image.source(), Some(self.folder), self.buffers) {
             Ok(data) => match texture_from(&data, file) {
                 Some(texture) => {
@@ -469,12 +542,17 @@ impl Loader<'_> {
         let chosen = match &options.camera_name {
             Some(name) => Some(
                 self.cameras.iter().find(|(_, node, camera, _)| node == name || camera == name).ok_or_else(|| {
-                    let names: Vec<String> =
-                        self.cameras.iter().map(|(_, node, camera, _)| format!("{node} ({camera})")).collect();
-                    SceneError::invalid(
-                        self.path,
-                        format!("no camera named `{name}`; the file has: {}", names.join(", ")),
-                    )
+                    let names: Vec<String> = self
+                        .cameras
+                        .iter()
+                        .map(|(_, node, camera, _)| format!("`{node}` (camera `{camera}`)"))
+                        .collect();
+                    let has = if names.is_empty() {
+                        "the file has no cameras".to_string()
+                    } else {
+                        format!("the file has {}", names.join(", "))
+                    };
+                    SceneError::invalid(self.path, format!("no camera named `{name}`; {has}"))
                 })?,
             ),
             None => self.cameras.first(),

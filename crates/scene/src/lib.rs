@@ -13,6 +13,7 @@ mod gltf;
 pub mod lights;
 mod obj;
 mod obj_writer;
+pub mod reading;
 pub mod textures;
 
 use std::path::{Path, PathBuf};
@@ -170,6 +171,13 @@ impl Scene {
         let (geometry_path, folder) =
             if metadata.is_dir() { (find_geometry_file(path)?, Some(path)) } else { (path.to_path_buf(), None) };
         let mut scene = match extension(&geometry_path).as_deref() {
+            Some("obj") if gltf_options.camera_name.is_some() => {
+                return Err(SceneError::invalid(
+                    &geometry_path,
+                    "--camera-name chooses a glTF camera, but this is an OBJ scene: give its camera path \
+                     with camera.toml beside it or --camera FILE",
+                ));
+            }
             Some("obj") => obj::load(&geometry_path)?,
             Some("gltf" | "glb") => gltf::load(&geometry_path, gltf_options)?,
             _ => {
@@ -221,7 +229,7 @@ impl Scene {
         files.dedup();
         let mut hasher = Sha256::new();
         for file in &files {
-            let bytes = std::fs::read(file).map_err(|err| SceneError::io(file, err))?;
+            let bytes = reading::read_file(file, reading::MAX_GEOMETRY_BYTES)?;
             hasher.update(file.file_name().unwrap_or_default().as_encoded_bytes());
             hasher.update((bytes.len() as u64).to_le_bytes());
             hasher.update(&bytes);

@@ -13,21 +13,48 @@ use std::path::{Path, PathBuf};
 
 use glam::{Vec2, Vec3};
 
-use crate::{Environment, Material, Scene, SceneError, Texture, TextureChannel, TextureRef, Triangle};
+use crate::{Environment, Material, Scene, SceneError, Texture, TextureChannel, TextureRef, Triangle, reading};
+
+/// The warning for a file reference that leaves the scene's folder.
+pub(crate) fn outside_warning(scene: &Path, reference: &str, file: &Path) -> String {
+    format!(
+        "{}: `{reference}` is outside the scene's folder ({}); it is read all the same",
+        scene.display(),
+        file.display()
+    )
+}
 
 pub fn load(path: &Path) -> Result<Scene, SceneError> {
     let options = tobj::LoadOptions { triangulate: true, single_index: true, ignore_points: true, ignore_lines: true };
     let folder = path.parent().unwrap_or(Path::new("."));
+    reading::check_regular_file(path, reading::MAX_GEOMETRY_BYTES)?;
     let file = std::fs::File::open(path).map_err(|err| SceneError::io(path, err))?;
-    // The material libraries are read through this loader to know which files the scene uses.
+    // The material libraries are read through this loader to know which files
+    // the scene uses, and to refuse special or oversized files before tobj
+    // reads them (a missing one only warns, below).
     let libraries = std::cell::RefCell::new(Vec::new());
+    let refused = std::cell::RefCell::new(None);
     let (models, materials) = tobj::load_obj_buf(&mut std::io::BufReader::new(file), &options, |name| {
         let library = folder.join(name);
-        libraries.borrow_mut().push(library.clone());
+        libraries.borrow_mut().push((name.to_path_buf(), library.clone()));
+        if library.exists()
+            && let Err(err) = reading::check_regular_file(&library, reading::MAX_TEXT_BYTES)
+        {
+            refused.replace(Some(err));
+            return Err(tobj::LoadError::OpenFileFailed);
+        }
         tobj::load_mtl(library)
     })
     .map_err(|err| SceneError::invalid(path, format!("cannot parse OBJ: {err}")))?;
+    if let Some(err) = refused.into_inner() {
+        return Err(err);
+    }
     let mut warnings = Vec::new();
+    for (name, library) in libraries.borrow().iter() {
+        if reading::leaves_folder(name) {
+            warnings.push(outside_warning(path, &name.display().to_string(), library));
+        }
+    }
     let library_failed = materials.is_err();
     let obj_materials = materials.unwrap_or_else(|err| {
         warnings
@@ -80,7 +107,7 @@ pub fn load(path: &Path) -> Result<Scene, SceneError> {
     }
 
     let mut files = vec![path.to_path_buf()];
-    files.extend(libraries.into_inner().into_iter().filter(|library| library.is_file()));
+    files.extend(libraries.into_inner().into_iter().map(|(_, library)| library).filter(|library| library.is_file()));
     files.extend(textures.textures.iter().map(|texture| texture.path.clone()));
     Ok(Scene {
         source: path.to_path_buf(),
@@ -147,6 +174,9 @@ impl TextureCache {
         let path = folder.join(texture_file_name(name));
         if let Some(&index) = self.by_path.get(&path) {
             return Some(TextureRef::plain(index, channel));
+        }
+        if reading::leaves_folder(Path::new(&texture_file_name(name))) {
+            warnings.push(outside_warning(folder, name, &path));
         }
         match Texture::load(&path) {
             Ok(texture) => {

@@ -48,7 +48,7 @@ impl Scene {
         }
         for (file, text) in [(format!("{name}.obj"), obj), (format!("{name}.mtl"), mtl)] {
             let path = folder.join(file);
-            std::fs::write(&path, text).map_err(|err| SceneError::io(&path, err))?;
+            files::write(&path, text)?;
         }
         Ok(())
     }

@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use glam::{Mat4, Vec3};
 use serde_json::{Value, json};
 
@@ -145,7 +145,7 @@ impl GltfWriter {
     /// Writes `NAME.gltf` and `NAME.bin` into `folder`.
     pub fn write(self, folder: &Path, name: &str) -> Result<()> {
         let bin_name = format!("{name}.bin");
-        std::fs::write(folder.join(&bin_name), &self.bin).with_context(|| format!("writing {bin_name}"))?;
+        files::write(&folder.join(&bin_name), &self.bin)?;
         let node_indices: Vec<usize> = (0..self.nodes.len()).collect();
         let document = json!({
             "asset": {"version": "2.0", "generator": "sppkit scenegen"},
@@ -162,7 +162,6 @@ impl GltfWriter {
             "accessors": self.accessors,
         });
         let path = folder.join(format!("{name}.gltf"));
-        std::fs::write(&path, serde_json::to_string(&document)? + "\n")
-            .with_context(|| format!("writing {}", path.display()))
+        Ok(files::write(&path, serde_json::to_string(&document)? + "\n")?)
     }
 }

@@ -38,7 +38,7 @@ pub fn write_camera(folder: &Path, name: &str, fov_y_deg: f32, keys: &[CameraKey
         );
     }
     let path = folder.join(name);
-    std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))
+    Ok(files::write(&path, text)?)
 }
 
 /// Writes `scene.toml`: a constant sky and optionally a sun (direction towards it, irradiance).
@@ -51,7 +51,7 @@ pub fn write_environment(folder: &Path, sky: [f32; 3], sun: Option<([f32; 3], [f
         );
     }
     let path = folder.join("scene.toml");
-    std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))
+    Ok(files::write(&path, text)?)
 }
 
 /// Writes one scene into the folder given; returns its instanced triangle count.

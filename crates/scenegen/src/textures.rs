@@ -45,7 +45,9 @@ fn save_rgb(path: &Path, pixel: impl Fn(f32, f32) -> [f32; 3]) -> Result<()> {
         let (u, v) = ((x as f32 + 0.5) / SIZE as f32, (y as f32 + 0.5) / SIZE as f32);
         Rgb(pixel(u, v).map(to_byte))
     });
-    image.save(path).with_context(|| format!("writing {}", path.display()))
+    let staged = files::StagedFile::new(path)?;
+    image.save(staged.path()).with_context(|| format!("writing {}", path.display()))?;
+    Ok(staged.commit()?)
 }
 
 fn mix(a: [f32; 3], b: [f32; 3], t: f32) -> [f32; 3] {
@@ -124,5 +126,7 @@ pub fn leaf(path: &Path, colour: [f32; 3], seed: u64) -> Result<()> {
         let rgb = if rib { scale(colour, 1.4) } else { scale(colour, shade) };
         Rgba([to_byte(rgb[0]), to_byte(rgb[1]), to_byte(rgb[2]), if inside { 255 } else { 0 }])
     });
-    image.save(path).with_context(|| format!("writing {}", path.display()))
+    let staged = files::StagedFile::new(path)?;
+    image.save(staged.path()).with_context(|| format!("writing {}", path.display()))?;
+    Ok(staged.commit()?)
 }

@@ -1,0 +1,447 @@
+//! The one way sppkit writes a user's files.
+//!
+//! Every file and folder is written under a temporary name beside its final
+//! one (`NAME.partial.EXT`), flushed to disk, renamed into place, and its
+//! folder flushed after the rename, so a kill or a power loss leaves the old
+//! version or the new one under the final name, never a half-written or empty
+//! file. A temporary is removed on every error path (when its guard drops).
+//! A folder that is replaced whole is swapped in one step where the system
+//! can (`renameat2(RENAME_EXCHANGE)`), else renamed aside first and recovered
+//! from on the next start. Output folders are locked so that two processes
+//! never write into one.
+//!
+//! For tests, `SPPKIT_ABORT_BEFORE_STEP=N` aborts the process (no destructors
+//! run, as under kill -9) just before its Nth filesystem step here.
+
+use std::fs::{File, OpenOptions};
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// An environment variable that makes the process abort before its Nth step.
+pub const ABORT_BEFORE_STEP: &str = "SPPKIT_ABORT_BEFORE_STEP";
+
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error("cannot {action} {}: {error}", path.display())]
+    Io { action: &'static str, path: PathBuf, error: std::io::Error },
+    #[error("{} is a file, not a folder", path.display())]
+    NotAFolder { path: PathBuf },
+    #[error("{} is in use by process {pid} (it holds {}); wait for it to finish", folder.display(), lock.display())]
+    InUse { folder: PathBuf, lock: PathBuf, pid: String },
+}
+
+impl Error {
+    /// The file or folder the error is about.
+    pub fn path(&self) -> &Path {
+        match self {
+            Self::Io { path, .. } | Self::NotAFolder { path } => path,
+            Self::InUse { folder, .. } => folder,
+        }
+    }
+}
+
+fn io_error(action: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> Error {
+    let path = path.to_path_buf();
+    move |error| Error::Io { action, path, error }
+}
+
+/// Writes `bytes` to `path`, atomically and durably.
+pub fn write(path: &Path, bytes: impl AsRef<[u8]>) -> Result<(), Error> {
+    let staged = StagedFile::new(path)?;
+    std::fs::write(staged.path(), bytes).map_err(io_error("write", path))?;
+    staged.commit()
+}
+
+/// The temporary name beside `path`: `.partial` goes before the extension, so
+/// that writers that choose a format by extension still see it.
+pub fn partial_path(path: &Path) -> PathBuf {
+    let stem = path.file_stem().unwrap_or_default();
+    let mut name = stem.to_os_string();
+    name.push(".partial");
+    if let Some(extension) = path.extension() {
+        name.push(".");
+        name.push(extension);
+    }
+    path.with_file_name(name)
+}
+
+/// The name an old folder is renamed to while a new one replaces it, where the
+/// system cannot exchange the two in one step.
+fn aside_path(folder: &Path) -> PathBuf {
+    let mut name = folder.file_name().unwrap_or_default().to_os_string();
+    name.push(".replaced");
+    folder.with_file_name(name)
+}
+
+fn lock_path(folder: &Path) -> PathBuf {
+    let mut name = std::ffi::OsString::from(".");
+    name.push(folder.file_name().unwrap_or_default());
+    name.push(".lock");
+    folder.with_file_name(name)
+}
+
+/// A file being written under its temporary name; [`StagedFile::commit`] puts
+/// it in place, dropping it uncommitted removes it.
+#[derive(Debug)]
+pub struct StagedFile {
+    target: PathBuf,
+    partial: PathBuf,
+    committed: bool,
+}
+
+impl StagedFile {
+    /// Removes a temporary left by a killed run, if any.
+    pub fn new(target: &Path) -> Result<Self, Error> {
+        let partial = partial_path(target);
+        if partial.symlink_metadata().is_ok() {
+            step("remove the leftover", &partial);
+            std::fs::remove_file(&partial).map_err(io_error("remove the leftover", &partial))?;
+        }
+        Ok(Self { target: target.to_path_buf(), partial, committed: false })
+    }
+
+    /// Where the writer writes.
+    pub fn path(&self) -> &Path {
+        &self.partial
+    }
+
+    pub fn commit(mut self) -> Result<(), Error> {
+        sync_file(&self.partial)?;
+        step("rename", &self.partial);
+        std::fs::rename(&self.partial, &self.target).map_err(io_error("write", &self.target))?;
+        self.committed = true;
+        sync_parent(&self.target)
+    }
+}
+
+impl Drop for StagedFile {
+    fn drop(&mut self) {
+        if !self.committed {
+            let _ = std::fs::remove_file(&self.partial);
+        }
+    }
+}
+
+/// A folder being built under its temporary name, to replace `target` whole.
+/// It holds `target`'s lock from creation to commit or drop.
+#[derive(Debug)]
+pub struct StagedFolder {
+    target: PathBuf,
+    partial: PathBuf,
+    committed: bool,
+    _lock: FolderLock,
+}
+
+impl StagedFolder {
+    /// Locks `target`, recovers from a replacement a kill interrupted, and
+    /// creates an empty temporary folder (removing one a killed run left).
+    pub fn new(target: &Path) -> Result<Self, Error> {
+        let lock = lock(target)?;
+        recover_aside(target)?;
+        let partial = partial_path(target);
+        if partial.symlink_metadata().is_ok() {
+            step("remove the leftover", &partial);
+            std::fs::remove_dir_all(&partial).map_err(io_error("remove the leftover", &partial))?;
+        }
+        step("create", &partial);
+        std::fs::create_dir_all(&partial).map_err(io_error("create", &partial))?;
+        Ok(Self { target: target.to_path_buf(), partial, committed: false, _lock: lock })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.partial
+    }
+
+    /// Flushes every file, then puts the folder in place of `target`.
+    pub fn commit(mut self) -> Result<(), Error> {
+        sync_tree(&self.partial)?;
+        if self.target.symlink_metadata().is_err() {
+            step("rename", &self.partial);
+            std::fs::rename(&self.partial, &self.target).map_err(io_error("write", &self.target))?;
+            self.committed = true;
+            return sync_parent(&self.target);
+        }
+        if exchange(&self.partial, &self.target).is_ok() {
+            self.committed = true;
+            sync_parent(&self.target)?;
+            step("remove the old", &self.partial);
+            return std::fs::remove_dir_all(&self.partial).map_err(io_error("remove the old", &self.partial));
+        }
+        let aside = aside_path(&self.target);
+        step("rename aside", &self.target);
+        std::fs::rename(&self.target, &aside).map_err(io_error("rename aside", &self.target))?;
+        step("rename", &self.partial);
+        std::fs::rename(&self.partial, &self.target).map_err(io_error("write", &self.target))?;
+        self.committed = true;
+        sync_parent(&self.target)?;
+        step("remove the old", &aside);
+        std::fs::remove_dir_all(&aside).map_err(io_error("remove the old", &aside))
+    }
+}
+
+impl Drop for StagedFolder {
+    fn drop(&mut self) {
+        if !self.committed {
+            let _ = std::fs::remove_dir_all(&self.partial);
+        }
+    }
+}
+
+/// Swaps two paths in one step, where the system can.
+#[cfg(any(target_os = "linux", target_os = "android", target_vendor = "apple"))]
+fn exchange(a: &Path, b: &Path) -> Result<(), std::io::Error> {
+    use rustix::fs::{CWD, RenameFlags, renameat_with};
+    step("exchange", a);
+    renameat_with(CWD, a, CWD, b, RenameFlags::EXCHANGE).map_err(std::io::Error::from)
+}
+
+#[cfg(not(any(target_os = "linux", target_os = "android", target_vendor = "apple")))]
+fn exchange(_: &Path, _: &Path) -> Result<(), std::io::Error> {
+    Err(std::io::ErrorKind::Unsupported.into())
+}
+
+/// Finishes or undoes a replacement that a kill interrupted between renaming
+/// the old folder aside and renaming the new one in. The new one is renamed
+/// in only after the old one is aside, so where both exist the target is new.
+fn recover_aside(target: &Path) -> Result<(), Error> {
+    let aside = aside_path(target);
+    if aside.symlink_metadata().is_err() {
+        return Ok(());
+    }
+    if target.symlink_metadata().is_ok() {
+        step("remove the old", &aside);
+        std::fs::remove_dir_all(&aside).map_err(io_error("remove the old", &aside))
+    } else {
+        step("restore", &aside);
+        std::fs::rename(&aside, target).map_err(io_error("restore", target))?;
+        sync_parent(target)
+    }
+}
+
+/// An advisory lock on an output folder, released when dropped. The lock file
+/// (`.NAME.lock` beside the folder, holding the owner's process id) stays:
+/// removing it would let a third process lock a file the second still waits on.
+#[derive(Debug)]
+pub struct FolderLock {
+    _file: File,
+}
+
+/// Locks `folder` (which need not exist yet) for this process, or says which
+/// process holds it.
+pub fn lock(folder: &Path) -> Result<FolderLock, Error> {
+    if folder.metadata().is_ok_and(|metadata| !metadata.is_dir()) {
+        return Err(Error::NotAFolder { path: folder.to_path_buf() });
+    }
+    let path = lock_path(folder);
+    if let Some(parent) = path.parent().filter(|parent| !parent.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).map_err(io_error("create", parent))?;
+    }
+    let mut file = OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .map_err(io_error("open the lock file", &path))?;
+    match file.try_lock() {
+        Ok(()) => {
+            file.set_len(0).map_err(io_error("write", &path))?;
+            file.write_all(std::process::id().to_string().as_bytes()).map_err(io_error("write", &path))?;
+            Ok(FolderLock { _file: file })
+        }
+        Err(std::fs::TryLockError::WouldBlock) => {
+            let mut pid = String::new();
+            let _ = file.read_to_string(&mut pid);
+            let pid = if pid.trim().is_empty() { "unknown".to_string() } else { pid.trim().to_string() };
+            Err(Error::InUse { folder: folder.to_path_buf(), lock: path, pid })
+        }
+        Err(std::fs::TryLockError::Error(error)) => Err(Error::Io { action: "lock", path, error }),
+    }
+}
+
+fn sync_file(path: &Path) -> Result<(), Error> {
+    step("sync", path);
+    File::open(path).and_then(|file| file.sync_all()).map_err(io_error("flush", path))
+}
+
+fn sync_parent(path: &Path) -> Result<(), Error> {
+    let parent = path.parent().filter(|parent| !parent.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    sync_file(parent)
+}
+
+/// Flushes every file under `folder`, then the folders themselves.
+fn sync_tree(folder: &Path) -> Result<(), Error> {
+    for entry in std::fs::read_dir(folder).map_err(io_error("read", folder))? {
+        let entry = entry.map_err(io_error("read", folder))?;
+        let kind = entry.file_type().map_err(io_error("read", &entry.path()))?;
+        if kind.is_dir() {
+            sync_tree(&entry.path())?;
+        } else if kind.is_file() {
+            sync_file(&entry.path())?;
+        }
+    }
+    sync_file(folder)
+}
+
+fn abort_before_step() -> Option<usize> {
+    static STEP: OnceLock<Option<usize>> = OnceLock::new();
+    *STEP.get_or_init(|| std::env::var(ABORT_BEFORE_STEP).ok()?.parse().ok())
+}
+
+/// Counts a filesystem step, and aborts before it where the test hook asks.
+fn step(name: &str, path: &Path) {
+    static STEPS: AtomicUsize = AtomicUsize::new(0);
+    let number = STEPS.fetch_add(1, Ordering::Relaxed) + 1;
+    #[cfg(test)]
+    TRACE.with(|trace| trace.borrow_mut().push(format!("{name} {}", path.file_name().unwrap_or_default().display())));
+    if abort_before_step() == Some(number) {
+        eprintln!("{ABORT_BEFORE_STEP}: aborting before step {number}: {name} {}", path.display());
+        std::process::abort();
+    }
+}
+
+#[cfg(test)]
+thread_local! {
+    static TRACE: std::cell::RefCell<Vec<String>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn traced(work: impl FnOnce()) -> Vec<String> {
+        TRACE.with(|trace| trace.borrow_mut().clear());
+        work();
+        TRACE.with(|trace| trace.take())
+    }
+
+    #[test]
+    fn partial_names_keep_the_extension() {
+        assert_eq!(partial_path(Path::new("a/frame_00001.exr")), Path::new("a/frame_00001.partial.exr"));
+        assert_eq!(partial_path(Path::new("a/latest")), Path::new("a/latest.partial"));
+        assert_eq!(partial_path(Path::new("ds")), Path::new("ds.partial"));
+    }
+
+    #[test]
+    fn a_file_is_flushed_before_its_rename_and_its_folder_after() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("notes.txt");
+        let trace = traced(|| write(&path, "one").unwrap());
+        assert_eq!(
+            trace,
+            [
+                "sync notes.partial.txt",
+                "rename notes.partial.txt",
+                &format!("sync {}", dir.path().file_name().unwrap().display())
+            ]
+        );
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), "one");
+        write(&path, "two").unwrap();
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), "two");
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+
+    #[test]
+    fn an_uncommitted_file_leaves_nothing_and_the_old_one_untouched() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.png");
+        write(&path, "old").unwrap();
+        let staged = StagedFile::new(&path).unwrap();
+        std::fs::write(staged.path(), "half").unwrap();
+        drop(staged);
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), "old");
+        assert!(!partial_path(&path).exists());
+    }
+
+    #[test]
+    fn a_leftover_temporary_is_removed_before_writing() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("latest");
+        std::fs::write(partial_path(&path), "from a killed run").unwrap();
+        write(&path, "new").unwrap();
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), "new");
+        assert!(!partial_path(&path).exists());
+    }
+
+    #[test]
+    fn a_folder_is_flushed_whole_then_swapped_in() {
+        let dir = tempfile::tempdir().unwrap();
+        let target = dir.path().join("ds");
+        let staged = StagedFolder::new(&target).unwrap();
+        std::fs::write(staged.path().join("a.npy"), "first").unwrap();
+        staged.commit().unwrap();
+
+        let staged = StagedFolder::new(&target).unwrap();
+        std::fs::write(staged.path().join("a.npy"), "second").unwrap();
+        let trace = traced(|| staged.commit().unwrap());
+        assert_eq!(trace[..3], ["sync a.npy", "sync ds.partial", "exchange ds.partial"]);
+        assert_eq!(trace.last().unwrap(), "remove the old ds.partial");
+        assert_eq!(std::fs::read_to_string(target.join("a.npy")).unwrap(), "second");
+        assert!(!partial_path(&target).exists());
+    }
+
+    #[test]
+    fn a_dropped_folder_leaves_the_old_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let target = dir.path().join("ds");
+        std::fs::create_dir(&target).unwrap();
+        std::fs::write(target.join("a.npy"), "old").unwrap();
+        let staged = StagedFolder::new(&target).unwrap();
+        std::fs::write(staged.path().join("a.npy"), "new").unwrap();
+        drop(staged);
+        assert_eq!(std::fs::read_to_string(target.join("a.npy")).unwrap(), "old");
+        assert!(!partial_path(&target).exists());
+    }
+
+    #[test]
+    fn a_replacement_killed_with_the_old_folder_aside_is_undone() {
+        let dir = tempfile::tempdir().unwrap();
+        let target = dir.path().join("ds");
+        std::fs::create_dir(aside_path(&target)).unwrap();
+        std::fs::write(aside_path(&target).join("a.npy"), "old").unwrap();
+        drop(StagedFolder::new(&target).unwrap());
+        assert_eq!(std::fs::read_to_string(target.join("a.npy")).unwrap(), "old");
+        assert!(!aside_path(&target).exists());
+    }
+
+    #[test]
+    fn a_replacement_killed_after_the_new_folder_went_in_is_finished() {
+        let dir = tempfile::tempdir().unwrap();
+        let target = dir.path().join("ds");
+        for (folder, text) in [(target.clone(), "new"), (aside_path(&target), "old")] {
+            std::fs::create_dir(&folder).unwrap();
+            std::fs::write(folder.join("a.npy"), text).unwrap();
+        }
+        drop(StagedFolder::new(&target).unwrap());
+        assert_eq!(std::fs::read_to_string(target.join("a.npy")).unwrap(), "new");
+        assert!(!aside_path(&target).exists());
+    }
+
+    #[test]
+    fn a_locked_folder_names_its_process() {
+        let dir = tempfile::tempdir().unwrap();
+        let folder = dir.path().join("frames");
+        let held = lock(&folder).unwrap();
+        let message = lock(&folder).unwrap_err().to_string();
+        assert!(message.contains(&format!("is in use by process {}", std::process::id())), "{message}");
+        assert!(StagedFolder::new(&folder).is_err());
+        drop(held);
+        lock(&folder).unwrap();
+        let file = dir.path().join("notes.txt");
+        std::fs::write(&file, "mine").unwrap();
+        assert_eq!(lock(&file).unwrap_err().to_string(), format!("{} is a file, not a folder", file.display()));
+        assert!(StagedFolder::new(&file).is_err());
+        assert_eq!(std::fs::read_to_string(&file).unwrap(), "mine");
+    }
+
+    #[test]
+    fn an_io_error_is_said_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let error = write(&dir.path().join("missing/notes.txt"), "x").unwrap_err();
+        let message = error.to_string();
+        assert!(message.starts_with("cannot write ") && message.contains("notes.txt"), "{message}");
+        assert!(std::error::Error::source(&error).is_none());
+    }
+}
