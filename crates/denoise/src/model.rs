@@ -109,6 +109,22 @@ impl NetworkConfig {
         1 << self.encoder_widths.len()
     }
 
+    /// Bytes training holds per pixel of each frame of a batch: the floats of
+    /// every activation kept for the backward pass (per encoder level, the
+    /// block's first convolution, its state, the concatenation and its
+    /// convolutions; per decoder level, the upsampled input, the skip
+    /// concatenation and two convolutions), at each level's resolution, with
+    /// their gradients and burn's workspace. The factor 2.5 bounds the
+    /// measured peak: 1.4 GiB for the study's network on 4 x 7 x 128x128 is
+    /// 2.1 copies of those floats (`cargo bench -p denoise --bench step`).
+    pub fn training_bytes_per_pixel(&self) -> f64 {
+        let per_level = (3 + self.recurrent_convs + 3) as f64;
+        let levels: f64 =
+            self.encoder_widths.iter().enumerate().map(|(l, &w)| per_level * w as f64 / 4f64.powi(l as i32)).sum();
+        let bottleneck = 4.0 * self.bottleneck_width as f64 / 4f64.powi(self.encoder_widths.len() as i32);
+        4.0 * 2.5 * (levels + bottleneck)
+    }
+
     pub fn validate(&self) -> Result<(), String> {
         if self.encoder_widths.is_empty() || self.encoder_widths.contains(&0) || self.bottleneck_width == 0 {
             return Err(format!(

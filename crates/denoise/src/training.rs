@@ -100,6 +100,16 @@ impl TrainConfig {
                  frames {frames} and size {size} positive"
             ));
         }
+        let pixels = size as f64 * frames as f64 * crop as f64 * crop as f64;
+        let needed = pixels * self.network.training_bytes_per_pixel();
+        if let Some(available) = render::available_memory_bytes().filter(|&available| needed > available as f64) {
+            return Err(format!(
+                "batch: {size} crops x {frames} frames of {crop}x{crop} need about {:.1} GiB to train, \
+                 and this machine has {:.1} GiB available",
+                needed / render::GIB,
+                available as f64 / render::GIB
+            ));
+        }
         if self.validation.as_ref().is_some_and(|v| v.frames == Some(0)) {
             return Err("validation.frames must be at least 1 (or absent, for every frame)".into());
         }

@@ -263,3 +263,24 @@ fn a_damaged_checkpoint_is_refused_by_name() {
         .to_string();
     assert!(err.contains("does not match its SHA-256"), "{err}");
 }
+
+#[test]
+fn a_batch_larger_than_the_machines_memory_is_refused_with_the_figure() {
+    if !cfg!(target_os = "linux") {
+        eprintln!("skipped: the available memory is read from Linux's /proc/meminfo");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    write_pair(dir.path(), 16, 16, 3);
+    let mut config = config(dir.path(), Loss::L1, 1);
+    config.network = NetworkConfig::default();
+    config.batch = BatchShape { crop: 128, frames: 7, size: 100_000, order: BatchOrder::Independent };
+    let model = dir.path().join("model");
+    let err = train(&config, &model, &Device::flex().autodiff(), &quiet(), |_| ControlFlow::Continue(()))
+        .err()
+        .expect("100000 crops of 7 frames of 128x128 do not fit")
+        .to_string();
+    assert!(err.contains("batch: 100000 crops x 7 frames of 128x128 need about"), "{err}");
+    assert!(err.contains("GiB available"), "{err}");
+    assert!(!model.exists(), "a refused run leaves no model folder");
+}

@@ -94,11 +94,11 @@ impl RenderSettings {
 /// bound on the peak memory `sppkit render` reports (docs/DESIGN.md).
 pub const FRAME_BYTES_PER_PIXEL: u64 = 160;
 
-const GIB: f64 = (1u64 << 30) as f64;
+pub const GIB: f64 = (1u64 << 30) as f64;
 
 /// The memory the system says it can give without swapping (Linux's
 /// `MemAvailable`); `None` where it does not say.
-fn available_memory_bytes() -> Option<u64> {
+pub fn available_memory_bytes() -> Option<u64> {
     let text = std::fs::read_to_string("/proc/meminfo").ok()?;
     let line = text.lines().find(|line| line.starts_with("MemAvailable:"))?;
     let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
