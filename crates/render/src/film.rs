@@ -123,6 +123,7 @@ pub struct ExrChannels {
 
 impl ExrChannels {
     pub fn read(path: &Path) -> Result<Self, RenderError> {
+        check_declared_size(path)?;
         let image = read()
             .no_deep_data()
             .largest_resolution_level()
@@ -161,6 +162,33 @@ impl ExrChannels {
         let [x, y, z] = [self.channel(names[0])?, self.channel(names[1])?, self.channel(names[2])?];
         Ok((0..self.width * self.height).map(|i| [x[i], y[i], z[i]]).collect())
     }
+}
+
+/// Refuses a file whose headers declare more samples than this machine can
+/// hold, before the EXR reader allocates for them: a few bytes of header can
+/// declare a 2^31 x 2^31 image (found by `bench/fuzz.sh`).
+fn check_declared_size(path: &Path) -> Result<(), RenderError> {
+    let meta = exr::meta::MetaData::read_from_file(path, false)
+        .map_err(|err| RenderError::Exr { path: path.to_path_buf(), message: err.to_string() })?;
+    let available = crate::available_memory_bytes().unwrap_or(u64::MAX);
+    for header in meta.headers.iter() {
+        let (width, height) = (header.layer_size.width() as u64, header.layer_size.height() as u64);
+        let channels = header.channels.list.len() as u64;
+        // Each sample read, then copied as f32.
+        let needed = width.saturating_mul(height).saturating_mul(channels).saturating_mul(8);
+        if needed > available {
+            return Err(RenderError::Exr {
+                path: path.to_path_buf(),
+                message: format!(
+                    "declares a {width}x{height} image of {channels} channels, which needs {:.1} GiB to read, \
+                     and this machine has {:.1} GiB available",
+                    needed as f64 / crate::GIB,
+                    available as f64 / crate::GIB
+                ),
+            });
+        }
+    }
+    Ok(())
 }
 
 impl FrameInfo {

@@ -209,6 +209,10 @@ fn validate(document: &gltf::Document, path: &Path, warnings: &mut Vec<String>) 
             errors.push(format!("{location}: {error}"));
         }
     });
+    // The gltf crate's readers trust component types that its validation
+    // (which this loader runs without) would have checked, and panic
+    // otherwise (found by `bench/fuzz.sh`).
+    errors.extend(accessor_type_errors(document));
     match errors.first() {
         None => Ok(missing_images),
         Some(first) => Err(SceneError::invalid(
@@ -219,6 +223,61 @@ fn validate(document: &gltf::Document, path: &Path, warnings: &mut Vec<String>) 
             ),
         )),
     }
+}
+
+/// The accessors this loader reads whose component type or shape glTF does
+/// not allow for their use.
+fn accessor_type_errors(document: &gltf::Document) -> Vec<String> {
+    use gltf::accessor::{DataType, Dimensions};
+    use gltf::animation::Property;
+    use gltf::mesh::Semantic;
+    const NORMALIZED: [DataType; 5] = [DataType::I8, DataType::U8, DataType::I16, DataType::U16, DataType::F32];
+    let mut errors = Vec::new();
+    let mut check = |accessor: gltf::Accessor, types: &[DataType], dimensions: Dimensions, used_as: String| {
+        if !types.contains(&accessor.data_type()) || accessor.dimensions() != dimensions {
+            errors.push(format!(
+                "accessors[{}]: {:?} {:?} cannot be {used_as} (glTF allows {types:?} {dimensions:?})",
+                accessor.index(),
+                accessor.data_type(),
+                accessor.dimensions()
+            ));
+        }
+    };
+    for mesh in document.meshes() {
+        for primitive in mesh.primitives() {
+            let at = format!("meshes[{}].primitives[{}]", mesh.index(), primitive.index());
+            if let Some(indices) = primitive.indices() {
+                check(
+                    indices,
+                    &[DataType::U8, DataType::U16, DataType::U32],
+                    Dimensions::Scalar,
+                    format!("{at} indices"),
+                );
+            }
+            for (semantic, accessor) in primitive.attributes() {
+                let (types, dimensions): (&[DataType], _) = match semantic {
+                    Semantic::Positions | Semantic::Normals => (&[DataType::F32], Dimensions::Vec3),
+                    Semantic::TexCoords(_) => (&[DataType::U8, DataType::U16, DataType::F32], Dimensions::Vec2),
+                    _ => continue,
+                };
+                check(accessor, types, dimensions, format!("{at} {semantic:?}"));
+            }
+        }
+    }
+    for animation in document.animations() {
+        for channel in animation.channels() {
+            let at = format!("animations[{}].channels[{}]", animation.index(), channel.index());
+            let sampler = channel.sampler();
+            check(sampler.input(), &[DataType::F32], Dimensions::Scalar, format!("{at} input"));
+            let (types, dimensions): (&[DataType], _) = match channel.target().property() {
+                Property::Translation | Property::Scale => (&[DataType::F32], Dimensions::Vec3),
+                Property::Rotation => (&NORMALIZED, Dimensions::Vec4),
+                Property::MorphTargetWeights => (&NORMALIZED, Dimensions::Scalar),
+            };
+            check(sampler.output(), types, dimensions, format!("{at} output"));
+        }
+    }
+    errors
 }
 
 struct Loader<'a> {
