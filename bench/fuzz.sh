@@ -6,7 +6,8 @@
 # on stable Rust without a sanitizer (`-s none`). A single allocation may
 # reach 64 GiB (what a header may declare on a large machine; sppkit bounds it
 # by the memory available), resident memory 4 GiB. FUZZ_SEED fixes libFuzzer's
-# seed (0: a new one each run).
+# seed (0: a new one each run); FUZZ_RUNS, if set, runs each target that many
+# inputs instead of SECONDS, so that a run is the same on every machine.
 #   bench/fuzz.sh [SECONDS] [TARGET...]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -45,11 +46,17 @@ seed manifest "$samples/data/manifest.json"
 cd fuzz
 for target in "${targets[@]}"; do
     log=$(mktemp)
+    budget=(-max_total_time="$seconds")
+    [ -n "${FUZZ_RUNS:-}" ] && budget=(-runs="$FUZZ_RUNS")
     cargo fuzz run -s none -O "$target" "$corpus/$target" -- \
-        -max_total_time="$seconds" -rss_limit_mb=4096 -malloc_limit_mb=65536 -max_len=65536 \
+        "${budget[@]}" -rss_limit_mb=4096 -malloc_limit_mb=65536 -max_len=65536 \
         -seed="${FUZZ_SEED:-0}" -print_final_stats=1 >"$log" 2>&1 ||
-        { tail -40 "$log"; echo "$target: crashed; the input is under fuzz/artifacts/$target/"; exit 1; }
+        {
+            grep -E 'panicked at|ERROR: libFuzzer|at .*/(crates|fuzz)/' "$log" | head -20
+            echo "$target: crashed; the input is under fuzz/artifacts/$target/"
+            exit 1
+        }
     runs=$(grep -o 'stat::number_of_executed_units: *[0-9]*' "$log" | grep -o '[0-9]*$')
-    echo "$target: $runs executions in ${seconds} s, no crash"
+    echo "$target: $runs executions, no crash"
     rm -f "$log"
 done

@@ -211,8 +211,11 @@ fn validate(document: &gltf::Document, path: &Path, warnings: &mut Vec<String>) 
     });
     // The gltf crate's readers trust component types that its validation
     // (which this loader runs without) would have checked, and panic
-    // otherwise (found by `bench/fuzz.sh`).
-    errors.extend(accessor_type_errors(document));
+    // otherwise (found by `bench/fuzz.sh`). Only a document that passed that
+    // validation can be walked to find them.
+    if errors.is_empty() {
+        errors = accessor_type_errors(document);
+    }
     match errors.first() {
         None => Ok(missing_images),
         Some(first) => Err(SceneError::invalid(
@@ -226,13 +229,25 @@ fn validate(document: &gltf::Document, path: &Path, warnings: &mut Vec<String>) 
 }
 
 /// The accessors this loader reads whose component type or shape glTF does
-/// not allow for their use.
+/// not allow for their use, and images with no source the gltf crate can
+/// name.
 fn accessor_type_errors(document: &gltf::Document) -> Vec<String> {
     use gltf::accessor::{DataType, Dimensions};
     use gltf::animation::Property;
     use gltf::mesh::Semantic;
     const NORMALIZED: [DataType; 5] = [DataType::I8, DataType::U8, DataType::I16, DataType::U16, DataType::F32];
-    let mut errors = Vec::new();
+    let mut errors: Vec<String> = document
+        .as_json()
+        .images
+        .iter()
+        .enumerate()
+        .filter(|(_, image)| match (&image.uri, &image.buffer_view) {
+            (Some(_), None) => false,
+            (None, Some(_)) => image.mime_type.is_none(),
+            _ => true,
+        })
+        .map(|(index, _)| format!("images[{index}]: needs a uri, or a bufferView with a mimeType"))
+        .collect();
     let mut check = |accessor: gltf::Accessor, types: &[DataType], dimensions: Dimensions, used_as: String| {
         if !types.contains(&accessor.data_type()) || accessor.dimensions() != dimensions {
             errors.push(format!(
@@ -523,6 +538,13 @@ impl Loader<'_> {
             reader.read_tex_coords(set).map(|uvs| uvs.into_f32().map(Vec2::from).collect())
         };
         let uv_sets = [uv_set(0), uv_set(1)];
+        let count = positions.len();
+        let other_counts = normals.iter().map(Vec::len).chain(uv_sets.iter().flatten().map(Vec::len));
+        if let Some(other) = other_counts.into_iter().find(|&other| other != count) {
+            return Err(invalid(format!(
+                "its attributes have different counts: POSITION has {count}, another {other}"
+            )));
+        }
         let indices: Vec<u32> = match reader.read_indices() {
             Some(indices) => indices.into_u32().collect(),
             None => (0..positions.len() as u32).collect(),
