@@ -200,6 +200,19 @@ fn validate(document: &gltf::Document, path: &Path, warnings: &mut Vec<String>) 
             sourceless.join(", ")
         ));
     }
+    // gltf-json's own validation indexes a primitive's POSITION accessor
+    // before it checks that the accessor exists (found by `bench/fuzz.sh`).
+    for (m, mesh) in root.meshes.iter().enumerate() {
+        for (p, primitive) in mesh.primitives.iter().enumerate() {
+            let referenced = primitive.attributes.values().chain(primitive.indices.iter());
+            if let Some(missing) = referenced.map(|index| index.value()).find(|&index| index >= root.accessors.len()) {
+                return Err(SceneError::invalid(
+                    path,
+                    format!("invalid glTF: meshes[{m}].primitives[{p}] uses accessor {missing}, which does not exist"),
+                ));
+            }
+        }
+    }
     let mut errors = Vec::new();
     root.validate(root, gltf::json::Path::new, &mut |location: &dyn Fn() -> gltf::json::Path, error| {
         let location = location().to_string();
