@@ -17,8 +17,10 @@ targets=("${@:-obj gltf camera_toml scene_toml exr_frame npy manifest}")
 # shellcheck disable=SC2206
 targets=(${targets[*]})
 corpus=${FUZZ_CORPUS:-$HOME/.cache/sppkit-fuzz-corpus}
+# The sppkit that renders the seed frame: $SPPKIT, or the release build of the
+# target folder `make` uses.
+sppkit=${SPPKIT:-${CARGO_TARGET_DIR:-target}/release/sppkit}
 export CARGO_TARGET_DIR=${FUZZ_TARGET_DIR:-$HOME/.cache/sppkit-fuzz-target}
-sppkit=${SPPKIT:-${SPPKIT_TARGET_DIR:-target}/release/sppkit}
 
 seed() {
     local target=$1

@@ -1076,3 +1076,61 @@ fn scene_files_that_are_devices_fifos_or_out_of_bounds_are_refused_without_readi
     let output = render(&gltf, &out, 1, 1, "0..1", &[]);
     assert_failure_mentioning(&output, "is not a regular file");
 }
+
+#[test]
+fn a_training_killed_at_any_step_resumes_to_the_same_weights() {
+    let dir = tempfile::tempdir().unwrap();
+    let frames = dir.path().join("frames");
+    assert_success(&render(&cornell_box(), &frames, 2, 1, "0..3", &[]));
+    let data = dir.path().join("data");
+    assert_success(&sppkit(
+        &["dataset", "build", "--frames", frames.to_str().unwrap(), "--out", data.to_str().unwrap()],
+        &[],
+    ));
+    let config = dir.path().join("train.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "seed = 1\nloss = \"l1\"\nepochs = 2\nbatches_per_epoch = 1\n\
+             [schedule]\nlearning_rate = 0.001\nramp_up = true\n\
+             [network]\nencoder_widths = [8]\nbottleneck_width = 8\n\
+             [batch]\ncrop = 16\nframes = 2\nsize = 1\n\
+             [[pairs]]\ninput = {data:?}\ntarget = {data:?}\ntarget_kind = \"clean\"\n"
+        ),
+    )
+    .unwrap();
+    let train = |model: &Path, envs: &[(&str, &str)]| {
+        sppkit(&["train", "--config", config.to_str().unwrap(), "--out", model.to_str().unwrap()], envs)
+    };
+    // Checkpoints hold burn's random parameter ids, so two trainings are
+    // compared by what the weights do: each epoch's loss (the weights before
+    // it), and the final model's score.
+    let outcome = |model: &Path| {
+        let scores = model.with_extension("json");
+        let (input, out) = (data.to_str().unwrap(), scores.to_str().unwrap());
+        let model_arg = model.to_str().unwrap();
+        assert_success(&sppkit(
+            &["eval", "--model", model_arg, "--input", input, "--target", input, "--out", out],
+            &[],
+        ));
+        let score: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&scores).unwrap()).unwrap();
+        (curve_column(model, "loss"), score["mean"]["psnr"].clone())
+    };
+    let whole = dir.path().join("whole");
+    assert_success(&train(&whole, &[]));
+    let expected = outcome(&whole);
+    let mut aborted_steps = 0;
+    for step in 1.. {
+        assert!(step < 100, "two epochs take fewer than 100 filesystem steps");
+        let model = dir.path().join(format!("killed-{step}"));
+        let output = train(&model, &[("SPPKIT_ABORT_BEFORE_STEP", &step.to_string())]);
+        if output.status.success() {
+            break;
+        }
+        assert!(stderr(&output).contains(&format!("aborting before step {step}")), "{}", stderr(&output));
+        aborted_steps += 1;
+        assert_success(&train(&model, &[]));
+        assert_eq!(outcome(&model), expected, "killed before step {step}, then resumed");
+    }
+    assert!(aborted_steps >= 10, "only {aborted_steps} steps were tried");
+}

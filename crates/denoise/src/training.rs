@@ -237,6 +237,11 @@ impl ModelDir {
         Ok(Some(sums))
     }
 
+    fn write_checksums(&self, sums: &BTreeMap<String, String>) -> Result<(), DenoiseError> {
+        let listing: String = sums.iter().map(|(name, digest)| format!("{digest}  {name}\n")).collect();
+        write_atomically(&self.checksums_path(), listing.as_bytes())
+    }
+
     /// A checkpoint's bytes, refused where they do not match the checksum
     /// written with them.
     fn read_checkpoint(&self, path: &Path) -> Result<Vec<u8>, DenoiseError> {
@@ -280,15 +285,13 @@ impl ModelDir {
         write_atomically(&self.weights_path(epoch), &weights)?;
         let state = optimizer.into_bytes().map_err(|err| record_error(&self.root, err))?;
         write_atomically(&self.optimizer_path(epoch), &state)?;
+        // The previous optimizer state and its checksum stay until `latest`
+        // points past them: a run killed before that resumes from them.
         let mut sums = self.read_checksums()?.unwrap_or_default();
         let file_name = |path: PathBuf| path.file_name().unwrap_or_default().to_string_lossy().into_owned();
         sums.insert(file_name(self.weights_path(epoch)), sha256_hex(&weights));
         sums.insert(file_name(self.optimizer_path(epoch)), sha256_hex(&state));
-        if epoch > 1 {
-            sums.remove(&file_name(self.optimizer_path(epoch - 1)));
-        }
-        let listing: String = sums.iter().map(|(name, digest)| format!("{digest}  {name}\n")).collect();
-        write_atomically(&self.checksums_path(), listing.as_bytes())?;
+        self.write_checksums(&sums)?;
         let mut curves = self.curves_up_to(epoch - 1)?;
         curves.push_str(curves_row);
         curves.push('\n');
@@ -299,6 +302,8 @@ impl ModelDir {
             std::fs::remove_file(&previous)
                 .or_else(|err| if err.kind() == std::io::ErrorKind::NotFound { Ok(()) } else { Err(err) })
                 .map_err(|err| DenoiseError::io(&previous, err))?;
+            sums.remove(&file_name(previous));
+            self.write_checksums(&sums)?;
         }
         Ok(())
     }

@@ -261,6 +261,7 @@ fn accessor_type_errors(document: &gltf::Document) -> Vec<String> {
         })
         .map(|(index, _)| format!("images[{index}]: needs a uri, or a bufferView with a mimeType"))
         .collect();
+    let mut unknown_paths = Vec::new();
     let mut check = |accessor: gltf::Accessor, types: &[DataType], dimensions: Dimensions, used_as: String| {
         if !types.contains(&accessor.data_type()) || accessor.dimensions() != dimensions {
             errors.push(format!(
@@ -297,7 +298,13 @@ fn accessor_type_errors(document: &gltf::Document) -> Vec<String> {
             let at = format!("animations[{}].channels[{}]", animation.index(), channel.index());
             let sampler = channel.sampler();
             check(sampler.input(), &[DataType::F32], Dimensions::Scalar, format!("{at} input"));
-            let (types, dimensions): (&[DataType], _) = match channel.target().property() {
+            // gltf-json's validation lets an unknown target path through.
+            let json = &document.as_json().animations[animation.index()].channels[channel.index()];
+            let gltf::json::validation::Checked::Valid(property) = json.target.path else {
+                unknown_paths.push(format!("{at}: the target path is not one glTF defines"));
+                continue;
+            };
+            let (types, dimensions): (&[DataType], _) = match property {
                 Property::Translation | Property::Scale => (&[DataType::F32], Dimensions::Vec3),
                 Property::Rotation => (&NORMALIZED, Dimensions::Vec4),
                 Property::MorphTargetWeights => (&NORMALIZED, Dimensions::Scalar),
@@ -305,6 +312,7 @@ fn accessor_type_errors(document: &gltf::Document) -> Vec<String> {
             check(sampler.output(), types, dimensions, format!("{at} output"));
         }
     }
+    errors.extend(unknown_paths);
     errors
 }
 
@@ -419,6 +427,19 @@ impl Loader<'_> {
                 }
                 let checked = reading::check_regular_file(&file, reading::MAX_IMAGE_BYTES).map(|_| ());
                 (uri.to_string(), file, checked)
+            }
+            gltf::image::Source::View { view, .. } => {
+                // The gltf crate slices the buffer without checking the range.
+                let available = self.buffers.get(view.buffer().index()).map_or(0, |data| data.0.len());
+                let checked = if view.offset().saturating_add(view.length()) <= available {
+                    Ok(())
+                } else {
+                    Err(SceneError::invalid(
+                        self.path,
+                        format!("bufferView {} reaches past the end of its buffer's data", view.index()),
+                    ))
+                };
+                (format!("image {image_index}"), self.path.to_path_buf(), checked)
             }
             _ => (format!("image {image_index}"), self.path.to_path_buf(), Ok(())),
         };
