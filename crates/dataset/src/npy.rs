@@ -72,6 +72,28 @@ pub struct MappedArray {
     data_offset: usize,
 }
 
+/// Refuses an npy header that is not the plain dictionary a float32 array
+/// has: npyz's parser of Python literals takes seconds on a few hundred
+/// nested brackets (found by `bench/fuzz.sh`), and no header sppkit reads
+/// has a list or more than one tuple.
+fn check_plain_header(bytes: &[u8]) -> Result<(), String> {
+    let not_npy = || "not an npy file: no npy magic and header length".to_string();
+    if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
+        return Err(not_npy());
+    }
+    let (length, start): (usize, usize) = match bytes[6] {
+        1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
+        2 | 3 if bytes.len() >= 12 => (u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize, 12),
+        _ => return Err(not_npy()),
+    };
+    let header = bytes.get(start..start.saturating_add(length)).ok_or_else(not_npy)?;
+    let count = |byte: u8| header.iter().filter(|&&b| b == byte).count();
+    if length > 4096 || count(b'[') > 0 || count(b'(') > 1 || count(b'{') > 1 {
+        return Err("not a plain float32 npy header (it has lists, nested tuples or is over 4096 bytes)".into());
+    }
+    Ok(())
+}
+
 impl MappedArray {
     /// Maps an npy file, checking that it is a little-endian float32 C-order
     /// array of four dimensions whose data fills the file exactly.
@@ -81,6 +103,7 @@ impl MappedArray {
         // Safety: the data set's files are written once, renamed into place and
         // never modified; a file truncated by another process would fault.
         let map = unsafe { Mmap::map(&file) }.map_err(|err| DatasetError::io(path, err))?;
+        check_plain_header(&map).map_err(invalid)?;
         let mut rest: &[u8] = &map;
         let header =
             npyz::NpyHeader::from_reader(&mut rest).map_err(|err| invalid(format!("not an npy file: {err}")))?;
@@ -99,7 +122,16 @@ impl MappedArray {
         if channels != 3 {
             return Err(invalid(format!("shape is {shape:?}: the last axis must have 3 channels")));
         }
-        let expected = frames * height * width * channels * 4;
+        // Checked, and every axis at least 1: a shape whose product wraps, or
+        // one with a huge axis beside an empty one ([1, 2^60, 0, 3]), would
+        // otherwise pass the size check below and make reading a frame loop
+        // for hours.
+        let expected = [frames, height, width, channels, 4]
+            .into_iter()
+            .try_fold(1usize, |product, axis| product.checked_mul(axis).filter(|_| axis > 0))
+            .ok_or_else(|| {
+                invalid(format!("shape {shape:?} has an empty axis or more values than memory can address"))
+            })?;
         if rest.len() != expected {
             return Err(invalid(format!(
                 "holds {} bytes of data where shape {shape:?} needs {expected}; the file is truncated or padded",
