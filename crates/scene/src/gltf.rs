@@ -69,7 +69,7 @@ fn load_buffers(
         let mut bytes = match source {
             gltf::buffer::Source::Uri(uri) if let Some((reference, file)) = uri_file(folder, uri) => {
                 if reading::leaves_folder(Path::new(&reference)) {
-                    warnings.push(crate::obj::outside_warning(path, &reference, &file));
+                    warnings.push(reading::outside_warning(path, &reference, &file));
                 }
                 let bytes = reading::read_prefix(&file, declared, reading::MAX_GEOMETRY_BYTES)?;
                 if (bytes.len() as u64) < declared {
@@ -423,7 +423,7 @@ impl Loader<'_> {
         let (label, file, checked) = match image.source() {
             gltf::image::Source::Uri { uri, .. } if let Some((reference, file)) = uri_file(self.folder, uri) => {
                 if reading::leaves_folder(Path::new(&reference)) {
-                    self.warnings.push(crate::obj::outside_warning(self.path, &reference, &file));
+                    self.warnings.push(reading::outside_warning(self.path, &reference, &file));
                 }
                 let checked = reading::check_regular_file(&file, reading::MAX_IMAGE_BYTES).map(|_| ());
                 (uri.to_string(), file, checked)

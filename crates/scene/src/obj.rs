@@ -15,15 +15,6 @@ use glam::{Vec2, Vec3};
 
 use crate::{Environment, Material, Scene, SceneError, Texture, TextureChannel, TextureRef, Triangle, reading};
 
-/// The warning for a file reference that leaves the scene's folder.
-pub(crate) fn outside_warning(scene: &Path, reference: &str, file: &Path) -> String {
-    format!(
-        "{}: `{reference}` is outside the scene's folder ({}); it is read all the same",
-        scene.display(),
-        file.display()
-    )
-}
-
 pub fn load(path: &Path) -> Result<Scene, SceneError> {
     let options = tobj::LoadOptions { triangulate: true, single_index: true, ignore_points: true, ignore_lines: true };
     let folder = path.parent().unwrap_or(Path::new("."));
@@ -52,7 +43,7 @@ pub fn load(path: &Path) -> Result<Scene, SceneError> {
     let mut warnings = Vec::new();
     for (name, library) in libraries.borrow().iter() {
         if reading::leaves_folder(name) {
-            warnings.push(outside_warning(path, &name.display().to_string(), library));
+            warnings.push(reading::outside_warning(path, &name.display().to_string(), library));
         }
     }
     let library_failed = materials.is_err();
@@ -176,7 +167,7 @@ impl TextureCache {
             return Some(TextureRef::plain(index, channel));
         }
         if reading::leaves_folder(Path::new(&texture_file_name(name))) {
-            warnings.push(outside_warning(folder, name, &path));
+            warnings.push(reading::outside_warning(folder, name, &path));
         }
         match Texture::load(&path) {
             Ok(texture) => {

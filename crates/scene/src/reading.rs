@@ -59,6 +59,15 @@ pub fn leaves_folder(reference: &Path) -> bool {
     reference.components().any(|component| !matches!(component, Component::Normal(_) | Component::CurDir))
 }
 
+/// The warning for a file reference that leaves the scene's folder.
+pub(crate) fn outside_warning(scene: &Path, reference: &str, file: &Path) -> String {
+    format!(
+        "{}: `{reference}` is outside the scene's folder ({}); it is read all the same",
+        scene.display(),
+        file.display()
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
