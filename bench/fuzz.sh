@@ -13,7 +13,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 seconds=${1:-600}
 shift || true
-targets=("${@:-obj gltf camera_toml scene_toml exr_frame npy manifest}")
+targets=("${@:-obj gltf camera_toml scene_toml exr_frame npy manifest train_config}")
 # shellcheck disable=SC2206
 targets=(${targets[*]})
 corpus=${FUZZ_CORPUS:-$HOME/.cache/sppkit-fuzz-corpus}
@@ -44,6 +44,7 @@ seed scene_toml scenes/*/scene.toml
 seed exr_frame "$samples"/frames/frame_0000*.exr
 seed npy "$samples"/data/*.npy
 seed manifest "$samples/data/manifest.json"
+seed train_config results/*/configs/*.toml
 
 cd fuzz
 for target in "${targets[@]}"; do

@@ -140,7 +140,7 @@ pub struct FigureSpec {
 
 impl Pipeline {
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let text = files::read_text(path)?;
         let pipeline: Self =
             toml::from_str(&text).with_context(|| format!("{}: not a valid pipeline", path.display()))?;
         pipeline.check().with_context(|| format!("{}: inconsistent pipeline", path.display()))?;

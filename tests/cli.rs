@@ -1054,7 +1054,7 @@ fn scene_files_that_are_devices_fifos_or_out_of_bounds_are_refused_without_readi
     // An MTL library that never ends: refused at once, naming it.
     let endless_library = dir.path().join("endless.obj");
     std::fs::write(&endless_library, format!("mtllib /dev/zero\n{triangle}usemtl m\nf 1 2 3\n")).unwrap();
-    assert_failure_mentioning(&render(&endless_library, &out, 1, 1, "0..1", &[]), "/dev/zero: is not a regular file");
+    assert_failure_mentioning(&render(&endless_library, &out, 1, 1, "0..1", &[]), "/dev/zero is not a regular file");
     // A texture that is a device: ignored with a warning, the frame renders.
     let folder = dir.path().join("scene");
     std::fs::create_dir(&folder).unwrap();
@@ -1062,7 +1062,7 @@ fn scene_files_that_are_devices_fifos_or_out_of_bounds_are_refused_without_readi
     std::fs::write(folder.join("a.obj"), format!("mtllib a.mtl\n{triangle}usemtl m\nf 1 2 3\n")).unwrap();
     let output = render(&folder.join("a.obj"), &out, 1, 1, "0..1", &[]);
     assert_success(&output);
-    assert!(stderr(&output).contains("/dev/urandom: is not a regular file"), "{}", stderr(&output));
+    assert!(stderr(&output).contains("/dev/urandom is not a regular file"), "{}", stderr(&output));
     assert!(stderr(&output).contains("`/dev/urandom` is outside the scene's folder"), "{}", stderr(&output));
     // A glTF buffer that is a device, however short it claims to be.
     let gltf = dir.path().join("zero.gltf");
@@ -1075,6 +1075,25 @@ fn scene_files_that_are_devices_fifos_or_out_of_bounds_are_refused_without_readi
     std::fs::write(&gltf, document.to_string()).unwrap();
     let output = render(&gltf, &out, 1, 1, "0..1", &[]);
     assert_failure_mentioning(&output, "is not a regular file");
+}
+
+#[test]
+fn configurations_and_manifests_that_are_devices_are_refused_without_reading_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("model");
+    let train = sppkit(&["train", "--config", "/dev/zero", "--out", model.to_str().unwrap()], &[]);
+    assert_failure_mentioning(&train, "/dev/zero is not a regular file");
+    let makefile = dir.path().join("pipeline.mk");
+    let pipeline =
+        sppkit(&["pipeline", "makefile", "--pipeline", "/dev/urandom", "--out", makefile.to_str().unwrap()], &[]);
+    assert_failure_mentioning(&pipeline, "/dev/urandom is not a regular file");
+    let data = dir.path().join("data");
+    std::fs::create_dir(&data).unwrap();
+    std::os::unix::fs::symlink("/dev/zero", data.join("manifest.json")).unwrap();
+    assert_failure_mentioning(
+        &sppkit(&["dataset", "stats", data.to_str().unwrap()], &[]),
+        "manifest.json is not a regular file",
+    );
 }
 
 #[test]

@@ -119,7 +119,7 @@ pub struct Dataset {
 
 impl Manifest {
     pub fn load(path: &Path) -> Result<Self, DatasetError> {
-        let text = std::fs::read_to_string(path).map_err(|err| DatasetError::io(path, err))?;
+        let text = files::read_text(path)?;
         let manifest: Self = serde_json::from_str(&text).map_err(|err| DatasetError::invalid(path, err.to_string()))?;
         if manifest.format_version != FORMAT_VERSION {
             return Err(DatasetError::invalid(

@@ -103,6 +103,12 @@ impl Default for NetworkConfig {
     }
 }
 
+/// Levels past this would halve any image a user has to nothing.
+const MAX_ENCODER_LEVELS: usize = 16;
+/// Channels per layer past this are far beyond any denoiser (the study's widest
+/// is 101), and would overflow the sizes computed from them.
+const MAX_WIDTH: usize = 1 << 16;
+
 impl NetworkConfig {
     /// Input sizes must be multiples of this: one 2x2 pooling per level.
     pub fn size_multiple(&self) -> usize {
@@ -125,7 +131,45 @@ impl NetworkConfig {
         4.0 * 2.5 * (levels + bottleneck)
     }
 
+    /// The network's weights and biases, counted layer by layer as
+    /// [`Self::init`] builds them (of a validated configuration, whose widths
+    /// are bounded).
+    pub fn parameter_count(&self) -> u64 {
+        let conv =
+            |input: usize, output: usize, bias: bool| (9 * input * output + if bias { output } else { 0 }) as u64;
+        let widths = &self.encoder_widths;
+        let mut count = 0;
+        for (level, &width) in widths.iter().enumerate() {
+            let input = if level == 0 { self.features.channels() } else { widths[level - 1] };
+            // The first convolution, then the recurrent block's input, mix with the input
+            // and mix with the state.
+            count += conv(input, width, true) + 2 * conv(width, width, true) + conv(width, width, false);
+            if level == 0 {
+                count += conv(width, width, true);
+            }
+            if self.recurrent_convs == 2 {
+                count += conv(width, width, true);
+            }
+        }
+        count += conv(*widths.last().unwrap_or(&0), self.bottleneck_width, true);
+        for (level, &width) in widths.iter().enumerate() {
+            let below = widths.get(level + 1).copied().unwrap_or(self.bottleneck_width);
+            count += conv(below, width, true) + conv(width, width, false) + conv(width, width, true);
+        }
+        count + conv(widths.first().copied().unwrap_or(0), 3, true)
+    }
+
     pub fn validate(&self) -> Result<(), String> {
+        if self.encoder_widths.len() > MAX_ENCODER_LEVELS {
+            return Err(format!(
+                "network.encoder_widths has {} levels; at most {MAX_ENCODER_LEVELS} (each halves the image)",
+                self.encoder_widths.len()
+            ));
+        }
+        let mut widths = self.encoder_widths.iter().chain([&self.bottleneck_width]);
+        if let Some(width) = widths.find(|&&width| width > MAX_WIDTH) {
+            return Err(format!("network width {width} is more than the {MAX_WIDTH} channels sppkit builds"));
+        }
         if self.encoder_widths.is_empty() || self.encoder_widths.contains(&0) || self.bottleneck_width == 0 {
             return Err(format!(
                 "network widths must be non-empty and positive: encoder {:?}, bottleneck {}",
@@ -338,6 +382,21 @@ impl Denoiser {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_parameter_count_is_that_of_the_network_built() {
+        let device = Device::flex();
+        let study = NetworkConfig::default();
+        let variants = [
+            study.clone(),
+            NetworkConfig { recurrent_convs: 1, features: Features::ColorNormalAlbedo, ..study.clone() },
+            NetworkConfig { encoder_widths: vec![5, 7], bottleneck_width: 3, ..study },
+        ];
+        for config in variants {
+            let built = config.init(1, &device).num_params() as u64;
+            assert_eq!(config.parameter_count(), built, "{config:?}");
+        }
+    }
 
     #[test]
     fn leaky_relu_is_burns_leaky_relu() {

@@ -77,10 +77,14 @@ pub struct ValidationConfig {
 
 impl TrainConfig {
     pub fn load(path: &Path) -> Result<Self, DenoiseError> {
-        let text = std::fs::read_to_string(path).map_err(|err| DenoiseError::io(path, err))?;
-        let config: Self = toml::from_str(&text)
-            .map_err(|err| DenoiseError::Invalid { path: path.to_path_buf(), message: err.to_string() })?;
-        config.validate().map_err(|message| DenoiseError::Invalid { path: path.to_path_buf(), message })?;
+        let text = files::read_text(path)?;
+        Self::parse(&text).map_err(|message| DenoiseError::Invalid { path: path.to_path_buf(), message })
+    }
+
+    /// A configuration from its TOML text, validated.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let config: Self = toml::from_str(text).map_err(|err| err.to_string())?;
+        config.validate()?;
         Ok(config)
     }
 
@@ -101,11 +105,14 @@ impl TrainConfig {
             ));
         }
         let pixels = size as f64 * frames as f64 * crop as f64 * crop as f64;
-        let needed = pixels * self.network.training_bytes_per_pixel();
+        // Adam keeps two moments beside each weight and its gradient.
+        let parameter_bytes = 4.0 * 4.0 * self.network.parameter_count() as f64;
+        let needed = pixels * self.network.training_bytes_per_pixel() + parameter_bytes;
         if let Some(available) = render::available_memory_bytes().filter(|&available| needed > available as f64) {
             return Err(format!(
-                "batch: {size} crops x {frames} frames of {crop}x{crop} need about {:.1} GiB to train, \
-                 and this machine has {:.1} GiB available",
+                "batch: {size} crops x {frames} frames of {crop}x{crop}, with a network of {} parameters, \
+                 need about {:.1} GiB to train, and this machine has {:.1} GiB available",
+                self.network.parameter_count(),
                 needed / render::GIB,
                 available as f64 / render::GIB
             ));
@@ -156,6 +163,8 @@ pub struct ModelDir {
 }
 
 const CHECKSUMS: &str = "SHA256SUMS";
+/// The largest checkpoint read: hundreds of times the study's network (a few MB).
+const MAX_CHECKPOINT_BYTES: u64 = 1 << 30;
 const CURVES_HEADER: &str = "epoch,loss,learning_rate,val_psnr,val_rmse,val_ssim,val_ssim_global,seconds";
 
 impl ModelDir {
@@ -201,11 +210,7 @@ impl ModelDir {
     /// Epochs completed by the latest complete checkpoint.
     pub fn latest(&self) -> Result<Option<u32>, DenoiseError> {
         let path = self.root.join("latest");
-        let text = match std::fs::read_to_string(&path) {
-            Ok(text) => text,
-            Err(err) if err.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-            Err(err) => return Err(DenoiseError::io(&path, err)),
-        };
+        let Some(text) = files::read_text_if_exists(&path)? else { return Ok(None) };
         text.trim()
             .strip_prefix("epoch-")
             .and_then(|n| n.parse().ok())
@@ -221,11 +226,7 @@ impl ModelDir {
     /// `None` for a folder trained before checkpoints had checksums.
     fn read_checksums(&self) -> Result<Option<BTreeMap<String, String>>, DenoiseError> {
         let path = self.checksums_path();
-        let text = match std::fs::read_to_string(&path) {
-            Ok(text) => text,
-            Err(err) if err.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-            Err(err) => return Err(DenoiseError::io(&path, err)),
-        };
+        let Some(text) = files::read_text_if_exists(&path)? else { return Ok(None) };
         let mut sums = BTreeMap::new();
         for line in text.lines() {
             let (digest, name) = line.split_once("  ").ok_or_else(|| DenoiseError::Invalid {
@@ -245,7 +246,7 @@ impl ModelDir {
     /// A checkpoint's bytes, refused where they do not match the checksum
     /// written with them.
     fn read_checkpoint(&self, path: &Path) -> Result<Vec<u8>, DenoiseError> {
-        let bytes = std::fs::read(path).map_err(|err| DenoiseError::io(path, err))?;
+        let bytes = files::read(path, MAX_CHECKPOINT_BYTES)?;
         let Some(sums) = self.read_checksums()? else { return Ok(bytes) };
         let name = path.file_name().unwrap_or_default().to_string_lossy();
         let invalid = |message: String| DenoiseError::Invalid { path: path.to_path_buf(), message };
@@ -312,11 +313,7 @@ impl ModelDir {
     /// run interrupted after writing its curves but before its checkpoint.
     fn curves_up_to(&self, epoch: u32) -> Result<String, DenoiseError> {
         let path = self.curves_path();
-        let text = match std::fs::read_to_string(&path) {
-            Ok(text) => text,
-            Err(err) if err.kind() == std::io::ErrorKind::NotFound => String::new(),
-            Err(err) => return Err(DenoiseError::io(&path, err)),
-        };
+        let text = files::read_text_if_exists(&path)?.unwrap_or_default();
         let mut kept = format!("{CURVES_HEADER}\n");
         for line in text.lines().skip(1) {
             let row_epoch: u32 =

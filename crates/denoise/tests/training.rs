@@ -280,7 +280,17 @@ fn a_batch_larger_than_the_machines_memory_is_refused_with_the_figure() {
         .err()
         .expect("100000 crops of 7 frames of 128x128 do not fit")
         .to_string();
-    assert!(err.contains("batch: 100000 crops x 7 frames of 128x128 need about"), "{err}");
+    assert!(err.contains("batch: 100000 crops x 7 frames of 128x128, with a network of"), "{err}");
     assert!(err.contains("GiB available"), "{err}");
     assert!(!model.exists(), "a refused run leaves no model folder");
+
+    // A small batch, but a network whose weights and Adam state alone do not fit.
+    config.batch = BatchShape { crop: 32, frames: 1, size: 1, order: BatchOrder::Independent };
+    config.network.encoder_widths = vec![60_000; 5];
+    let err = config.validate().unwrap_err();
+    assert!(err.contains("with a network of"), "{err}");
+    config.network.encoder_widths = vec![8; 17];
+    assert!(config.validate().unwrap_err().contains("17 levels; at most 16"));
+    config.network.encoder_widths = vec![100_000];
+    assert!(config.validate().unwrap_err().contains("width 100000 is more than the 65536"));
 }

@@ -1,4 +1,4 @@
-//! The one way sppkit writes a user's files.
+//! The one way sppkit writes a user's files, and reads them ([`read`], bounded).
 //!
 //! Every file and folder is written under a temporary name beside its final
 //! one (`NAME.partial.EXT`), flushed to disk, renamed into place, and its
@@ -19,6 +19,9 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
+mod reading;
+pub use reading::{MAX_TEXT_BYTES, check_regular_file, read, read_prefix, read_text, read_text_if_exists};
+
 /// An environment variable that makes the process abort before its Nth step.
 pub const ABORT_BEFORE_STEP: &str = "SPPKIT_ABORT_BEFORE_STEP";
 
@@ -28,6 +31,12 @@ pub enum Error {
     Io { action: &'static str, path: PathBuf, error: std::io::Error },
     #[error("{} is a file, not a folder", path.display())]
     NotAFolder { path: PathBuf },
+    #[error("{} is not a regular file (a device, a FIFO or a folder); sppkit reads only regular files", path.display())]
+    NotRegular { path: PathBuf },
+    #[error("{} is {} MiB, more than the {} MiB sppkit reads for such a file", path.display(), size >> 20, limit >> 20)]
+    TooLarge { path: PathBuf, size: u64, limit: u64 },
+    #[error("{} is not UTF-8 text", path.display())]
+    NotText { path: PathBuf },
     #[error("{} is in use by process {pid} (it holds {}); wait for it to finish", folder.display(), lock.display())]
     InUse { folder: PathBuf, lock: PathBuf, pid: String },
 }
@@ -36,7 +45,11 @@ impl Error {
     /// The file or folder the error is about.
     pub fn path(&self) -> &Path {
         match self {
-            Self::Io { path, .. } | Self::NotAFolder { path } => path,
+            Self::Io { path, .. }
+            | Self::NotAFolder { path }
+            | Self::NotRegular { path }
+            | Self::TooLarge { path, .. }
+            | Self::NotText { path } => path,
             Self::InUse { folder, .. } => folder,
         }
     }

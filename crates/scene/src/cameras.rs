@@ -59,7 +59,7 @@ const DEFAULT_FOV_Y_DEG: f32 = 40.0;
 
 impl CameraPath {
     pub fn load(path: &Path) -> Result<Self, SceneError> {
-        let text = crate::reading::read_text(path)?;
+        let text = files::read_text(path)?;
         Self::parse(&text).map_err(|message| SceneError::invalid(path, message))
     }
 

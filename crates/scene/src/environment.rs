@@ -89,7 +89,7 @@ const SUN_ANGULAR_DIAMETER_DEG: f32 = 0.53;
 
 impl Environment {
     pub fn load(path: &Path) -> Result<Self, SceneError> {
-        let text = crate::reading::read_text(path)?;
+        let text = files::read_text(path)?;
         Self::parse(&text).map_err(|message| SceneError::invalid(path, message))
     }
 

@@ -71,7 +71,7 @@ fn load_buffers(
                 if reading::leaves_folder(Path::new(&reference)) {
                     warnings.push(reading::outside_warning(path, &reference, &file));
                 }
-                let bytes = reading::read_prefix(&file, declared, reading::MAX_GEOMETRY_BYTES)?;
+                let bytes = files::read_prefix(&file, declared, reading::MAX_GEOMETRY_BYTES)?;
                 if (bytes.len() as u64) < declared {
                     return Err(SceneError::invalid(
                         &file,
@@ -103,7 +103,7 @@ fn load_buffers(
 const MAX_DEPTH: usize = 256;
 
 pub fn load(path: &Path, options: &GltfOptions) -> Result<Scene, SceneError> {
-    let bytes = reading::read_file(path, reading::MAX_GEOMETRY_BYTES)?;
+    let bytes = files::read(path, reading::MAX_GEOMETRY_BYTES)?;
     let gltf::Gltf { document, blob } = gltf::Gltf::from_slice_without_validation(&bytes)
         .map_err(|err| SceneError::invalid(path, format!("cannot parse glTF: {err}")))?;
     let mut warnings = Vec::new();
@@ -425,7 +425,8 @@ impl Loader<'_> {
                 if reading::leaves_folder(Path::new(&reference)) {
                     self.warnings.push(reading::outside_warning(self.path, &reference, &file));
                 }
-                let checked = reading::check_regular_file(&file, reading::MAX_IMAGE_BYTES).map(|_| ());
+                let checked =
+                    files::check_regular_file(&file, reading::MAX_IMAGE_BYTES).map(|_| ()).map_err(SceneError::from);
                 (uri.to_string(), file, checked)
             }
             gltf::image::Source::View { view, .. } => {

@@ -229,7 +229,7 @@ impl Scene {
         files.dedup();
         let mut hasher = Sha256::new();
         for file in &files {
-            let bytes = reading::read_file(file, reading::MAX_GEOMETRY_BYTES)?;
+            let bytes = files::read(file, reading::MAX_GEOMETRY_BYTES)?;
             hasher.update(file.file_name().unwrap_or_default().as_encoded_bytes());
             hasher.update((bytes.len() as u64).to_le_bytes());
             hasher.update(&bytes);

@@ -18,7 +18,7 @@ use crate::{Environment, Material, Scene, SceneError, Texture, TextureChannel, T
 pub fn load(path: &Path) -> Result<Scene, SceneError> {
     let options = tobj::LoadOptions { triangulate: true, single_index: true, ignore_points: true, ignore_lines: true };
     let folder = path.parent().unwrap_or(Path::new("."));
-    reading::check_regular_file(path, reading::MAX_GEOMETRY_BYTES)?;
+    files::check_regular_file(path, reading::MAX_GEOMETRY_BYTES)?;
     let file = std::fs::File::open(path).map_err(|err| SceneError::io(path, err))?;
     // The material libraries are read through this loader to know which files
     // the scene uses, and to refuse special or oversized files before tobj
@@ -29,7 +29,7 @@ pub fn load(path: &Path) -> Result<Scene, SceneError> {
         let library = folder.join(name);
         libraries.borrow_mut().push((name.to_path_buf(), library.clone()));
         if library.exists()
-            && let Err(err) = reading::check_regular_file(&library, reading::MAX_TEXT_BYTES)
+            && let Err(err) = files::check_regular_file(&library, files::MAX_TEXT_BYTES)
         {
             refused.replace(Some(err));
             return Err(tobj::LoadError::OpenFileFailed);
@@ -38,7 +38,7 @@ pub fn load(path: &Path) -> Result<Scene, SceneError> {
     })
     .map_err(|err| SceneError::invalid(path, format!("cannot parse OBJ: {err}")))?;
     if let Some(err) = refused.into_inner() {
-        return Err(err);
+        return Err(err.into());
     }
     let mut warnings = Vec::new();
     for (name, library) in libraries.borrow().iter() {

@@ -64,7 +64,7 @@ impl TextureRef {
 impl Texture {
     /// Decodes a PNG or JPEG file.
     pub fn load(path: &Path) -> Result<Self, SceneError> {
-        crate::reading::check_regular_file(path, crate::reading::MAX_IMAGE_BYTES)?;
+        files::check_regular_file(path, crate::reading::MAX_IMAGE_BYTES)?;
         let image =
             image::open(path).map_err(|err| SceneError::invalid(path, format!("cannot decode texture: {err}")))?;
         Ok(Self::from_image(path.to_path_buf(), image))
