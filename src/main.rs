@@ -529,8 +529,9 @@ fn evaluate(args: EvalArgs, quiet: bool) -> Result<()> {
                     progress.inc(1);
                     let (index, image) = sequence.next_frame().expect("one output per frame asked for")?;
                     if let Some(dir) = &args.frames_out {
-                        let path = dir.join(render::film::frame_file_name(first + index as u32));
-                        denoise::inference::write_exr(&path, &image)?;
+                        let path = dir.join(frames::file_name(first + index as u32));
+                        frames::write_rgb(&path, image.width, image.height, &image.rgb)
+                            .map_err(denoise::DenoiseError::from)?;
                     }
                     Ok(image)
                 },

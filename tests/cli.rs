@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use render::film::{Frame, FrameInfo};
+use frames::{Frame, FrameInfo};
 
 fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -992,7 +992,7 @@ fn nan_in_a_data_set_is_counted_in_stats_and_refused_by_eval_and_denoise_naming_
         for pixel in 0..pixels {
             image.color[pixel * 7][1] = f32::NAN;
         }
-        image.write(&frames.join(render::film::frame_file_name(frame)), &info).unwrap();
+        image.write(&frames.join(frames::file_name(frame)), &info).unwrap();
     }
     let nan_set = dir.path().join("nan-set");
     let build = ["dataset", "build", "--frames", frames.to_str().unwrap(), "--out", nan_set.to_str().unwrap()];

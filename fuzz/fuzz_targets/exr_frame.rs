@@ -6,5 +6,5 @@ fuzz_target!(|bytes: &[u8]| {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("frame_00000.exr");
     std::fs::write(&path, bytes).unwrap();
-    let _ = render::film::Frame::read(&path);
+    let _ = frames::Frame::read(&path);
 });

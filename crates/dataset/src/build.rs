@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use render::film::{Frame, FrameInfo, frame_file_name};
+use frames::{Frame, FrameInfo};
 
 use crate::npy::ArrayWriter;
 use crate::{Dataset, DatasetError, FORMAT_VERSION, Guides, MANIFEST, Manifest};
@@ -49,7 +49,7 @@ pub fn build(frames_dir: &Path, out: &Path, options: &BuildOptions) -> Result<Bu
         ));
     }
     check_replaceable(frames_dir, out)?;
-    let mut files = frame_files(frames_dir)?;
+    let mut files = frames::list(frames_dir)?;
     if let Some(range) = &options.frame_range {
         files.retain(|(number, _)| range.contains(number));
         if let Some(missing) = range.clone().find(|n| files.iter().all(|(number, _)| number != n)) {
@@ -112,7 +112,7 @@ fn pack(
         let (mut frame, info) = Frame::read(path)?;
         check_same_origin(path, first, &info, (width, height), (frame.width, frame.height))?;
         if let Some(guide_dir) = &options.guides {
-            let guide_path = guide_dir.join(frame_file_name(*number));
+            let guide_path = guide_dir.join(frames::file_name(*number));
             let (guide, guide_info) = Frame::read(&guide_path)?;
             check_same_path(&guide_path, &info, &guide_info, (width, height), (guide.width, guide.height))?;
             guides.get_or_insert(Guides {
@@ -230,23 +230,6 @@ fn check_same_path(
             format!("cannot guide frame {} of this data set: {}", frame.frame, differences.join(", ")),
         ))
     }
-}
-
-/// The folder's frame files, sorted by frame number.
-fn frame_files(folder: &Path) -> Result<Vec<(u32, PathBuf)>, DatasetError> {
-    let entries = std::fs::read_dir(folder).map_err(|err| DatasetError::io(folder, err))?;
-    let mut files = Vec::new();
-    for entry in entries {
-        let path = entry.map_err(|err| DatasetError::io(folder, err))?.path();
-        let name = path.file_name().unwrap_or_default().to_string_lossy();
-        if let Some(Ok(number)) =
-            name.strip_prefix("frame_").and_then(|rest| rest.strip_suffix(".exr")).map(str::parse::<u32>)
-        {
-            files.push((number, path));
-        }
-    }
-    files.sort();
-    Ok(files)
 }
 
 /// `build` replaces `out` only when it is a data set sppkit made (its

@@ -29,7 +29,7 @@ pub enum DatasetError {
     #[error("{}: {message}", path.display())]
     Invalid { path: PathBuf, message: String },
     #[error(transparent)]
-    Frame(#[from] render::RenderError),
+    Frame(#[from] frames::FrameError),
     #[error(transparent)]
     Files(#[from] files::Error),
 }

@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use dataset::{Buffer, BuildOptions, Crop, Dataset, Pair, TargetKind};
-use render::film::{Frame, FrameInfo};
+use frames::{Frame, FrameInfo};
 use render::{ExistingFrames, RenderSettings, SequenceJob};
 
 fn cornell_box() -> PathBuf {

@@ -138,31 +138,6 @@ fn identity(value: f32) -> f32 {
     value
 }
 
-/// Writes an RGB image as a 32-bit float OpenEXR file, under a temporary name
-/// renamed when complete.
-pub fn write_exr(path: &Path, image: &Image) -> Result<(), DenoiseError> {
-    use exr::prelude::{
-        AnyChannel, AnyChannels, Encoding, FlatSamples, Image as ExrImage, Layer, LayerAttributes, WritableImage,
-    };
-    let channels = ["R", "G", "B"]
-        .iter()
-        .enumerate()
-        .map(|(c, name)| AnyChannel::new(*name, FlatSamples::F32(image.rgb.iter().map(|p| p[c]).collect())))
-        .collect::<Vec<_>>();
-    let layer = Layer::new(
-        (image.width, image.height),
-        LayerAttributes::default(),
-        Encoding::SMALL_LOSSLESS,
-        AnyChannels::sort(channels.into()),
-    );
-    let staged = files::StagedFile::new(path)?;
-    ExrImage::from_layer(layer)
-        .write()
-        .to_file(staged.path())
-        .map_err(|err| DenoiseError::Invalid { path: path.to_path_buf(), message: err.to_string() })?;
-    Ok(staged.commit()?)
-}
-
 /// `sppkit denoise`: every frame of `input` through the model, written as
 /// `frame_NNNNN.exr` (the input's frame numbers) into `out`.
 pub fn denoise_dataset(
@@ -188,7 +163,7 @@ pub fn denoise_dataset(
                 message: format!("the network produced {bad} in frame {}", first + index as u32),
             });
         }
-        write_exr(&out.join(render::film::frame_file_name(first + index as u32)), &image)?;
+        frames::write_rgb(&out.join(frames::file_name(first + index as u32)), image.width, image.height, &image.rgb)?;
         progress.inc(1);
     }
     Ok(count)

@@ -31,6 +31,8 @@ pub enum DenoiseError {
     #[error(transparent)]
     Eval(#[from] eval::EvalError),
     #[error(transparent)]
+    Frame(#[from] frames::FrameError),
+    #[error(transparent)]
     Files(#[from] files::Error),
 }
 

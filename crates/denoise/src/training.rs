@@ -108,13 +108,13 @@ impl TrainConfig {
         // Adam keeps two moments beside each weight and its gradient.
         let parameter_bytes = 4.0 * 4.0 * self.network.parameter_count() as f64;
         let needed = pixels * self.network.training_bytes_per_pixel() + parameter_bytes;
-        if let Some(available) = render::available_memory_bytes().filter(|&available| needed > available as f64) {
+        if let Some(available) = files::available_memory_bytes().filter(|&available| needed > available as f64) {
             return Err(format!(
                 "batch: {size} crops x {frames} frames of {crop}x{crop}, with a network of {} parameters, \
                  need about {:.1} GiB to train, and this machine has {:.1} GiB available",
                 self.network.parameter_count(),
-                needed / render::GIB,
-                available as f64 / render::GIB
+                needed / files::GIB,
+                available as f64 / files::GIB
             ));
         }
         if self.validation.as_ref().is_some_and(|v| v.frames == Some(0)) {

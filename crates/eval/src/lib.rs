@@ -17,7 +17,7 @@ pub enum EvalError {
     #[error(transparent)]
     Dataset(#[from] dataset::DatasetError),
     #[error(transparent)]
-    Exr(#[from] render::RenderError),
+    Exr(#[from] frames::FrameError),
     #[error(transparent)]
     Files(#[from] files::Error),
 }
@@ -28,8 +28,8 @@ pub(crate) fn invalid(path: &Path, message: impl Into<String>) -> EvalError {
 
 /// Reads the R, G, B channels of an OpenEXR file (any other channels are ignored).
 pub fn read_exr_rgb(path: &Path) -> Result<Image, EvalError> {
-    let exr = render::film::ExrChannels::read(path)?;
-    Ok(Image { width: exr.width, height: exr.height, rgb: exr.triples(["R", "G", "B"])? })
+    let exr = frames::ExrChannels::read(path)?;
+    Ok(Image { width: exr.width, height: exr.height, rgb: exr.triples(frames::COLOR)? })
 }
 
 /// Refuses images with NaN or infinite values: they would otherwise tonemap

@@ -443,7 +443,7 @@ fn crop_strip(input: &ReportInput, out: &Path) -> Result<Vec<(String, String)>, 
         vec![("crop-input.png".to_string(), "Noisy input".to_string(), crate::dataset_frame(&noisy, frame)?)];
     for entry in input.entries.iter().filter(|e| e.evaluation.exists()) {
         if let Some(dir) = &entry.denoised {
-            let path = dir.join(render::film::frame_file_name(number));
+            let path = dir.join(frames::file_name(number));
             images.push((format!("crop-{}.png", entry.name), entry.label.clone(), read_exr_rgb(&path)?));
         }
     }

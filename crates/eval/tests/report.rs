@@ -45,7 +45,7 @@ fn write_dataset(dir: &Path, seed: u64, value: impl Fn(usize, usize, usize) -> f
 
 fn write_frame(path: &Path, value: f32) {
     let n = SIZE * SIZE;
-    let frame = render::film::Frame {
+    let frame = frames::Frame {
         width: SIZE,
         height: SIZE,
         color: vec![[value; 3]; n],
@@ -53,7 +53,7 @@ fn write_frame(path: &Path, value: f32) {
         normal: vec![[0.0, 0.0, 1.0]; n],
         depth: vec![1.0; n],
     };
-    let info = render::film::FrameInfo {
+    let info = frames::FrameInfo {
         spp: 1,
         seed: 1,
         frame: 11,
@@ -102,7 +102,7 @@ fn fixture() -> Fixture {
     )
     .unwrap();
     std::fs::create_dir_all(root.join("denoised")).unwrap();
-    write_frame(&root.join("denoised").join(render::film::frame_file_name(11)), 0.4);
+    write_frame(&root.join("denoised").join(frames::file_name(11)), 0.4);
     let input = ReportInput {
         title: "test report".into(),
         description: "a <synthetic> pipeline".into(),
@@ -173,7 +173,7 @@ fn the_report_has_both_tables_the_figures_and_a_self_contained_page() {
 fn a_missing_output_frame_or_a_bad_evaluation_is_an_error_naming_the_file() {
     let mut fixture = fixture();
     let out = fixture.root.join("report");
-    std::fs::remove_file(fixture.root.join("denoised").join(render::film::frame_file_name(11))).unwrap();
+    std::fs::remove_file(fixture.root.join("denoised").join(frames::file_name(11))).unwrap();
     let err = eval::report::write(&fixture.input, &out).unwrap_err().to_string();
     assert!(err.contains("frame_00011.exr"), "{err}");
     std::fs::write(fixture.root.join("model.json"), r#"{"mean": {"psnr": 1.0}}"#).unwrap();

@@ -20,7 +20,9 @@ use std::sync::OnceLock;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 mod reading;
-pub use reading::{MAX_TEXT_BYTES, check_regular_file, read, read_prefix, read_text, read_text_if_exists};
+pub use reading::{
+    GIB, MAX_TEXT_BYTES, available_memory_bytes, check_regular_file, read, read_prefix, read_text, read_text_if_exists,
+};
 
 /// An environment variable that makes the process abort before its Nth step.
 pub const ABORT_BEFORE_STEP: &str = "SPPKIT_ABORT_BEFORE_STEP";

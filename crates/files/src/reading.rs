@@ -47,6 +47,19 @@ pub fn read_text(path: &Path) -> Result<String, Error> {
     String::from_utf8(read(path, MAX_TEXT_BYTES)?).map_err(|_| Error::NotText { path: path.to_path_buf() })
 }
 
+/// Bytes in a GiB, for the figures of memory messages.
+pub const GIB: f64 = (1u64 << 30) as f64;
+
+/// The memory the system says it can give without swapping (Linux's
+/// `MemAvailable`), against which a read, a frame or a batch is bounded
+/// before memory is spent on it; `None` where the system does not say.
+pub fn available_memory_bytes() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|line| line.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
 /// [`read_text`], or `None` where `path` does not exist.
 pub fn read_text_if_exists(path: &Path) -> Result<Option<String>, Error> {
     match read_text(path) {

@@ -6,7 +6,6 @@
 
 pub mod bvh;
 pub mod camera;
-pub mod film;
 pub mod integrator;
 pub mod light;
 pub mod material;
@@ -17,6 +16,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
+use frames::{Frame, FrameInfo};
 use glam::{DVec3, Vec3};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
@@ -24,7 +24,6 @@ use scene::{CameraPath, Scene};
 
 use crate::bvh::Bvh;
 use crate::camera::Camera;
-use crate::film::{Frame, FrameInfo, frame_file_name};
 use crate::integrator::Integrator;
 use crate::light::Lights;
 use crate::sampler::Sampler;
@@ -33,8 +32,8 @@ use crate::sampler::Sampler;
 pub enum RenderError {
     #[error("{}: {error}", path.display())]
     Io { path: PathBuf, error: std::io::Error },
-    #[error("{}: {message}", path.display())]
-    Exr { path: PathBuf, message: String },
+    #[error(transparent)]
+    Frame(#[from] frames::FrameError),
     #[error("{}: already holds a frame rendered otherwise ({difference}); pass --update to replace such frames or --force to re-render all", path.display())]
     Mismatch { path: PathBuf, difference: String },
     #[error("{0}")]
@@ -75,14 +74,14 @@ impl RenderSettings {
         }
         let pixels = u64::from(self.width) * u64::from(self.height);
         let needed = pixels * FRAME_BYTES_PER_PIXEL;
-        if let Some(available) = available_memory_bytes().filter(|&available| needed > available) {
+        if let Some(available) = files::available_memory_bytes().filter(|&available| needed > available) {
             return Err(RenderError::Settings(format!(
                 "a {}x{} frame needs about {:.1} GiB while it is rendered and written, \
                  and this machine has {:.1} GiB available",
                 self.width,
                 self.height,
-                needed as f64 / GIB,
-                available as f64 / GIB
+                needed as f64 / files::GIB,
+                available as f64 / files::GIB
             )));
         }
         Ok(())
@@ -93,17 +92,6 @@ impl RenderSettings {
 /// results, the frame's ten floats, and the EXR encoder's copy of them; a
 /// bound on the peak memory `sppkit render` reports (docs/DESIGN.md).
 pub const FRAME_BYTES_PER_PIXEL: u64 = 160;
-
-pub const GIB: f64 = (1u64 << 30) as f64;
-
-/// The memory the system says it can give without swapping (Linux's
-/// `MemAvailable`); `None` where it does not say.
-pub fn available_memory_bytes() -> Option<u64> {
-    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
-    let line = text.lines().find(|line| line.starts_with("MemAvailable:"))?;
-    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kib * 1024)
-}
 
 /// A frame with the count of samples that were NaN or infinite and left out.
 pub struct RenderedFrame {
@@ -296,7 +284,7 @@ pub fn render_sequence(job: &SequenceJob) -> Result<SequenceReport, RenderError>
     let mut report = SequenceReport::default();
     let mut pending = Vec::new();
     for frame in job.frames.clone() {
-        let path = job.out_dir.join(frame_file_name(frame));
+        let path = job.out_dir.join(frames::file_name(frame));
         let keep = match job.existing {
             _ if !path.exists() => false,
             ExistingFrames::Replace => false,
@@ -363,7 +351,7 @@ fn render_pending(
         let camera = Camera::new(job.camera_path.at(frame), job.settings.width, job.settings.height);
         let rendered = renderer.render_frame(&camera, frame, &job.settings, &progress.paths_done);
         let info = FrameInfo { nonfinite_samples: rendered.nonfinite_samples, ..info_for(frame) };
-        let path = job.out_dir.join(frame_file_name(frame));
+        let path = job.out_dir.join(frames::file_name(frame));
         rendered.frame.write(&path, &info)?;
         if rendered.nonfinite_samples > 0 {
             progress.bar.println(format!(

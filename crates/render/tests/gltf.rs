@@ -393,7 +393,7 @@ fn a_gltf_scene_and_its_obj_export_render_the_same_image() {
     assert!(same as f32 >= 0.95 * from_gltf.color.len() as f32, "{same} of {} pixels agree", from_gltf.color.len());
     let same_albedo = from_gltf.albedo.iter().zip(&from_obj.albedo).filter(|(a, b)| close(a, b)).count();
     assert!(same_albedo as f32 >= 0.99 * from_gltf.albedo.len() as f32, "{same_albedo} albedo pixels agree");
-    let mean = |frame: &render::film::Frame| frame.color.iter().map(|c| c[0] + c[1] + c[2]).sum::<f32>();
+    let mean = |frame: &frames::Frame| frame.color.iter().map(|c| c[0] + c[1] + c[2]).sum::<f32>();
     let relative = (mean(&from_gltf) - mean(&from_obj)).abs() / mean(&from_gltf);
     assert!(relative < 0.01, "image means differ by {relative}");
 }

@@ -1,10 +1,12 @@
-//! Frames and their OpenEXR files.
+//! Frames and their OpenEXR files: the one format the renderer writes and
+//! the data sets, the evaluation and the denoiser read.
 //!
 //! A frame file holds 32-bit float channels `R`, `G`, `B` (linear radiance),
 //! `albedo.R/G/B`, `normal.X/Y/Z` and `depth.Z`, row 0 at the top, and header
-//! attributes recording how it was made ([`FrameInfo`]). It is written to a
-//! temporary name beside the final one and renamed, so a file under the final
-//! name is always complete.
+//! attributes recording how it was made ([`FrameInfo`]). A folder of frames
+//! names them `frame_NNNNN.exr` ([`file_name`], [`list`]). Every EXR file is
+//! written through the `files` crate, so a file under its final name is
+//! always complete.
 
 use std::path::{Path, PathBuf};
 
@@ -13,7 +15,16 @@ use exr::prelude::{
     ReadLayers, Text, WritableImage, read,
 };
 
-use crate::RenderError;
+/// Every failure names the file it comes from.
+#[derive(Debug, thiserror::Error)]
+pub enum FrameError {
+    #[error("{}: {message}", path.display())]
+    Exr { path: PathBuf, message: String },
+    #[error("{}: {error}", path.display())]
+    Io { path: PathBuf, error: std::io::Error },
+    #[error(transparent)]
+    Files(#[from] files::Error),
+}
 
 /// The pixels of one rendered frame; each buffer row-major, RGB or XYZ triples.
 #[derive(Clone, Debug, PartialEq)]
@@ -44,26 +55,73 @@ pub struct FrameInfo {
     pub renderer: String,
 }
 
-const COLOR: [&str; 3] = ["R", "G", "B"];
+/// Linear radiance, the channels every EXR image sppkit reads must have.
+pub const COLOR: [&str; 3] = ["R", "G", "B"];
 const ALBEDO: [&str; 3] = ["albedo.R", "albedo.G", "albedo.B"];
 const NORMAL: [&str; 3] = ["normal.X", "normal.Y", "normal.Z"];
 const DEPTH: &str = "depth.Z";
 
-pub fn frame_file_name(frame: u32) -> String {
+/// The file name of frame `frame` in a folder of frames.
+pub fn file_name(frame: u32) -> String {
     format!("frame_{frame:05}.exr")
 }
 
-impl Frame {
-    pub fn write(&self, path: &Path, info: &FrameInfo) -> Result<(), RenderError> {
-        let mut channels = Vec::with_capacity(10);
-        for (names, buffer) in [(COLOR, &self.color), (ALBEDO, &self.albedo), (NORMAL, &self.normal)] {
-            for (component, name) in names.iter().enumerate() {
-                let samples = buffer.iter().map(|v| v[component]).collect();
-                channels.push(AnyChannel::new(*name, FlatSamples::F32(samples)));
-            }
-        }
-        channels.push(AnyChannel::new(DEPTH, FlatSamples::F32(self.depth.clone())));
+/// The frame number a [`file_name`] names; `None` for any other name.
+pub fn parse_file_name(name: &str) -> Option<u32> {
+    name.strip_prefix("frame_")?.strip_suffix(".exr")?.parse().ok()
+}
 
+/// The frame files of `folder`, sorted by frame number.
+pub fn list(folder: &Path) -> Result<Vec<(u32, PathBuf)>, FrameError> {
+    let io = |error| FrameError::Io { path: folder.to_path_buf(), error };
+    let mut frames = Vec::new();
+    for entry in std::fs::read_dir(folder).map_err(io)? {
+        let path = entry.map_err(io)?.path();
+        if let Some(number) = parse_file_name(&path.file_name().unwrap_or_default().to_string_lossy()) {
+            frames.push((number, path));
+        }
+    }
+    frames.sort();
+    Ok(frames)
+}
+
+/// Writes an EXR image of 32-bit float channels, `(name, samples)` with the
+/// samples row-major, and `attributes` in its header.
+fn write_channels(
+    path: &Path,
+    size: (usize, usize),
+    channels: Vec<(&str, Vec<f32>)>,
+    attributes: LayerAttributes,
+) -> Result<(), FrameError> {
+    let channels: Vec<_> =
+        channels.into_iter().map(|(name, samples)| AnyChannel::new(name, FlatSamples::F32(samples))).collect();
+    let layer = Layer::new(size, attributes, Encoding::SMALL_LOSSLESS, AnyChannels::sort(channels.into()));
+    let staged = files::StagedFile::new(path)?;
+    Image::from_layer(layer)
+        .write()
+        .to_file(staged.path())
+        .map_err(|err| FrameError::Exr { path: path.to_path_buf(), message: err.to_string() })?;
+    Ok(staged.commit()?)
+}
+
+/// Writes an RGB image (a denoiser's output) as [`COLOR`] channels.
+pub fn write_rgb(path: &Path, width: usize, height: usize, rgb: &[[f32; 3]]) -> Result<(), FrameError> {
+    let channels = channels_of(COLOR, rgb).collect();
+    write_channels(path, (width, height), channels, LayerAttributes::default())
+}
+
+/// Each component of `triples` as the channel `names` gives it.
+fn channels_of<'a>(names: [&'a str; 3], triples: &[[f32; 3]]) -> impl Iterator<Item = (&'a str, Vec<f32>)> {
+    names.into_iter().enumerate().map(|(component, name)| (name, triples.iter().map(|v| v[component]).collect()))
+}
+
+impl Frame {
+    pub fn write(&self, path: &Path, info: &FrameInfo) -> Result<(), FrameError> {
+        let channels = channels_of(COLOR, &self.color)
+            .chain(channels_of(ALBEDO, &self.albedo))
+            .chain(channels_of(NORMAL, &self.normal))
+            .chain([(DEPTH, self.depth.clone())])
+            .collect();
         let mut attributes = LayerAttributes::default();
         let mut set = |name: &str, value: AttributeValue| {
             attributes.other.insert(Text::from(name), value);
@@ -78,23 +136,11 @@ impl Frame {
         set("cameraDigest", AttributeValue::Text(Text::from(info.camera_digest.as_str())));
         set("nonfiniteSamples", AttributeValue::Text(Text::from(info.nonfinite_samples.to_string().as_str())));
         set("renderer", AttributeValue::Text(Text::from(info.renderer.as_str())));
-
-        let layer = Layer::new(
-            (self.width, self.height),
-            attributes,
-            Encoding::SMALL_LOSSLESS,
-            AnyChannels::sort(channels.into()),
-        );
-        let staged = files::StagedFile::new(path)?;
-        Image::from_layer(layer)
-            .write()
-            .to_file(staged.path())
-            .map_err(|err| RenderError::Exr { path: path.to_path_buf(), message: err.to_string() })?;
-        Ok(staged.commit()?)
+        write_channels(path, (self.width, self.height), channels, attributes)
     }
 
     /// Reads a frame written by [`Frame::write`], with its header.
-    pub fn read(path: &Path) -> Result<(Self, FrameInfo), RenderError> {
+    pub fn read(path: &Path) -> Result<(Self, FrameInfo), FrameError> {
         let exr = ExrChannels::read(path)?;
         let (width, height) = (exr.width, exr.height);
         let frame = Frame {
@@ -106,7 +152,7 @@ impl Frame {
             depth: exr.channel(DEPTH)?,
         };
         let info = FrameInfo::from_attributes(&exr.attributes)
-            .map_err(|message| RenderError::Exr { path: path.to_path_buf(), message })?;
+            .map_err(|message| FrameError::Exr { path: path.to_path_buf(), message })?;
         Ok((frame, info))
     }
 }
@@ -122,7 +168,7 @@ pub struct ExrChannels {
 }
 
 impl ExrChannels {
-    pub fn read(path: &Path) -> Result<Self, RenderError> {
+    pub fn read(path: &Path) -> Result<Self, FrameError> {
         check_declared_size(path)?;
         let image = read()
             .no_deep_data()
@@ -131,7 +177,7 @@ impl ExrChannels {
             .first_valid_layer()
             .all_attributes()
             .from_file(path)
-            .map_err(|err| RenderError::Exr { path: path.to_path_buf(), message: err.to_string() })?;
+            .map_err(|err| FrameError::Exr { path: path.to_path_buf(), message: err.to_string() })?;
         let layer = image.layer_data;
         let channels = layer
             .channel_data
@@ -149,16 +195,16 @@ impl ExrChannels {
     }
 
     /// One channel's samples, row-major.
-    pub fn channel(&self, name: &str) -> Result<Vec<f32>, RenderError> {
+    pub fn channel(&self, name: &str) -> Result<Vec<f32>, FrameError> {
         self.channels
             .iter()
             .find(|(channel, _)| channel == name)
             .map(|(_, values)| values.clone())
-            .ok_or_else(|| RenderError::Exr { path: self.path.clone(), message: format!("missing channel `{name}`") })
+            .ok_or_else(|| FrameError::Exr { path: self.path.clone(), message: format!("missing channel `{name}`") })
     }
 
     /// Three channels interleaved per pixel.
-    pub fn triples(&self, names: [&str; 3]) -> Result<Vec<[f32; 3]>, RenderError> {
+    pub fn triples(&self, names: [&str; 3]) -> Result<Vec<[f32; 3]>, FrameError> {
         let [x, y, z] = [self.channel(names[0])?, self.channel(names[1])?, self.channel(names[2])?];
         Ok((0..self.width * self.height).map(|i| [x[i], y[i], z[i]]).collect())
     }
@@ -167,23 +213,23 @@ impl ExrChannels {
 /// Refuses a file whose headers declare more samples than this machine can
 /// hold, before the EXR reader allocates for them: a few bytes of header can
 /// declare a 2^31 x 2^31 image (found by `bench/fuzz.sh`).
-fn check_declared_size(path: &Path) -> Result<(), RenderError> {
+fn check_declared_size(path: &Path) -> Result<(), FrameError> {
     let meta = exr::meta::MetaData::read_from_file(path, false)
-        .map_err(|err| RenderError::Exr { path: path.to_path_buf(), message: err.to_string() })?;
-    let available = crate::available_memory_bytes().unwrap_or(u64::MAX);
+        .map_err(|err| FrameError::Exr { path: path.to_path_buf(), message: err.to_string() })?;
+    let available = files::available_memory_bytes().unwrap_or(u64::MAX);
     for header in meta.headers.iter() {
         let (width, height) = (header.layer_size.width() as u64, header.layer_size.height() as u64);
         let channels = header.channels.list.len() as u64;
         // Each sample read, then copied as f32.
         let needed = width.saturating_mul(height).saturating_mul(channels).saturating_mul(8);
         if needed > available {
-            return Err(RenderError::Exr {
+            return Err(FrameError::Exr {
                 path: path.to_path_buf(),
                 message: format!(
                     "declares a {width}x{height} image of {channels} channels, which needs {:.1} GiB to read, \
                      and this machine has {:.1} GiB available",
-                    needed as f64 / crate::GIB,
-                    available as f64 / crate::GIB
+                    needed as f64 / files::GIB,
+                    available as f64 / files::GIB
                 ),
             });
         }
@@ -221,8 +267,8 @@ impl FrameInfo {
     }
 
     /// Reads only the header of a frame file: what it records and the image size.
-    pub fn read(path: &Path) -> Result<(Self, [usize; 2]), RenderError> {
-        let exr_error = |message: String| RenderError::Exr { path: path.to_path_buf(), message };
+    pub fn read(path: &Path) -> Result<(Self, [usize; 2]), FrameError> {
+        let exr_error = |message: String| FrameError::Exr { path: path.to_path_buf(), message };
         let meta = exr::meta::MetaData::read_from_file(path, false).map_err(|err| exr_error(err.to_string()))?;
         let header = meta.headers.first().ok_or_else(|| exr_error("no header".into()))?;
         let info = Self::from_attributes(&header.own_attributes.other).map_err(exr_error)?;
@@ -288,13 +334,29 @@ mod tests {
             depth: (0..n).map(|i| i as f32 + 0.25).collect(),
         };
         let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join(frame_file_name(12));
+        let path = dir.path().join(file_name(12));
         frame.write(&path, &info()).unwrap();
         assert!(!files::partial_path(&path).exists());
         let (read, read_info) = Frame::read(&path).unwrap();
         assert_eq!(read, frame);
         assert_eq!(read_info, info());
         assert_eq!(FrameInfo::read(&path).unwrap(), (info(), [width, height]));
+    }
+
+    #[test]
+    fn frame_names_are_parsed_back_and_other_files_are_not_frames() {
+        for frame in [0, 7, 99_999, 123_456, u32::MAX] {
+            assert_eq!(parse_file_name(&file_name(frame)), Some(frame));
+        }
+        for other in ["frame_00001.exr.partial", "frame_00001.partial.exr", "frame_.exr", "notes.exr", "frame_1x.exr"] {
+            assert_eq!(parse_file_name(other), None, "{other}");
+        }
+        let dir = tempfile::tempdir().unwrap();
+        for name in [file_name(10), file_name(2), "frame_00003.partial.exr".into(), "notes.txt".into()] {
+            std::fs::write(dir.path().join(name), "").unwrap();
+        }
+        let numbers: Vec<u32> = list(dir.path()).unwrap().into_iter().map(|(number, _)| number).collect();
+        assert_eq!(numbers, [2, 10]);
     }
 
     #[test]

@@ -15,7 +15,7 @@ fn every_frame_that_crashed_the_exr_reader_is_an_error_naming_it() {
             continue;
         }
         seen += 1;
-        let err = render::film::Frame::read(&path).err().unwrap_or_else(|| panic!("{name} reads as a frame"));
+        let err = frames::Frame::read(&path).err().unwrap_or_else(|| panic!("{name} reads as a frame"));
         assert!(err.to_string().contains(&name), "{err}");
     }
     assert!(seen > 0, "no exr_frame inputs under {}", folder.display());
