@@ -9,8 +9,9 @@ use std::process::ExitCode;
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 
+mod frame_range;
 mod pipeline;
-mod report;
+mod pipeline_report;
 
 #[derive(Parser)]
 #[command(name = "sppkit", version, about = "Renders its own training data and learns to denoise it")]
@@ -68,6 +69,20 @@ struct ReportArgs {
     out: PathBuf,
 }
 
+/// `--device`, for the commands that run the network.
+#[derive(clap::Args)]
+struct DeviceArg {
+    /// Backend: cpu (burn flex), or cuda / wgpu in builds with those features.
+    #[arg(long, default_value = "cpu")]
+    device: String,
+}
+
+impl DeviceArg {
+    fn open(&self) -> Result<denoise::Device> {
+        denoise::device(&self.device).map_err(|message| anyhow::anyhow!("--device: {message}"))
+    }
+}
+
 #[derive(clap::Args)]
 struct TrainArgs {
     /// The training configuration (TOML); saved into the model folder.
@@ -76,9 +91,8 @@ struct TrainArgs {
     /// The model folder; rerunning with the same config resumes from its latest checkpoint.
     #[arg(long)]
     out: PathBuf,
-    /// Backend: cpu (burn flex), or cuda / wgpu in builds with those features.
-    #[arg(long, default_value = "cpu")]
-    device: String,
+    #[command(flatten)]
+    device: DeviceArg,
     /// If the model folder was trained with another configuration, delete it
     /// and start over (by default that is refused).
     #[arg(long)]
@@ -95,8 +109,8 @@ struct DenoiseArgs {
     /// Folder for frame_NNNNN.exr outputs.
     #[arg(long)]
     out: PathBuf,
-    #[arg(long, default_value = "cpu")]
-    device: String,
+    #[command(flatten)]
+    device: DeviceArg,
 }
 
 #[derive(clap::Args)]
@@ -120,9 +134,8 @@ struct EvalArgs {
     target: PathBuf,
     #[arg(long)]
     out: PathBuf,
-    /// Backend for the model: cpu, or cuda / wgpu in builds with those features.
-    #[arg(long, default_value = "cpu")]
-    device: String,
+    #[command(flatten)]
+    device: DeviceArg,
     /// With --model: also write the model's re-modulated output frames here.
     #[arg(long, requires = "model")]
     frames_out: Option<PathBuf>,
@@ -156,7 +169,7 @@ struct DatasetBuildArgs {
     #[arg(long)]
     allow_nonfinite: bool,
     /// Pack only frames A..B (half-open) of the folder, e.g. the first 400 of 1000.
-    #[arg(long, value_parser = parse_frame_range)]
+    #[arg(long, value_parser = frame_range::parse)]
     range: Option<Range<u32>>,
     /// Take albedo and normal from this frame folder instead: a render of the
     /// same scene and camera path at many samples (the study's clean albedo
@@ -183,18 +196,18 @@ struct RenderArgs {
     /// Camera path (camera.toml format); overrides the scene's own.
     #[arg(long)]
     camera: Option<PathBuf>,
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     width: u32,
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     height: u32,
     /// Samples per pixel.
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     spp: u32,
     /// Seed of all random numbers; different seeds give independent noise.
     #[arg(long)]
     seed: u64,
     /// Half-open frame range A..B (0..200 is frames 0 to 199).
-    #[arg(long, value_parser = parse_frame_range)]
+    #[arg(long, value_parser = frame_range::parse)]
     frames: Range<u32>,
     /// Output folder for frame_NNNNN.exr files.
     #[arg(long)]
@@ -224,18 +237,6 @@ struct RenderArgs {
     /// Worker threads (default: all cores, or RAYON_NUM_THREADS).
     #[arg(long)]
     threads: Option<usize>,
-}
-
-fn parse_frame_range(text: &str) -> Result<Range<u32>, String> {
-    let (start, end) = text.split_once("..").ok_or_else(|| format!("`{text}` is not a range A..B"))?;
-    let number = |part: &str| part.trim().parse::<u32>().map_err(|err| format!("`{part}` in `{text}`: {err}"));
-    let range = number(start)?..number(end)?;
-    if range.is_empty() {
-        return Err(format!(
-            "`{text}` is empty; the range is half-open, so 0..10 means frames 0 to 9 and B must exceed A"
-        ));
-    }
-    Ok(range)
 }
 
 fn main() -> ExitCode {
@@ -313,7 +314,12 @@ fn render(args: RenderArgs, quiet: bool) -> Result<()> {
         },
         show_progress: !quiet,
     };
-    let report = render::render_sequence(&job)?;
+    let report = render::render_sequence(&job).map_err(|err| match err {
+        render::RenderError::Mismatch { .. } => {
+            anyhow::anyhow!("{err}; pass --update to replace such frames or --force to re-render all")
+        }
+        other => other.into(),
+    })?;
     if !report.skipped.is_empty() {
         eprintln!("{} frames already rendered this way were kept (--force re-renders them)", report.skipped.len());
     }
@@ -378,13 +384,10 @@ fn dataset_build(args: DatasetBuildArgs, quiet: bool) -> Result<()> {
 }
 
 fn dataset_stats(args: DatasetStatsArgs) -> Result<()> {
-    let mut markdown = String::from(
-        "| data set | spp | frames | min | max | mean | variance | 99.9th percentile | NaN or infinite |\n|---|---|---|---|---|---|---|---|---|\n",
-    );
-    let mut csv = String::from("dataset,spp,frames,min,max,mean,variance,p999,nonfinite\n");
     if let Some(out) = &args.out {
         std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     }
+    let mut table = dataset::stats::Table::default();
     for path in &args.datasets {
         let dataset = dataset::Dataset::open(path).context("cannot open the data set")?;
         let stats = dataset::stats::color_statistics(&dataset);
@@ -393,25 +396,13 @@ fn dataset_stats(args: DatasetStatsArgs) -> Result<()> {
             let title = format!("{name}: {} spp, {} frames", dataset.manifest.spp, dataset.manifest.frame_count());
             dataset::plot::histogram_png(&stats, &title, &out.join(format!("histogram-{name}.png")))?;
         }
-        let (manifest, name) = (&dataset.manifest, path.display());
-        let values = [stats.min, stats.max, stats.mean, stats.variance, stats.p999];
-        let rounded: Vec<String> = values.iter().map(|v| format!("{v:.4}")).collect();
-        let exact: Vec<String> = values.iter().map(f64::to_string).collect();
-        markdown += &format!(
-            "| {name} | {} | {} | {} | {} |\n",
-            manifest.spp,
-            manifest.frame_count(),
-            rounded.join(" | "),
-            stats.nonfinite
-        );
-        csv += &format!("{name},{},{},{},{}\n", manifest.spp, manifest.frame_count(), exact.join(","), stats.nonfinite);
+        table.rows.push(dataset::stats::TableRow::new(&path.display().to_string(), &dataset, &stats));
     }
+    let markdown = table.markdown();
     print!("{markdown}");
     if let Some(out) = &args.out {
-        for (name, text) in [("stats.md", &markdown), ("stats.csv", &csv)] {
-            let path = out.join(name);
-            files::write(&path, text)?;
-        }
+        files::write(&out.join("stats.md"), &markdown)?;
+        files::write(&out.join("stats.csv"), table.csv())?;
     }
     Ok(())
 }
@@ -424,7 +415,7 @@ fn metrics(args: MetricsArgs) -> Result<()> {
     eval::check_finite(&reference, &args.reference)?;
     let scores = eval::metrics::score(&image, &reference);
     if args.json {
-        println!("{}", serde_json::to_string(&eval::ScoresJson::from(scores))?);
+        println!("{}", serde_json::to_string(&eval::ReportedScores::from(scores))?);
     } else {
         let ssim = scores.ssim.map_or("n/a (image smaller than the 11x11 window)".to_string(), |s| format!("{s:.6}"));
         println!(
@@ -433,10 +424,6 @@ fn metrics(args: MetricsArgs) -> Result<()> {
         );
     }
     Ok(())
-}
-
-fn device(name: &str) -> Result<denoise::Device> {
-    denoise::device(name).map_err(|message| anyhow::anyhow!("--device: {message}"))
 }
 
 fn bar(quiet: bool, template: &str) -> indicatif::ProgressBar {
@@ -451,25 +438,42 @@ fn bar(quiet: bool, template: &str) -> indicatif::ProgressBar {
 fn pipeline_makefile(args: PipelineMakefileArgs) -> Result<()> {
     let pipeline = pipeline::Pipeline::load(&args.pipeline)?;
     let text = pipeline.makefile(&args.pipeline)?;
+    check_recipes(&text).with_context(|| format!("{}: a generated rule is wrong", args.pipeline.display()))?;
     if let Some(parent) = args.out.parent() {
         std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
     }
     Ok(files::write(&args.out, &text)?)
 }
 
+/// Parses every `sppkit` command of the generated rules with this program's
+/// own flag parser, so that a flag the pipeline writes wrongly fails here and
+/// not at that step of a long `make`.
+fn check_recipes(makefile: &str) -> Result<()> {
+    for line in makefile.lines() {
+        for (_, command) in line.match_indices("$(SPPKIT) ").map(|(at, _)| line.split_at(at)) {
+            let words = command.split([';', '\\']).next().unwrap_or_default().split_whitespace();
+            // Make's automatic variables stand for the rule's target.
+            let words = words.map(|word| word.replace("$(@D)", "out").replace("$@", "out/target"));
+            Cli::try_parse_from(std::iter::once("sppkit".to_string()).chain(words.skip(1)))
+                .map_err(|err| anyhow::anyhow!("`{}`: {}", command.trim(), err.render().to_string().trim()))?;
+        }
+    }
+    Ok(())
+}
+
 fn report(args: ReportArgs) -> Result<()> {
     let pipeline = pipeline::Pipeline::load(&args.pipeline)?;
-    let written = report::write(&pipeline, &args.out)?;
+    let written = pipeline_report::write(&pipeline, &args.out)?;
     eprintln!("report written to {}", written.display());
     Ok(())
 }
 
 fn train(args: TrainArgs, quiet: bool) -> Result<()> {
     let config = denoise::TrainConfig::load(&args.config)?;
-    if args.restart_if_changed && denoise::training::ModelDir::new(&args.out).remove_if_trained_otherwise(&config)? {
+    if args.restart_if_changed && denoise::ModelDir::new(&args.out).remove_if_trained_otherwise(&config)? {
         eprintln!("{}: trained with another configuration; started over", args.out.display());
     }
-    let device = device(&args.device)?.autodiff();
+    let device = args.device.open()?.autodiff();
     let progress = bar(quiet, "{msg} [{bar:30}] {pos}/{len} batches, {elapsed} (eta {eta})");
     let summary = denoise::train(&config, &args.out, &device, &progress, |record| {
         let validation = record.validation.map_or(String::new(), |s| {
@@ -493,7 +497,7 @@ fn train(args: TrainArgs, quiet: bool) -> Result<()> {
 }
 
 fn denoise(args: DenoiseArgs, quiet: bool) -> Result<()> {
-    let device = device(&args.device)?;
+    let device = args.device.open()?;
     let model = denoise::TrainedModel::load(&args.model, &device)?;
     let progress = bar(quiet, "denoising [{bar:30}] {pos}/{len} frames, {elapsed} (eta {eta})");
     let count = denoise::denoise_dataset(&model, &args.input, &args.out, &device, &progress)?;
@@ -507,43 +511,19 @@ fn evaluate(args: EvalArgs, quiet: bool) -> Result<()> {
         (None, None) => eval::evaluate_input(&args.input, &args.target)?,
         (None, Some(outputs)) => eval::evaluate_array(&args.input, &args.target, outputs)?,
         (Some(model_dir), _) => {
-            let device = device(&args.device)?;
+            let device = args.device.open()?;
             let model = denoise::TrainedModel::load(model_dir, &device)?;
             let pair = eval::open_validation_pair(&args.input, &args.target)?;
-            pair.input.check_finite_color()?;
-            let count = pair.input.manifest.frame_count();
             let progress = bar(quiet, "evaluating [{bar:30}] {pos}/{len} frames, {elapsed} (eta {eta})");
-            progress.set_length(count as u64);
-            let mut sequence = model.sequence(&pair.input, 0..count, &device);
-            let scored = format!("model {} (epoch {})", model_dir.display(), model.epoch);
-            if let Some(dir) = &args.frames_out {
-                std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-            }
-            let first = pair.input.manifest.frames.start;
-            let evaluation = eval::evaluate_outputs(
-                &pair,
-                count,
-                &scored,
-                model_dir,
-                |_| -> Result<eval::Image, denoise::DenoiseError> {
-                    progress.inc(1);
-                    let (index, image) = sequence.next_frame().expect("one output per frame asked for")?;
-                    if let Some(dir) = &args.frames_out {
-                        let path = dir.join(frames::file_name(first + index as u32));
-                        frames::write_rgb(&path, image.width, image.height, &image.rgb)
-                            .map_err(denoise::DenoiseError::from)?;
-                    }
-                    Ok(image)
-                },
-            )?;
+            let evaluation = denoise::evaluate_model(&model, &pair, args.frames_out.as_deref(), &device, &progress)?;
             progress.finish_and_clear();
             evaluation
         }
     };
-    let text = serde_json::to_string_pretty(&evaluation)? + "\n";
-    files::write(&args.out, &text)?;
+    files::write(&args.out, evaluation.to_json())?;
     let mean = &evaluation.mean;
-    let psnr = mean.psnr.as_f64().map_or("inf".to_string(), |psnr| format!("{psnr:.2}"));
+    // Rust writes an infinite PSNR (identical images) as "inf".
+    let psnr = format!("{:.2}", mean.psnr);
     let ssim = mean.ssim.map_or("n/a".to_string(), |ssim| format!("{ssim:.4}"));
     eprintln!(
         "{} frames: mean PSNR {psnr} dB, RMSE {:.5}, SSIM {ssim}, global SSIM {:.4}",
@@ -560,4 +540,31 @@ fn peak_memory_mib() -> Option<f64> {
     let line = status.lines().find(|line| line.starts_with("VmHWM:"))?;
     let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kib / 1024.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use super::*;
+
+    #[test]
+    fn every_command_of_every_shipped_pipeline_parses_with_the_command_line_parser() {
+        for profile in ["demo", "quick", "study", "paper"] {
+            let path = Path::new("pipelines").join(format!("{profile}.toml"));
+            let mut pipeline = pipeline::Pipeline::load(&path).unwrap();
+            let dir = tempfile::tempdir().unwrap();
+            pipeline.out = dir.path().join(profile);
+            let rules = pipeline.makefile(&path).unwrap();
+            let commands = rules.matches("$(SPPKIT) ").count();
+            let steps = pipeline.renders.len() + pipeline.datasets.len() + 2 * pipeline.models.len() + 4;
+            assert_eq!(commands, steps, "{profile}: a command per render, data set, training and evaluation");
+            check_recipes(&rules).unwrap_or_else(|err| panic!("{profile}: {err:#}"));
+        }
+        let wrong = "x:\n\t$(SPPKIT) render --scene s --width 8 --height 8 --spp 0 --seed 1 --frames 0..1 --out $@";
+        let err = format!("{:#}", check_recipes(wrong).unwrap_err());
+        assert!(err.contains("--spp") && err.contains("render --scene s"), "{err}");
+        let misspelt = "\telse $(SPPKIT) eval --inputs a --target b --out $@; fi";
+        assert!(format!("{:#}", check_recipes(misspelt).unwrap_err()).contains("--inputs"));
+    }
 }

@@ -14,6 +14,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use serde::Deserialize;
 
+use crate::frame_range::FrameRange;
+
 /// One scale of the study's pipeline.
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -63,7 +65,7 @@ pub struct RenderSpec {
     /// A camera path other than the scene's own camera.toml.
     pub camera: Option<PathBuf>,
     /// Half-open, "A..B".
-    pub frames: String,
+    pub frames: FrameRange,
     pub spp: u32,
     pub seed: u64,
 }
@@ -75,7 +77,7 @@ pub struct DatasetSpec {
     pub name: String,
     pub render: String,
     /// A sub-range of the render's frames; all of them by default.
-    pub frames: Option<String>,
+    pub frames: Option<FrameRange>,
     /// A render of the same camera path whose albedo and normal the data set
     /// uses (`dataset build --guides`).
     pub guides: Option<String>,
@@ -89,7 +91,7 @@ pub struct PairSpec {
     pub target_kind: dataset::TargetKind,
 }
 
-pub use eval::report::StudyScores;
+pub use report::StudyScores;
 
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -163,16 +165,21 @@ impl Pipeline {
         let renders = names("render", self.renders.iter().map(|r| r.name.as_str()).collect())?;
         let datasets = names("data set", self.datasets.iter().map(|d| d.name.as_str()).collect())?;
         let models = names("model", self.models.iter().map(|m| m.name.as_str()).collect())?;
-        for render in &self.renders {
-            parse_range(&render.frames).with_context(|| format!("render {}", render.name))?;
-        }
+        let mut frame_counts = std::collections::BTreeMap::new();
         for data in &self.datasets {
-            if !renders.contains(&data.render) {
+            let Some(render) = self.renders.iter().find(|r| r.name == data.render) else {
                 bail!("data set {} names no render {:?}", data.name, data.render);
+            };
+            let frames = data.frames.as_ref().unwrap_or(&render.frames);
+            if frames.0.start < render.frames.0.start || frames.0.end > render.frames.0.end {
+                bail!(
+                    "data set {} packs frames {frames}, outside render {}'s {}",
+                    data.name,
+                    render.name,
+                    render.frames
+                );
             }
-            if let Some(frames) = &data.frames {
-                parse_range(frames).with_context(|| format!("data set {}", data.name))?;
-            }
+            frame_counts.insert(data.name.as_str(), frames.0.len());
             if let Some(guides) = data.guides.as_ref().filter(|g| !renders.contains(*g)) {
                 bail!("data set {} takes its guides from no render {guides:?}", data.name);
             }
@@ -180,10 +187,33 @@ impl Pipeline {
         let known = |name: &str, what: &str| -> Result<()> {
             if datasets.contains(name) { Ok(()) } else { bail!("{what} names no data set {name:?}") }
         };
+        let batch = &self.training.batch;
+        if batch.crop > self.render.width.min(self.render.height) as usize {
+            bail!(
+                "[training] batch crop {} is larger than the {}x{} renders",
+                batch.crop,
+                self.render.width,
+                self.render.height
+            );
+        }
         for (index, model) in self.models.iter().enumerate() {
+            // Caught here rather than by `sppkit train`, after hours of rendering.
+            self.train_config(model)
+                .validate()
+                .map_err(|message| anyhow::anyhow!("model {}'s training configuration: {message}", model.name))?;
             for pair in &model.pairs {
                 known(&pair.input, &format!("model {}", model.name))?;
                 known(&pair.target, &format!("model {}", model.name))?;
+                for name in [&pair.input, &pair.target] {
+                    if frame_counts[name.as_str()] < batch.frames {
+                        bail!(
+                            "model {} trains on {name}, whose {} frames are fewer than the {} of a batch",
+                            model.name,
+                            frame_counts[name.as_str()],
+                            batch.frames
+                        );
+                    }
+                }
             }
             if let Some(source) = &model.init_from {
                 // Listed earlier, so that init_from can never form a cycle.
@@ -194,6 +224,15 @@ impl Pipeline {
         }
         known(&self.evaluation.input, "evaluation")?;
         known(&self.evaluation.target, "evaluation")?;
+        for name in [&self.evaluation.input, &self.evaluation.target] {
+            if frame_counts[name.as_str()] < self.training.validation_frames {
+                bail!(
+                    "[training] validation_frames {} is more than the {} frames of {name}",
+                    self.training.validation_frames,
+                    frame_counts[name.as_str()]
+                );
+            }
+        }
         for name in &self.statistics {
             known(name, "statistics")?;
         }
@@ -257,7 +296,7 @@ impl Pipeline {
             },
             network: denoise::NetworkConfig::default(),
             batch: training.batch.clone(),
-            validation: Some(denoise::training::ValidationConfig {
+            validation: Some(denoise::config::ValidationConfig {
                 input: self.data_dir(&self.evaluation.input),
                 target: self.data_dir(&self.evaluation.target),
                 frames: Some(training.validation_frames),
@@ -265,7 +304,7 @@ impl Pipeline {
             pairs: model
                 .pairs
                 .iter()
-                .map(|p| denoise::training::PairConfig {
+                .map(|p| denoise::config::PairConfig {
                     input: self.data_dir(&p.input),
                     target: self.data_dir(&p.target),
                     target_kind: p.target_kind,
@@ -416,15 +455,6 @@ impl Pipeline {
     }
 }
 
-pub fn parse_range(text: &str) -> Result<std::ops::Range<u32>> {
-    let (start, end) = text.split_once("..").with_context(|| format!("`{text}` is not a range A..B"))?;
-    let range = start.trim().parse::<u32>()?..end.trim().parse::<u32>()?;
-    if range.is_empty() {
-        bail!("`{text}` is an empty range");
-    }
-    Ok(range)
-}
-
 /// The files a scene is made of: the scene file or every file of its folder.
 fn scene_files(scene: &Path) -> Result<Vec<PathBuf>> {
     if scene.is_file() {
@@ -498,7 +528,7 @@ mod tests {
         assert_eq!((model("lhdr-1000-1spp").epochs, model("lhdr-1000-1spp").batches_per_epoch), (74, 350));
         let frames = |name: &str| {
             let render = paper.renders.iter().find(|r| r.name == name).unwrap();
-            (parse_range(&render.frames).unwrap().len(), render.spp)
+            (render.frames.0.len(), render.spp)
         };
         assert_eq!(frames("classroom-ref"), (200, 4000));
         assert_eq!(frames("courtyard-1spp-b"), (1000, 1));
@@ -557,5 +587,32 @@ mod tests {
         std::fs::write(&path, text.replace("init_from = \"lhdr-linear\"", "init_from = \"lhdr-8spp\"")).unwrap();
         let err = format!("{:#}", Pipeline::load(&path).unwrap_err());
         assert!(err.contains("must be a model listed before it"), "{err}");
+    }
+
+    #[test]
+    fn a_pipeline_whose_trainings_cannot_run_is_refused_before_anything_is_rendered() {
+        let dir = tempfile::tempdir().unwrap();
+        let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines/demo.toml")).unwrap();
+        let path = dir.path().join("bad.toml");
+        let refusal = |from: &str, to: &str| {
+            assert!(text.contains(from), "{from}");
+            std::fs::write(&path, text.replacen(from, to, 1)).unwrap();
+            format!("{:#}", Pipeline::load(&path).unwrap_err())
+        };
+        let err = refusal("crop = 64,", "crop = 48,");
+        assert!(err.contains("training configuration: batch: crop 48 must be a positive multiple of 32"), "{err}");
+        let err = refusal("crop = 64,", "crop = 128,");
+        assert!(err.contains("batch crop 128 is larger than the 64x64 renders"), "{err}");
+        let err = refusal("frames = 4,", "frames = 13,");
+        assert!(err.contains("fewer than the 13 of a batch"), "{err}");
+        let err = refusal("validation_frames = 8", "validation_frames = 9");
+        assert!(err.contains("validation_frames 9 is more than the 8 frames of courtyard-val"), "{err}");
+        let err = refusal(
+            "render = \"courtyard-1spp-a\"\nframes = \"0..12\"",
+            "render = \"courtyard-1spp-a\"\nframes = \"0..30\"",
+        );
+        assert!(err.contains("packs frames 0..30, outside render"), "{err}");
+        let err = refusal("frames = \"0..16\"", "frames = \"16..0\"");
+        assert!(err.contains("half-open"), "{err}");
     }
 }

@@ -9,10 +9,11 @@ use dataset::{Buffer, Crop, Dataset, modulation};
 use eval::Image;
 
 use crate::DenoiseError;
+use crate::config::TrainConfig;
 use crate::data::nonlinear;
 use crate::loss::{Loss, NONLINEAR_EXPONENT};
 use crate::model::{Denoiser, Features, Hidden, NetworkConfig};
-use crate::training::{ModelDir, TrainConfig};
+use crate::model_dir::ModelDir;
 
 /// A trained model loaded from its folder: the network of its latest
 /// checkpoint and the configuration it was trained with.
@@ -138,8 +139,48 @@ fn identity(value: f32) -> f32 {
     value
 }
 
-/// `sppkit denoise`: every frame of `input` through the model, written as
-/// `frame_NNNNN.exr` (the input's frame numbers) into `out`.
+/// A data set's frames through a model, in order, by frame number.
+pub struct DenoisedFrames<'a> {
+    sequence: SequenceDenoiser<'a>,
+    first_frame: u32,
+}
+
+impl<'a> DenoisedFrames<'a> {
+    /// Refuses an input with NaN or infinite colour before any frame is run.
+    pub fn new(model: &'a TrainedModel, input: &'a Dataset, device: &Device) -> Result<Self, DenoiseError> {
+        input.check_finite_color()?;
+        let count = input.manifest.frame_count();
+        Ok(Self { sequence: model.sequence(input, 0..count, device), first_frame: input.manifest.frames.start })
+    }
+
+    /// The next frame's number and output; `None` after the last.
+    pub fn next_frame(&mut self) -> Option<Result<(u32, Image), DenoiseError>> {
+        let frame = self.sequence.next_frame()?;
+        Some(frame.map(|(index, image)| (self.first_frame + index as u32, image)))
+    }
+}
+
+/// A folder of denoised `frame_NNNNN.exr` files, locked while it is open.
+pub struct OutputFolder {
+    dir: PathBuf,
+    _lock: files::FolderLock,
+}
+
+impl OutputFolder {
+    pub fn create(dir: &Path) -> Result<Self, DenoiseError> {
+        let lock = files::lock(dir)?;
+        std::fs::create_dir_all(dir).map_err(|err| DenoiseError::io(dir, err))?;
+        Ok(Self { dir: dir.to_path_buf(), _lock: lock })
+    }
+
+    pub fn write(&self, frame: u32, image: &Image) -> Result<(), DenoiseError> {
+        Ok(frames::write_rgb(&self.dir.join(frames::file_name(frame)), image.width, image.height, &image.rgb)?)
+    }
+}
+
+/// `sppkit denoise`: every frame of `input` through the model into `out`.
+/// A frame the network turns non-finite is an error naming the model, and is
+/// not written.
 pub fn denoise_dataset(
     model: &TrainedModel,
     input: &Path,
@@ -148,23 +189,46 @@ pub fn denoise_dataset(
     progress: &indicatif::ProgressBar,
 ) -> Result<usize, DenoiseError> {
     let data = Dataset::open(input)?;
-    data.check_finite_color()?;
-    let _lock = files::lock(out)?;
-    std::fs::create_dir_all(out).map_err(|err| DenoiseError::io(out, err))?;
-    let first = data.manifest.frames.start;
+    let mut outputs = DenoisedFrames::new(model, &data, device)?;
+    let folder = OutputFolder::create(out)?;
     let count = data.manifest.frame_count();
     progress.set_length(count as u64);
-    let mut sequence = model.sequence(&data, 0..count, device);
-    while let Some(frame) = sequence.next_frame() {
-        let (index, image) = frame?;
+    while let Some(frame) = outputs.next_frame() {
+        let (number, image) = frame?;
         if let Some(bad) = image.rgb.iter().flatten().find(|v| !v.is_finite()) {
             return Err(DenoiseError::Invalid {
                 path: model.dir.clone(),
-                message: format!("the network produced {bad} in frame {}", first + index as u32),
+                message: format!("the network produced {bad} in frame {number}"),
             });
         }
-        frames::write_rgb(&out.join(frames::file_name(first + index as u32)), image.width, image.height, &image.rgb)?;
+        folder.write(number, &image)?;
         progress.inc(1);
     }
     Ok(count)
+}
+
+/// `sppkit eval --model`: the model's output on the pair's input scored
+/// against its target frame by frame, each output frame also written into
+/// `frames_out` where given. Non-finite outputs are listed by frame, as for
+/// any denoiser's outputs.
+pub fn evaluate_model(
+    model: &TrainedModel,
+    pair: &dataset::Pair,
+    frames_out: Option<&Path>,
+    device: &Device,
+    progress: &indicatif::ProgressBar,
+) -> Result<eval::Evaluation, DenoiseError> {
+    let mut outputs = DenoisedFrames::new(model, &pair.input, device)?;
+    let folder = frames_out.map(OutputFolder::create).transpose()?;
+    let count = pair.input.manifest.frame_count();
+    progress.set_length(count as u64);
+    let scored = format!("model {} (epoch {})", model.dir.display(), model.epoch);
+    eval::evaluate_outputs(pair, count, &scored, &model.dir, |_| -> Result<Image, DenoiseError> {
+        progress.inc(1);
+        let (number, image) = outputs.next_frame().expect("one output per frame asked for")?;
+        if let Some(folder) = &folder {
+            folder.write(number, &image)?;
+        }
+        Ok(image)
+    })
 }

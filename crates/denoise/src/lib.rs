@@ -3,11 +3,13 @@
 //! inference, in burn. The CPU backend is burn's pure-Rust `flex`; the `cuda`
 //! and `wgpu` features run the same code on a GPU.
 
+pub mod config;
 pub mod conv;
 pub mod data;
 pub mod inference;
 pub mod loss;
 pub mod model;
+pub mod model_dir;
 pub mod schedule;
 pub mod training;
 
@@ -15,10 +17,12 @@ use std::path::{Path, PathBuf};
 
 pub use burn::tensor::Device;
 
-pub use inference::{SequenceDenoiser, TrainedModel, denoise_dataset};
+pub use config::TrainConfig;
+pub use inference::{SequenceDenoiser, TrainedModel, denoise_dataset, evaluate_model};
 pub use loss::Loss;
 pub use model::{Denoiser, Features, NetworkConfig, OutputInit};
-pub use training::{TrainConfig, train};
+pub use model_dir::ModelDir;
+pub use training::train;
 
 #[derive(Debug, thiserror::Error)]
 pub enum DenoiseError {

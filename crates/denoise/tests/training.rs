@@ -6,9 +6,9 @@ use std::path::Path;
 use burn::tensor::Device;
 use common::{Pixel, hash01, write_dataset};
 use dataset::TargetKind;
+use denoise::config::{PairConfig, ValidationConfig};
 use denoise::data::{BatchOrder, BatchShape};
 use denoise::schedule::Schedule;
-use denoise::training::{PairConfig, ValidationConfig};
 use denoise::{Loss, NetworkConfig, OutputInit, TrainConfig, TrainedModel, train};
 
 fn smooth(t: usize, y: usize, x: usize, c: usize) -> f32 {

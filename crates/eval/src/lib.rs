@@ -2,11 +2,10 @@
 //! tonemapping, and a temporal PSNR), on EXR images and on data sets.
 
 pub mod metrics;
-pub mod report;
 
 use std::path::{Path, PathBuf};
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 pub use metrics::{Image, Scores};
 
@@ -63,35 +62,32 @@ pub fn check_same_size(image: &Image, reference: &Image, path: &Path, reference_
     Ok(())
 }
 
-/// Scores as JSON: PSNR is the string "inf" for identical images, since JSON
-/// numbers cannot be infinite.
-#[derive(Clone, Debug, Serialize)]
-pub struct ScoresJson {
-    pub psnr: serde_json::Value,
+/// The scores `sppkit eval` reports for a frame, or as means over frames.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ReportedScores {
+    #[serde(with = "infinity_as_text")]
+    pub psnr: f64,
     pub rmse: f64,
     pub ssim: Option<f64>,
     pub ssim_global: f64,
 }
 
-pub fn number_or_inf(value: f64) -> serde_json::Value {
-    if value.is_infinite() { serde_json::Value::from("inf") } else { serde_json::Value::from(value) }
-}
-
-impl From<Scores> for ScoresJson {
+impl From<Scores> for ReportedScores {
     fn from(scores: Scores) -> Self {
-        Self { psnr: number_or_inf(scores.psnr), rmse: scores.rmse, ssim: scores.ssim, ssim_global: scores.ssim_global }
+        Self { psnr: scores.psnr, rmse: scores.rmse, ssim: scores.ssim, ssim_global: scores.ssim_global }
     }
 }
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FrameScores {
     pub frame: u32,
     #[serde(flatten)]
-    pub scores: ScoresJson,
+    pub scores: ReportedScores,
 }
 
-/// What `sppkit eval` writes: per-frame and mean scores of a sequence.
-#[derive(Clone, Debug, Serialize)]
+/// What `sppkit eval` writes (and the report reads): per-frame and mean
+/// scores of a sequence.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Evaluation {
     pub input: String,
     pub target: String,
@@ -99,10 +95,65 @@ pub struct Evaluation {
     pub scored: String,
     pub frames: Vec<FrameScores>,
     /// Means over frames; PSNR is the mean of per-frame PSNRs, as the study averaged.
-    pub mean: ScoresJson,
-    #[serde(skip)]
-    pub mean_scores: Scores,
-    pub tpsnr: Option<serde_json::Value>,
+    pub mean: ReportedScores,
+    #[serde(with = "infinity_as_text::optional")]
+    pub tpsnr: Option<f64>,
+}
+
+impl Evaluation {
+    pub fn read(path: &Path) -> Result<Self, EvalError> {
+        let text = files::read_text(path)?;
+        serde_json::from_str(&text).map_err(|err| invalid(path, format!("is not what `sppkit eval` writes: {err}")))
+    }
+
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).expect("an evaluation always serialises") + "\n"
+    }
+}
+
+/// PSNR in JSON: the string "inf" for identical images, since JSON numbers
+/// cannot be infinite.
+mod infinity_as_text {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    #[derive(Serialize, Deserialize)]
+    #[serde(untagged)]
+    enum NumberOrText {
+        Number(f64),
+        Text(String),
+    }
+
+    fn to_json(value: f64) -> NumberOrText {
+        if value == f64::INFINITY { NumberOrText::Text("inf".into()) } else { NumberOrText::Number(value) }
+    }
+
+    fn from_json<E: serde::de::Error>(value: NumberOrText) -> Result<f64, E> {
+        match value {
+            NumberOrText::Number(number) => Ok(number),
+            NumberOrText::Text(text) if text == "inf" => Ok(f64::INFINITY),
+            NumberOrText::Text(text) => Err(E::custom(format!("{text:?} is neither a number nor \"inf\""))),
+        }
+    }
+
+    pub fn serialize<S: Serializer>(value: &f64, serializer: S) -> Result<S::Ok, S::Error> {
+        to_json(*value).serialize(serializer)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(deserializer: D) -> Result<f64, D::Error> {
+        from_json(NumberOrText::deserialize(deserializer)?)
+    }
+
+    pub mod optional {
+        use super::*;
+
+        pub fn serialize<S: Serializer>(value: &Option<f64>, serializer: S) -> Result<S::Ok, S::Error> {
+            value.map(to_json).serialize(serializer)
+        }
+
+        pub fn deserialize<'de, D: Deserializer<'de>>(deserializer: D) -> Result<Option<f64>, D::Error> {
+            Option::<NumberOrText>::deserialize(deserializer)?.map(from_json).transpose()
+        }
+    }
 }
 
 /// An image from RGB values interleaved row by row, as data sets and `.npy`
@@ -205,8 +256,39 @@ pub fn evaluate_outputs<E: From<EvalError>>(
         target: target.display().to_string(),
         scored: scored.to_string(),
         frames: frames.into_iter().map(|(frame, scores)| FrameScores { frame, scores: scores.into() }).collect(),
-        mean_scores: mean,
         mean: mean.into(),
-        tpsnr: temporal.psnr().map(number_or_inf),
+        tpsnr: temporal.psnr(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_evaluation_reads_back_as_written_with_infinite_psnr_as_text() {
+        let identical = ReportedScores { psnr: f64::INFINITY, rmse: 0.0, ssim: Some(1.0), ssim_global: 1.0 };
+        let noisy = ReportedScores { psnr: 14.551234567891, rmse: 0.25, ssim: None, ssim_global: 0.5 };
+        let evaluation = Evaluation {
+            input: "in".into(),
+            target: "ref".into(),
+            scored: "model m (epoch 3)".into(),
+            frames: vec![FrameScores { frame: 4, scores: identical }, FrameScores { frame: 5, scores: noisy }],
+            mean: noisy,
+            tpsnr: Some(f64::INFINITY),
+        };
+        let json = evaluation.to_json();
+        let value: serde_json::Value = serde_json::from_str(&json).unwrap();
+        assert_eq!(value["frames"][0]["psnr"], "inf");
+        assert_eq!(value["tpsnr"], "inf");
+        assert_eq!(value["mean"]["psnr"], 14.551234567891);
+        assert!(value["frames"][1]["ssim"].is_null());
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.json");
+        std::fs::write(&path, &json).unwrap();
+        assert_eq!(Evaluation::read(&path).unwrap(), evaluation);
+        std::fs::write(&path, json.replace("\"inf\"", "\"infinite\"")).unwrap();
+        let err = Evaluation::read(&path).unwrap_err().to_string();
+        assert!(err.contains("m.json") && err.contains("neither a number nor \"inf\""), "{err}");
+    }
 }

@@ -8,9 +8,10 @@ use glam::{Vec2, Vec3};
 use scene::{Material, Scene};
 
 use crate::bvh::{Bvh, Hit, interpolate};
-use crate::light::{Lights, luminance, power_heuristic, sample_cosine_hemisphere};
+use crate::light::Lights;
 use crate::material;
 use crate::sampler::Sampler;
+use crate::sampling::{luminance, power_heuristic, sample_cosine_hemisphere};
 
 /// What one camera sample returns: radiance and the first-hit features.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -1,7 +1,7 @@
 use std::path::{Path, PathBuf};
 
 use dataset::npy::ArrayWriter;
-use eval::report::{Entry, ReportInput, StudyScores};
+use report::{Entry, ReportInput, StudyScores};
 
 const SIZE: usize = 24;
 
@@ -88,12 +88,14 @@ fn fixture() -> Fixture {
     .unwrap();
     std::fs::write(
         root.join("none.json"),
-        r#"{"mean": {"psnr": 12.3456, "rmse": 0.25, "ssim": 0.1, "ssim_global": 0.2}, "tpsnr": 11.0}"#,
+        r#"{"input": "noisy", "target": "reference", "scored": "input (no denoising)", "frames": [],
+            "mean": {"psnr": 12.3456, "rmse": 0.25, "ssim": 0.1, "ssim_global": 0.2}, "tpsnr": 11.0}"#,
     )
     .unwrap();
     std::fs::write(
         root.join("model.json"),
-        r#"{"mean": {"psnr": "inf", "rmse": 0.0, "ssim": 1.0, "ssim_global": 1.0}, "tpsnr": "inf"}"#,
+        r#"{"input": "noisy", "target": "reference", "scored": "model", "frames": [],
+            "mean": {"psnr": "inf", "rmse": 0.0, "ssim": 1.0, "ssim_global": 1.0}, "tpsnr": "inf"}"#,
     )
     .unwrap();
     std::fs::write(
@@ -140,7 +142,7 @@ fn fixture() -> Fixture {
 fn the_report_has_both_tables_the_figures_and_a_self_contained_page() {
     let fixture = fixture();
     let out = fixture.root.join("report");
-    let md_path = eval::report::write(&fixture.input, &out).unwrap();
+    let md_path = report::write(&fixture.input, &out).unwrap();
     let md = std::fs::read_to_string(md_path).unwrap();
     assert!(md.contains("| No denoising | 12.35 | 0.25000 | 0.2000 | 0.1000 | 11.00 | – | – | – |"), "{md}");
     assert!(
@@ -174,11 +176,11 @@ fn a_missing_output_frame_or_a_bad_evaluation_is_an_error_naming_the_file() {
     let mut fixture = fixture();
     let out = fixture.root.join("report");
     std::fs::remove_file(fixture.root.join("denoised").join(frames::file_name(11))).unwrap();
-    let err = eval::report::write(&fixture.input, &out).unwrap_err().to_string();
+    let err = report::write(&fixture.input, &out).unwrap_err().to_string();
     assert!(err.contains("frame_00011.exr"), "{err}");
     std::fs::write(fixture.root.join("model.json"), r#"{"mean": {"psnr": 1.0}}"#).unwrap();
     fixture.input.entries[1].denoised = None;
-    let err = eval::report::write(&fixture.input, &out).unwrap_err().to_string();
+    let err = report::write(&fixture.input, &out).unwrap_err().to_string();
     assert!(err.contains("model.json") && err.contains("rmse"), "{err}");
 }
 
@@ -187,7 +189,7 @@ fn models_not_evaluated_yet_are_listed_not_fatal() {
     let mut fixture = fixture();
     fixture.input.entries[1].evaluation = fixture.root.join("not-yet.json");
     let out = fixture.root.join("report");
-    let md = std::fs::read_to_string(eval::report::write(&fixture.input, &out).unwrap()).unwrap();
+    let md = std::fs::read_to_string(report::write(&fixture.input, &out).unwrap()).unwrap();
     assert!(md.contains("Not evaluated yet: Perfect model."), "{md}");
     assert!(md.contains("| No denoising | 12.35 |"));
     assert!(!out.join("crop-perfect.png").exists());

@@ -1,16 +1,42 @@
-//! The study's tables and figures for a set of results: `report.md` beside
-//! its PNG figures, and `report.html` with the same content and the figures
-//! embedded, so that it can be mailed or opened anywhere.
+//! `sppkit report`: the study's tables, figures and findings for a set of
+//! results, from the files the other stages wrote, each read through its
+//! writer's own typed reader (`eval::Evaluation`, `denoise::model_dir::read_curves`,
+//! `dataset::stats::Table`). It writes `report.md` beside its PNG figures,
+//! and `report.html` with the same content and the figures embedded, so that
+//! it can be mailed or opened anywhere.
+
+mod findings;
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use base64::Engine as _;
+use denoise::model_dir::{EpochRecord, read_curves};
+use eval::metrics::reinhard;
+use eval::{Evaluation, Image, read_exr_rgb};
 use plotters::prelude::*;
 use serde::Deserialize;
 
-use crate::metrics::reinhard;
-use crate::{EvalError, Image, invalid, read_exr_rgb};
+pub use findings::findings;
+
+/// Every failure names the file it comes from.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    #[error("{}: {message}", path.display())]
+    Invalid { path: PathBuf, message: String },
+    #[error(transparent)]
+    Eval(#[from] eval::EvalError),
+    #[error(transparent)]
+    Dataset(#[from] dataset::DatasetError),
+    #[error(transparent)]
+    Denoise(#[from] denoise::DenoiseError),
+    #[error(transparent)]
+    Files(#[from] files::Error),
+}
+
+fn invalid(path: &Path, message: impl Into<String>) -> ReportError {
+    ReportError::Invalid { path: path.to_path_buf(), message: message.into() }
+}
 
 /// A model's scores as the study printed them (Table 2).
 #[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
@@ -55,62 +81,27 @@ pub struct ReportInput {
     pub table_notes: Vec<String>,
 }
 
-/// The mean scores `sppkit eval` wrote.
+/// One point of a training curve: an epoch's validation scores.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct MeanScores {
-    pub psnr: f64,
-    pub rmse: f64,
-    pub ssim: Option<f64>,
-    pub ssim_global: f64,
-    pub tpsnr: Option<f64>,
+struct CurvePoint {
+    epoch: f64,
+    psnr: f64,
+    rmse: f64,
+    ssim: f64,
 }
 
-fn number(value: &serde_json::Value) -> Option<f64> {
-    match value {
-        serde_json::Value::String(s) if s == "inf" => Some(f64::INFINITY),
-        other => other.as_f64(),
-    }
-}
-
-pub fn read_mean_scores(path: &Path) -> Result<MeanScores, EvalError> {
-    let text = std::fs::read_to_string(path).map_err(|err| invalid(path, err.to_string()))?;
-    let json: serde_json::Value = serde_json::from_str(&text).map_err(|err| invalid(path, err.to_string()))?;
-    let mean = &json["mean"];
-    let field = |name: &str| number(&mean[name]).ok_or_else(|| invalid(path, format!("has no mean {name}")));
-    Ok(MeanScores {
-        psnr: field("psnr")?,
-        rmse: field("rmse")?,
-        ssim: number(&mean["ssim"]),
-        ssim_global: field("ssim_global")?,
-        tpsnr: number(&json["tpsnr"]),
-    })
-}
-
-/// One row of `curves.csv`.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct CurvePoint {
-    pub epoch: f64,
-    pub psnr: f64,
-    pub rmse: f64,
-    pub ssim: f64,
-}
-
-pub fn read_curves(path: &Path) -> Result<Vec<CurvePoint>, EvalError> {
-    let text = std::fs::read_to_string(path).map_err(|err| invalid(path, err.to_string()))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
-    let column = |name: &str| {
-        header.iter().position(|h| *h == name).ok_or_else(|| invalid(path, format!("has no column {name}")))
-    };
-    let (epoch, psnr, rmse, ssim) =
-        (column("epoch")?, column("val_psnr")?, column("val_rmse")?, column("val_ssim_global")?);
-    lines
-        .map(|line| {
-            let cells: Vec<&str> = line.split(',').collect();
-            let cell = |i: usize| -> Result<f64, EvalError> {
-                cells.get(i).and_then(|c| c.parse().ok()).ok_or_else(|| invalid(path, format!("bad row {line:?}")))
-            };
-            Ok(CurvePoint { epoch: cell(epoch)?, psnr: cell(psnr)?, rmse: cell(rmse)?, ssim: cell(ssim)? })
+/// The epochs of `curves.csv` that were validated, as curve points.
+fn curve_points(records: &[EpochRecord]) -> Vec<CurvePoint> {
+    records
+        .iter()
+        .filter_map(|record| {
+            let scores = record.validation?;
+            Some(CurvePoint {
+                epoch: f64::from(record.epoch),
+                psnr: scores.psnr,
+                rmse: scores.rmse,
+                ssim: scores.ssim_global,
+            })
         })
         .collect()
 }
@@ -124,7 +115,7 @@ fn optional(value: Option<f64>, digits: usize) -> String {
 }
 
 /// Writes the report into `out`; returns the path of report.md.
-pub fn write(input: &ReportInput, out: &Path) -> Result<PathBuf, EvalError> {
+pub fn write(input: &ReportInput, out: &Path) -> Result<PathBuf, ReportError> {
     std::fs::create_dir_all(out).map_err(|err| invalid(out, err.to_string()))?;
     let mut md = String::new();
     let mut html = String::new();
@@ -138,7 +129,7 @@ pub fn write(input: &ReportInput, out: &Path) -> Result<PathBuf, EvalError> {
     let mut missing = Vec::new();
     for entry in &input.entries {
         if entry.evaluation.exists() {
-            rows.push((entry, read_mean_scores(&entry.evaluation)?));
+            rows.push((entry, Evaluation::read(&entry.evaluation)?));
         } else {
             missing.push(entry.label.as_str());
         }
@@ -156,14 +147,15 @@ pub fn write(input: &ReportInput, out: &Path) -> Result<PathBuf, EvalError> {
     ];
     let table: Vec<Vec<String>> = rows
         .iter()
-        .map(|(entry, s)| {
+        .map(|(entry, evaluation)| {
+            let s = &evaluation.mean;
             vec![
                 entry.label.clone(),
                 fmt(s.psnr, 2),
                 fmt(s.rmse, 5),
                 fmt(s.ssim_global, 4),
                 optional(s.ssim, 4),
-                optional(s.tpsnr, 2),
+                optional(evaluation.tpsnr, 2),
                 optional(entry.study.map(|t| t.psnr), 2),
                 optional(entry.study.map(|t| t.rmse), 5),
                 optional(entry.study.map(|t| t.ssim), 4),
@@ -203,20 +195,14 @@ pub fn write(input: &ReportInput, out: &Path) -> Result<PathBuf, EvalError> {
 
     // Table 1 and the histograms.
     let stats_csv = input.table1_dir.join("stats.csv");
-    let text = std::fs::read_to_string(&stats_csv).map_err(|err| invalid(&stats_csv, err.to_string()))?;
-    let mut lines = text.lines();
-    lines.next();
     let mut stats_rows = Vec::new();
     let mut histograms = Vec::new();
-    for line in lines {
-        let cells: Vec<&str> = line.split(',').collect();
-        if cells.len() < 8 {
-            return Err(invalid(&stats_csv, format!("bad row {line:?}")));
-        }
-        let name = Path::new(cells[0]).file_name().map_or(cells[0].to_string(), |n| n.to_string_lossy().into_owned());
-        let num =
-            |i: usize| cells[i].parse::<f64>().map(|v| format!("{v:.4}")).unwrap_or_else(|_| cells[i].to_string());
-        stats_rows.push(vec![name.clone(), cells[1].into(), cells[2].into(), num(3), num(4), num(5), num(6), num(7)]);
+    for row in dataset::stats::Table::read_csv(&stats_csv)?.rows {
+        let name =
+            Path::new(&row.dataset).file_name().map_or(row.dataset.clone(), |n| n.to_string_lossy().into_owned());
+        let mut cells = vec![name.clone(), row.spp.to_string(), row.frames.to_string()];
+        cells.extend(row.values().iter().map(|v| format!("{v:.4}")));
+        stats_rows.push(cells);
         let histogram = input.table1_dir.join(format!("histogram-{name}.png"));
         if histogram.exists() {
             let file = format!("histogram-{name}.png");
@@ -248,7 +234,7 @@ pub fn write(input: &ReportInput, out: &Path) -> Result<PathBuf, EvalError> {
                 .find(|e| &e.name == name)
                 .ok_or_else(|| invalid(out, format!("figure {title:?}: no model {name}")))?;
             if let Some(curves) = entry.curves.as_ref().filter(|c| c.exists()) {
-                series.push((entry.label.clone(), read_curves(curves)?));
+                series.push((entry.label.clone(), curve_points(&read_curves(curves)?)));
             }
         }
         let file = format!("curves-{}.png", index + 1);
@@ -336,14 +322,14 @@ fn table_out(md: &mut String, html: &mut String, header: &[&str], rows: &[Vec<St
     writeln!(html, "</table>").ok();
 }
 
-fn image_out(md: &mut String, html: &mut String, out: &Path, file: &str, caption: &str) -> Result<(), EvalError> {
+fn image_out(md: &mut String, html: &mut String, out: &Path, file: &str, caption: &str) -> Result<(), ReportError> {
     writeln!(md, "![{caption}]({file})\n").ok();
     writeln!(html, "{}", html_figure(out, file, caption)?).ok();
     Ok(())
 }
 
 /// A captioned figure with the PNG embedded.
-fn html_figure(out: &Path, file: &str, caption: &str) -> Result<String, EvalError> {
+fn html_figure(out: &Path, file: &str, caption: &str) -> Result<String, ReportError> {
     let caption = escape(caption);
     Ok(format!(
         "<figure><img src=\"{}\" alt=\"{caption}\"><figcaption>{caption}</figcaption></figure>",
@@ -355,7 +341,7 @@ fn escape(text: &str) -> String {
     text.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
 }
 
-fn data_uri(path: &Path) -> Result<String, EvalError> {
+fn data_uri(path: &Path) -> Result<String, ReportError> {
     let bytes = std::fs::read(path).map_err(|err| invalid(path, err.to_string()))?;
     Ok(format!("data:image/png;base64,{}", base64::engine::general_purpose::STANDARD.encode(bytes)))
 }
@@ -374,7 +360,7 @@ const COLORS: [RGBColor; 7] = [
 type CurveMetric = fn(&CurvePoint) -> f64;
 
 /// Validation PSNR, RMSE and SSIM against epoch, one line per model.
-fn curves_png(path: &Path, title: &str, series: &[(String, Vec<CurvePoint>)]) -> Result<(), EvalError> {
+fn curves_png(path: &Path, title: &str, series: &[(String, Vec<CurvePoint>)]) -> Result<(), ReportError> {
     dataset::plot::register_font();
     let font = dataset::plot::FONT;
     let staged = files::StagedFile::new(path)?;
@@ -431,7 +417,7 @@ fn curves_png(path: &Path, title: &str, series: &[(String, Vec<CurvePoint>)]) ->
 
 /// Tonemapped crops of the noisy input, each model's output and the
 /// reference, as PNGs; returns (file, caption) in that order.
-fn crop_strip(input: &ReportInput, out: &Path) -> Result<Vec<(String, String)>, EvalError> {
+fn crop_strip(input: &ReportInput, out: &Path) -> Result<Vec<(String, String)>, ReportError> {
     let noisy = dataset::Dataset::open(&input.validation_input)?;
     let reference = dataset::Dataset::open(&input.validation_target)?;
     let frame = input.figure_frame;
@@ -440,14 +426,14 @@ fn crop_strip(input: &ReportInput, out: &Path) -> Result<Vec<(String, String)>, 
     }
     let number = noisy.manifest.frames.start + frame as u32;
     let mut images =
-        vec![("crop-input.png".to_string(), "Noisy input".to_string(), crate::dataset_frame(&noisy, frame)?)];
+        vec![("crop-input.png".to_string(), "Noisy input".to_string(), eval::dataset_frame(&noisy, frame)?)];
     for entry in input.entries.iter().filter(|e| e.evaluation.exists()) {
         if let Some(dir) = &entry.denoised {
             let path = dir.join(frames::file_name(number));
             images.push((format!("crop-{}.png", entry.name), entry.label.clone(), read_exr_rgb(&path)?));
         }
     }
-    images.push(("crop-reference.png".into(), "Reference".into(), crate::dataset_frame(&reference, frame)?));
+    images.push(("crop-reference.png".into(), "Reference".into(), eval::dataset_frame(&reference, frame)?));
     let mut strip = Vec::new();
     for (file, caption, image) in images {
         crop_png(&image, input.figure_crop, &out.join(&file))?;
@@ -456,7 +442,7 @@ fn crop_strip(input: &ReportInput, out: &Path) -> Result<Vec<(String, String)>, 
     Ok(strip)
 }
 
-fn crop_png(image: &Image, [x, y, size]: [usize; 3], path: &Path) -> Result<(), EvalError> {
+fn crop_png(image: &Image, [x, y, size]: [usize; 3], path: &Path) -> Result<(), ReportError> {
     let (x0, y0) = (x.min(image.width.saturating_sub(1)), y.min(image.height.saturating_sub(1)));
     let (w, h) = (size.min(image.width - x0), size.min(image.height - y0));
     let mut pixels = Vec::with_capacity(w * h * 3);

@@ -1,0 +1,330 @@
+//! The model folder: `config.toml` (the configuration, written before
+//! training starts), `checkpoints/epoch-NNNN.bpk` (weights after each epoch),
+//! `checkpoints/optimizer-epoch-NNNN.bpk` (the optimizer state of the latest
+//! epoch only), `latest` (the name of the latest complete checkpoint) and
+//! `curves.csv`; `checkpoints/SHA256SUMS` holds the checkpoints' digests, and a
+//! checkpoint that does not match is refused. Each file is written atomically
+//! and durably (the `files` crate), and `latest` is updated last, so an
+//! interrupted run resumes from the last complete epoch.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use burn::module::Module;
+use burn::optim::ModuleOptimizer;
+use burn::store::ModuleRecord;
+use burn::tensor::Bytes;
+use sha2::{Digest, Sha256};
+
+use crate::DenoiseError;
+use crate::config::TrainConfig;
+use crate::model::Denoiser;
+
+/// The files of a model folder.
+pub struct ModelDir {
+    root: PathBuf,
+}
+
+const CHECKSUMS: &str = "SHA256SUMS";
+/// The largest checkpoint read: hundreds of times the study's network (a few MB).
+const MAX_CHECKPOINT_BYTES: u64 = 1 << 30;
+const CURVES_HEADER: &str = "epoch,loss,learning_rate,val_psnr,val_rmse,val_ssim,val_ssim_global,seconds";
+
+impl ModelDir {
+    pub fn new(root: &Path) -> Self {
+        Self { root: root.to_path_buf() }
+    }
+
+    fn config_path(&self) -> PathBuf {
+        self.root.join("config.toml")
+    }
+
+    pub fn curves_path(&self) -> PathBuf {
+        self.root.join("curves.csv")
+    }
+
+    fn weights_path(&self, epoch: u32) -> PathBuf {
+        self.root.join("checkpoints").join(format!("epoch-{epoch:04}.bpk"))
+    }
+
+    fn optimizer_path(&self, epoch: u32) -> PathBuf {
+        self.root.join("checkpoints").join(format!("optimizer-epoch-{epoch:04}.bpk"))
+    }
+
+    pub fn read_config(&self) -> Result<Option<TrainConfig>, DenoiseError> {
+        let path = self.config_path();
+        if !path.exists() {
+            return Ok(None);
+        }
+        TrainConfig::load(&path).map(Some)
+    }
+
+    /// Removes a model folder trained with a configuration other than
+    /// `config`, under the folder's lock; says whether it did.
+    pub fn remove_if_trained_otherwise(&self, config: &TrainConfig) -> Result<bool, DenoiseError> {
+        let _lock = files::lock(&self.root)?;
+        if !self.read_config()?.is_some_and(|saved| saved != *config) {
+            return Ok(false);
+        }
+        std::fs::remove_dir_all(&self.root).map_err(|err| DenoiseError::io(&self.root, err))?;
+        Ok(true)
+    }
+
+    /// Where a run with `config` starts in this folder: after the latest
+    /// complete epoch of a run with the same configuration, or from nothing in
+    /// a new folder (whose `config.toml` it writes first). A folder trained
+    /// with another configuration is refused, naming the keys that differ.
+    /// The caller holds the folder's lock.
+    pub(crate) fn resume_point(&self, config: &TrainConfig) -> Result<Option<u32>, DenoiseError> {
+        match self.read_config()? {
+            Some(saved) if saved != *config => Err(DenoiseError::Invalid {
+                path: self.config_path(),
+                message: format!(
+                    "was trained with another configuration; refusing to resume with this one \
+                     (train into a new folder, or delete this one to start over). What differs:\n{}",
+                    crate::config::differences(&saved, config).join("\n")
+                ),
+            }),
+            Some(_) => self.latest(),
+            None => {
+                write_atomically(&self.config_path(), config.to_toml().as_bytes())?;
+                Ok(None)
+            }
+        }
+    }
+
+    /// Epochs completed by the latest complete checkpoint.
+    pub fn latest(&self) -> Result<Option<u32>, DenoiseError> {
+        let path = self.root.join("latest");
+        let Some(text) = files::read_text_if_exists(&path)? else { return Ok(None) };
+        text.trim()
+            .strip_prefix("epoch-")
+            .and_then(|n| n.parse().ok())
+            .map(Some)
+            .ok_or_else(|| DenoiseError::Invalid { path, message: format!("{:?} is not `epoch-NNNN`", text.trim()) })
+    }
+
+    fn checksums_path(&self) -> PathBuf {
+        self.root.join("checkpoints").join(CHECKSUMS)
+    }
+
+    /// `checkpoints/SHA256SUMS`, by file name (the format `sha256sum -c` reads);
+    /// `None` for a folder trained before checkpoints had checksums.
+    fn read_checksums(&self) -> Result<Option<BTreeMap<String, String>>, DenoiseError> {
+        let path = self.checksums_path();
+        let Some(text) = files::read_text_if_exists(&path)? else { return Ok(None) };
+        let mut sums = BTreeMap::new();
+        for line in text.lines() {
+            let (digest, name) = line.split_once("  ").ok_or_else(|| DenoiseError::Invalid {
+                path: path.clone(),
+                message: format!("line {line:?} is not `DIGEST  NAME`"),
+            })?;
+            sums.insert(name.to_string(), digest.to_string());
+        }
+        Ok(Some(sums))
+    }
+
+    fn write_checksums(&self, sums: &BTreeMap<String, String>) -> Result<(), DenoiseError> {
+        let listing: String = sums.iter().map(|(name, digest)| format!("{digest}  {name}\n")).collect();
+        write_atomically(&self.checksums_path(), listing.as_bytes())
+    }
+
+    /// A checkpoint's bytes, refused where they do not match the checksum
+    /// written with them.
+    fn read_checkpoint(&self, path: &Path) -> Result<Vec<u8>, DenoiseError> {
+        let bytes = files::read(path, MAX_CHECKPOINT_BYTES)?;
+        let Some(sums) = self.read_checksums()? else { return Ok(bytes) };
+        let name = path.file_name().unwrap_or_default().to_string_lossy();
+        let invalid = |message: String| DenoiseError::Invalid { path: path.to_path_buf(), message };
+        match sums.get(name.as_ref()) {
+            None => {
+                Err(invalid(format!("has no checksum in {}; refusing to load it", self.checksums_path().display())))
+            }
+            Some(expected) if *expected != sha256_hex(&bytes) => Err(invalid(format!(
+                "does not match its SHA-256 in {}: the file is damaged; refusing to load it",
+                self.checksums_path().display()
+            ))),
+            Some(_) => Ok(bytes),
+        }
+    }
+
+    pub fn load_weights(&self, network: Denoiser, epoch: u32) -> Result<Denoiser, DenoiseError> {
+        let path = self.weights_path(epoch);
+        let bytes = self.read_checkpoint(&path)?;
+        let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes)).map_err(|err| record_error(&path, err))?;
+        network.try_load_record(record).map_err(|err| record_error(&path, err))
+    }
+
+    pub(crate) fn load_optimizer(
+        &self,
+        optimizer: ModuleOptimizer,
+        epoch: u32,
+    ) -> Result<ModuleOptimizer, DenoiseError> {
+        let path = self.optimizer_path(epoch);
+        let bytes = self.read_checkpoint(&path)?;
+        optimizer.from_bytes(Bytes::from_bytes_vec(bytes)).map_err(|err| record_error(&path, err))
+    }
+
+    pub(crate) fn save_checkpoint(
+        &self,
+        network: &Denoiser,
+        optimizer: &ModuleOptimizer,
+        epoch: u32,
+        curves_row: &str,
+    ) -> Result<(), DenoiseError> {
+        let weights = network.clone().into_record().into_bytes().map_err(|err| record_error(&self.root, err))?;
+        write_atomically(&self.weights_path(epoch), &weights)?;
+        let state = optimizer.into_bytes().map_err(|err| record_error(&self.root, err))?;
+        write_atomically(&self.optimizer_path(epoch), &state)?;
+        // The previous optimizer state and its checksum stay until `latest`
+        // points past them: a run killed before that resumes from them.
+        let mut sums = self.read_checksums()?.unwrap_or_default();
+        let file_name = |path: PathBuf| path.file_name().unwrap_or_default().to_string_lossy().into_owned();
+        sums.insert(file_name(self.weights_path(epoch)), sha256_hex(&weights));
+        sums.insert(file_name(self.optimizer_path(epoch)), sha256_hex(&state));
+        self.write_checksums(&sums)?;
+        let mut curves = self.curves_up_to(epoch - 1)?;
+        curves.push_str(curves_row);
+        curves.push('\n');
+        write_atomically(&self.curves_path(), curves.as_bytes())?;
+        write_atomically(&self.root.join("latest"), format!("epoch-{epoch:04}\n").as_bytes())?;
+        if epoch > 1 {
+            let previous = self.optimizer_path(epoch - 1);
+            std::fs::remove_file(&previous)
+                .or_else(|err| if err.kind() == std::io::ErrorKind::NotFound { Ok(()) } else { Err(err) })
+                .map_err(|err| DenoiseError::io(&previous, err))?;
+            sums.remove(&file_name(previous));
+            self.write_checksums(&sums)?;
+        }
+        Ok(())
+    }
+
+    /// `curves.csv` with the rows of epochs after `epoch` dropped: those of a
+    /// run interrupted after writing its curves but before its checkpoint.
+    pub(crate) fn curves_up_to(&self, epoch: u32) -> Result<String, DenoiseError> {
+        let path = self.curves_path();
+        let records = if path.exists() { read_curves(&path)? } else { Vec::new() };
+        let mut kept = format!("{CURVES_HEADER}\n");
+        for record in records.iter().filter(|record| record.epoch <= epoch) {
+            kept.push_str(&record.csv_row());
+            kept.push('\n');
+        }
+        Ok(kept)
+    }
+}
+
+/// The rows of a model folder's `curves.csv`, refused unless its columns are
+/// the ones this sppkit writes.
+pub fn read_curves(path: &Path) -> Result<Vec<EpochRecord>, DenoiseError> {
+    let text = files::read_text(path)?;
+    let invalid = |message: String| DenoiseError::Invalid { path: path.to_path_buf(), message };
+    let mut lines = text.lines();
+    let header = lines.next().unwrap_or_default();
+    if header != CURVES_HEADER {
+        return Err(invalid(format!("has the columns {header:?}, not the {CURVES_HEADER:?} this sppkit writes")));
+    }
+    lines
+        .map(|line| EpochRecord::from_csv_row(line).map_err(|problem| invalid(format!("row {line:?}: {problem}"))))
+        .collect()
+}
+
+fn record_error(path: &Path, err: burn::store::RecordError) -> DenoiseError {
+    DenoiseError::Invalid { path: path.to_path_buf(), message: err.to_string() }
+}
+
+fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), DenoiseError> {
+    let parent = path.parent().unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent).map_err(|err| DenoiseError::io(parent, err))?;
+    Ok(files::write(path, bytes)?)
+}
+
+fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes).iter().map(|byte| format!("{byte:02x}")).collect()
+}
+
+/// What one epoch measured; a row of `curves.csv`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpochRecord {
+    pub epoch: u32,
+    pub loss: f64,
+    /// The rate of the epoch's first step (it changes at every step).
+    pub learning_rate: f64,
+    pub validation: Option<eval::ReportedScores>,
+    pub seconds: f64,
+}
+
+impl EpochRecord {
+    /// A row of `curves.csv`, as [`Self::csv_row`] writes it.
+    fn from_csv_row(line: &str) -> Result<Self, String> {
+        let cells: Vec<&str> = line.split(',').collect();
+        let [epoch, loss, learning_rate, psnr, rmse, ssim, ssim_global, seconds] = cells[..] else {
+            return Err(format!("has {} cells, not 8", cells.len()));
+        };
+        fn number<T: std::str::FromStr>(cell: &str, column: &str) -> Result<T, String> {
+            cell.parse().map_err(|_| format!("{column} {cell:?} is not a number"))
+        }
+        let validation = match psnr {
+            "" => None,
+            _ => Some(eval::ReportedScores {
+                psnr: number(psnr, "val_psnr")?,
+                rmse: number(rmse, "val_rmse")?,
+                ssim: if ssim.is_empty() { None } else { Some(number(ssim, "val_ssim")?) },
+                ssim_global: number(ssim_global, "val_ssim_global")?,
+            }),
+        };
+        Ok(Self {
+            epoch: number(epoch, "epoch")?,
+            loss: number(loss, "loss")?,
+            learning_rate: number(learning_rate, "learning_rate")?,
+            validation,
+            seconds: number(seconds, "seconds")?,
+        })
+    }
+
+    pub(crate) fn csv_row(&self) -> String {
+        let (psnr, rmse, ssim, ssim_global) = match &self.validation {
+            Some(s) => (
+                format!("{}", s.psnr),
+                format!("{}", s.rmse),
+                s.ssim.map(|v| v.to_string()).unwrap_or_default(),
+                format!("{}", s.ssim_global),
+            ),
+            None => Default::default(),
+        };
+        format!(
+            "{},{},{},{psnr},{rmse},{ssim},{ssim_global},{:.3}",
+            self.epoch, self.loss, self.learning_rate, self.seconds
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn curve_rows_read_back_as_written() {
+        let scores = eval::ReportedScores { psnr: 21.123456789, rmse: 0.0123, ssim: None, ssim_global: 0.5 };
+        let records = [
+            EpochRecord { epoch: 3, loss: 0.1 + 0.2, learning_rate: 3e-4, validation: Some(scores), seconds: 9.125 },
+            EpochRecord {
+                epoch: 4,
+                loss: 1e-9,
+                learning_rate: 1.0 / 3.0,
+                validation: Some(eval::ReportedScores { ssim: Some(0.25), psnr: f64::INFINITY, ..scores }),
+                seconds: 0.5,
+            },
+            EpochRecord { epoch: 5, loss: 2.0, learning_rate: 1e-5, validation: None, seconds: 1.0 },
+        ];
+        for record in records {
+            assert_eq!(EpochRecord::from_csv_row(&record.csv_row()).unwrap(), record);
+        }
+        assert!(EpochRecord::from_csv_row("1,2,3").unwrap_err().contains("3 cells"));
+        assert!(EpochRecord::from_csv_row("1,x,3,,,,,1.0").unwrap_err().contains("loss \"x\""));
+
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("curves.csv");
+        std::fs::write(&path, "epoch,loss,psnr\n1,2,3\n").unwrap();
+        assert!(read_curves(&path).unwrap_err().to_string().contains("not the \"epoch,loss,learning_rate"));
+    }
+}

@@ -1,0 +1,178 @@
+//! One frame, rendered in 16x16 tiles in parallel into owned buffers; each
+//! pixel sample keyed by (seed, frame, pixel, sample), so the bits do not
+//! depend on the thread count.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use frames::Frame;
+use glam::{DVec3, Vec3};
+use rayon::prelude::*;
+use scene::Scene;
+
+use crate::RenderError;
+use crate::bvh::Bvh;
+use crate::camera::Camera;
+use crate::integrator::Integrator;
+use crate::light::Lights;
+use crate::sampler::Sampler;
+
+/// What to render, apart from the scene and camera.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RenderSettings {
+    pub width: u32,
+    pub height: u32,
+    pub spp: u32,
+    pub seed: u64,
+    /// Indirect bounces after the first hit; 0 is direct light only.
+    pub max_bounces: u32,
+}
+
+impl RenderSettings {
+    pub fn validate(&self) -> Result<(), RenderError> {
+        if self.width == 0 || self.height == 0 {
+            return Err(RenderError::Settings(format!(
+                "width and height must be at least 1, got {}x{}",
+                self.width, self.height
+            )));
+        }
+        if self.spp == 0 {
+            return Err(RenderError::Settings("spp must be at least 1".into()));
+        }
+        let pixels = u64::from(self.width) * u64::from(self.height);
+        let needed = pixels * FRAME_BYTES_PER_PIXEL;
+        if let Some(available) = files::available_memory_bytes().filter(|&available| needed > available) {
+            return Err(RenderError::Settings(format!(
+                "a {}x{} frame needs about {:.1} GiB while it is rendered and written, \
+                 and this machine has {:.1} GiB available",
+                self.width,
+                self.height,
+                needed as f64 / files::GIB,
+                available as f64 / files::GIB
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Peak bytes per pixel of a frame being rendered and written: the tiles'
+/// results, the frame's ten floats, and the EXR encoder's copy of them; a
+/// bound on the peak memory `sppkit render` reports (docs/DESIGN.md).
+pub const FRAME_BYTES_PER_PIXEL: u64 = 160;
+
+/// A frame with the count of samples that were NaN or infinite and left out.
+pub struct RenderedFrame {
+    pub frame: Frame,
+    pub nonfinite_samples: u64,
+}
+
+const TILE: u32 = 16;
+
+pub struct Renderer<'a> {
+    pub scene: &'a Scene,
+    pub bvh: Bvh,
+    pub lights: Lights,
+}
+
+impl<'a> Renderer<'a> {
+    pub fn new(scene: &'a Scene) -> Self {
+        Self { scene, bvh: Bvh::build(scene), lights: Lights::new(scene) }
+    }
+
+    /// Renders one frame; `paths_done` is advanced by each tile's paths as it finishes.
+    pub fn render_frame(
+        &self,
+        camera: &Camera,
+        frame_number: u32,
+        settings: &RenderSettings,
+        paths_done: &AtomicU64,
+    ) -> RenderedFrame {
+        let integrator =
+            Integrator { scene: self.scene, bvh: &self.bvh, lights: &self.lights, max_bounces: settings.max_bounces };
+        let (width, height) = (settings.width, settings.height);
+        let tiles: Vec<(u32, u32)> = (0..height.div_ceil(TILE))
+            .flat_map(|ty| (0..width.div_ceil(TILE)).map(move |tx| (tx * TILE, ty * TILE)))
+            .collect();
+        let rendered: Vec<(Vec<PixelSums>, (u32, u32))> = tiles
+            .par_iter()
+            .map(|&(x0, y0)| {
+                let mut pixels = Vec::with_capacity((TILE * TILE) as usize);
+                for y in y0..(y0 + TILE).min(height) {
+                    for x in x0..(x0 + TILE).min(width) {
+                        pixels.push(render_pixel(&integrator, camera, frame_number, settings, x, y));
+                    }
+                }
+                paths_done.fetch_add(pixels.len() as u64 * settings.spp as u64, Ordering::Relaxed);
+                (pixels, (x0, y0))
+            })
+            .collect();
+
+        let n = width as usize * height as usize;
+        let mut frame = Frame {
+            width: width as usize,
+            height: height as usize,
+            color: vec![[0.0; 3]; n],
+            albedo: vec![[0.0; 3]; n],
+            normal: vec![[0.0; 3]; n],
+            depth: vec![0.0; n],
+        };
+        let mut nonfinite_samples = 0;
+        for (pixels, (x0, y0)) in rendered {
+            let tile_width = (x0 + TILE).min(width) - x0;
+            for (i, sums) in pixels.into_iter().enumerate() {
+                let (x, y) = (x0 + i as u32 % tile_width, y0 + i as u32 / tile_width);
+                let index = y as usize * width as usize + x as usize;
+                nonfinite_samples += sums.nonfinite as u64;
+                let finite = (settings.spp - sums.nonfinite).max(1) as f32;
+                let samples = settings.spp as f32;
+                frame.color[index] = (sums.radiance / finite as f64).as_vec3().to_array();
+                frame.albedo[index] = (sums.albedo / samples).to_array();
+                frame.normal[index] = sums.normal.normalize_or_zero().to_array();
+                frame.depth[index] = if sums.hits > 0 { sums.depth / sums.hits as f32 } else { 0.0 };
+            }
+        }
+        RenderedFrame { frame, nonfinite_samples }
+    }
+}
+
+/// Sums over one pixel's samples.
+struct PixelSums {
+    /// In f64: thousands of samples of high dynamic range would lose digits in f32.
+    radiance: DVec3,
+    albedo: Vec3,
+    normal: Vec3,
+    depth: f32,
+    hits: u32,
+    nonfinite: u32,
+}
+
+fn render_pixel(
+    integrator: &Integrator,
+    camera: &Camera,
+    frame: u32,
+    settings: &RenderSettings,
+    x: u32,
+    y: u32,
+) -> PixelSums {
+    let pixel = y as u64 * settings.width as u64 + x as u64;
+    let mut sums =
+        PixelSums { radiance: DVec3::ZERO, albedo: Vec3::ZERO, normal: Vec3::ZERO, depth: 0.0, hits: 0, nonfinite: 0 };
+    for sample_index in 0..settings.spp {
+        let mut sampler = Sampler::new(settings.seed, frame, pixel, sample_index);
+        // Box filter: a uniform position inside the pixel.
+        let [jx, jy] = sampler.next_2d();
+        let direction = camera.direction(x as f32 + jx, y as f32 + jy);
+        let sample = integrator.sample(camera.position, direction, &mut sampler);
+        if sample.radiance.is_finite() {
+            sums.radiance += sample.radiance.as_dvec3();
+        } else {
+            sums.nonfinite += 1;
+        }
+        sums.albedo += sample.albedo;
+        sums.normal += sample.normal;
+        if let Some(depth) = sample.depth {
+            sums.depth += depth;
+            sums.hits += 1;
+        }
+    }
+    sums
+}
