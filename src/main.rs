@@ -12,6 +12,7 @@ use clap::{Parser, Subcommand};
 mod frame_range;
 mod pipeline;
 mod pipeline_report;
+mod slurm;
 
 #[derive(Parser)]
 #[command(name = "sppkit", version, about = "Renders its own training data and learns to denoise it")]
@@ -49,6 +50,28 @@ enum Command {
 enum PipelineCommand {
     /// Write the pipeline's Makefile rules (and its models' training configurations).
     Makefile(PipelineMakefileArgs),
+    /// Submit the steps not done on disk to Slurm, as jobs chained by their dependencies.
+    Slurm(PipelineSlurmArgs),
+    /// Each step's state: done on disk, or its Slurm jobs' states.
+    Status(PipelineStatusArgs),
+}
+
+#[derive(clap::Args)]
+struct PipelineSlurmArgs {
+    #[arg(long)]
+    pipeline: PathBuf,
+    /// Partitions, CPUs, memory, time limits, account, GPUs, frames per render task, extra #SBATCH lines.
+    #[arg(long)]
+    cluster: Option<PathBuf>,
+    /// Print the job scripts and the sbatch commands instead of submitting them.
+    #[arg(long)]
+    dry_run: bool,
+}
+
+#[derive(clap::Args)]
+struct PipelineStatusArgs {
+    #[arg(long)]
+    pipeline: PathBuf,
 }
 
 #[derive(clap::Args)]
@@ -250,6 +273,8 @@ fn main() -> ExitCode {
         Command::Train(args) => train(args, cli.quiet),
         Command::Denoise(args) => denoise(args, cli.quiet),
         Command::Pipeline(PipelineCommand::Makefile(args)) => pipeline_makefile(args),
+        Command::Pipeline(PipelineCommand::Slurm(args)) => pipeline_slurm(args),
+        Command::Pipeline(PipelineCommand::Status(args)) => pipeline_status(args),
         Command::Report(args) => report(args),
     };
     match outcome {
@@ -443,6 +468,43 @@ fn pipeline_makefile(args: PipelineMakefileArgs) -> Result<()> {
         std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
     }
     Ok(files::write(&args.out, &text)?)
+}
+
+fn pipeline_slurm(args: PipelineSlurmArgs) -> Result<()> {
+    let pipeline = pipeline::Pipeline::load(&args.pipeline)?;
+    let cluster = args.cluster.as_deref().map(slurm::Cluster::load).transpose()?.unwrap_or_default();
+    let steps = pipeline.steps(&args.pipeline)?;
+    check_recipes(&pipeline.makefile(&args.pipeline)?)
+        .with_context(|| format!("{}: a generated command is wrong", args.pipeline.display()))?;
+    let sppkit = std::env::current_exe().context("cannot find this program's path")?;
+    let root = std::env::current_dir().context("cannot read the current folder")?;
+    let jobs = slurm::plan(&pipeline, &steps, &cluster, &sppkit, &root);
+    if jobs.is_empty() {
+        eprintln!("every step of {} is done; nothing to submit", args.pipeline.display());
+        return Ok(());
+    }
+    if args.dry_run {
+        slurm::print_dry_run(&jobs);
+        return Ok(());
+    }
+    let ids = slurm::submit(&pipeline, &jobs)?;
+    for (job, id) in jobs.iter().zip(&ids) {
+        eprintln!("{id}\t{}", job.name);
+    }
+    eprintln!(
+        "{} jobs submitted; follow them with `squeue --me` and `sppkit pipeline status --pipeline {}`",
+        ids.len(),
+        args.pipeline.display()
+    );
+    Ok(())
+}
+
+fn pipeline_status(args: PipelineStatusArgs) -> Result<()> {
+    let pipeline = pipeline::Pipeline::load(&args.pipeline)?;
+    for (step, state) in slurm::status(&pipeline, &pipeline.steps(&args.pipeline)?) {
+        println!("{step}: {state}");
+    }
+    Ok(())
 }
 
 /// Parses every `sppkit` command of the generated rules with this program's

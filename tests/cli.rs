@@ -949,6 +949,12 @@ fn a_second_process_writing_into_a_locked_folder_is_refused_at_once() {
     assert!(!frames.join("frame_00000.exr").exists());
     drop(held);
     assert_success(&render(&cornell_box(), &frames, 1, 3, "0..1", &[]));
+    // A cluster job's shards render other ranges into the folder at once; the same range twice is refused.
+    let shard = files::lock_part(&frames, "frames-1-2").unwrap();
+    assert_success(&render(&cornell_box(), &frames, 1, 3, "2..3", &[]));
+    assert_failure_mentioning(&render(&cornell_box(), &frames, 1, 3, "1..2", &[]), "is in use by process");
+    drop(shard);
+    assert_success(&render(&cornell_box(), &frames, 1, 3, "1..2", &[]));
 }
 
 #[test]

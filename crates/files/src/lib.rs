@@ -41,6 +41,8 @@ pub enum Error {
     NotText { path: PathBuf },
     #[error("{} is in use by process {pid} (it holds {}); wait for it to finish", folder.display(), lock.display())]
     InUse { folder: PathBuf, lock: PathBuf, pid: String },
+    #[error("{} is being written by another process; wait for it to finish", path.display())]
+    BeingWritten { path: PathBuf },
 }
 
 impl Error {
@@ -51,7 +53,8 @@ impl Error {
             | Self::NotAFolder { path }
             | Self::NotRegular { path }
             | Self::TooLarge { path, .. }
-            | Self::NotText { path } => path,
+            | Self::NotText { path }
+            | Self::BeingWritten { path } => path,
             Self::InUse { folder, .. } => folder,
         }
     }
@@ -90,31 +93,49 @@ fn aside_path(folder: &Path) -> PathBuf {
     folder.with_file_name(name)
 }
 
-fn lock_path(folder: &Path) -> PathBuf {
+/// `.NAME.lock` beside `folder`, or `.NAME.PART.lock` for a part of it.
+fn lock_path(folder: &Path, part: Option<&str>) -> PathBuf {
     let mut name = std::ffi::OsString::from(".");
     name.push(folder.file_name().unwrap_or_default());
+    if let Some(part) = part {
+        name.push(".");
+        name.push(part);
+    }
     name.push(".lock");
     folder.with_file_name(name)
 }
 
 /// A file being written under its temporary name; [`StagedFile::commit`] puts
 /// it in place, dropping it uncommitted removes it.
+/// The temporary is claimed with an advisory lock while it is written, so two
+/// processes writing one file (two overlapping renders) never interleave: the
+/// second is refused while the first writes, and replaces the file whole after.
 #[derive(Debug)]
 pub struct StagedFile {
     target: PathBuf,
     partial: PathBuf,
+    _claim: File,
     committed: bool,
 }
 
 impl StagedFile {
-    /// Removes a temporary left by a killed run, if any.
+    /// Empties a temporary left by a killed run, if any; refuses one that
+    /// another process is writing.
     pub fn new(target: &Path) -> Result<Self, Error> {
         let partial = partial_path(target);
-        if partial.symlink_metadata().is_ok() {
-            step("remove the leftover", &partial);
-            std::fs::remove_file(&partial).map_err(io_error("remove the leftover", &partial))?;
+        let claim = OpenOptions::new()
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&partial)
+            .map_err(io_error("write", target))?;
+        match claim.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => return Err(Error::BeingWritten { path: target.to_path_buf() }),
+            Err(std::fs::TryLockError::Error(error)) => return Err(Error::Io { action: "lock", path: partial, error }),
         }
-        Ok(Self { target: target.to_path_buf(), partial, committed: false })
+        claim.set_len(0).map_err(io_error("write", target))?;
+        Ok(Self { target: target.to_path_buf(), partial, _claim: claim, committed: false })
     }
 
     /// Where the writer writes.
@@ -246,10 +267,29 @@ pub struct FolderLock {
 /// Locks `folder` (which need not exist yet) for this process, or says which
 /// process holds it.
 pub fn lock(folder: &Path) -> Result<FolderLock, Error> {
+    lock_file(folder, None, Access::Exclusive)
+}
+
+/// Locks one part of `folder` (a frame range) for this process, and the
+/// folder itself shared with the processes that write its other parts: two
+/// renders of disjoint frame ranges into one folder (the shards of a cluster
+/// job) run together, while a second render of the same range, or any
+/// process that locks the whole folder, is refused.
+pub fn lock_part(folder: &Path, part: &str) -> Result<[FolderLock; 2], Error> {
+    Ok([lock_file(folder, None, Access::Shared)?, lock_file(folder, Some(part), Access::Exclusive)?])
+}
+
+#[derive(Clone, Copy)]
+enum Access {
+    Exclusive,
+    Shared,
+}
+
+fn lock_file(folder: &Path, part: Option<&str>, access: Access) -> Result<FolderLock, Error> {
     if folder.metadata().is_ok_and(|metadata| !metadata.is_dir()) {
         return Err(Error::NotAFolder { path: folder.to_path_buf() });
     }
-    let path = lock_path(folder);
+    let path = lock_path(folder, part);
     if let Some(parent) = path.parent().filter(|parent| !parent.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent).map_err(io_error("create", parent))?;
     }
@@ -260,7 +300,11 @@ pub fn lock(folder: &Path) -> Result<FolderLock, Error> {
         .truncate(false)
         .open(&path)
         .map_err(io_error("open the lock file", &path))?;
-    match file.try_lock() {
+    let locked = match access {
+        Access::Exclusive => file.try_lock(),
+        Access::Shared => file.try_lock_shared(),
+    };
+    match locked {
         Ok(()) => {
             file.set_len(0).map_err(io_error("write", &path))?;
             file.write_all(std::process::id().to_string().as_bytes()).map_err(io_error("write", &path))?;
@@ -378,6 +422,36 @@ mod tests {
         write(&path, "new").unwrap();
         assert_eq!(std::fs::read_to_string(&path).unwrap(), "new");
         assert!(!partial_path(&path).exists());
+    }
+
+    #[test]
+    fn a_file_being_written_is_refused_to_a_second_writer_and_replaced_whole_after() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("frame_00003.exr");
+        let first = StagedFile::new(&path).unwrap();
+        std::fs::write(first.path(), "first").unwrap();
+        let message = StagedFile::new(&path).unwrap_err().to_string();
+        assert!(message.contains("frame_00003.exr is being written by another process"), "{message}");
+        first.commit().unwrap();
+        write(&path, "second").unwrap();
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), "second");
+    }
+
+    #[test]
+    fn parts_of_a_folder_lock_apart_and_the_whole_folder_excludes_them() {
+        let dir = tempfile::tempdir().unwrap();
+        let folder = dir.path().join("frames");
+        let first = lock_part(&folder, "frames-0-10").unwrap();
+        let _second = lock_part(&folder, "frames-10-20").unwrap();
+        let message = lock_part(&folder, "frames-0-10").unwrap_err().to_string();
+        assert!(message.contains(".frames.frames-0-10.lock"), "{message}");
+        assert!(lock(&folder).is_err(), "the whole folder waits for its parts");
+        drop(first);
+        lock_part(&folder, "frames-0-10").unwrap();
+        drop(_second);
+        let whole = lock(&folder).unwrap();
+        assert!(lock_part(&folder, "frames-20-30").is_err(), "parts wait for the whole folder");
+        drop(whole);
     }
 
     #[test]

@@ -101,7 +101,45 @@ fn write_channels(
         .write()
         .to_file(staged.path())
         .map_err(|err| FrameError::Exr { path: path.to_path_buf(), message: err.to_string() })?;
+    sort_header_attributes(staged.path()).map_err(|error| FrameError::Io { path: path.to_path_buf(), error })?;
     Ok(staged.commit()?)
+}
+
+/// Puts the attributes of a single-part EXR file's header in name order, in
+/// place: the exr crate writes them in the order of a `HashMap`, which differs
+/// from process to process, and the same frame must be the same bytes. The
+/// header keeps its length, so the offsets after it stay valid.
+fn sort_header_attributes(path: &Path) -> std::io::Result<()> {
+    use std::io::{Read, Seek, SeekFrom, Write};
+    const MULTIPART: u32 = 1 << 12;
+    let invalid = |what: &str| std::io::Error::new(std::io::ErrorKind::InvalidData, format!("EXR header: {what}"));
+    let mut file = std::fs::OpenOptions::new().read(true).write(true).open(path)?;
+    let mut head = vec![0u8; 8];
+    file.read_exact(&mut head)?;
+    if u32::from_le_bytes([head[4], head[5], head[6], head[7]]) & MULTIPART != 0 {
+        return Ok(());
+    }
+    // The header is small; a frame's is well under 4 KiB.
+    let mut bytes = Vec::new();
+    (&mut file).take(1 << 20).read_to_end(&mut bytes)?;
+    let mut attributes: Vec<&[u8]> = Vec::new();
+    let mut at = 0;
+    while bytes.get(at).is_some_and(|&byte| byte != 0) {
+        let name_end = at + bytes[at..].iter().position(|&b| b == 0).ok_or_else(|| invalid("unterminated name"))?;
+        let type_end =
+            name_end + 1 + bytes[name_end + 1..].iter().position(|&b| b == 0).ok_or_else(|| invalid("unterminated type"))?;
+        let size_bytes = bytes.get(type_end + 1..type_end + 5).ok_or_else(|| invalid("cut short"))?;
+        let size = i32::from_le_bytes(size_bytes.try_into().expect("four bytes"));
+        let end = type_end + 5 + usize::try_from(size).map_err(|_| invalid("negative size"))?;
+        attributes.push(bytes.get(at..end).ok_or_else(|| invalid("cut short"))?);
+        at = end;
+    }
+    let length = at;
+    attributes.sort_by_key(|attribute| attribute.split(|&b| b == 0).next().unwrap_or_default());
+    let sorted = attributes.concat();
+    debug_assert_eq!(sorted.len(), length);
+    file.seek(SeekFrom::Start(8))?;
+    file.write_all(&sorted)
 }
 
 /// Writes an RGB image (a denoiser's output) as [`COLOR`] channels.
@@ -341,6 +379,29 @@ mod tests {
         assert_eq!(read, frame);
         assert_eq!(read_info, info());
         assert_eq!(FrameInfo::read(&path).unwrap(), (info(), [width, height]));
+    }
+
+    #[test]
+    fn the_same_frame_is_the_same_bytes_whatever_the_order_of_its_attributes() {
+        let frame = Frame {
+            width: 2,
+            height: 1,
+            color: vec![[1.0, 2.0, 3.0]; 2],
+            albedo: vec![[0.5; 3]; 2],
+            normal: vec![[0.0, 0.0, 1.0]; 2],
+            depth: vec![1.0; 2],
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let mut files = Vec::new();
+        // Each write builds its own HashMap of attributes, iterated in its own order.
+        for copy in 0..8 {
+            let path = dir.path().join(format!("copy-{copy}.exr"));
+            frame.write(&path, &info()).unwrap();
+            files.push(std::fs::read(&path).unwrap());
+        }
+        assert!(files.iter().all(|bytes| *bytes == files[0]));
+        let (read, read_info) = Frame::read(&dir.path().join("copy-0.exr")).unwrap();
+        assert_eq!((read, read_info), (frame, info()));
     }
 
     #[test]
