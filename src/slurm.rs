@@ -320,3 +320,38 @@ fn squeue_states() -> Option<BTreeMap<String, String>> {
             .collect(),
     )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn done_steps_are_not_submitted_and_jobs_wait_only_for_jobs_before_them() {
+        let path = Path::new("pipelines/demo.toml");
+        let mut pipeline = Pipeline::load(path).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        pipeline.out = dir.path().join("demo");
+        let steps = pipeline.steps(path).unwrap();
+        let cluster = Cluster { frames_per_task: Some(4), gpus: Some("gpu:1".into()), ..Cluster::default() };
+        let jobs = plan(&pipeline, &steps, &cluster, Path::new("/bin/sppkit"), Path::new("/repo"));
+        // Every render is an array and a job that marks it complete; every other step one job.
+        assert_eq!(jobs.len(), steps.len() + pipeline.renders.len());
+        assert!(jobs[0].script.contains("#SBATCH --array=0-3") && jobs[0].script.contains("--frames $start..$end"));
+        assert!(jobs[1].script.contains("touch ") && jobs[1].after == [0]);
+        for (index, job) in jobs.iter().enumerate() {
+            assert!(job.after.iter().all(|&before| before < index), "{}", job.name);
+            assert_eq!(job.script.contains("--gres=gpu:1"), job.step.starts_with("model "), "{}", job.name);
+        }
+
+        // Renders marked complete after their scene files were written are done.
+        for render in &pipeline.renders {
+            let complete = pipeline.out.join("frames").join(&render.name).join("complete");
+            std::fs::create_dir_all(complete.parent().unwrap()).unwrap();
+            std::fs::write(complete, "").unwrap();
+        }
+        let jobs = plan(&pipeline, &steps, &cluster, Path::new("/bin/sppkit"), Path::new("/repo"));
+        assert_eq!(jobs.len(), steps.len() - pipeline.renders.len());
+        assert!(jobs.iter().all(|job| !job.step.starts_with("render ")));
+        assert!(jobs.iter().filter(|job| job.step.starts_with("data set ")).all(|job| job.after.is_empty()));
+    }
+}

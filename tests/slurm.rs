@@ -17,7 +17,12 @@ fn sppkit(args: &[&str]) -> Output {
 
 #[track_caller]
 fn assert_success(output: &Output) {
-    assert!(output.status.success(), "failed: {}{}", String::from_utf8_lossy(&output.stdout), String::from_utf8_lossy(&output.stderr));
+    assert!(
+        output.status.success(),
+        "failed: {}{}",
+        String::from_utf8_lossy(&output.stdout),
+        String::from_utf8_lossy(&output.stderr)
+    );
 }
 
 fn slurm_answers() -> bool {
@@ -37,7 +42,11 @@ fn demo_copy(dir: &Path, name: &str) -> (PathBuf, PathBuf) {
 /// Job ids of the last submission, from `OUT/slurm/jobs.tsv`.
 fn submitted_jobs(out: &Path) -> Vec<String> {
     let text = std::fs::read_to_string(out.join("slurm/jobs.tsv")).unwrap_or_default();
-    text.lines().filter_map(|line| line.split_once('\t')).flat_map(|(_, ids)| ids.split_whitespace()).map(str::to_string).collect()
+    text.lines()
+        .filter_map(|line| line.split_once('\t'))
+        .flat_map(|(_, ids)| ids.split_whitespace())
+        .map(str::to_string)
+        .collect()
 }
 
 fn queued(jobs: &[String]) -> bool {
@@ -96,7 +105,9 @@ fn the_demo_pipeline_on_slurm_cancelled_midway_and_resubmitted_makes_what_make_m
     let cluster = dir.path().join("cluster.toml");
     std::fs::write(&cluster, "frames_per_task = 4\n").unwrap();
     let (pipeline, out) = demo_copy(dir.path(), "slurm");
-    let submit = || sppkit(&["pipeline", "slurm", "--pipeline", pipeline.to_str().unwrap(), "--cluster", cluster.to_str().unwrap()]);
+    let submit = || {
+        sppkit(&["pipeline", "slurm", "--pipeline", pipeline.to_str().unwrap(), "--cluster", cluster.to_str().unwrap()])
+    };
 
     assert_success(&submit());
     // Cancel every job once the reference render has written its first frame,
@@ -125,7 +136,14 @@ fn the_demo_pipeline_on_slurm_cancelled_midway_and_resubmitted_makes_what_make_m
     // Meanwhile, the same pipeline through make.
     let (make_pipeline, make_out) = demo_copy(dir.path(), "make");
     let makefile = dir.path().join("make.mk");
-    assert_success(&sppkit(&["pipeline", "makefile", "--pipeline", make_pipeline.to_str().unwrap(), "--out", makefile.to_str().unwrap()]));
+    assert_success(&sppkit(&[
+        "pipeline",
+        "makefile",
+        "--pipeline",
+        make_pipeline.to_str().unwrap(),
+        "--out",
+        makefile.to_str().unwrap(),
+    ]));
     let report = make_out.join("report/report.md");
     let make = Command::new("make")
         .args(["-f", makefile.to_str().unwrap(), &format!("SPPKIT={}", env!("CARGO_BIN_EXE_sppkit")), "PYTHON=python3"])
@@ -149,7 +167,8 @@ fn the_demo_pipeline_on_slurm_cancelled_midway_and_resubmitted_makes_what_make_m
     // their curves and their evaluation; timings, locks and job files differ.
     let skipped = |path: &Path| {
         let name = path.to_string_lossy();
-        name.starts_with("slurm/") || [".lock", ".bpk", "SHA256SUMS", "timing.json"].iter().any(|end| name.ends_with(end))
+        name.starts_with("slurm/")
+            || [".lock", ".bpk", "SHA256SUMS", "timing.json"].iter().any(|end| name.ends_with(end))
     };
     let made = files_under(&make_out);
     assert!(made.iter().filter(|p| p.extension().is_some_and(|e| e == "exr")).count() > 100);

@@ -126,8 +126,9 @@ fn sort_header_attributes(path: &Path) -> std::io::Result<()> {
     let mut at = 0;
     while bytes.get(at).is_some_and(|&byte| byte != 0) {
         let name_end = at + bytes[at..].iter().position(|&b| b == 0).ok_or_else(|| invalid("unterminated name"))?;
-        let type_end =
-            name_end + 1 + bytes[name_end + 1..].iter().position(|&b| b == 0).ok_or_else(|| invalid("unterminated type"))?;
+        let type_end = name_end
+            + 1
+            + bytes[name_end + 1..].iter().position(|&b| b == 0).ok_or_else(|| invalid("unterminated type"))?;
         let size_bytes = bytes.get(type_end + 1..type_end + 5).ok_or_else(|| invalid("cut short"))?;
         let size = i32::from_le_bytes(size_bytes.try_into().expect("four bytes"));
         let end = type_end + 5 + usize::try_from(size).map_err(|_| invalid("negative size"))?;
