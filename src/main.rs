@@ -95,14 +95,19 @@ struct ReportArgs {
 /// `--device`, for the commands that run the network.
 #[derive(clap::Args)]
 struct DeviceArg {
-    /// Backend: cpu (burn flex), or cuda / wgpu in builds with those features.
-    #[arg(long, default_value = "cpu")]
+    /// Backend: auto (the first of cuda, wgpu and cpu that this build has and
+    /// that finds a device), cpu (burn flex), or cuda / wgpu in builds with
+    /// those features.
+    #[arg(long, default_value = "auto")]
     device: String,
 }
 
 impl DeviceArg {
+    /// The device, said on the terminal (`auto` picks one).
     fn open(&self) -> Result<denoise::Device> {
-        denoise::device(&self.device).map_err(|message| anyhow::anyhow!("--device: {message}"))
+        let (name, device) = denoise::device(&self.device).map_err(|message| anyhow::anyhow!("--device: {message}"))?;
+        eprintln!("device: {name}{}", if self.device == "auto" { " (auto)" } else { "" });
+        Ok(device)
     }
 }
 

@@ -1159,3 +1159,44 @@ fn a_training_killed_at_any_step_resumes_to_the_same_weights() {
     }
     assert!(aborted_steps >= 10, "only {aborted_steps} steps were tried");
 }
+
+/// `train --device wgpu` and `denoise --device wgpu` against the CPU, on a
+/// software GPU in CI (Mesa's lavapipe): built only with `--features wgpu`.
+#[cfg(feature = "wgpu")]
+#[test]
+fn training_and_denoising_on_wgpu_give_what_the_cpu_gives() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = courtyard_dataset(dir.path(), "input", (1, 3), "0..4", None, None);
+    let target = courtyard_dataset(dir.path(), "target", (1, 4), "0..4", None, None);
+    let body = format!(
+        "seed = 1\nloss = \"hdr\"\nepochs = 2\nbatches_per_epoch = 2\n\
+         [schedule]\nlearning_rate = 0.0003\nramp_up = true\n\
+         [batch]\ncrop = 32\nframes = 3\nsize = 2\n\
+         [validation]\ninput = {input:?}\ntarget = {target:?}\n\
+         [[pairs]]\ninput = {input:?}\ntarget = {target:?}\ntarget_kind = \"noisy\"\n"
+    );
+    let config = dir.path().join("config.toml");
+    std::fs::write(&config, body).unwrap();
+    let run = |device: &str| {
+        let model = dir.path().join(format!("model-{device}"));
+        let out = dir.path().join(format!("denoised-{device}"));
+        let (config, model_arg) = (config.to_str().unwrap(), model.to_str().unwrap());
+        assert_success(&sppkit(&["train", "--config", config, "--out", model_arg, "--device", device], &[]));
+        let denoise = ["denoise", "--model", model_arg, "--input", input.to_str().unwrap()];
+        assert_success(&sppkit(&[&denoise[..], &["--out", out.to_str().unwrap(), "--device", device]].concat(), &[]));
+        let image = |frame| eval::read_exr_rgb(&out.join(frames::file_name(frame))).unwrap();
+        let frames: Vec<f64> = (0..4).flat_map(|frame| image(frame).rgb).flatten().map(f64::from).collect();
+        (curve_column(&model, "loss"), curve_column(&model, "val_psnr"), frames)
+    };
+    let (gpu_loss, gpu_psnr, gpu_frames) = run("wgpu");
+    let (cpu_loss, cpu_psnr, cpu_frames) = run("cpu");
+    eprintln!("loss wgpu {gpu_loss:?} cpu {cpu_loss:?}; validation PSNR wgpu {gpu_psnr:?} cpu {cpu_psnr:?}");
+    for (gpu, cpu) in gpu_loss.iter().zip(&cpu_loss) {
+        assert!(((gpu - cpu) / cpu).abs() < 1e-4, "loss {gpu} on wgpu vs {cpu} on the CPU");
+    }
+    for (gpu, cpu) in gpu_psnr.iter().zip(&cpu_psnr) {
+        assert!((gpu - cpu).abs() < 1e-3, "validation PSNR {gpu} on wgpu vs {cpu} on the CPU");
+    }
+    let worst = gpu_frames.iter().zip(&cpu_frames).map(|(g, c)| (g - c).abs() / c.abs().max(1e-2)).fold(0.0, f64::max);
+    assert!(worst < 1e-3, "denoised frames differ by up to {worst} relative");
+}

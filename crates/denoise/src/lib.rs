@@ -46,9 +46,10 @@ impl DenoiseError {
     }
 }
 
-/// The backends this build can run on, by the name `--device` takes.
+/// The backends this build can run on, by the name `--device` takes, with
+/// `auto` first.
 pub fn available_devices() -> Vec<&'static str> {
-    let mut names = vec!["cpu"];
+    let mut names = vec!["auto", "cpu"];
     if cfg!(feature = "cuda") {
         names.push("cuda");
     }
@@ -63,20 +64,68 @@ pub fn available_devices() -> Vec<&'static str> {
 
 /// A device by name: `cpu` (burn's flex backend), and where built with their
 /// features `cuda` (the first CUDA GPU), `wgpu` (the default GPU adapter) and
-/// `ndarray`.
-pub fn device(name: &str) -> Result<Device, String> {
+/// `ndarray`; `auto` is the first of cuda, wgpu and the CPU that this build
+/// has and that finds a device. Returns the backend's name with it.
+pub fn device(name: &str) -> Result<(&'static str, Device), String> {
     match name {
-        "cpu" => Ok(Device::flex()),
+        "auto" => Ok(auto_device()),
+        "cpu" => Ok(("cpu", Device::flex())),
         #[cfg(feature = "cuda")]
-        "cuda" => Ok(Device::cuda(0)),
+        "cuda" => Ok(("cuda", Device::cuda(0))),
         #[cfg(feature = "wgpu")]
-        "wgpu" => Ok(Device::wgpu(burn::tensor::DeviceKind::default())),
+        "wgpu" => Ok(("wgpu", Device::wgpu(burn::tensor::DeviceKind::default()))),
         #[cfg(feature = "ndarray")]
         #[allow(deprecated)] // kept for comparison; flex is the CPU default
-        "ndarray" => Ok(Device::ndarray()),
+        "ndarray" => Ok(("ndarray", Device::ndarray())),
         other => Err(format!(
             "unknown device {other:?}; this build has {} (GPU backends need `--features cuda` or `wgpu`)",
             available_devices().join(", ")
         )),
+    }
+}
+
+/// Makes a device of one backend.
+type MakeDevice = fn() -> Device;
+
+/// The GPU backends of this build, in the order `auto` tries them.
+const GPU_BACKENDS: &[(&str, MakeDevice)] = &[
+    #[cfg(feature = "cuda")]
+    ("cuda", || Device::cuda(0)),
+    #[cfg(feature = "wgpu")]
+    ("wgpu", || Device::wgpu(burn::tensor::DeviceKind::default())),
+];
+
+fn auto_device() -> (&'static str, Device) {
+    GPU_BACKENDS
+        .iter()
+        .find_map(|&(name, make)| device_that_runs(make).map(|device| (name, device)))
+        .unwrap_or(("cpu", Device::flex()))
+}
+
+/// The device, if a first operation on it runs: burn's GPU backends panic
+/// where no adapter or driver is found. The panic is kept off the terminal.
+fn device_that_runs(make: MakeDevice) -> Option<Device> {
+    let hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(|_| {}));
+    let device = std::panic::catch_unwind(|| {
+        let device = make();
+        let probe = burn::tensor::Tensor::<1>::from_data([1.0f32, 2.0], &device);
+        (probe.sum().into_scalar::<f32>() == 3.0).then_some(device)
+    });
+    std::panic::set_hook(hook);
+    device.ok().flatten()
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn auto_finds_a_device_and_an_unknown_name_lists_the_known_ones() {
+        let (name, _) = super::device("auto").unwrap();
+        eprintln!("auto chose {name}");
+        if !cfg!(any(feature = "cuda", feature = "wgpu")) {
+            assert_eq!(name, "cpu", "a build without GPU backends has only the CPU");
+        }
+        let message = super::device("tpu").unwrap_err();
+        assert!(message.contains("auto, cpu"), "{message}");
     }
 }

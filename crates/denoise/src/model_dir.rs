@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use burn::module::Module;
 use burn::optim::ModuleOptimizer;
 use burn::store::ModuleRecord;
-use burn::tensor::Bytes;
+use burn::tensor::{Bytes, Device};
 use sha2::{Digest, Sha256};
 
 use crate::DenoiseError;
@@ -74,8 +74,9 @@ impl ModelDir {
     /// complete epoch of a run with the same configuration, or from nothing in
     /// a new folder (whose `config.toml` it writes first). A folder trained
     /// with another configuration is refused, naming the keys that differ.
-    /// The caller holds the folder's lock.
-    pub(crate) fn resume_point(&self, config: &TrainConfig) -> Result<Option<u32>, DenoiseError> {
+    /// A new folder's `config.toml` says in a comment which device it started
+    /// on. The caller holds the folder's lock.
+    pub(crate) fn resume_point(&self, config: &TrainConfig, device: &Device) -> Result<Option<u32>, DenoiseError> {
         match self.read_config()? {
             Some(saved) if saved != *config => Err(DenoiseError::Invalid {
                 path: self.config_path(),
@@ -87,7 +88,10 @@ impl ModelDir {
             }),
             Some(_) => self.latest(),
             None => {
-                write_atomically(&self.config_path(), config.to_toml().as_bytes())?;
+                // A comment, so that resuming on another device is allowed.
+                let backend = format!("{:?}", device.clone().inner().as_dispatch());
+                let text = format!("# Trained from the start on {backend}.\n{}", config.to_toml());
+                write_atomically(&self.config_path(), text.as_bytes())?;
                 Ok(None)
             }
         }

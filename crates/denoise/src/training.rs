@@ -97,7 +97,7 @@ pub fn train(
 
     let dir = ModelDir::new(out);
     let _lock = files::lock(out)?;
-    let resumed_from = dir.resume_point(config)?;
+    let resumed_from = dir.resume_point(config, device)?;
 
     let mut network = config.network.init(config.seed, device);
     let mut optimizer = adam();
