@@ -479,7 +479,7 @@ fn pipeline_slurm(args: PipelineSlurmArgs) -> Result<()> {
     let pipeline = pipeline::Pipeline::load(&args.pipeline)?;
     let cluster = args.cluster.as_deref().map(slurm::Cluster::load).transpose()?.unwrap_or_default();
     let steps = pipeline.steps(&args.pipeline)?;
-    check_recipes(&pipeline.makefile(&args.pipeline)?)
+    check_recipes(&pipeline.makefile_of(&steps, &args.pipeline)?)
         .with_context(|| format!("{}: a generated command is wrong", args.pipeline.display()))?;
     let sppkit = std::env::current_exe().context("cannot find this program's path")?;
     let root = std::env::current_dir().context("cannot read the current folder")?;
