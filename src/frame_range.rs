@@ -28,6 +28,12 @@ impl<'de> serde::Deserialize<'de> for FrameRange {
     }
 }
 
+impl serde::Serialize for FrameRange {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        serializer.serialize_str(&self.to_string())
+    }
+}
+
 /// As [`parse`] reads it.
 impl fmt::Display for FrameRange {
     fn fmt(&self, f: &mut fmt::Formatter) -> fmt::Result {

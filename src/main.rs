@@ -13,6 +13,7 @@ mod frame_range;
 mod pipeline;
 mod pipeline_report;
 mod slurm;
+mod specialize;
 
 #[derive(Parser)]
 #[command(name = "sppkit", version, about = "Renders its own training data and learns to denoise it")]
@@ -44,6 +45,22 @@ enum Command {
     Pipeline(PipelineCommand),
     /// The study's tables and figures for a pipeline's results: report.md, report.html, PNGs.
     Report(ReportArgs),
+    /// Fine-tune a pretrained denoiser to one scene from noisy renders alone
+    /// (no clean render), denoise its sequence, and score the base and the
+    /// specialised model on held-out frames.
+    Specialize(specialize::SpecializeArgs),
+    /// A trained model's weights as safetensors, named as in the PyTorch
+    /// reference network (bench/sppkit_network.py).
+    Export(ExportArgs),
+}
+
+#[derive(clap::Args)]
+struct ExportArgs {
+    #[arg(long)]
+    model: PathBuf,
+    /// The .safetensors file to write.
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(Subcommand)]
@@ -157,9 +174,16 @@ struct EvalArgs {
     model: Option<PathBuf>,
     #[arg(long)]
     input: PathBuf,
-    /// The reference data set (e.g. 4000 spp).
+    /// The reference data set (e.g. 4000 spp), or with --noisy-target an
+    /// independently seeded noisy render of the same frames.
     #[arg(long)]
     target: PathBuf,
+    /// Score against a noisy --target: the mean squared error in linear
+    /// radiance, which ranks denoisers as the error against the clean image
+    /// would (it adds the target's noise variance, the same for every
+    /// denoiser), instead of PSNR and SSIM against a reference.
+    #[arg(long)]
+    noisy_target: bool,
     #[arg(long)]
     out: PathBuf,
     #[command(flatten)]
@@ -281,6 +305,8 @@ fn main() -> ExitCode {
         Command::Pipeline(PipelineCommand::Slurm(args)) => pipeline_slurm(args),
         Command::Pipeline(PipelineCommand::Status(args)) => pipeline_status(args),
         Command::Report(args) => report(args),
+        Command::Specialize(args) => specialize::run(args, cli.quiet),
+        Command::Export(args) => export(args),
     };
     match outcome {
         Ok(()) => ExitCode::SUCCESS,
@@ -574,30 +600,30 @@ fn denoise(args: DenoiseArgs, quiet: bool) -> Result<()> {
 }
 
 fn evaluate(args: EvalArgs, quiet: bool) -> Result<()> {
-    let evaluation = match (&args.model, &args.outputs) {
-        (None, None) => eval::evaluate_input(&args.input, &args.target)?,
-        (None, Some(outputs)) => eval::evaluate_array(&args.input, &args.target, outputs)?,
+    let scoring = if args.noisy_target { eval::Scoring::NoisyCopy } else { eval::Scoring::Reference };
+    let scored = match (&args.model, &args.outputs) {
+        (None, None) => eval::evaluate_input(&args.input, &args.target, scoring)?,
+        (None, Some(outputs)) => eval::evaluate_array(&args.input, &args.target, outputs, scoring)?,
         (Some(model_dir), _) => {
             let device = args.device.open()?;
             let model = denoise::TrainedModel::load(model_dir, &device)?;
-            let pair = eval::open_validation_pair(&args.input, &args.target)?;
+            let pair = eval::open_validation_pair(&args.input, &args.target, scoring.target_kind())?;
             let progress = bar(quiet, "evaluating [{bar:30}] {pos}/{len} frames, {elapsed} (eta {eta})");
-            let evaluation = denoise::evaluate_model(&model, &pair, args.frames_out.as_deref(), &device, &progress)?;
+            let scored =
+                denoise::evaluate_model(&model, &pair, scoring, args.frames_out.as_deref(), &device, &progress)?;
             progress.finish_and_clear();
-            evaluation
+            scored
         }
     };
-    files::write(&args.out, evaluation.to_json())?;
-    let mean = &evaluation.mean;
-    // Rust writes an infinite PSNR (identical images) as "inf".
-    let psnr = format!("{:.2}", mean.psnr);
-    let ssim = mean.ssim.map_or("n/a".to_string(), |ssim| format!("{ssim:.4}"));
-    eprintln!(
-        "{} frames: mean PSNR {psnr} dB, RMSE {:.5}, SSIM {ssim}, global SSIM {:.4}",
-        evaluation.frames.len(),
-        mean.rmse,
-        mean.ssim_global
-    );
+    files::write(&args.out, scored.to_json())?;
+    eprintln!("{}", scored.summary());
+    Ok(())
+}
+
+fn export(args: ExportArgs) -> Result<()> {
+    let model = denoise::TrainedModel::load(&args.model, &denoise::Device::flex())?;
+    let count = denoise::export::export_safetensors(&model, &args.out)?;
+    eprintln!("{count} tensors of {} (epoch {}) written to {}", args.model.display(), model.epoch, args.out.display());
     Ok(())
 }
 

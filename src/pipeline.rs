@@ -546,8 +546,27 @@ impl Step {
     }
 }
 
+/// Whether each step, given as its target and its inputs in the order they
+/// run, is done on disk: its target is there, newer than each of its inputs,
+/// and the steps that make its inputs are done (make's rule).
+pub(crate) fn done_on_disk<'a>(steps: impl IntoIterator<Item = (&'a Path, &'a [PathBuf])>) -> Vec<bool> {
+    let modified = |path: &Path| path.metadata().and_then(|m| m.modified()).ok();
+    let mut done: std::collections::BTreeMap<&Path, bool> = std::collections::BTreeMap::new();
+    steps
+        .into_iter()
+        .map(|(target_path, inputs)| {
+            let target = modified(target_path);
+            let inputs_done = inputs.iter().all(|input| done.get(input.as_path()).copied().unwrap_or(true));
+            let newer = |input: &PathBuf| modified(input).is_none_or(|time| target.is_some_and(|t| t >= time));
+            let is_done = target.is_some() && inputs_done && inputs.iter().all(newer);
+            done.insert(target_path, is_done);
+            is_done
+        })
+        .collect()
+}
+
 /// The files a scene is made of: the scene file or every file of its folder.
-fn scene_files(scene: &Path) -> Result<Vec<PathBuf>> {
+pub(crate) fn scene_files(scene: &Path) -> Result<Vec<PathBuf>> {
     if scene.is_file() {
         return Ok(vec![scene.to_path_buf()]);
     }
@@ -570,7 +589,7 @@ fn scene_files(scene: &Path) -> Result<Vec<PathBuf>> {
     Ok(files)
 }
 
-fn write_if_changed(path: &Path, text: &str) -> Result<()> {
+pub(crate) fn write_if_changed(path: &Path, text: &str) -> Result<()> {
     if std::fs::read_to_string(path).is_ok_and(|old| old == text) {
         return Ok(());
     }

@@ -65,19 +65,7 @@ pub struct Job {
 
 /// Whether each step is done on disk, in the pipeline's order.
 fn done_on_disk(steps: &[Step]) -> Vec<bool> {
-    let modified = |path: &Path| path.metadata().and_then(|m| m.modified()).ok();
-    let mut done: BTreeMap<&Path, bool> = BTreeMap::new();
-    steps
-        .iter()
-        .map(|step| {
-            let target = modified(&step.target);
-            let inputs_done = step.inputs.iter().all(|input| done.get(input.as_path()).copied().unwrap_or(true));
-            let newer = |input: &PathBuf| modified(input).is_none_or(|time| target.is_some_and(|t| t >= time));
-            let is_done = target.is_some() && inputs_done && step.inputs.iter().all(newer);
-            done.insert(&step.target, is_done);
-            is_done
-        })
-        .collect()
+    crate::pipeline::done_on_disk(steps.iter().map(|step| (step.target.as_path(), step.inputs.as_slice())))
 }
 
 /// The jobs that make every step not done on disk.

@@ -1200,3 +1200,135 @@ fn training_and_denoising_on_wgpu_give_what_the_cpu_gives() {
     let worst = gpu_frames.iter().zip(&cpu_frames).map(|(g, c)| (g - c).abs() / c.abs().max(1e-2)).fold(0.0, f64::max);
     assert!(worst < 1e-3, "denoised frames differ by up to {worst} relative");
 }
+
+/// The Python that runs the PyTorch checks: `$PYTHON`, or python3.
+fn python() -> String {
+    std::env::var("PYTHON").unwrap_or_else(|_| "python3".into())
+}
+
+#[test]
+fn an_exported_model_denoises_in_pytorch_as_in_sppkit() {
+    let has_torch = Command::new(python())
+        .args(["-c", "import torch, safetensors, numpy"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !has_torch {
+        eprintln!(
+            "skipped: {} with torch and safetensors is not installed (pip install -r bench/requirements-torch.txt)",
+            python()
+        );
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let input = courtyard_dataset(dir.path(), "noisy", (1, 1), "0..4", None, None);
+    // The shipped base model: real weights, not an initialisation.
+    let model = repo().join("models/base");
+    let ours = dir.path().join("sppkit");
+    let (model_str, input_str) = (model.to_str().unwrap(), input.to_str().unwrap());
+    assert_success(&sppkit(
+        &["denoise", "--model", model_str, "--input", input_str, "--out", ours.to_str().unwrap()],
+        &[],
+    ));
+    let exported = dir.path().join("model.safetensors");
+    assert_success(&sppkit(&["export", "--model", model_str, "--out", exported.to_str().unwrap()], &[]));
+    let theirs = dir.path().join("pytorch.npy");
+    let script = repo().join("bench/denoise_pytorch.py");
+    let run = |out: &Path| {
+        Command::new(python())
+            .args([script.to_str().unwrap(), "--model", exported.to_str().unwrap(), "--input", input_str])
+            .args(["--out", out.to_str().unwrap()])
+            .output()
+            .unwrap()
+    };
+    let output = run(&theirs);
+    assert!(output.status.success(), "denoise_pytorch.py failed: {}", String::from_utf8_lossy(&output.stderr));
+    let array = dataset::npy::MappedArray::open(&theirs).unwrap();
+    assert_eq!(array.shape, [4, 64, 64, 3]);
+    let (mut largest, mut count) = (0f64, 0);
+    for frame in 0..4u32 {
+        let exr = frames::ExrChannels::read(&ours.join(frames::file_name(frame))).unwrap();
+        let sppkit_values: Vec<f32> = exr.triples(frames::COLOR).unwrap().into_iter().flatten().collect();
+        for (&a, &b) in array.frame(frame as usize).iter().zip(&sppkit_values) {
+            // Relative above 1% of white, absolute below: float32 sums in another order.
+            let error = f64::from((a - b).abs()) / f64::from(b.abs().max(0.01));
+            largest = largest.max(error);
+            count += 1;
+        }
+    }
+    eprintln!("PyTorch vs sppkit on {count} values: largest relative difference {largest:.2e}");
+    assert_eq!(count, 4 * 64 * 64 * 3);
+    assert!(largest <= 1e-4, "PyTorch's output differs from sppkit's by {largest:.2e} relative");
+    // Its output file is not replaced without --force.
+    let again = run(&theirs);
+    assert!(!again.status.success() && String::from_utf8_lossy(&again.stderr).contains("refusing to replace it"));
+}
+
+#[test]
+fn specialize_fine_tunes_on_noisy_copies_resumes_and_scores_without_a_reference() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("specialized");
+    let scene = repo().join("scenes/courtyard");
+    let (scene, out_str) = (scene.to_str().unwrap(), out.to_str().unwrap());
+    let args = |steps: &str| {
+        let mut args = vec!["specialize", "--scene", scene, "--out", out_str, "--frames", "0..12", "--steps", steps];
+        args.extend(["--width", "64", "--height", "64", "--guides-spp", "2", "--reference-spp", "8"]);
+        args.into_iter().map(String::from).collect::<Vec<_>>()
+    };
+    let run = |args: &[String]| sppkit(&args.iter().map(String::as_str).collect::<Vec<_>>(), &[]);
+    let first = run(&args("2"));
+    assert_success(&first);
+    let summary = String::from_utf8_lossy(&first.stdout).into_owned();
+    for row in ["| No denoising (noisy input) |", "| Base model |", "| Specialised model |"] {
+        assert!(summary.contains(row), "{row} in {summary}");
+    }
+    assert_eq!(summary, std::fs::read_to_string(out.join("summary.md")).unwrap());
+    // Every render has its own seed: the copies' noise is independent.
+    let settings: toml::Value = toml::from_str(&std::fs::read_to_string(out.join("specialize.toml")).unwrap()).unwrap();
+    let seeds: Vec<i64> = settings["seeds"]
+        .as_table()
+        .unwrap()
+        .iter()
+        .filter(|(k, _)| *k != "training")
+        .map(|(_, v)| v.as_integer().unwrap())
+        .collect();
+    let distinct: std::collections::BTreeSet<_> = seeds.iter().collect();
+    assert_eq!(distinct.len(), seeds.len(), "{seeds:?}");
+    // The last fifth of the frames is held out of training and scored.
+    assert_eq!(settings["validation_frames"].as_str(), Some("10..12"));
+    let config = denoise::TrainConfig::load(&out.join("train.toml")).unwrap();
+    assert_eq!(config.init_from.as_deref(), Some(repo().join("models/base").as_path()));
+    assert_eq!(config.pairs[0].target_kind, dataset::TargetKind::Noisy);
+    assert_eq!(dataset::Dataset::open(&out.join("data/train-a")).unwrap().manifest.frames, 0..10);
+    assert_eq!(frames::list(&out.join("denoised")).unwrap().len(), 12, "the whole sequence is denoised");
+
+    // The noisy-target error of the input is twice the noise variance; its
+    // estimate of the clean error is the variance, here against the 8 spp
+    // reference's error (which adds an eighth of it).
+    let read = |name: &str| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(out.join("eval").join(name)).unwrap()).unwrap()
+    };
+    let input = read("input-noisy-target.json");
+    let variance = input["target_variance"].as_f64().unwrap();
+    assert!((input["error"].as_f64().unwrap() - 2.0 * variance).abs() < 1e-9 * variance.max(1.0));
+    let against_reference = read("input-reference-linear.json")["error"].as_f64().unwrap();
+    assert!(
+        (variance - against_reference).abs() < 0.5 * against_reference,
+        "estimated clean error of the input {variance} vs {against_reference} against the reference"
+    );
+
+    // A rerun finds every stage done and changes nothing.
+    let checkpoint = out.join("model/checkpoints/epoch-0001.bpk");
+    let written = std::fs::metadata(&checkpoint).unwrap().modified().unwrap();
+    let second = run(&args("2"));
+    assert_success(&second);
+    assert_eq!(std::fs::metadata(&checkpoint).unwrap().modified().unwrap(), written);
+    assert_eq!(String::from_utf8_lossy(&second.stdout), summary);
+    // Other settings into the same folder are refused, naming the settings file.
+    assert_failure_mentioning(&run(&args("3")), "specialize.toml");
+    assert!(checkpoint.exists());
+    // Too few frames left to train on once the validation frames are held out.
+    let mut short = args("2");
+    short[6] = "0..7".into();
+    short[4] = dir.path().join("short").display().to_string();
+    assert_failure_mentioning(&run(&short), "a batch needs 7 consecutive frames");
+}

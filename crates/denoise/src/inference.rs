@@ -208,22 +208,23 @@ pub fn denoise_dataset(
 }
 
 /// `sppkit eval --model`: the model's output on the pair's input scored
-/// against its target frame by frame, each output frame also written into
-/// `frames_out` where given. Non-finite outputs are listed by frame, as for
-/// any denoiser's outputs.
+/// against its target frame by frame, as `scoring` says, each output frame
+/// also written into `frames_out` where given. Non-finite outputs are listed
+/// by frame, as for any denoiser's outputs.
 pub fn evaluate_model(
     model: &TrainedModel,
     pair: &dataset::Pair,
+    scoring: eval::Scoring,
     frames_out: Option<&Path>,
     device: &Device,
     progress: &indicatif::ProgressBar,
-) -> Result<eval::Evaluation, DenoiseError> {
+) -> Result<eval::Scored, DenoiseError> {
     let mut outputs = DenoisedFrames::new(model, &pair.input, device)?;
     let folder = frames_out.map(OutputFolder::create).transpose()?;
     let count = pair.input.manifest.frame_count();
     progress.set_length(count as u64);
     let scored = format!("model {} (epoch {})", model.dir.display(), model.epoch);
-    eval::evaluate_outputs(pair, count, &scored, &model.dir, |_| -> Result<Image, DenoiseError> {
+    eval::evaluate_outputs(pair, count, scoring, &scored, &model.dir, |_| -> Result<Image, DenoiseError> {
         progress.inc(1);
         let (number, image) = outputs.next_frame().expect("one output per frame asked for")?;
         if let Some(folder) = &folder {

@@ -6,6 +6,7 @@
 pub mod config;
 pub mod conv;
 pub mod data;
+pub mod export;
 pub mod inference;
 pub mod loss;
 pub mod model;

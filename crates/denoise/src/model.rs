@@ -325,6 +325,62 @@ pub struct Denoiser {
     output: Conv3x3,
 }
 
+/// One tensor of the network's weights: its name, shape and values (row-major).
+pub struct NamedTensor {
+    pub name: String,
+    pub shape: Vec<usize>,
+    pub values: Vec<f32>,
+}
+
+impl Conv3x3 {
+    /// `{prefix}.weight` and `{prefix}.bias`; a convolution computed here as a
+    /// sum of convolutions over the parts of a concatenation is one there,
+    /// its parts' weights joined along the input channels (the first part
+    /// holds the bias).
+    fn named(prefix: &str, parts: &[&Conv3x3]) -> Vec<NamedTensor> {
+        let weight = Tensor::cat(parts.iter().map(|conv| conv.weight.val()).collect(), 1);
+        let mut tensors = vec![named_tensor(format!("{prefix}.weight"), weight)];
+        if let Some(bias) = &parts[0].bias {
+            tensors.push(named_tensor(format!("{prefix}.bias"), bias.val()));
+        }
+        tensors
+    }
+}
+
+fn named_tensor<const D: usize>(name: String, tensor: Tensor<D>) -> NamedTensor {
+    let shape = tensor.dims().to_vec();
+    let values = tensor.into_data().convert::<f32>().try_to_vec::<f32>().expect("weights are f32 once converted");
+    NamedTensor { name, shape, values }
+}
+
+impl Denoiser {
+    /// The weights under the names and shapes of the PyTorch reference
+    /// network, `bench/sppkit_network.py` (`nn.Conv2d` layers in
+    /// `enc.L.I`, `rec.L.{input,mix,after}`, `bottleneck`, `dec.K.{0,1}` with
+    /// K = 0 the deepest level, and `out`).
+    pub fn pytorch_state(&self) -> Vec<NamedTensor> {
+        let mut tensors = Vec::new();
+        for (level, encoder) in self.encoder.iter().enumerate() {
+            for (index, conv) in encoder.convs.iter().enumerate() {
+                tensors.extend(Conv3x3::named(&format!("enc.{level}.{index}"), &[conv]));
+            }
+            let recurrent = &encoder.recurrent;
+            tensors.extend(Conv3x3::named(&format!("rec.{level}.input"), &[&recurrent.input]));
+            tensors.extend(Conv3x3::named(&format!("rec.{level}.mix"), &[&recurrent.mix_input, &recurrent.mix_hidden]));
+            if let Some(after) = &recurrent.after_mix {
+                tensors.extend(Conv3x3::named(&format!("rec.{level}.after"), &[after]));
+            }
+        }
+        tensors.extend(Conv3x3::named("bottleneck", &[&self.bottleneck]));
+        for (index, decoder) in self.decoder.iter().enumerate() {
+            tensors.extend(Conv3x3::named(&format!("dec.{index}.0"), &[&decoder.mix_upsampled, &decoder.mix_skip]));
+            tensors.extend(Conv3x3::named(&format!("dec.{index}.1"), &[&decoder.conv]));
+        }
+        tensors.extend(Conv3x3::named("out", &[&self.output]));
+        tensors
+    }
+}
+
 /// The recurrent blocks' outputs of the previous frame, one per level.
 pub type Hidden = Vec<Tensor<4>>;
 

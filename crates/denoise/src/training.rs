@@ -205,7 +205,7 @@ fn validation_scores(
     let count = frames.unwrap_or(usize::MAX).min(pair.input.manifest.frame_count());
     let plain = device.clone().without_autodiff();
     let mut sequence = SequenceDenoiser::new(network, &config.network, config.loss, &pair.input, 0..count, &plain);
-    let evaluation = eval::evaluate_outputs(pair, count, "validation", &pair.input.path, |_| {
+    let evaluation = eval::score_against_reference(pair, count, "validation", &pair.input.path, |_| {
         sequence.next_frame().expect("asked for no more frames than the sequence has").map(|(_, image)| image)
     })?;
     Ok(evaluation.mean)

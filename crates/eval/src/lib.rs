@@ -2,12 +2,14 @@
 //! tonemapping, and a temporal PSNR), on EXR images and on data sets.
 
 pub mod metrics;
+pub mod noisy_target;
 
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
 pub use metrics::{Image, Scores};
+pub use noisy_target::NoisyTargetEvaluation;
 
 #[derive(Debug, thiserror::Error)]
 pub enum EvalError {
@@ -170,24 +172,96 @@ pub fn dataset_frame(data: &dataset::Dataset, index: usize) -> Result<Image, Eva
     Ok(interleaved_image(manifest.width, manifest.height, &values))
 }
 
-/// The validation pair `eval` scores: a noisy input and its clean reference.
-pub fn open_validation_pair(input: &Path, target: &Path) -> Result<dataset::Pair, EvalError> {
+/// The validation pair `eval` scores: a noisy input and its clean reference,
+/// or (`target_kind` noisy) a second noisy render with an independent seed.
+pub fn open_validation_pair(
+    input: &Path,
+    target: &Path,
+    target_kind: dataset::TargetKind,
+) -> Result<dataset::Pair, EvalError> {
     let (input_set, target_set) = (dataset::Dataset::open(input)?, dataset::Dataset::open(target)?);
-    Ok(dataset::Pair::new(input_set, target_set, dataset::TargetKind::Clean)?)
+    Ok(dataset::Pair::new(input_set, target_set, target_kind)?)
+}
+
+/// What a sequence of outputs is scored against, and how.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Scoring {
+    /// A clean reference: the study's PSNR, RMSE, SSIM and temporal PSNR.
+    Reference,
+    /// An independent noisy copy: the noisy-target error ([`noisy_target`]).
+    NoisyCopy,
+}
+
+impl Scoring {
+    pub fn target_kind(self) -> dataset::TargetKind {
+        match self {
+            Scoring::Reference => dataset::TargetKind::Clean,
+            Scoring::NoisyCopy => dataset::TargetKind::Noisy,
+        }
+    }
+}
+
+/// What `sppkit eval` writes, by [`Scoring`].
+#[derive(Clone, Debug, PartialEq)]
+pub enum Scored {
+    Reference(Evaluation),
+    NoisyCopy(NoisyTargetEvaluation),
+}
+
+impl Scored {
+    pub fn to_json(&self) -> String {
+        match self {
+            Scored::Reference(evaluation) => evaluation.to_json(),
+            Scored::NoisyCopy(evaluation) => evaluation.to_json(),
+        }
+    }
+
+    /// One line for the terminal.
+    pub fn summary(&self) -> String {
+        match self {
+            Scored::Reference(evaluation) => {
+                let mean = &evaluation.mean;
+                // Rust writes an infinite PSNR (identical images) as "inf".
+                let ssim = mean.ssim.map_or("n/a".to_string(), |ssim| format!("{ssim:.4}"));
+                format!(
+                    "{} frames: mean PSNR {:.2} dB, RMSE {:.5}, SSIM {ssim}, global SSIM {:.4}",
+                    evaluation.frames.len(),
+                    mean.psnr,
+                    mean.rmse,
+                    mean.ssim_global
+                )
+            }
+            Scored::NoisyCopy(evaluation) => {
+                let estimate = match (evaluation.target_variance, evaluation.clean_error_estimate) {
+                    (Some(variance), Some(clean)) => {
+                        format!(
+                            " (the target's noise variance {variance:.6}; estimated error against the clean image {clean:.6})"
+                        )
+                    }
+                    _ => " (the copies' sample counts differ: the target's variance is unknown)".into(),
+                };
+                format!(
+                    "{} frames: noisy-target error {:.6}, mean squared, linear radiance{estimate}",
+                    evaluation.frames.len(),
+                    evaluation.error
+                )
+            }
+        }
+    }
 }
 
 /// Scores the input data set's colour against the target's, frame by frame:
 /// the "no denoising" row.
-pub fn evaluate_input(input: &Path, target: &Path) -> Result<Evaluation, EvalError> {
-    let pair = open_validation_pair(input, target)?;
+pub fn evaluate_input(input: &Path, target: &Path, scoring: Scoring) -> Result<Scored, EvalError> {
+    let pair = open_validation_pair(input, target, scoring.target_kind())?;
     let count = pair.input.manifest.frame_count();
-    evaluate_outputs(&pair, count, "input (no denoising)", input, |index| dataset_frame(&pair.input, index))
+    evaluate_outputs(&pair, count, scoring, "input (no denoising)", input, |index| dataset_frame(&pair.input, index))
 }
 
 /// Scores another denoiser's output, radiance in a float32 [frames, height,
 /// width, 3] `.npy` array holding one frame per input frame, against the target.
-pub fn evaluate_array(input: &Path, target: &Path, outputs: &Path) -> Result<Evaluation, EvalError> {
-    let pair = open_validation_pair(input, target)?;
+pub fn evaluate_array(input: &Path, target: &Path, outputs: &Path, scoring: Scoring) -> Result<Scored, EvalError> {
+    let pair = open_validation_pair(input, target, scoring.target_kind())?;
     let array = dataset::npy::MappedArray::open(outputs)?;
     let manifest = &pair.input.manifest;
     let expected = [manifest.frame_count(), manifest.height, manifest.width, 3];
@@ -198,7 +272,7 @@ pub fn evaluate_array(input: &Path, target: &Path, outputs: &Path) -> Result<Eva
         ));
     }
     let scored = format!("outputs {}", outputs.display());
-    evaluate_outputs(&pair, manifest.frame_count(), &scored, outputs, |index| -> Result<Image, EvalError> {
+    evaluate_outputs(&pair, manifest.frame_count(), scoring, &scored, outputs, |index| -> Result<Image, EvalError> {
         Ok(interleaved_image(manifest.width, manifest.height, &array.frame(index)))
     })
 }
@@ -211,12 +285,79 @@ pub fn evaluate_array(input: &Path, target: &Path, outputs: &Path) -> Result<Eva
 pub fn evaluate_outputs<E: From<EvalError>>(
     pair: &dataset::Pair,
     count: usize,
+    scoring: Scoring,
     scored: &str,
     outputs_source: &Path,
-    mut output: impl FnMut(usize) -> Result<Image, E>,
+    output: impl FnMut(usize) -> Result<Image, E>,
+) -> Result<Scored, E> {
+    Ok(match scoring {
+        Scoring::Reference => Scored::Reference(score_against_reference(pair, count, scored, outputs_source, output)?),
+        Scoring::NoisyCopy => Scored::NoisyCopy(score_against_noisy_copy(pair, count, scored, outputs_source, output)?),
+    })
+}
+
+/// [`evaluate_outputs`] against a clean reference.
+pub fn score_against_reference<E: From<EvalError>>(
+    pair: &dataset::Pair,
+    count: usize,
+    scored: &str,
+    outputs_source: &Path,
+    output: impl FnMut(usize) -> Result<Image, E>,
 ) -> Result<Evaluation, E> {
-    let (input, target) = (&pair.input.path, &pair.target.path);
     let mut temporal = metrics::TemporalError::default();
+    let frames = score_frames(pair, count, outputs_source, output, |_, image, reference| {
+        temporal.add(image, reference);
+        Ok(metrics::score(image, reference))
+    })?;
+    let n = frames.len() as f64;
+    let mean_of = |f: &dyn Fn(&Scores) -> f64| frames.iter().map(|(_, s)| f(s)).sum::<f64>() / n;
+    let ssim = frames.iter().map(|(_, s)| s.ssim).collect::<Option<Vec<f64>>>().map(|v| v.iter().sum::<f64>() / n);
+    let mean = Scores {
+        mse: mean_of(&|s| s.mse),
+        psnr: mean_of(&|s| s.psnr),
+        rmse: mean_of(&|s| s.rmse),
+        ssim,
+        ssim_global: mean_of(&|s| s.ssim_global),
+    };
+    Ok(Evaluation {
+        input: pair.input.path.display().to_string(),
+        target: pair.target.path.display().to_string(),
+        scored: scored.to_string(),
+        frames: frames.into_iter().map(|(frame, scores)| FrameScores { frame, scores: scores.into() }).collect(),
+        mean: mean.into(),
+        tpsnr: temporal.psnr(),
+    })
+}
+
+/// [`evaluate_outputs`] against an independent noisy copy.
+pub fn score_against_noisy_copy<E: From<EvalError>>(
+    pair: &dataset::Pair,
+    count: usize,
+    scored: &str,
+    outputs_source: &Path,
+    output: impl FnMut(usize) -> Result<Image, E>,
+) -> Result<NoisyTargetEvaluation, E> {
+    let mut error = noisy_target::NoisyTargetError::default();
+    score_frames(pair, count, outputs_source, output, |index, image, noisy_target| {
+        let frame = pair.input.manifest.frames.start + index as u32;
+        error.add(frame, image, &dataset_frame(&pair.input, index)?, noisy_target);
+        Ok(())
+    })?;
+    let same_sample_count = pair.input.manifest.spp == pair.target.manifest.spp;
+    let (input, target) = (pair.input.path.display().to_string(), pair.target.path.display().to_string());
+    Ok(error.finish(&input, &target, scored, same_sample_count))
+}
+
+/// `score` of each of the first `count` outputs with the target's frame, by
+/// frame number, where both are finite (see [`evaluate_outputs`]).
+fn score_frames<T, E: From<EvalError>>(
+    pair: &dataset::Pair,
+    count: usize,
+    outputs_source: &Path,
+    mut output: impl FnMut(usize) -> Result<Image, E>,
+    mut score: impl FnMut(usize, &Image, &Image) -> Result<T, EvalError>,
+) -> Result<Vec<(u32, T)>, E> {
+    let (input, target) = (&pair.input.path, &pair.target.path);
     let mut frames = Vec::with_capacity(count);
     let (mut bad_outputs, mut bad_targets) = (Vec::new(), Vec::new());
     for index in 0..count {
@@ -233,32 +374,14 @@ pub fn evaluate_outputs<E: From<EvalError>>(
         if bad_output + bad_target > 0 {
             continue;
         }
-        frames.push((frame, metrics::score(&image, &reference)));
-        temporal.add(&image, &reference);
+        frames.push((frame, score(index, &image, &reference)?));
     }
     for (bad, path) in [(&bad_targets, target), (&bad_outputs, &outputs_source.to_path_buf())] {
         if !bad.is_empty() {
             return Err(invalid(path, dataset::describe_nonfinite_frames(bad, count)).into());
         }
     }
-    let n = frames.len() as f64;
-    let mean_of = |f: &dyn Fn(&Scores) -> f64| frames.iter().map(|(_, s)| f(s)).sum::<f64>() / n;
-    let ssim = frames.iter().map(|(_, s)| s.ssim).collect::<Option<Vec<f64>>>().map(|v| v.iter().sum::<f64>() / n);
-    let mean = Scores {
-        mse: mean_of(&|s| s.mse),
-        psnr: mean_of(&|s| s.psnr),
-        rmse: mean_of(&|s| s.rmse),
-        ssim,
-        ssim_global: mean_of(&|s| s.ssim_global),
-    };
-    Ok(Evaluation {
-        input: input.display().to_string(),
-        target: target.display().to_string(),
-        scored: scored.to_string(),
-        frames: frames.into_iter().map(|(frame, scores)| FrameScores { frame, scores: scores.into() }).collect(),
-        mean: mean.into(),
-        tpsnr: temporal.psnr(),
-    })
+    Ok(frames)
 }
 
 #[cfg(test)]

@@ -1,0 +1,674 @@
+//! `sppkit specialize`: the study's best recipe as one command. A model
+//! pretrained on clean renders of other scenes is fine-tuned on pairs of
+//! independently seeded noisy renders of the user's scene (Noise2Noise), with
+//! no clean render of it; the scene's sequence is then denoised, and the base
+//! and the specialised model are scored on held-out frames against a third
+//! and fourth noisy copy (see `eval::noisy_target`), and against a clean
+//! reference where `--reference-spp` asks for one.
+//!
+//! The work is a list of stages, each with the file that says it is done and
+//! the files it needs, run in order like make's rules: a stage whose target
+//! is newer than its inputs is skipped, so a rerun continues where an
+//! interrupted one stopped (and the render and training stages themselves
+//! resume inside).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+
+use crate::frame_range::{self, FrameRange};
+
+#[derive(clap::Args)]
+pub struct SpecializeArgs {
+    /// Scene file (.obj, .gltf, .glb) or folder holding one.
+    #[arg(long)]
+    scene: PathBuf,
+    /// Camera path (camera.toml format); default the scene's own.
+    #[arg(long)]
+    camera: Option<PathBuf>,
+    /// The folder it all goes into (rerunning with the same flags continues).
+    #[arg(long)]
+    out: PathBuf,
+    /// The pretrained model folder to start from.
+    #[arg(long, default_value_os_t = default_base_model())]
+    base: PathBuf,
+    /// Frames of the camera path to denoise, A..B; default the whole path.
+    #[arg(long, value_parser = frame_range::parse)]
+    frames: Option<std::ops::Range<u32>>,
+    /// Samples per pixel of each noisy copy.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+    spp: u32,
+    /// Training steps of the fine-tuning (each a batch of 4 crops x 7 frames of 64x64).
+    #[arg(long, default_value_t = 450, value_parser = clap::value_parser!(u32).range(1..))]
+    steps: u32,
+    /// A separate camera path to score on; by default the last frames of
+    /// --frames are held out of training and scored.
+    #[arg(long)]
+    validation_camera: Option<PathBuf>,
+    /// Frames scored, A..B: of --validation-camera, or held out of --frames
+    /// (default 32 frames, at most a fifth of the sequence).
+    #[arg(long, value_parser = frame_range::parse)]
+    validation_frames: Option<std::ops::Range<u32>>,
+    /// Also render a clean reference of the validation frames at this many
+    /// samples per pixel, and score PSNR, SSIM and tPSNR against it.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    reference_spp: Option<u32>,
+    /// Samples per pixel of the albedo and normal buffers' render (the
+    /// network's guides, as the study's albedo renders).
+    #[arg(long, default_value_t = 16, value_parser = clap::value_parser!(u32).range(1..))]
+    guides_spp: u32,
+    /// Render width and height (the base model was trained at 128x128).
+    #[arg(long, default_value_t = 128, value_parser = clap::value_parser!(u32).range(32..))]
+    width: u32,
+    #[arg(long, default_value_t = 128, value_parser = clap::value_parser!(u32).range(32..))]
+    height: u32,
+    /// First of the seeds of the renders and of training (each render gets its own).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    #[command(flatten)]
+    device: crate::DeviceArg,
+}
+
+/// The shipped base model: the study's L_HDR clean-target recipe trained on
+/// the shipped classroom and atrium (models/README.md).
+fn default_base_model() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("models").join("base")
+}
+
+/// The study profile's batch of fine-tuning (pipelines/study.toml).
+const CROP: usize = 64;
+const BATCH_FRAMES: usize = 7;
+const BATCH_SIZE: usize = 4;
+/// The study's fine-tuning rate (its Table 2 models).
+const LEARNING_RATE: f64 = 3e-4;
+const VALIDATION_FRAMES: u32 = 32;
+const STEPS_PER_EPOCH: u32 = 15;
+/// Indirect bounces, as the shipped profiles render.
+const MAX_BOUNCES: u32 = 1;
+
+/// Everything the outputs depend on, resolved from the flags: `specialize.toml`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Settings {
+    scene: PathBuf,
+    camera: Option<PathBuf>,
+    frames: FrameRange,
+    validation_camera: Option<PathBuf>,
+    validation_frames: FrameRange,
+    width: u32,
+    height: u32,
+    spp: u32,
+    guides_spp: u32,
+    reference_spp: Option<u32>,
+    steps: u32,
+    base: PathBuf,
+    seeds: Seeds,
+}
+
+/// One seed per render, so that every noisy copy is independent of the others.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Seeds {
+    training: u64,
+    noisy_a: u64,
+    noisy_b: u64,
+    guides: u64,
+    validation_a: u64,
+    validation_b: u64,
+    validation_guides: u64,
+    reference: u64,
+}
+
+impl Seeds {
+    fn from_first(seed: u64) -> Self {
+        let nth = |n: u64| seed.wrapping_add(n);
+        Self {
+            training: seed,
+            noisy_a: nth(0),
+            noisy_b: nth(1),
+            guides: nth(2),
+            validation_a: nth(3),
+            validation_b: nth(4),
+            validation_guides: nth(5),
+            reference: nth(6),
+        }
+    }
+}
+
+impl Settings {
+    fn resolve(args: &SpecializeArgs) -> Result<Self> {
+        let path_frames = |camera: Option<&Path>| -> Result<std::ops::Range<u32>> {
+            let path = match camera {
+                Some(file) => scene::CameraPath::load(file).context("cannot load the camera path")?,
+                None => scene::Scene::load(&args.scene).context("cannot load the scene")?.camera_path(),
+            };
+            let (first, last) = (path.keys[0].frame, path.keys[path.keys.len() - 1].frame);
+            Ok(first..last + 1)
+        };
+        let frames = match &args.frames {
+            Some(frames) => frames.clone(),
+            None => path_frames(args.camera.as_deref())?,
+        };
+        let validation_frames = match (&args.validation_frames, &args.validation_camera) {
+            (Some(frames), _) => frames.clone(),
+            (None, Some(camera)) => {
+                let path = path_frames(Some(camera))?;
+                path.start..path.end.min(path.start + VALIDATION_FRAMES)
+            }
+            (None, None) => {
+                let held_out = VALIDATION_FRAMES.min(frames.len() as u32 / 5).max(1);
+                frames.end - held_out..frames.end
+            }
+        };
+        let settings = Self {
+            scene: args.scene.clone(),
+            camera: args.camera.clone(),
+            frames: FrameRange(frames),
+            validation_camera: args.validation_camera.clone(),
+            validation_frames: FrameRange(validation_frames),
+            width: args.width,
+            height: args.height,
+            spp: args.spp,
+            guides_spp: args.guides_spp,
+            reference_spp: args.reference_spp,
+            steps: args.steps,
+            base: args.base.clone(),
+            seeds: Seeds::from_first(args.seed),
+        };
+        settings.check()?;
+        Ok(settings)
+    }
+
+    fn check(&self) -> Result<()> {
+        let (frames, validation) = (&self.frames.0, &self.validation_frames.0);
+        if self.validation_camera.is_none() && (validation.start < frames.start || validation.end > frames.end) {
+            bail!("--validation-frames {} must lie inside --frames {}", self.validation_frames, self.frames);
+        }
+        let training = self.training_frames();
+        if training.len() < BATCH_FRAMES {
+            bail!(
+                "only {} frames ({}..{}) are left to train on once the validation frames {} are held out; \
+                 a batch needs {BATCH_FRAMES} consecutive frames (give more --frames, or --validation-camera)",
+                training.len(),
+                training.start,
+                training.end,
+                self.validation_frames
+            );
+        }
+        if (self.width.min(self.height) as usize) < CROP {
+            bail!("--width and --height must be at least {CROP}, the side of the training crops");
+        }
+        Ok(())
+    }
+
+    /// The frames trained on: --frames less the held-out validation frames.
+    fn training_frames(&self) -> std::ops::Range<u32> {
+        let (frames, validation) = (&self.frames.0, &self.validation_frames.0);
+        match &self.validation_camera {
+            Some(_) => frames.clone(),
+            None if validation.start <= frames.start => validation.end..frames.end,
+            None => frames.start..validation.start,
+        }
+    }
+}
+
+/// The work a stage does, for the estimate of the time left.
+#[derive(Clone, Copy)]
+enum Work {
+    /// Camera paths traced.
+    Paths(f64),
+    /// Training steps (their batch is fixed).
+    Steps(f64),
+    /// Pixels run through the network.
+    Pixels(f64),
+    Nothing,
+}
+
+/// Seconds per unit of work, as measured on 2 cores (README, "Figures"),
+/// until a stage of the kind has run here.
+struct Rates {
+    per_path: f64,
+    per_step: f64,
+    per_pixel: f64,
+}
+
+impl Rates {
+    fn seconds(&self, work: Work) -> f64 {
+        match work {
+            Work::Paths(n) => n * self.per_path,
+            Work::Steps(n) => n * self.per_step,
+            Work::Pixels(n) => n * self.per_pixel,
+            Work::Nothing => 0.0,
+        }
+    }
+
+    fn measured(&mut self, work: Work, seconds: f64) {
+        match work {
+            Work::Paths(n) if n > 0.0 => self.per_path = seconds / n,
+            Work::Steps(n) if n > 0.0 => self.per_step = seconds / n,
+            Work::Pixels(n) if n > 0.0 => self.per_pixel = seconds / n,
+            _ => {}
+        }
+    }
+}
+
+type Action<'a> = Box<dyn FnOnce() -> Result<()> + 'a>;
+
+struct Stage<'a> {
+    name: String,
+    /// Its presence, newer than every input, says the stage is done.
+    target: PathBuf,
+    inputs: Vec<PathBuf>,
+    work: Work,
+    run: Action<'a>,
+}
+
+/// The folders and files of a specialisation.
+struct Layout {
+    root: PathBuf,
+}
+
+impl Layout {
+    fn frames(&self, render: &str) -> PathBuf {
+        self.root.join("frames").join(render)
+    }
+    fn data(&self, name: &str) -> PathBuf {
+        self.root.join("data").join(name)
+    }
+    fn manifest(&self, name: &str) -> PathBuf {
+        self.data(name).join("manifest.json")
+    }
+    fn eval(&self, name: &str) -> PathBuf {
+        self.root.join("eval").join(format!("{name}.json"))
+    }
+    fn model(&self) -> PathBuf {
+        self.root.join("model")
+    }
+    fn denoised(&self) -> PathBuf {
+        self.root.join("denoised")
+    }
+    fn settings(&self) -> PathBuf {
+        self.root.join("specialize.toml")
+    }
+}
+
+fn complete(dir: &Path) -> PathBuf {
+    dir.join("complete")
+}
+
+fn mark_complete(dir: &Path) -> Result<()> {
+    Ok(files::write(&complete(dir), "")?)
+}
+
+pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
+    let settings = Settings::resolve(&args)?;
+    let layout = Layout { root: args.out.clone() };
+    let base = denoise::ModelDir::new(&settings.base);
+    let base_config = base
+        .read_config()?
+        .with_context(|| format!("{}: no base model there (pass --base MODEL_FOLDER)", settings.base.display()))?;
+    let base_latest = base.latest()?.with_context(|| format!("{}: has no finished epoch", settings.base.display()))?;
+    record_settings(&layout, &settings)?;
+    let device_name = args.device.device.clone();
+
+    let scene_inputs = crate::pipeline::scene_files(&settings.scene)?;
+    let camera_inputs = |camera: &Option<PathBuf>| -> Vec<PathBuf> {
+        let mut inputs = scene_inputs.clone();
+        inputs.extend(camera.iter().cloned());
+        inputs.push(layout.settings());
+        inputs
+    };
+    let (width, height) = (settings.width, settings.height);
+    let pixels = f64::from(width) * f64::from(height);
+    let mut stages: Vec<Stage> = Vec::new();
+    let render = |name: &str, camera: &Option<PathBuf>, frames: &FrameRange, spp: u32, seed: u64| {
+        let dir = layout.frames(name);
+        let render_args = crate::RenderArgs {
+            scene: settings.scene.clone(),
+            camera: camera.clone(),
+            width,
+            height,
+            spp,
+            seed,
+            frames: frames.0.clone(),
+            out: dir.clone(),
+            max_bounces: MAX_BOUNCES,
+            environment: None,
+            camera_name: None,
+            fps: 24.0,
+            dataset: None,
+            force: false,
+            update: true,
+            threads: None,
+        };
+        Stage {
+            name: format!("render {name} (frames {frames}, {spp} spp, seed {seed})"),
+            target: complete(&dir),
+            inputs: camera_inputs(camera),
+            work: Work::Paths(pixels * f64::from(spp) * frames.0.len() as f64),
+            run: Box::new(move || {
+                crate::render(render_args, quiet)?;
+                mark_complete(&dir)
+            }),
+        }
+    };
+    let seeds = &settings.seeds;
+    let main_camera = &settings.camera;
+    stages.push(render("noisy-a", main_camera, &settings.frames, settings.spp, seeds.noisy_a));
+    stages.push(render("noisy-b", main_camera, &settings.frames, settings.spp, seeds.noisy_b));
+    stages.push(render("guides", main_camera, &settings.frames, settings.guides_spp, seeds.guides));
+    // The validation copies: renders of their own path, or the held-out frames
+    // of the main renders.
+    let (validation_a, validation_b, validation_guides) = match &settings.validation_camera {
+        Some(camera) => {
+            let camera = Some(camera.clone());
+            let frames = &settings.validation_frames;
+            stages.push(render("validation-a", &camera, frames, settings.spp, seeds.validation_a));
+            stages.push(render("validation-b", &camera, frames, settings.spp, seeds.validation_b));
+            stages.push(render("validation-guides", &camera, frames, settings.guides_spp, seeds.validation_guides));
+            ("validation-a", "validation-b", "validation-guides")
+        }
+        None => ("noisy-a", "noisy-b", "guides"),
+    };
+    let validation_camera = settings.validation_camera.clone().or(settings.camera.clone());
+    if let Some(spp) = settings.reference_spp {
+        stages.push(render("reference", &validation_camera, &settings.validation_frames, spp, seeds.reference));
+    }
+
+    let dataset = |name: &str, render: &str, range: &FrameRange, guides: &str| {
+        let (frames, guides) = (layout.frames(render), layout.frames(guides));
+        let args = crate::DatasetBuildArgs {
+            frames: frames.clone(),
+            out: layout.data(name),
+            epsilon: dataset::modulation::DEFAULT_EPSILON,
+            allow_nonfinite: false,
+            range: Some(range.0.clone()),
+            guides: Some(guides.clone()),
+        };
+        Stage {
+            name: format!("data set {name} (frames {range} of {render})"),
+            target: layout.manifest(name),
+            inputs: vec![complete(&frames), complete(&guides)],
+            work: Work::Nothing,
+            run: Box::new(move || crate::dataset_build(args, quiet)),
+        }
+    };
+    let training_frames = FrameRange(settings.training_frames());
+    stages.push(dataset("train-a", "noisy-a", &training_frames, "guides"));
+    stages.push(dataset("train-b", "noisy-b", &training_frames, "guides"));
+    stages.push(dataset("sequence", "noisy-a", &settings.frames, "guides"));
+    let validation_frames = &settings.validation_frames;
+    stages.push(dataset("validation-a", validation_a, validation_frames, validation_guides));
+    stages.push(dataset("validation-b", validation_b, validation_frames, validation_guides));
+    if settings.reference_spp.is_some() {
+        stages.push(dataset("reference", "reference", validation_frames, "reference"));
+    }
+
+    let config = fine_tuning_config(&settings, &layout, &base_config);
+    let config_path = layout.root.join("train.toml");
+    crate::pipeline::write_if_changed(&config_path, &toml::to_string(&config)?)?;
+    let model = layout.model();
+    let mut model_inputs = vec![config_path.clone(), layout.manifest("train-a"), layout.manifest("train-b")];
+    model_inputs.push(settings.base.join("latest"));
+    if let Some(validation) = &config.validation {
+        model_inputs.extend([validation.input.join("manifest.json"), validation.target.join("manifest.json")]);
+    }
+    let train_args = crate::TrainArgs {
+        config: config_path,
+        out: model.clone(),
+        device: crate::DeviceArg { device: device_name.clone() },
+        restart_if_changed: true,
+    };
+    let model_dir = model.clone();
+    stages.push(Stage {
+        name: format!(
+            "fine-tune {} ({} steps from {}, epoch {base_latest})",
+            model.display(),
+            settings.steps,
+            settings.base.display()
+        ),
+        target: complete(&model),
+        inputs: model_inputs,
+        work: Work::Steps(f64::from(settings.steps)),
+        run: Box::new(move || {
+            // A finished model retrained (its data changed) starts afresh.
+            if complete(&model_dir).exists() {
+                std::fs::remove_dir_all(&model_dir)
+                    .with_context(|| format!("cannot remove {} to retrain it", model_dir.display()))?;
+            }
+            crate::train(train_args, quiet)?;
+            mark_complete(&model_dir)
+        }),
+    });
+
+    let denoised = layout.denoised();
+    let denoise_args = crate::DenoiseArgs {
+        model: model.clone(),
+        input: layout.data("sequence"),
+        out: denoised.clone(),
+        device: crate::DeviceArg { device: device_name.clone() },
+    };
+    let denoised_dir = denoised.clone();
+    stages.push(Stage {
+        name: format!("denoise frames {} into {}", settings.frames, denoised.display()),
+        target: complete(&denoised),
+        inputs: vec![complete(&model), layout.manifest("sequence")],
+        work: Work::Pixels(pixels * settings.frames.0.len() as f64),
+        run: Box::new(move || {
+            crate::denoise(denoise_args, quiet)?;
+            mark_complete(&denoised_dir)
+        }),
+    });
+
+    let evaluation = |name: &str, model: Option<PathBuf>, target: &str, noisy_target: bool| {
+        let mut inputs = vec![layout.manifest("validation-a"), layout.manifest(target)];
+        match &model {
+            Some(dir) if dir == &layout.model() => inputs.push(complete(dir)),
+            Some(dir) => inputs.push(dir.join("latest")),
+            None => {}
+        }
+        let work =
+            if model.is_some() { Work::Pixels(pixels * validation_frames.0.len() as f64) } else { Work::Nothing };
+        let args = crate::EvalArgs {
+            model,
+            input: layout.data("validation-a"),
+            target: layout.data(target),
+            noisy_target,
+            out: layout.eval(name),
+            device: crate::DeviceArg { device: device_name.clone() },
+            frames_out: None,
+            outputs: None,
+        };
+        Stage {
+            name: format!("score {name}"),
+            target: layout.eval(name),
+            inputs,
+            work,
+            run: Box::new(move || {
+                if let Some(parent) = args.out.parent() {
+                    std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
+                }
+                crate::evaluate(args, quiet)
+            }),
+        }
+    };
+    let candidates = [("input", None), ("base", Some(settings.base.clone())), ("specialized", Some(model.clone()))];
+    for (name, model) in &candidates {
+        let file = format!("{name}-noisy-target");
+        stages.push(evaluation(&file, model.clone(), "validation-b", true));
+        if settings.reference_spp.is_some() {
+            let file = format!("{name}-reference");
+            stages.push(evaluation(&file, model.clone(), "reference", false));
+            // The same error as the noisy-target one, against the reference:
+            // what the estimate estimates.
+            let linear = format!("{name}-reference-linear");
+            stages.push(evaluation(&linear, model.clone(), "reference", true));
+        }
+    }
+
+    run_stages(stages, quiet)?;
+    let summary = summary(&settings, &layout)?;
+    files::write(&layout.root.join("summary.md"), &summary)?;
+    print!("{summary}");
+    Ok(())
+}
+
+/// Refuses a folder specialised with other settings; writes them into a new one.
+fn record_settings(layout: &Layout, settings: &Settings) -> Result<()> {
+    let path = layout.settings();
+    let text = toml::to_string(settings).context("serialising the settings")?;
+    if let Some(saved) = files::read_text_if_exists(&path)? {
+        if saved != text {
+            bail!(
+                "{}: this folder was specialised with other settings; use another --out, or delete it \
+                 to start over.\nSaved:\n{saved}\nGiven:\n{text}",
+                path.display()
+            );
+        }
+        return Ok(());
+    }
+    std::fs::create_dir_all(&layout.root).with_context(|| format!("cannot create {}", layout.root.display()))?;
+    Ok(files::write(&path, text)?)
+}
+
+/// The study's fine-tuning of its "LHDR 4000 spp + 1 spp target" model:
+/// L_HDR, the peak rate from the first step (no ramp-up) then its decay on
+/// the study's clock compressed to this run's epochs, noisy targets.
+fn fine_tuning_config(settings: &Settings, layout: &Layout, base: &denoise::TrainConfig) -> denoise::TrainConfig {
+    let batches_per_epoch = STEPS_PER_EPOCH.min(settings.steps);
+    let epochs = settings.steps.div_ceil(batches_per_epoch);
+    denoise::TrainConfig {
+        seed: settings.seeds.training,
+        loss: denoise::Loss::Hdr,
+        epochs,
+        batches_per_epoch,
+        init_from: Some(settings.base.clone()),
+        schedule: denoise::schedule::Schedule {
+            learning_rate: LEARNING_RATE,
+            ramp_up: false,
+            ramp_up_epochs: denoise::schedule::STUDY_RAMP_UP_EPOCHS * f64::from(epochs) / 300.0,
+        },
+        network: base.network.clone(),
+        batch: denoise::data::BatchShape { crop: CROP, frames: BATCH_FRAMES, size: BATCH_SIZE, ..Default::default() },
+        // Curves need a clean reference; the noisy-target scores come after.
+        validation: settings.reference_spp.map(|_| denoise::config::ValidationConfig {
+            input: layout.data("validation-a"),
+            target: layout.data("reference"),
+            frames: None,
+        }),
+        pairs: vec![denoise::config::PairConfig {
+            input: layout.data("train-a"),
+            target: layout.data("train-b"),
+            target_kind: dataset::TargetKind::Noisy,
+        }],
+    }
+}
+
+/// Runs the stages not done, in order, saying before each how far along the
+/// whole run is and about how long the rest will take.
+fn run_stages(stages: Vec<Stage>, quiet: bool) -> Result<()> {
+    let done = crate::pipeline::done_on_disk(stages.iter().map(|s| (s.target.as_path(), s.inputs.as_slice())));
+    // Measured on this project's 2 cores: the renderer's paths/s on the shipped
+    // scenes, a fine-tuning step of the batch above with no validation, and
+    // inference at 128x128.
+    let mut rates = Rates { per_path: 1.0 / 2.0e6, per_step: 1.6, per_pixel: 8e-6 };
+    let started = Instant::now();
+    let count = stages.len();
+    let mut left: Vec<Work> = stages.iter().zip(&done).map(|(s, &d)| if d { Work::Nothing } else { s.work }).collect();
+    for (index, (stage, is_done)) in stages.into_iter().zip(done).enumerate() {
+        let number = index + 1;
+        if is_done {
+            if !quiet {
+                eprintln!("[{number}/{count}] {}: done", stage.name);
+            }
+            continue;
+        }
+        let remaining: f64 = left.iter().map(|&w| rates.seconds(w)).sum();
+        eprintln!(
+            "[{number}/{count}] {} ({} elapsed, about {} left in all)",
+            stage.name,
+            clock(started.elapsed().as_secs_f64()),
+            clock(remaining)
+        );
+        let stage_started = Instant::now();
+        (stage.run)().with_context(|| format!("stage {number} ({})", stage.name))?;
+        rates.measured(stage.work, stage_started.elapsed().as_secs_f64());
+        left[index] = Work::Nothing;
+    }
+    eprintln!("all {count} stages done ({} this run)", clock(started.elapsed().as_secs_f64()));
+    Ok(())
+}
+
+fn clock(seconds: f64) -> String {
+    let seconds = seconds.round() as u64;
+    if seconds >= 3600 {
+        format!("{}h{:02}m", seconds / 3600, seconds / 60 % 60)
+    } else {
+        format!("{}m{:02}s", seconds / 60, seconds % 60)
+    }
+}
+
+/// The scores of the input, the base and the specialised model, as markdown.
+fn summary(settings: &Settings, layout: &Layout) -> Result<String> {
+    use std::fmt::Write as _;
+    let mut text = String::new();
+    writeln!(text, "# sppkit specialize: {}\n", settings.scene.display())?;
+    let source = match &settings.validation_camera {
+        Some(camera) => format!("frames {} of {}", settings.validation_frames, camera.display()),
+        None => format!("frames {}, held out of training", settings.validation_frames),
+    };
+    writeln!(
+        text,
+        "Scored on {source}, {}x{} at {} spp. Noisy-target error: the mean squared error in linear radiance \
+         against a second noisy copy (seed {}) of the frames the model denoised (seed {}). It equals the error \
+         against the unknown clean image plus that copy's noise variance, which is the same for every model: it \
+         ranks models without a clean render, and the estimate subtracts the variance measured from the two \
+         copies. It does not measure what a tonemapped metric sees (PSNR, SSIM), nor temporal stability.\n",
+        settings.width,
+        settings.height,
+        settings.spp,
+        if settings.validation_camera.is_some() { settings.seeds.validation_b } else { settings.seeds.noisy_b },
+        if settings.validation_camera.is_some() { settings.seeds.validation_a } else { settings.seeds.noisy_a },
+    )?;
+    let with_reference = settings.reference_spp.is_some();
+    write!(text, "| | noisy-target error | estimated clean error |")?;
+    if with_reference {
+        write!(text, " PSNR | SSIM (global) | tPSNR | MSE vs reference (linear) |")?;
+    }
+    writeln!(text)?;
+    writeln!(text, "|---|---:|---:|{}", if with_reference { "---:|---:|---:|---:|" } else { "" })?;
+    for (name, label) in
+        [("input", "No denoising (noisy input)"), ("base", "Base model"), ("specialized", "Specialised model")]
+    {
+        let noisy = read_noisy_target(&layout.eval(&format!("{name}-noisy-target")))?;
+        let estimate = noisy.clean_error_estimate.map_or("–".into(), |e| format!("{e:.6}"));
+        write!(text, "| {label} | {:.6} | {estimate} |", noisy.error)?;
+        if with_reference {
+            let path = layout.eval(&format!("{name}-reference"));
+            let reference = eval::Evaluation::read(&path)?;
+            let linear = read_noisy_target(&layout.eval(&format!("{name}-reference-linear")))?;
+            let tpsnr = reference.tpsnr.map_or("–".into(), |t| format!("{t:.2}"));
+            write!(
+                text,
+                " {:.2} | {:.4} | {tpsnr} | {:.6} |",
+                reference.mean.psnr, reference.mean.ssim_global, linear.error
+            )?;
+        }
+        writeln!(text)?;
+    }
+    writeln!(
+        text,
+        "\nThe denoised sequence: {}; the model: {}.",
+        layout.denoised().display(),
+        layout.model().display()
+    )?;
+    Ok(text)
+}
+
+fn read_noisy_target(path: &Path) -> Result<eval::NoisyTargetEvaluation> {
+    let text = files::read_text(path)?;
+    serde_json::from_str(&text)
+        .with_context(|| format!("{}: not what `sppkit eval --noisy-target` writes", path.display()))
+}
