@@ -4,74 +4,19 @@ same shapes as `cargo bench -p denoise --bench step`: one training step
 (forward + backward + Adam) at 4 crops x 7 frames x 128x128, and one
 full-resolution inference frame with the recurrent state given.
 
-    pip install torch
+    pip install -r bench/requirements-torch.txt
     python3 bench/denoiser_step_pytorch.py [--steps N] [--frame SIZE] [--threads N]
 """
 import argparse
+import os
 import resource
+import sys
 import time
 
 import torch
-import torch.nn as nn
-import torch.nn.functional as F
 
-WIDTHS = [32, 43, 57, 76, 101]
-BOTTLENECK = 101
-
-
-def conv(i, o):
-    layer = nn.Conv2d(i, o, 3, padding=1)
-    nn.init.kaiming_normal_(layer.weight, a=0.0, nonlinearity="relu")
-    nn.init.zeros_(layer.bias)
-    return layer
-
-
-class Recurrent(nn.Module):
-    def __init__(self, w):
-        super().__init__()
-        self.input = conv(w, w)
-        self.mix = conv(2 * w, w)
-
-    def forward(self, x, h):
-        a1 = F.leaky_relu(self.input(x), 0.01)
-        if h is None:
-            h = torch.zeros_like(a1)
-        return F.leaky_relu(self.mix(torch.cat([a1, h], 1)), 0.01)
-
-
-class Denoiser(nn.Module):
-    def __init__(self, channels=6):
-        super().__init__()
-        self.enc = nn.ModuleList()
-        self.rec = nn.ModuleList()
-        previous = channels
-        for level, w in enumerate(WIDTHS):
-            convs = [conv(previous, w)] + ([conv(w, w)] if level == 0 else [])
-            self.enc.append(nn.ModuleList(convs))
-            self.rec.append(Recurrent(w))
-            previous = w
-        self.bottleneck = conv(WIDTHS[-1], BOTTLENECK)
-        self.dec = nn.ModuleList()
-        below = BOTTLENECK
-        for w in reversed(WIDTHS):
-            self.dec.append(nn.ModuleList([conv(below + w, w), conv(w, w)]))
-            below = w
-        self.out = conv(WIDTHS[0], 3)
-
-    def forward(self, x, hidden):
-        skips = []
-        for level, (convs, rec) in enumerate(zip(self.enc, self.rec)):
-            for c in convs:
-                x = F.leaky_relu(c(x), 0.01)
-            x = rec(x, None if hidden is None else hidden[level])
-            skips.append(x)
-            x = F.max_pool2d(x, 2)
-        x = F.leaky_relu(self.bottleneck(x), 0.01)
-        for (a, b), skip in zip(self.dec, reversed(skips)):
-            x = F.interpolate(x, scale_factor=2, mode="nearest")
-            x = F.leaky_relu(a(torch.cat([x, skip], 1)), 0.01)
-            x = F.leaky_relu(b(x), 0.01)
-        return self.out(x), skips
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from sppkit_network import Denoiser  # noqa: E402 (the network sppkit trains and exports)
 
 
 def hdr_loss(x, y):

@@ -28,6 +28,9 @@ pub struct SpecializeArgs {
     /// Camera path (camera.toml format); default the scene's own.
     #[arg(long)]
     camera: Option<PathBuf>,
+    /// Sky and sun (scene.toml format), for a scene that brings no light of its own.
+    #[arg(long)]
+    environment: Option<PathBuf>,
     /// The folder it all goes into (rerunning with the same flags continues).
     #[arg(long)]
     out: PathBuf,
@@ -94,6 +97,7 @@ const MAX_BOUNCES: u32 = 1;
 struct Settings {
     scene: PathBuf,
     camera: Option<PathBuf>,
+    environment: Option<PathBuf>,
     frames: FrameRange,
     validation_camera: Option<PathBuf>,
     validation_frames: FrameRange,
@@ -165,6 +169,7 @@ impl Settings {
         let settings = Self {
             scene: args.scene.clone(),
             camera: args.camera.clone(),
+            environment: args.environment.clone(),
             frames: FrameRange(frames),
             validation_camera: args.validation_camera.clone(),
             validation_frames: FrameRange(validation_frames),
@@ -189,11 +194,11 @@ impl Settings {
         let training = self.training_frames();
         if training.len() < BATCH_FRAMES {
             bail!(
-                "only {} frames ({}..{}) are left to train on once the validation frames {} are held out; \
-                 a batch needs {BATCH_FRAMES} consecutive frames (give more --frames, or --validation-camera)",
+                "--frames {} leaves {} frames to train on once the validation frames {} are held out; a batch \
+                 needs {BATCH_FRAMES} consecutive frames (give a longer --frames: a camera path's last key holds \
+                 still after it, and each frame's noise is its own; or --validation-camera)",
+                self.frames,
                 training.len(),
-                training.start,
-                training.end,
                 self.validation_frames
             );
         }
@@ -316,7 +321,7 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
     let scene_inputs = crate::pipeline::scene_files(&settings.scene)?;
     let camera_inputs = |camera: &Option<PathBuf>| -> Vec<PathBuf> {
         let mut inputs = scene_inputs.clone();
-        inputs.extend(camera.iter().cloned());
+        inputs.extend(camera.iter().chain(&settings.environment).cloned());
         inputs.push(layout.settings());
         inputs
     };
@@ -335,7 +340,7 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
             frames: frames.0.clone(),
             out: dir.clone(),
             max_bounces: MAX_BOUNCES,
-            environment: None,
+            environment: settings.environment.clone(),
             camera_name: None,
             fps: 24.0,
             dataset: None,

@@ -1330,5 +1330,5 @@ fn specialize_fine_tunes_on_noisy_copies_resumes_and_scores_without_a_reference(
     let mut short = args("2");
     short[6] = "0..7".into();
     short[4] = dir.path().join("short").display().to_string();
-    assert_failure_mentioning(&run(&short), "a batch needs 7 consecutive frames");
+    assert_failure_mentioning(&run(&short), "--frames 0..7 leaves 6 frames to train on");
 }
