@@ -504,7 +504,7 @@ fn eval_scores_a_noisy_data_set_against_its_reference_frame_by_frame() {
     let train = ["train", "--config", config.to_str().unwrap(), "--out", model.to_str().unwrap()];
     assert_success(&sppkit(&train, &[]));
     let curves = std::fs::read_to_string(model.join("curves.csv")).unwrap();
-    assert_eq!(curves.lines().count(), 3, "{curves}");
+    assert_eq!(curves.lines().count(), 4, "the device, the header and two epochs: {curves}");
     let again = sppkit(&train, &[]);
     assert_success(&again);
     assert!(String::from_utf8_lossy(&again.stderr).contains("already trained (2 epochs)"));
@@ -601,7 +601,7 @@ fn train_config(dir: &Path, name: &str, body: &str) -> PathBuf {
 
 fn curve_column(model: &Path, column: &str) -> Vec<f64> {
     let curves = std::fs::read_to_string(model.join("curves.csv")).unwrap();
-    let mut lines = curves.lines();
+    let mut lines = curves.lines().filter(|line| !line.starts_with('#'));
     let index = lines.next().unwrap().split(',').position(|h| h == column).unwrap();
     lines.map(|line| line.split(',').nth(index).unwrap().parse().unwrap()).collect()
 }
@@ -1186,6 +1186,10 @@ fn training_and_denoising_on_wgpu_give_what_the_cpu_gives() {
         assert_success(&sppkit(&[&denoise[..], &["--out", out.to_str().unwrap(), "--device", device]].concat(), &[]));
         let image = |frame| eval::read_exr_rgb(&out.join(frames::file_name(frame))).unwrap();
         let frames: Vec<f64> = (0..4).flat_map(|frame| image(frame).rgb).flatten().map(f64::from).collect();
+        let curves = std::fs::read_to_string(model.join("curves.csv")).unwrap();
+        let trained_on = curves.lines().next().unwrap().to_string();
+        let backend = if device == "wgpu" { "Wgpu" } else { "Flex" };
+        assert!(trained_on.starts_with("# from epoch 1: ") && trained_on.contains(backend), "{trained_on}");
         (curve_column(&model, "loss"), curve_column(&model, "val_psnr"), frames)
     };
     let (gpu_loss, gpu_psnr, gpu_frames) = run("wgpu");

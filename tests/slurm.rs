@@ -88,7 +88,7 @@ fn comparable(path: &Path, bytes: Vec<u8>, out: &Path) -> Vec<u8> {
     let text = String::from_utf8(bytes).unwrap().replace(&out.display().to_string(), "OUT");
     let lines = text.lines().filter(|line| !line.contains("ms/frame"));
     let lines: Vec<String> = if name == "curves.csv" {
-        lines.map(|line| line.rsplit_once(',').unwrap().0.to_string()).collect()
+        lines.map(|line| line.rsplit_once(',').map_or(line, |(kept, _seconds)| kept).to_string()).collect()
     } else {
         lines.map(str::to_string).collect()
     };

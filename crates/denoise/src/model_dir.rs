@@ -2,7 +2,8 @@
 //! training starts), `checkpoints/epoch-NNNN.bpk` (weights after each epoch),
 //! `checkpoints/optimizer-epoch-NNNN.bpk` (the optimizer state of the latest
 //! epoch only), `latest` (the name of the latest complete checkpoint) and
-//! `curves.csv`; `checkpoints/SHA256SUMS` holds the checkpoints' digests, and a
+//! `curves.csv` (its first lines say where each run of epochs was trained:
+//! `# from epoch N: DEVICE`); `checkpoints/SHA256SUMS` holds the checkpoints' digests, and a
 //! checkpoint that does not match is refused. Each file is written atomically
 //! and durably (the `files` crate), and `latest` is updated last, so an
 //! interrupted run resumes from the last complete epoch.
@@ -89,7 +90,7 @@ impl ModelDir {
             Some(_) => self.latest(),
             None => {
                 // A comment, so that resuming on another device is allowed.
-                let backend = format!("{:?}", device.clone().inner().as_dispatch());
+                let backend = backend_name(device);
                 let text = format!("# Trained from the start on {backend}.\n{}", config.to_toml());
                 write_atomically(&self.config_path(), text.as_bytes())?;
                 Ok(None)
@@ -175,6 +176,7 @@ impl ModelDir {
         optimizer: &ModuleOptimizer,
         epoch: u32,
         curves_row: &str,
+        device: &Device,
     ) -> Result<(), DenoiseError> {
         let weights = network.clone().into_record().into_bytes().map_err(|err| record_error(&self.root, err))?;
         write_atomically(&self.weights_path(epoch), &weights)?;
@@ -187,10 +189,16 @@ impl ModelDir {
         sums.insert(file_name(self.weights_path(epoch)), sha256_hex(&weights));
         sums.insert(file_name(self.optimizer_path(epoch)), sha256_hex(&state));
         self.write_checksums(&sums)?;
-        let mut curves = self.curves_up_to(epoch - 1)?;
-        curves.push_str(curves_row);
-        curves.push('\n');
-        write_atomically(&self.curves_path(), curves.as_bytes())?;
+        let (mut devices, mut rows) = self.curves_up_to(epoch - 1)?;
+        let backend = backend_name(device);
+        if devices.last().is_none_or(|(_, last)| *last != backend) {
+            devices.push((epoch, backend));
+        }
+        rows.push_str(curves_row);
+        rows.push('\n');
+        let comments: String =
+            devices.iter().map(|(from, device)| format!("# from epoch {from}: {device}\n")).collect();
+        write_atomically(&self.curves_path(), format!("{comments}{rows}").as_bytes())?;
         write_atomically(&self.root.join("latest"), format!("epoch-{epoch:04}\n").as_bytes())?;
         if epoch > 1 {
             let previous = self.optimizer_path(epoch - 1);
@@ -203,33 +211,56 @@ impl ModelDir {
         Ok(())
     }
 
-    /// `curves.csv` with the rows of epochs after `epoch` dropped: those of a
-    /// run interrupted after writing its curves but before its checkpoint.
-    pub(crate) fn curves_up_to(&self, epoch: u32) -> Result<String, DenoiseError> {
+    /// `curves.csv` with the rows of epochs after `epoch` dropped (those of a
+    /// run interrupted after writing its curves but before its checkpoint):
+    /// the devices that trained the epochs kept, from the epoch each started
+    /// at, and the header and rows.
+    pub(crate) fn curves_up_to(&self, epoch: u32) -> Result<(Vec<(u32, String)>, String), DenoiseError> {
         let path = self.curves_path();
-        let records = if path.exists() { read_curves(&path)? } else { Vec::new() };
+        let (devices, records) = if path.exists() { read_curves_with_devices(&path)? } else { Default::default() };
+        let devices = devices.into_iter().filter(|(from, _)| *from <= epoch).collect();
         let mut kept = format!("{CURVES_HEADER}\n");
         for record in records.iter().filter(|record| record.epoch <= epoch) {
             kept.push_str(&record.csv_row());
             kept.push('\n');
         }
-        Ok(kept)
+        Ok((devices, kept))
     }
+}
+
+/// A backend as `config.toml`'s first line and `curves.csv` name it.
+pub(crate) fn backend_name(device: &Device) -> String {
+    format!("{:?}", device.clone().inner().as_dispatch())
 }
 
 /// The rows of a model folder's `curves.csv`, refused unless its columns are
 /// the ones this sppkit writes.
 pub fn read_curves(path: &Path) -> Result<Vec<EpochRecord>, DenoiseError> {
+    Ok(read_curves_with_devices(path)?.1)
+}
+
+/// [`read_curves`], with the devices of its comment lines: (first epoch, device).
+pub fn read_curves_with_devices(path: &Path) -> Result<(Vec<(u32, String)>, Vec<EpochRecord>), DenoiseError> {
     let text = files::read_text(path)?;
     let invalid = |message: String| DenoiseError::Invalid { path: path.to_path_buf(), message };
-    let mut lines = text.lines();
+    let mut lines = text.lines().peekable();
+    let mut devices = Vec::new();
+    while let Some(comment) = lines.next_if(|line| line.starts_with('#')) {
+        let device = comment
+            .strip_prefix("# from epoch ")
+            .and_then(|rest| rest.split_once(": "))
+            .and_then(|(from, device)| Some((from.parse().ok()?, device.to_string())))
+            .ok_or_else(|| invalid(format!("comment {comment:?} is not `# from epoch N: DEVICE`")))?;
+        devices.push(device);
+    }
     let header = lines.next().unwrap_or_default();
     if header != CURVES_HEADER {
         return Err(invalid(format!("has the columns {header:?}, not the {CURVES_HEADER:?} this sppkit writes")));
     }
-    lines
+    let records = lines
         .map(|line| EpochRecord::from_csv_row(line).map_err(|problem| invalid(format!("row {line:?}: {problem}"))))
-        .collect()
+        .collect::<Result<_, _>>()?;
+    Ok((devices, records))
 }
 
 fn record_error(path: &Path, err: burn::store::RecordError) -> DenoiseError {
@@ -330,5 +361,29 @@ mod tests {
         let path = dir.path().join("curves.csv");
         std::fs::write(&path, "epoch,loss,psnr\n1,2,3\n").unwrap();
         assert!(read_curves(&path).unwrap_err().to_string().contains("not the \"epoch,loss,learning_rate"));
+        std::fs::write(&path, format!("# trained somewhere\n{CURVES_HEADER}\n")).unwrap();
+        assert!(read_curves(&path).unwrap_err().to_string().contains("is not `# from epoch N: DEVICE`"));
+    }
+
+    #[test]
+    fn curves_say_which_device_trained_each_run_of_epochs_and_an_interrupted_one_drops_its_own() {
+        let dir = tempfile::tempdir().unwrap();
+        let model = ModelDir::new(dir.path());
+        let row =
+            |epoch| EpochRecord { epoch, loss: 1.0, learning_rate: 1e-4, validation: None, seconds: 1.0 }.csv_row();
+        let text = format!(
+            "# from epoch 1: Flex(Cpu)\n# from epoch 3: Wgpu(DiscreteGpu(0))\n{CURVES_HEADER}\n{}\n{}\n{}\n",
+            row(1),
+            row(2),
+            row(3)
+        );
+        std::fs::write(model.curves_path(), text).unwrap();
+        let (devices, records) = read_curves_with_devices(&model.curves_path()).unwrap();
+        assert_eq!(devices, [(1, "Flex(Cpu)".to_string()), (3, "Wgpu(DiscreteGpu(0))".to_string())]);
+        assert_eq!(records.len(), 3);
+        // Resuming after epoch 2 forgets epoch 3 and the device it ran on.
+        let (devices, rows) = model.curves_up_to(2).unwrap();
+        assert_eq!(devices, [(1, "Flex(Cpu)".to_string())]);
+        assert_eq!(rows, format!("{CURVES_HEADER}\n{}\n{}\n", row(1), row(2)));
     }
 }

@@ -163,7 +163,7 @@ pub fn train(
             validation: validation_scores,
             seconds: started.elapsed().as_secs_f64(),
         };
-        dir.save_checkpoint(&network, &optimizer, epoch + 1, &record.csv_row())?;
+        dir.save_checkpoint(&network, &optimizer, epoch + 1, &record.csv_row(), device)?;
         let flow = on_epoch(&record);
         epochs.push(record);
         if flow.is_break() {

@@ -113,11 +113,12 @@ fn an_interrupted_run_resumes_to_the_same_weights() {
     assert!(a == b, "resumed training computed other weights: first outputs {:?} vs {:?}", &a[..4], &b[..4]);
     let curves = |model: &Path| -> Vec<String> {
         let text = std::fs::read_to_string(model.join("curves.csv")).unwrap();
-        // Everything but the seconds column.
-        text.lines().map(|l| l.rsplit_once(',').unwrap().0.to_string()).collect()
+        // Everything but the seconds column (and the device line, kept whole).
+        text.lines().map(|l| l.rsplit_once(',').map_or(l, |(kept, _seconds)| kept).to_string()).collect()
     };
     assert_eq!(curves(&whole), curves(&resumed));
-    assert_eq!(curves(&whole).len(), 5);
+    assert_eq!(curves(&whole).len(), 6);
+    assert_eq!(curves(&whole)[0], "# from epoch 1: Flex(Cpu)", "a run resumed on the same device is one run");
 
     // A finished run does nothing when run again.
     let again = train(&config, &whole, &device, &quiet(), |_| ControlFlow::Continue(())).unwrap();
