@@ -1336,3 +1336,24 @@ fn specialize_fine_tunes_on_noisy_copies_resumes_and_scores_without_a_reference(
     short[4] = dir.path().join("short").display().to_string();
     assert_failure_mentioning(&run(&short), "--frames 0..7 leaves 6 frames to train on");
 }
+
+#[test]
+fn half_precision_training_is_refused_on_the_cpu_before_any_data_is_read() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("half.toml");
+    std::fs::write(
+        &config,
+        "seed = 1\nloss = \"hdr\"\nepochs = 1\nbatches_per_epoch = 1\n\
+         [schedule]\nlearning_rate = 0.0003\nramp_up = true\n\
+         [network]\nprecision = \"f16\"\n\
+         [[pairs]]\ninput = \"missing-input\"\ntarget = \"missing-target\"\ntarget_kind = \"noisy\"\n",
+    )
+    .unwrap();
+    let model = dir.path().join("model");
+    let out = sppkit(
+        &["train", "--config", config.to_str().unwrap(), "--out", model.to_str().unwrap(), "--device", "cpu"],
+        &[],
+    );
+    assert_failure_mentioning(&out, "network.precision F16 runs on the GPU backends");
+    assert!(!model.exists(), "nothing was written");
+}

@@ -106,8 +106,10 @@ impl<'a> SequenceDenoiser<'a> {
             }
         }
         let tensor =
-            Tensor::<4>::from_data(TensorData::new(values, [1, channels, padded_height, padded_width]), &self.device);
+            Tensor::<4>::from_data(TensorData::new(values, [1, channels, padded_height, padded_width]), &self.device)
+                .cast(self.config.precision.compute_dtype(&self.device));
         let (output, hidden) = self.network.forward_frame(tensor, self.hidden.take());
+        let output = output.cast(burn::tensor::FloatDType::F32);
         self.hidden = Some(hidden);
         let output: Vec<f32> = output.into_data().try_to_vec::<f32>().map_err(|err| DenoiseError::Invalid {
             path: self.input.path.clone(),

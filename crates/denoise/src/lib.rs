@@ -21,7 +21,7 @@ pub use burn::tensor::Device;
 pub use config::TrainConfig;
 pub use inference::{SequenceDenoiser, TrainedModel, denoise_dataset, evaluate_model};
 pub use loss::Loss;
-pub use model::{Denoiser, Features, NetworkConfig, OutputInit};
+pub use model::{Denoiser, Features, NetworkConfig, OutputInit, Precision};
 pub use model_dir::ModelDir;
 pub use training::train;
 

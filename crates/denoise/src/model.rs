@@ -13,7 +13,7 @@ use burn::module::{Module, Param};
 use burn::tensor::activation::relu;
 use burn::tensor::module::{interpolate, max_pool2d};
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions, MaxPoolOptions};
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, FloatDType, Tensor, TensorData};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use rand_distr::{Distribution, Normal};
@@ -64,6 +64,46 @@ pub struct NetworkConfig {
     pub recurrent_convs: usize,
     /// How the linear output layer starts.
     pub output_init: OutputInit,
+    /// What the network computes in on the GPU backends.
+    #[serde(skip_serializing_if = "Precision::is_f32")]
+    pub precision: Precision,
+}
+
+/// The floating-point type of the network's computation. The weights and
+/// Adam's moments stay f32 either way (master weights): with f16, each
+/// convolution casts its weights to f16 as it uses them, activations and the
+/// recurrent state are f16, and the output is cast back to f32 for the loss;
+/// the gradients flow back through the casts into the f32 weights.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Precision {
+    #[default]
+    F32,
+    /// The GPU backends only: the CPU backend's convolution is f32.
+    F16,
+}
+
+impl Precision {
+    fn is_f32(&self) -> bool {
+        *self == Precision::F32
+    }
+
+    /// Whether this precision runs on `device`: f16 needs burn's own
+    /// kernels (a GPU backend), not the CPU's convolution.
+    pub fn runs_on(self, device: &Device) -> bool {
+        self == Precision::F32
+            || !matches!(device.clone().inner().as_dispatch(), burn::backend::DispatchDevice::Flex(_))
+    }
+
+    /// The type frames are cast to on `device`: this precision where it runs
+    /// there, else f32 (a model trained in f16 denoises on the CPU in f32,
+    /// from the same f32 weights).
+    pub fn compute_dtype(self, device: &Device) -> FloatDType {
+        match self {
+            Precision::F16 if self.runs_on(device) => FloatDType::F16,
+            _ => FloatDType::F32,
+        }
+    }
 }
 
 /// The linear output layer's initial weights and bias.
@@ -99,6 +139,7 @@ impl Default for NetworkConfig {
             bottleneck_width: 101,
             recurrent_convs: 2,
             output_init: OutputInit::default(),
+            precision: Precision::default(),
         }
     }
 }
@@ -260,12 +301,14 @@ pub struct Conv3x3 {
 }
 
 impl Conv3x3 {
+    /// In the input's floating-point type (see [`Precision`]).
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let y = conv3x3(x, self.weight.val());
+        let dtype = x.dtype();
+        let y = conv3x3(x, self.weight.val().cast(dtype));
         match &self.bias {
             Some(bias) => {
                 let channels = bias.dims()[0];
-                y + bias.val().reshape([1, channels, 1, 1])
+                y + bias.val().cast(dtype).reshape([1, channels, 1, 1])
             }
             None => y,
         }

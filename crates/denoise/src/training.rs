@@ -11,7 +11,7 @@ use std::time::Instant;
 
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, FloatDType, Tensor, TensorData};
 use dataset::{Dataset, Pair, TargetKind};
 
 use crate::DenoiseError;
@@ -53,12 +53,15 @@ fn batch_loss(
     batch: &Batch,
     hidden: Option<Hidden>,
     device: &Device,
+    compute_dtype: FloatDType,
 ) -> (Tensor<1>, Option<Hidden>) {
     let BatchShape { crop, frames, size, .. } = batch.shape;
-    let inputs = (0..frames).map(|t| frame_tensor(batch.input_frame(t), [size, batch.channels, crop, crop], device));
+    let inputs = (0..frames)
+        .map(|t| frame_tensor(batch.input_frame(t), [size, batch.channels, crop, crop], device).cast(compute_dtype));
     let targets: Vec<_> =
         (0..frames).map(|t| frame_tensor(batch.target_frame(t), [size, 3, crop, crop], device)).collect();
     let (outputs, last) = network.forward_sequence(inputs.collect(), hidden);
+    let outputs: Vec<_> = outputs.into_iter().map(|output| output.cast(FloatDType::F32)).collect();
     let detached = last.map(|state| state.into_iter().map(Tensor::detach).collect());
     (loss.sequence(&outputs, &targets), detached)
 }
@@ -74,6 +77,17 @@ pub fn train(
     mut on_epoch: impl FnMut(&EpochRecord) -> ControlFlow<()>,
 ) -> Result<TrainSummary, DenoiseError> {
     config.validate().map_err(|message| DenoiseError::Invalid { path: out.to_path_buf(), message })?;
+    let precision = config.network.precision;
+    if !precision.runs_on(device) {
+        return Err(DenoiseError::Invalid {
+            path: out.to_path_buf(),
+            message: format!(
+                "network.precision {precision:?} runs on the GPU backends (--device cuda or wgpu); \
+                 the CPU backend trains in f32"
+            ),
+        });
+    }
+    let compute_dtype = precision.compute_dtype(device);
     let pairs = config
         .pairs
         .iter()
@@ -135,7 +149,7 @@ pub fn train(
         while let Some(batch) = batches.next_batch() {
             let batch = batch?;
             let carried = if batch.continues { hidden.take() } else { None };
-            let (loss, last) = batch_loss(&network, config.loss, &batch, carried, device);
+            let (loss, last) = batch_loss(&network, config.loss, &batch, carried, device, compute_dtype);
             hidden = last;
             let value: f32 = loss.clone().into_scalar();
             if !value.is_finite() {
