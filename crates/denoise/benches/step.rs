@@ -1,15 +1,17 @@
 //! Seconds per training step at the study's batch (4 crops x 7 frames x
 //! 128x128, forward + backward + Adam) and per full-resolution inference
-//! frame, on the CPU backend; peak memory. `bench/denoiser_step_pytorch.py`
-//! runs the same network in PyTorch for comparison.
+//! frame, on the CPU backend or a GPU one; peak memory (of the process: on a
+//! GPU, the device's is not in it). `bench/denoiser_step_pytorch.py` runs the
+//! same network in PyTorch for comparison.
 //!
 //! cargo bench -p denoise --bench step [-- --steps N --frame SIZE --threads N]
+//! cargo bench -p denoise --features wgpu --bench step -- --device wgpu [--precision f16]
 
 use std::time::Instant;
 
 use burn::optim::{AdamConfig, GradientsParams};
-use burn::tensor::{Device, Tensor, TensorData};
-use denoise::{Loss, NetworkConfig};
+use burn::tensor::{Device, FloatDType, Tensor, TensorData};
+use denoise::{Loss, NetworkConfig, Precision};
 
 fn argument(name: &str, default: usize) -> usize {
     let args: Vec<String> = std::env::args().collect();
@@ -18,6 +20,11 @@ fn argument(name: &str, default: usize) -> usize {
         .and_then(|i| args.get(i + 1))
         .map(|v| v.parse().unwrap_or_else(|_| panic!("{name} takes a number")))
         .unwrap_or(default)
+}
+
+fn text_argument(name: &str, default: &str) -> String {
+    let args: Vec<String> = std::env::args().collect();
+    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).cloned().unwrap_or_else(|| default.into())
 }
 
 fn random(shape: [usize; 4], seed: u64, device: &Device) -> Tensor<4> {
@@ -44,23 +51,39 @@ fn main() {
     if threads > 0 {
         rayon::ThreadPoolBuilder::new().num_threads(threads).build_global().expect("thread pool");
     }
-    let (batch, frames, crop) = (4, 7, 128);
-    let config = NetworkConfig::default();
-    let device = Device::flex().autodiff();
+    let (batch, frames, crop) = (4, 7, argument("--crop", 128));
+    let precision = match text_argument("--precision", "f32").as_str() {
+        "f32" => Precision::F32,
+        "f16" => Precision::F16,
+        other => panic!("--precision takes f32 or f16, not {other}"),
+    };
+    let config = NetworkConfig { precision, ..NetworkConfig::default() };
+    let (name, plain) =
+        denoise::device(&text_argument("--device", "cpu")).unwrap_or_else(|message| panic!("{message}"));
+    assert!(precision.runs_on(&plain), "{precision:?} runs on the GPU backends only");
+    let dtype = precision.compute_dtype(&plain);
+    println!("device {name}, precision {precision:?}");
+    let device = plain.clone().autodiff();
     let mut network = config.init(1, &device);
     let mut optimizer = AdamConfig::new().with_beta_1(0.9).with_beta_2(0.99).with_epsilon(1e-8).init();
-    let inputs: Vec<_> = (0..frames).map(|t| random([batch, 6, crop, crop], t as u64, &device)).collect();
+    let inputs: Vec<_> = (0..frames).map(|t| random([batch, 6, crop, crop], t as u64, &device).cast(dtype)).collect();
     let targets: Vec<_> = (0..frames).map(|t| random([batch, 3, crop, crop], 100 + t as u64, &device)).collect();
 
     let mut times = Vec::new();
     // One warm-up step, then the timed ones.
     for step in 0..=steps {
         let started = Instant::now();
-        let outputs = network.forward_sequence(inputs.clone(), None).0;
+        let outputs: Vec<_> =
+            network.forward_sequence(inputs.clone(), None).0.into_iter().map(|o| o.cast(FloatDType::F32)).collect();
         let loss = Loss::Hdr.sequence(&outputs, &targets);
+        // Reading a value back waits for a GPU's queued work.
+        let _: f32 = loss.clone().into_scalar();
         let forward = started.elapsed().as_secs_f64();
         let gradients = GradientsParams::from_grads(loss.backward(), &network);
         network = optimizer.step(1e-4, network, gradients);
+        // A 32x32 forward (0.2% of the step) reads the updated weights back.
+        let probe = inputs[0].clone().slice([0..1, 0..6, 0..32, 0..32]);
+        let _: f32 = network.forward_frame(probe, None).0.sum().cast(FloatDType::F32).into_scalar();
         let total = started.elapsed().as_secs_f64();
         if step > 0 {
             times.push((forward, total));
@@ -75,13 +98,12 @@ fn main() {
     );
     println!("peak memory after training steps: {:.0} MiB", peak_memory_mib().unwrap_or(f64::NAN));
 
-    let plain = Device::flex();
     let network = config.init(1, &plain);
-    let input = random([1, 6, frame_size, frame_size], 7, &plain);
+    let input = random([1, 6, frame_size, frame_size], 7, &plain).cast(dtype);
     let (_, hidden) = network.forward_frame(input.clone(), None);
     let started = Instant::now();
     let (output, _) = network.forward_frame(input, Some(hidden));
-    let _: Vec<f32> = output.into_data().try_to_vec().expect("f32 output");
+    let _: Vec<f32> = output.cast(FloatDType::F32).into_data().try_to_vec().expect("f32 output");
     println!(
         "inference {frame_size}x{frame_size} frame (recurrent state given): {:.2} s",
         started.elapsed().as_secs_f64()
