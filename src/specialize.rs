@@ -43,7 +43,8 @@ pub struct SpecializeArgs {
     /// Samples per pixel of each noisy copy.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
     spp: u32,
-    /// Training steps of the fine-tuning (each a batch of 4 crops x 7 frames of 64x64).
+    /// Training steps of the fine-tuning (each a batch of 4 crops x 7 frames of
+    /// 64x64), rounded up to whole epochs of 15.
     #[arg(long, default_value_t = 450, value_parser = clap::value_parser!(u32).range(1..))]
     steps: u32,
     /// A separate camera path to score on; by default the last frames of
@@ -429,14 +430,15 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
     let model_dir = model.clone();
     stages.push(Stage {
         name: format!(
-            "fine-tune {} ({} steps from {}, epoch {base_latest})",
+            "fine-tune {} ({} epochs of {} steps from {}, epoch {base_latest})",
             model.display(),
-            settings.steps,
+            config.epochs,
+            config.batches_per_epoch,
             settings.base.display()
         ),
         target: complete(&model),
         inputs: model_inputs,
-        work: Work::Steps(f64::from(settings.steps)),
+        work: Work::Steps(f64::from(config.epochs * config.batches_per_epoch)),
         run: Box::new(move || {
             // A finished model retrained (its data changed) starts afresh.
             if complete(&model_dir).exists() {
