@@ -267,6 +267,11 @@ struct RenderArgs {
     /// Indirect bounces after the first hit (0 = direct light only).
     #[arg(long, default_value_t = 1)]
     max_bounces: u32,
+    /// Only the albedo, normal and depth buffers (colour black), at the cost
+    /// of one ray per sample: a guides render for `dataset build --guides`,
+    /// the same buffers a full render of this seed writes.
+    #[arg(long)]
+    aovs_only: bool,
     /// Sky and sun (scene.toml format); overrides the scene folder's own scene.toml.
     #[arg(long)]
     environment: Option<PathBuf>,
@@ -360,6 +365,7 @@ fn render(args: RenderArgs, quiet: bool) -> Result<()> {
             spp: args.spp,
             seed: args.seed,
             max_bounces: args.max_bounces,
+            aovs_only: args.aovs_only,
         },
         frames: args.frames,
         out_dir: args.out,

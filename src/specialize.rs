@@ -60,7 +60,7 @@ pub struct SpecializeArgs {
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     reference_spp: Option<u32>,
     /// Samples per pixel of the albedo and normal buffers' render (the
-    /// network's guides, as the study's albedo renders).
+    /// network's guides, as the study's albedo renders; first hits only).
     #[arg(long, default_value_t = 16, value_parser = clap::value_parser!(u32).range(1..))]
     guides_spp: u32,
     /// Render width and height (the base model was trained at 128x128).
@@ -329,7 +329,7 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
     let (width, height) = (settings.width, settings.height);
     let pixels = f64::from(width) * f64::from(height);
     let mut stages: Vec<Stage> = Vec::new();
-    let render = |name: &str, camera: &Option<PathBuf>, frames: &FrameRange, spp: u32, seed: u64| {
+    let render = |name: &str, camera: &Option<PathBuf>, frames: &FrameRange, spp: u32, seed: u64, aovs_only: bool| {
         let dir = layout.frames(name);
         let render_args = crate::RenderArgs {
             scene: settings.scene.clone(),
@@ -341,6 +341,7 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
             frames: frames.0.clone(),
             out: dir.clone(),
             max_bounces: MAX_BOUNCES,
+            aovs_only,
             environment: settings.environment.clone(),
             camera_name: None,
             fps: 24.0,
@@ -350,10 +351,15 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
             threads: None,
         };
         Stage {
-            name: format!("render {name} (frames {frames}, {spp} spp, seed {seed})"),
+            name: format!(
+                "render {name} (frames {frames}, {spp} spp, seed {seed}{})",
+                if aovs_only { ", albedo and normal only" } else { "" }
+            ),
             target: complete(&dir),
             inputs: camera_inputs(camera),
-            work: Work::Paths(pixels * f64::from(spp) * frames.0.len() as f64),
+            // A guides render traces one ray a sample: 5.5 times as many samples
+            // a second as full paths on the courtyard (README, "Rendering").
+            work: Work::Paths(pixels * f64::from(spp) * frames.0.len() as f64 / if aovs_only { 5.0 } else { 1.0 }),
             run: Box::new(move || {
                 crate::render(render_args, quiet)?;
                 mark_complete(&dir)
@@ -362,25 +368,32 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
     };
     let seeds = &settings.seeds;
     let main_camera = &settings.camera;
-    stages.push(render("noisy-a", main_camera, &settings.frames, settings.spp, seeds.noisy_a));
-    stages.push(render("noisy-b", main_camera, &settings.frames, settings.spp, seeds.noisy_b));
-    stages.push(render("guides", main_camera, &settings.frames, settings.guides_spp, seeds.guides));
+    stages.push(render("noisy-a", main_camera, &settings.frames, settings.spp, seeds.noisy_a, false));
+    stages.push(render("noisy-b", main_camera, &settings.frames, settings.spp, seeds.noisy_b, false));
+    stages.push(render("guides", main_camera, &settings.frames, settings.guides_spp, seeds.guides, true));
     // The validation copies: renders of their own path, or the held-out frames
     // of the main renders.
     let (validation_a, validation_b, validation_guides) = match &settings.validation_camera {
         Some(camera) => {
             let camera = Some(camera.clone());
             let frames = &settings.validation_frames;
-            stages.push(render("validation-a", &camera, frames, settings.spp, seeds.validation_a));
-            stages.push(render("validation-b", &camera, frames, settings.spp, seeds.validation_b));
-            stages.push(render("validation-guides", &camera, frames, settings.guides_spp, seeds.validation_guides));
+            stages.push(render("validation-a", &camera, frames, settings.spp, seeds.validation_a, false));
+            stages.push(render("validation-b", &camera, frames, settings.spp, seeds.validation_b, false));
+            stages.push(render(
+                "validation-guides",
+                &camera,
+                frames,
+                settings.guides_spp,
+                seeds.validation_guides,
+                true,
+            ));
             ("validation-a", "validation-b", "validation-guides")
         }
         None => ("noisy-a", "noisy-b", "guides"),
     };
     let validation_camera = settings.validation_camera.clone().or(settings.camera.clone());
     if let Some(spp) = settings.reference_spp {
-        stages.push(render("reference", &validation_camera, &settings.validation_frames, spp, seeds.reference));
+        stages.push(render("reference", &validation_camera, &settings.validation_frames, spp, seeds.reference, false));
     }
 
     let dataset = |name: &str, render: &str, range: &FrameRange, guides: &str| {

@@ -1357,3 +1357,36 @@ fn half_precision_training_is_refused_on_the_cpu_before_any_data_is_read() {
     assert_failure_mentioning(&out, "network.precision F16 runs on the GPU backends");
     assert!(!model.exists(), "nothing was written");
 }
+
+#[test]
+fn an_aovs_only_render_writes_the_full_renders_albedo_and_normal_and_guides_but_never_colours_a_data_set() {
+    let dir = tempfile::tempdir().unwrap();
+    let (full, guides) = (dir.path().join("full"), dir.path().join("guides"));
+    let scene = repo().join("scenes/courtyard");
+    assert_success(&render(&scene, &full, 4, 9, "0..2", &[]));
+    assert_success(&render(&scene, &guides, 4, 9, "0..2", &["--aovs-only"]));
+    for frame in 0..2 {
+        let ((a, a_info), (b, b_info)) = (read_frame(&full, frame), read_frame(&guides, frame));
+        assert_eq!(
+            (a.albedo == b.albedo, a.normal == b.normal, a.depth == b.depth),
+            (true, true, true),
+            "frame {frame}"
+        );
+        assert!(a.color.iter().flatten().any(|&v| v > 0.0) && b.color.iter().flatten().all(|&v| v == 0.0));
+        assert_eq!((a_info.aovs_only, b_info.aovs_only), (false, true));
+    }
+    // Rendering into a folder of full frames with --aovs-only is refused, naming the difference.
+    assert_failure_mentioning(
+        &render(&scene, &full, 4, 9, "0..2", &["--aovs-only"]),
+        "colour traced vs albedo and normal only",
+    );
+    let (full_str, guides_str) = (full.to_str().unwrap(), guides.to_str().unwrap());
+    let data = dir.path().join("data");
+    let refused = sppkit(&["dataset", "build", "--frames", guides_str, "--out", data.to_str().unwrap()], &[]);
+    assert_failure_mentioning(&refused, "was rendered with --aovs-only");
+    assert!(!data.exists());
+    let build = ["dataset", "build", "--frames", full_str, "--guides", guides_str, "--out", data.to_str().unwrap()];
+    assert_success(&sppkit(&build, &[]));
+    let manifest = dataset::Dataset::open(&data).unwrap().manifest;
+    assert_eq!(manifest.guides.map(|g| (g.spp, g.seed)), Some((4, 9)));
+}

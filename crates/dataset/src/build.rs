@@ -71,6 +71,13 @@ pub fn build(frames_dir: &Path, out: &Path, options: &BuildOptions) -> Result<Bu
         }
     }
     let (first_info, [width, height]) = FrameInfo::read(&first_path)?;
+    if first_info.aovs_only {
+        return Err(DatasetError::invalid(
+            frames_dir,
+            "was rendered with --aovs-only: its frames have albedo and normal but no colour; \
+             pass it as --guides of a data set packed from a render with colour",
+        ));
+    }
 
     let staged = files::StagedFolder::new(out)?;
     let mut report = pack(&files, &first_info, width, height, frames_dir, staged.path(), options)?;

@@ -44,6 +44,10 @@ pub struct FrameInfo {
     pub seed: u64,
     pub frame: u32,
     pub max_bounces: u32,
+    /// Only albedo, normal and depth were rendered (`render --aovs-only`);
+    /// the colour is black. Recorded in the header only where true, so that
+    /// other frames keep the bytes they always had.
+    pub aovs_only: bool,
     pub scene: String,
     /// [`scene::Scene::digest`] of the scene's files.
     pub scene_digest: String,
@@ -169,6 +173,9 @@ impl Frame {
         set("seed", AttributeValue::Text(Text::from(info.seed.to_string().as_str())));
         set("frame", AttributeValue::I32(info.frame as i32));
         set("maxBounces", AttributeValue::I32(info.max_bounces as i32));
+        if info.aovs_only {
+            set("aovsOnly", AttributeValue::I32(1));
+        }
         set("scene", AttributeValue::Text(Text::from(info.scene.as_str())));
         set("sceneDigest", AttributeValue::Text(Text::from(info.scene_digest.as_str())));
         set("camera", AttributeValue::Text(Text::from(info.camera.as_str())));
@@ -290,6 +297,10 @@ impl FrameInfo {
         if self.max_bounces != other.max_bounces {
             differences.push(format!("max bounces {} vs {}", self.max_bounces, other.max_bounces));
         }
+        if self.aovs_only != other.aovs_only {
+            let what = |aovs_only| if aovs_only { "albedo and normal only" } else { "colour traced" };
+            differences.push(format!("{} vs {}", what(self.aovs_only), what(other.aovs_only)));
+        }
         if self.scene != other.scene {
             differences.push(format!("scene {} vs {}", self.scene, other.scene));
         }
@@ -330,6 +341,7 @@ impl FrameInfo {
             seed: number("seed")?,
             frame: integer("frame")?,
             max_bounces: integer("maxBounces")?,
+            aovs_only: other.contains_key(&Text::from("aovsOnly")) && integer("aovsOnly")? == 1,
             scene: text("scene")?,
             scene_digest: text("sceneDigest")?,
             camera: text("camera")?,
@@ -350,6 +362,7 @@ mod tests {
             seed: u64::MAX - 3,
             frame: 12,
             max_bounces: 1,
+            aovs_only: false,
             scene: "scenes/cornell-box".into(),
             scene_digest: "ab12".into(),
             camera: "scenes/cornell-box/camera.toml".into(),

@@ -54,20 +54,14 @@ pub struct Integrator<'a> {
 impl<'a> Integrator<'a> {
     /// Radiance arriving at `origin` from `direction`.
     pub fn sample(&self, origin: Vec3, direction: Vec3, sampler: &mut Sampler) -> PathSample {
-        let Some(hit) = self.bvh.closest_hit(self.scene, origin, direction, f32::INFINITY) else {
+        let (first, vertex) = self.first_vertex(origin, direction);
+        let Some((mut surface, emitted)) = vertex else {
             // The camera sees the environment directly: no other strategy finds it.
             let radiance = self.lights.escaped(direction, -direction).iter().map(|(l, _)| *l).sum();
-            return PathSample { radiance, albedo: Vec3::ONE, normal: -direction, depth: None };
+            return PathSample { radiance, ..first };
         };
-        let mut surface = self.surface(origin, direction, hit);
         // Emitters seen by the camera count fully.
-        let mut radiance = self.emitted(&surface);
-        let first = PathSample {
-            radiance: Vec3::ZERO,
-            albedo: if radiance.max_element() > 0.0 { Vec3::ONE } else { surface.reflectance },
-            normal: surface.shading_normal,
-            depth: Some(hit.distance),
-        };
+        let mut radiance = emitted;
         let mut throughput = Vec3::ONE;
 
         for bounce in 0..=self.max_bounces {
@@ -119,6 +113,29 @@ impl<'a> Integrator<'a> {
             surface = next;
         }
         PathSample { radiance, ..first }
+    }
+
+    /// The first-hit features of the ray from `origin` along `direction`, with
+    /// no radiance: what [`Self::sample`] returns besides its radiance.
+    pub fn first_hit(&self, origin: Vec3, direction: Vec3) -> PathSample {
+        self.first_vertex(origin, direction).0
+    }
+
+    /// The features of the first hit (radiance zero), and the surface hit
+    /// with the light it emits towards `origin`; `None` where the ray escapes.
+    fn first_vertex(&self, origin: Vec3, direction: Vec3) -> (PathSample, Option<(Surface<'a>, Vec3)>) {
+        let Some(hit) = self.bvh.closest_hit(self.scene, origin, direction, f32::INFINITY) else {
+            return (PathSample { radiance: Vec3::ZERO, albedo: Vec3::ONE, normal: -direction, depth: None }, None);
+        };
+        let surface = self.surface(origin, direction, hit);
+        let emitted = self.emitted(&surface);
+        let first = PathSample {
+            radiance: Vec3::ZERO,
+            albedo: if emitted.max_element() > 0.0 { Vec3::ONE } else { surface.reflectance },
+            normal: surface.shading_normal,
+            depth: Some(hit.distance),
+        };
+        (first, Some((surface, emitted)))
     }
 
     /// One light sample at `surface`, MIS-weighted against BSDF sampling.

@@ -25,6 +25,11 @@ pub struct RenderSettings {
     pub seed: u64,
     /// Indirect bounces after the first hit; 0 is direct light only.
     pub max_bounces: u32,
+    /// Only the first-hit buffers (albedo, normal, depth), colour left black:
+    /// a guides render at the cost of one ray per sample. They are the bits a
+    /// full render of the same seed writes, since the camera ray takes the
+    /// sampler's first numbers either way.
+    pub aovs_only: bool,
 }
 
 impl RenderSettings {
@@ -161,7 +166,11 @@ fn render_pixel(
         // Box filter: a uniform position inside the pixel.
         let [jx, jy] = sampler.next_2d();
         let direction = camera.direction(x as f32 + jx, y as f32 + jy);
-        let sample = integrator.sample(camera.position, direction, &mut sampler);
+        let sample = if settings.aovs_only {
+            integrator.first_hit(camera.position, direction)
+        } else {
+            integrator.sample(camera.position, direction, &mut sampler)
+        };
         if sample.radiance.is_finite() {
             sums.radiance += sample.radiance.as_dvec3();
         } else {

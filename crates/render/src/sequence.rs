@@ -77,6 +77,7 @@ pub fn render_sequence(job: &SequenceJob) -> Result<SequenceReport, RenderError>
         seed: job.settings.seed,
         frame: 0,
         max_bounces: job.settings.max_bounces,
+        aovs_only: job.settings.aovs_only,
         scene: scene_name,
         scene_digest,
         camera: job.camera_name.clone(),

@@ -58,7 +58,7 @@ fn scene(triangles: Vec<Triangle>, materials: Vec<Material>, environment: Enviro
 
 /// Mean radiance over a small image.
 fn mean_radiance(scene: &Scene, pose: CameraPose, spp: u32, max_bounces: u32) -> Vec3 {
-    let settings = RenderSettings { width: 16, height: 16, spp, seed: 3, max_bounces };
+    let settings = RenderSettings { width: 16, height: 16, spp, seed: 3, max_bounces, aovs_only: false };
     let renderer = Renderer::new(scene);
     let camera = Camera::new(pose, settings.width, settings.height);
     let rendered = renderer.render_frame(&camera, 0, &settings, &AtomicU64::new(0));

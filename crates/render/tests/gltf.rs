@@ -116,7 +116,7 @@ fn write_png(path: &Path, pixels: &[[u8; 4]], width: u32) {
 fn albedo_image(scene: &Scene, size: u32) -> Vec<[f32; 3]> {
     let renderer = Renderer::new(scene);
     let pose = CameraPose { position: Vec3::new(0.0, 0.0, 3.0), look_at: Vec3::ZERO, up: Vec3::Y, fov_y_deg: 30.0 };
-    let settings = RenderSettings { width: size, height: size, spp: 4, seed: 1, max_bounces: 0 };
+    let settings = RenderSettings { width: size, height: size, spp: 4, seed: 1, max_bounces: 0, aovs_only: false };
     renderer.render_frame(&Camera::new(pose, size, size), 0, &settings, &AtomicU64::new(0)).frame.albedo
 }
 
@@ -344,7 +344,7 @@ fn every_shared_asset_loads_and_renders() {
         let scene = Scene::load(&file).unwrap_or_else(|err| panic!("{err}"));
         let pose = scene.camera_path().at(0);
         let renderer = Renderer::new(&scene);
-        let settings = RenderSettings { width: 64, height: 64, spp: 4, seed: 1, max_bounces: 1 };
+        let settings = RenderSettings { width: 64, height: 64, spp: 4, seed: 1, max_bounces: 1, aovs_only: false };
         let rendered = renderer.render_frame(&Camera::new(pose, 64, 64), 0, &settings, &AtomicU64::new(0));
         assert_eq!(rendered.nonfinite_samples, 0, "{}", file.display());
         let emissive = scene.materials.iter().filter(|m| m.is_emissive()).count();
@@ -379,7 +379,7 @@ fn a_gltf_scene_and_its_obj_export_render_the_same_image() {
     assert_eq!(outside.len(), gltf_scene.textures.len(), "{outside:?}");
     assert_eq!(obj_scene.triangles.len(), gltf_scene.triangles.len());
     let pose = gltf_scene.camera_path().at(60);
-    let settings = RenderSettings { width: 48, height: 48, spp: 8, seed: 3, max_bounces: 1 };
+    let settings = RenderSettings { width: 48, height: 48, spp: 8, seed: 3, max_bounces: 1, aovs_only: false };
     let render = |scene: &Scene| {
         let renderer = Renderer::new(scene);
         renderer.render_frame(&Camera::new(pose, 48, 48), 60, &settings, &AtomicU64::new(0)).frame

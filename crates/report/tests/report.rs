@@ -58,6 +58,7 @@ fn write_frame(path: &Path, value: f32) {
         seed: 1,
         frame: 11,
         max_bounces: 1,
+        aovs_only: false,
         scene: "s".into(),
         scene_digest: "d".into(),
         camera: "c".into(),
