@@ -69,6 +69,9 @@ pub struct RenderSpec {
     pub frames: FrameRange,
     pub spp: u32,
     pub seed: u64,
+    /// Only albedo, normal and depth (`render --aovs-only`): a guides render.
+    #[serde(default)]
+    pub aovs_only: bool,
 }
 
 /// A data set packed from (a frame range of) a render.
@@ -171,6 +174,14 @@ impl Pipeline {
             let Some(render) = self.renders.iter().find(|r| r.name == data.render) else {
                 bail!("data set {} names no render {:?}", data.name, data.render);
             };
+            if render.aovs_only {
+                bail!(
+                    "data set {} packs render {}, which renders albedo and normal only (aovs_only); \
+                     name it as the data set's guides instead",
+                    data.name,
+                    render.name
+                );
+            }
             let frames = data.frames.as_ref().unwrap_or(&render.frames);
             if frames.0.start < render.frames.0.start || frames.0.end > render.frames.0.end {
                 bail!(
@@ -328,13 +339,14 @@ impl Pipeline {
                 inputs.push(camera.clone());
             }
             let camera = render.camera.as_ref().map(|c| format!(" --camera {}", c.display())).unwrap_or_default();
+            let aovs_only = if render.aovs_only { " --aovs-only" } else { "" };
             steps.push(Step {
                 name: format!("render {}", render.name),
                 target: complete(dir.clone()),
                 inputs,
                 commands: vec![
                     format!(
-                        "{{sppkit}} render --quiet --update --scene {}{camera} --width {} --height {} --max-bounces {} --spp {} --seed {} --frames {{frames}} --out {}",
+                        "{{sppkit}} render --quiet --update --scene {}{camera}{aovs_only} --width {} --height {} --max-bounces {} --spp {} --seed {} --frames {{frames}} --out {}",
                         render.scene.display(),
                         self.render.width,
                         self.render.height,
@@ -610,7 +622,8 @@ mod tests {
 
     /// What a pipeline does, without its sizes.
     fn structure(p: &Pipeline) -> String {
-        let renders: Vec<_> = p.renders.iter().map(|r| (&r.name, &r.scene, &r.camera, r.seed, r.spp == 1)).collect();
+        let renders: Vec<_> =
+            p.renders.iter().map(|r| (&r.name, &r.scene, &r.camera, r.seed, r.spp == 1, r.aovs_only)).collect();
         let datasets: Vec<_> = p.datasets.iter().map(|d| (&d.name, &d.render, d.frames.is_some(), &d.guides)).collect();
         let models: Vec<_> = p
             .models
@@ -724,5 +737,13 @@ mod tests {
         assert!(err.contains("packs frames 0..30, outside render"), "{err}");
         let err = refusal("frames = \"0..16\"", "frames = \"16..0\"");
         assert!(err.contains("half-open"), "{err}");
+        let err = refusal(
+            "name = \"classroom-ref\"\nscene = \"scenes/classroom\"",
+            "name = \"classroom-ref\"\naovs_only = true\nscene = \"scenes/classroom\"",
+        );
+        assert!(
+            err.contains("data set classroom-ref packs render classroom-ref, which renders albedo and normal only"),
+            "{err}"
+        );
     }
 }
