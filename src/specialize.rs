@@ -549,6 +549,15 @@ fn record_settings(layout: &Layout, settings: &Settings) -> Result<()> {
         }
         return Ok(());
     }
+    // A user's own folder is never written into.
+    let entries = std::fs::read_dir(&layout.root).map(|mut entries| entries.next().is_some());
+    if entries.unwrap_or(false) {
+        bail!(
+            "{}: exists, is not empty and was not made by `sppkit specialize` (it has no specialize.toml); \
+             choose another --out",
+            layout.root.display()
+        );
+    }
     std::fs::create_dir_all(&layout.root).with_context(|| format!("cannot create {}", layout.root.display()))?;
     Ok(files::write(&path, text)?)
 }

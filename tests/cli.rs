@@ -1330,6 +1330,14 @@ fn specialize_fine_tunes_on_noisy_copies_resumes_and_scores_without_a_reference(
     // Other settings into the same folder are refused, naming the settings file.
     assert_failure_mentioning(&run(&args("3")), "specialize.toml");
     assert!(checkpoint.exists());
+    // A folder of the user's is never written into.
+    let users = dir.path().join("users");
+    std::fs::create_dir(&users).unwrap();
+    std::fs::write(users.join("notes.txt"), "mine").unwrap();
+    let mut into_users = args("2");
+    into_users[4] = users.display().to_string();
+    assert_failure_mentioning(&run(&into_users), "was not made by `sppkit specialize`");
+    assert_eq!(std::fs::read_dir(&users).unwrap().count(), 1);
     // Too few frames left to train on once the validation frames are held out.
     let mut short = args("2");
     short[6] = "0..7".into();
