@@ -209,14 +209,16 @@ impl Settings {
         Ok(())
     }
 
-    /// The frames trained on: --frames less the held-out validation frames.
+    /// The frames trained on: --frames less the held-out validation frames,
+    /// the longer of the runs before and after them (a data set is one run of
+    /// frames).
     fn training_frames(&self) -> std::ops::Range<u32> {
         let (frames, validation) = (&self.frames.0, &self.validation_frames.0);
-        match &self.validation_camera {
-            Some(_) => frames.clone(),
-            None if validation.start <= frames.start => validation.end..frames.end,
-            None => frames.start..validation.start,
+        if self.validation_camera.is_some() {
+            return frames.clone();
         }
+        let (before, after) = (frames.start..validation.start, validation.end..frames.end);
+        if after.len() >= before.len() { after } else { before }
     }
 }
 
