@@ -52,7 +52,10 @@ def main():
     color, albedo, normal = (np.load(os.path.join(args.input, f"{name}.npy"), mmap_mode="r") for name in ("color", "albedo", "normal"))
     frames, height, width, _ = color.shape
     padded = (-(-height // multiple) * multiple, -(-width // multiple) * multiple)
-    outputs = np.empty((frames, height, width, 3), dtype=np.float32)
+    # Written frame by frame into the file, not held in memory: 1000 frames of
+    # 1024x1024 are 12 GB.
+    tmp = args.out + ".partial.npy"
+    outputs = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=(frames, height, width, 3))
     hidden = None
     with torch.no_grad():
         for t in range(frames):
@@ -68,8 +71,8 @@ def main():
             if predicts_nonlinear:
                 out = np.maximum(out, 0) ** np.float32(1 / exponent)
             outputs[t] = out * (a + np.float32(epsilon))
-    tmp = args.out + ".partial.npy"
-    np.save(tmp, outputs)
+    outputs.flush()
+    del outputs
     os.replace(tmp, args.out)
     print(f"{frames} frames denoised into {args.out}", file=sys.stderr)
 

@@ -419,7 +419,15 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
     let training_frames = FrameRange(settings.training_frames());
     stages.push(dataset("train-a", "noisy-a", &training_frames, "guides"));
     stages.push(dataset("train-b", "noisy-b", &training_frames, "guides"));
-    stages.push(dataset("sequence", "noisy-a", &settings.frames, "guides"));
+    // The whole sequence, for denoising: the training copy itself where no
+    // frames are held out of it (at 1024x1024, 12 GB per 1000 frames not
+    // written twice).
+    let sequence = if training_frames == settings.frames {
+        "train-a"
+    } else {
+        stages.push(dataset("sequence", "noisy-a", &settings.frames, "guides"));
+        "sequence"
+    };
     let validation_frames = &settings.validation_frames;
     stages.push(dataset("validation-a", validation_a, validation_frames, validation_guides));
     stages.push(dataset("validation-b", validation_b, validation_frames, validation_guides));
@@ -468,7 +476,7 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
     let denoised = layout.denoised();
     let denoise_args = crate::DenoiseArgs {
         model: model.clone(),
-        input: layout.data("sequence"),
+        input: layout.data(sequence),
         out: denoised.clone(),
         device: crate::DeviceArg { device: device_name.clone() },
     };
@@ -476,7 +484,7 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
     stages.push(Stage {
         name: format!("denoise frames {} into {}", settings.frames, denoised.display()),
         target: complete(&denoised),
-        inputs: vec![complete(&model), layout.manifest("sequence")],
+        inputs: vec![complete(&model), layout.manifest(sequence)],
         work: Work::Pixels(pixels * settings.frames.0.len() as f64),
         run: Box::new(move || {
             crate::denoise(denoise_args, quiet)?;
@@ -673,13 +681,13 @@ fn summary(settings: &Settings, layout: &Layout) -> Result<String> {
     for (name, label) in
         [("input", "No denoising (noisy input)"), ("base", "Base model"), ("specialized", "Specialised model")]
     {
-        let noisy = read_noisy_target(&layout.eval(&format!("{name}-noisy-target")))?;
+        let noisy = eval::NoisyTargetEvaluation::read(&layout.eval(&format!("{name}-noisy-target")))?;
         let estimate = noisy.clean_error_estimate.map_or("–".into(), |e| format!("{e:.6}"));
         write!(text, "| {label} | {:.6} | {estimate} |", noisy.error)?;
         if with_reference {
             let path = layout.eval(&format!("{name}-reference"));
             let reference = eval::Evaluation::read(&path)?;
-            let linear = read_noisy_target(&layout.eval(&format!("{name}-reference-linear")))?;
+            let linear = eval::NoisyTargetEvaluation::read(&layout.eval(&format!("{name}-reference-linear")))?;
             let tpsnr = reference.tpsnr.map_or("–".into(), |t| format!("{t:.2}"));
             write!(
                 text,
@@ -696,10 +704,4 @@ fn summary(settings: &Settings, layout: &Layout) -> Result<String> {
         layout.model().display()
     )?;
     Ok(text)
-}
-
-fn read_noisy_target(path: &Path) -> Result<eval::NoisyTargetEvaluation> {
-    let text = files::read_text(path)?;
-    serde_json::from_str(&text)
-        .with_context(|| format!("{}: not what `sppkit eval --noisy-target` writes", path.display()))
 }

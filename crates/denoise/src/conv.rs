@@ -27,7 +27,7 @@ use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::ops::ModuleOps;
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{Autodiff, Backend, Dispatch, DispatchDevice, Flex, TensorMetadata, backend_extension};
+use burn::backend::{Autodiff, Backend, Dispatch, Flex, TensorMetadata, backend_extension};
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{DType, Tensor, TensorData};
 use burn_flex::FlexTensor;
@@ -40,7 +40,7 @@ fn options() -> ConvOptions<2> {
 /// A 3x3 convolution, stride 1, zero padding 1, no bias:
 /// x [B, C_in, H, W], weight [C_out, C_in, 3, 3] -> [B, C_out, H, W].
 pub fn conv3x3(x: Tensor<4>, weight: Tensor<4>) -> Tensor<4> {
-    if matches!(x.device().inner().as_dispatch(), DispatchDevice::Flex(_)) {
+    if crate::is_flex(&x.device()) {
         Tensor::from_dispatch(<Dispatch as Conv3x3Backend>::conv3x3(x.into_dispatch(), weight.into_dispatch()))
     } else {
         burn::tensor::module::conv2d(x, weight, None, options())

@@ -47,6 +47,12 @@ impl DenoiseError {
     }
 }
 
+/// Whether `device` is burn's CPU backend, flex (where sppkit runs its own
+/// convolution, in f32).
+pub(crate) fn is_flex(device: &Device) -> bool {
+    matches!(device.clone().inner().as_dispatch(), burn::backend::DispatchDevice::Flex(_))
+}
+
 /// The backends this build can run on, by the name `--device` takes, with
 /// `auto` first.
 pub fn available_devices() -> Vec<&'static str> {

@@ -91,8 +91,7 @@ impl Precision {
     /// Whether this precision runs on `device`: f16 needs burn's own
     /// kernels (a GPU backend), not the CPU's convolution.
     pub fn runs_on(self, device: &Device) -> bool {
-        self == Precision::F32
-            || !matches!(device.clone().inner().as_dispatch(), burn::backend::DispatchDevice::Flex(_))
+        self == Precision::F32 || !crate::is_flex(device)
     }
 
     /// The type frames are cast to on `device`: this precision where it runs

@@ -42,6 +42,12 @@ pub struct FrameError {
 }
 
 impl NoisyTargetEvaluation {
+    pub fn read(path: &std::path::Path) -> Result<Self, crate::EvalError> {
+        let text = files::read_text(path)?;
+        serde_json::from_str(&text)
+            .map_err(|err| crate::invalid(path, format!("is not what `sppkit eval --noisy-target` writes: {err}")))
+    }
+
     pub fn to_json(&self) -> String {
         serde_json::to_string_pretty(self).expect("an evaluation always serialises") + "\n"
     }
