@@ -36,13 +36,18 @@ endif
 $(PIPELINE_MK): $(PIPELINE) $(SPPKIT)
 	$(SPPKIT) pipeline makefile --pipeline $(PIPELINE) --out $@
 
-# The Rust tests, then the renderer against Mitsuba 3 on the Cornell box and the
+# The Rust tests, then the renderer against Mitsuba 3 on the Cornell box (as it
+# is, and with blocks of GGX metal at alpha 0.1 and 0.5), and the
 # metrics against scikit-image on rendered frames (these skip with a message where
 # the Python packages are missing; .ci/run installs them).
 test:
 	$(CARGO) test --workspace --release --locked
 	$(PYTHON) bench/crosscheck_mitsuba.py scenes/cornell-box --size 64 --spp 1024 --variant scalar_rgb \
 		--sppkit $(TARGET_DIR)/release/sppkit --max-error 0.005 --skip-without-mitsuba
+	for roughness in 0.316 0.707; do \
+		$(PYTHON) bench/crosscheck_mitsuba.py scenes/cornell-box --metal-blocks $$roughness --size 64 --spp 1024 \
+			--variant scalar_rgb --sppkit $(TARGET_DIR)/release/sppkit --max-error 0.005 --skip-without-mitsuba || exit 1; \
+	done
 	$(PYTHON) bench/compare_ssim_skimage.py --sppkit $(TARGET_DIR)/release/sppkit --skip-without-skimage
 	$(PYTHON) bench/crosscheck_gltf_obj.py --size 64 --spp 64 --sppkit $(TARGET_DIR)/release/sppkit --max-error 0.005 \
 		--skip-if-missing

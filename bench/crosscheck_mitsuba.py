@@ -7,12 +7,19 @@ and the mean relative error over 16x16-pixel blocks (block means average away
 most Monte Carlo noise), with the noise level those figures have at this spp,
 estimated from two sppkit renders with different seeds.
 
+`--metal-blocks ROUGHNESS` renders a copy of the Cornell box whose two blocks
+are a white GGX conductor of that glTF roughness (alpha = roughness squared),
+Mitsuba's `roughconductor` on its side (see bench/mitsuba_scene.py); sppkit
+renders it with Mitsuba's separable Smith masking (`--masking separable`).
+
     python3 bench/crosscheck_mitsuba.py scenes/cornell-box --size 256 --spp 1024
+    python3 bench/crosscheck_mitsuba.py scenes/cornell-box --metal-blocks 0.3
 """
 
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -36,6 +43,28 @@ def render_sppkit(binary, scene, size, spp, seed, out, height=None, extra=()):
         check=True,
     )
     return os.path.join(out, "frame_00000.exr")
+
+
+def with_metal_blocks(scene, roughness, work):
+    """A copy of the Cornell box folder whose blocks are a white conductor."""
+    copy = os.path.join(work, "metal-blocks")
+    shutil.copytree(scene, copy)
+    obj = os.path.join(copy, "cornell-box.obj")
+    with open(obj) as f:
+        lines = f.read().split("\n")
+    block = None
+    for i, line in enumerate(lines):
+        if line.startswith("o "):
+            block = line[2:].strip() in ("short_block", "tall_block")
+        elif line.startswith("usemtl") and block:
+            lines[i] = "usemtl metal"
+    if "usemtl metal" not in lines:
+        raise SystemExit(f"{scene}: no short_block or tall_block object to make metal")
+    with open(obj, "w") as f:
+        f.write("\n".join(lines))
+    with open(os.path.join(copy, "cornell-box.mtl"), "a") as f:
+        f.write(f"\nnewmtl metal\nKd 1 1 1\nPm 1\nPr {roughness}\n")
+    return copy
 
 
 def read_rgb(mi, path):
@@ -63,6 +92,8 @@ def main():
     parser.add_argument("--spp", type=int, default=1024)
     parser.add_argument("--variant", default="llvm_ad_rgb")
     parser.add_argument("--sppkit", default=os.path.join(REPO, "target", "release", "sppkit"))
+    parser.add_argument("--metal-blocks", type=float, metavar="ROUGHNESS",
+                        help="make the Cornell box's blocks a white GGX conductor of this roughness")
     parser.add_argument("--json", help="also write the figures to this file")
     parser.add_argument("--max-error", type=float,
                         help="fail unless every channel's relative error of the mean is below this")
@@ -80,15 +111,21 @@ def main():
             return
         raise
     with tempfile.TemporaryDirectory() as work:
-        ours = read_rgb(mi, render_sppkit(args.sppkit, args.scene, args.size, args.spp, 1, os.path.join(work, "a")))
-        ours_again = read_rgb(mi, render_sppkit(args.sppkit, args.scene, args.size, args.spp, 2, os.path.join(work, "b")))
+        if args.metal_blocks is not None:
+            args.scene = with_metal_blocks(args.scene, args.metal_blocks, work)
+        extra = ["--masking", "separable"] if args.metal_blocks is not None else []
+        ours = read_rgb(mi, render_sppkit(args.sppkit, args.scene, args.size, args.spp, 1, os.path.join(work, "a"),
+                                          extra=extra))
+        ours_again = read_rgb(mi, render_sppkit(args.sppkit, args.scene, args.size, args.spp, 2, os.path.join(work, "b"),
+                                                extra=extra))
         scene = mi.load_dict(scene_dict(args.scene, work, args.size, args.size, args.spp))
         theirs = np.array(mi.render(scene, seed=7), dtype=np.float64)
 
     mean_rel, block_rel = compare(ours, theirs)
     noise_mean_rel, noise_block_rel = compare(ours, ours_again)
     result = {
-        "scene": args.scene,
+        "scene": args.scene if args.metal_blocks is None else "cornell-box with metal blocks",
+        "metal_blocks_roughness": args.metal_blocks,
         "size": args.size,
         "spp": args.spp,
         "mitsuba_variant": args.variant,

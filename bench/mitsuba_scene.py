@@ -2,7 +2,11 @@
 
 Mitsuba's OBJ loader ignores .mtl files, so the OBJ is split into one shape per
 material. Faces keep their winding; normals are flat (`face_normals`), as sppkit
-uses for files without `vn`. Emissive materials (MTL `Ke`) become area emitters,
+uses for files without `vn`. Materials are diffuse, except white conductors
+(MTL `Pm 1` with `Kd 1 1 1`), which become Mitsuba's `roughconductor` with GGX,
+alpha = `Pr` squared, visible-normal sampling and no Fresnel term (`material
+none`): sppkit's Schlick term with f0 = 1 is 1 as well, so the two agree where
+their microfacet models do. Emissive materials (MTL `Ke`) become area emitters,
 `scene.toml`'s sky a constant emitter. The camera is the first key of
 `camera.toml`, with the field of view over the image height.
 """
@@ -41,7 +45,27 @@ def read_mtl(path):
                 current = materials.setdefault(words[1], {"Kd": [0.8, 0.8, 0.8], "Ke": None})
             elif words[0] in ("Kd", "Ke") and current is not None:
                 current[words[0]] = [float(x) for x in words[1:4]]
+            elif words[0] in ("Pm", "Pr") and current is not None:
+                current[words[0]] = float(words[1])
+            elif words[0] in ("Ks", "Ns", "map_Ks", "norm", "map_Bump", "bump") and current is not None:
+                raise SystemExit(f"{path}: material {words[1]}: {words[0]} has no Mitsuba counterpart in this cross-check")
     return materials
+
+
+def bsdf_of(name, material):
+    """Mitsuba's BSDF for an MTL material as sppkit reads it."""
+    if "Pm" not in material and "Pr" not in material:
+        return {"type": "diffuse", "reflectance": {"type": "rgb", "value": material["Kd"]}}
+    if material.get("Pm") != 1.0 or material["Kd"] != [1.0, 1.0, 1.0]:
+        raise SystemExit(f"material {name}: only white conductors (Pm 1, Kd 1 1 1) have a Mitsuba counterpart here")
+    return {
+        "type": "roughconductor",
+        "distribution": "ggx",
+        "alpha": material.get("Pr", 1.0) ** 2,
+        "material": "none",
+        "specular_reflectance": {"type": "rgb", "value": [1.0, 1.0, 1.0]},
+        "sample_visible": True,
+    }
 
 
 def split_obj_by_material(obj_path, out_dir):
@@ -114,7 +138,7 @@ def scene_dict(scene_dir, work_dir, width, height, spp, max_depth=3):
             "type": "obj",
             "filename": path,
             "face_normals": True,
-            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": material["Kd"]}},
+            "bsdf": bsdf_of(name, material),
         }
         if material["Ke"] and max(material["Ke"]) > 0:
             shape["emitter"] = {"type": "area", "radiance": {"type": "rgb", "value": material["Ke"]}}

@@ -272,6 +272,14 @@ struct RenderArgs {
     /// the same buffers a full render of this seed writes.
     #[arg(long)]
     aovs_only: bool,
+    /// `full`: the files' materials (glTF metallic-roughness, normal maps, MTL
+    /// specular); `diffuse`: every surface Lambertian in its base colour.
+    #[arg(long, default_value = "full", value_parser = parse_materials)]
+    materials: frames::Materials,
+    /// Smith masking-shadowing of the GGX lobes: `height-correlated` (glTF's
+    /// and Cycles' form) or `separable` (Mitsuba 3's, for cross-checks).
+    #[arg(long, default_value = "height-correlated", value_parser = parse_masking)]
+    masking: frames::Masking,
     /// Sky and sun (scene.toml format); overrides the scene folder's own scene.toml.
     #[arg(long)]
     environment: Option<PathBuf>,
@@ -366,6 +374,8 @@ fn render(args: RenderArgs, quiet: bool) -> Result<()> {
             seed: args.seed,
             max_bounces: args.max_bounces,
             aovs_only: args.aovs_only,
+            materials: args.materials,
+            masking: args.masking,
         },
         frames: args.frames,
         out_dir: args.out,
@@ -665,5 +675,21 @@ mod tests {
         assert!(err.contains("--spp") && err.contains("render --scene s"), "{err}");
         let misspelt = "\telse $(SPPKIT) eval --inputs a --target b --out $@; fi";
         assert!(format!("{:#}", check_recipes(misspelt).unwrap_err()).contains("--inputs"));
+    }
+}
+
+fn parse_materials(value: &str) -> Result<frames::Materials, String> {
+    match value {
+        "full" => Ok(frames::Materials::Full),
+        "diffuse" => Ok(frames::Materials::Diffuse),
+        _ => Err(format!("`{value}` is not a material reading: use full or diffuse")),
+    }
+}
+
+fn parse_masking(value: &str) -> Result<frames::Masking, String> {
+    match value {
+        "height-correlated" => Ok(frames::Masking::HeightCorrelated),
+        "separable" => Ok(frames::Masking::Separable),
+        _ => Err(format!("`{value}` is not a masking form: use height-correlated or separable")),
     }
 }

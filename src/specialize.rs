@@ -344,6 +344,8 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
             out: dir.clone(),
             max_bounces: MAX_BOUNCES,
             aovs_only,
+            materials: frames::Materials::Full,
+            masking: frames::Masking::HeightCorrelated,
             environment: settings.environment.clone(),
             camera_name: None,
             fps: 24.0,

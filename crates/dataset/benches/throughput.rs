@@ -42,7 +42,7 @@ fn build_throughput(work: &Path) {
         scene: &scene,
         camera_path: &camera_path,
         camera_name: "camera.toml".into(),
-        settings: RenderSettings { width: 256, height: 256, spp: 1, seed: 1, max_bounces: 1, aovs_only: false },
+        settings: RenderSettings { width: 256, height: 256, spp: 1, seed: 1, max_bounces: 1, aovs_only: false, materials: Default::default(), masking: Default::default() },
         frames: 0..100,
         out_dir: frames.clone(),
         existing: ExistingFrames::Keep,

@@ -19,7 +19,7 @@ fn render_frames(out: &Path, width: u32, height: u32, seed: u64, count: u32) {
         scene: &scene,
         camera_path: &camera_path,
         camera_name: "camera.toml".into(),
-        settings: RenderSettings { width, height, spp: 2, seed, max_bounces: 1, aovs_only: false },
+        settings: RenderSettings { width, height, spp: 2, seed, max_bounces: 1, aovs_only: false, materials: Default::default(), masking: Default::default() },
         frames: 3..3 + count,
         out_dir: out.to_path_buf(),
         existing: ExistingFrames::Replace,

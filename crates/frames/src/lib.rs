@@ -48,6 +48,10 @@ pub struct FrameInfo {
     /// the colour is black. Recorded in the header only where true, so that
     /// other frames keep the bytes they always had.
     pub aovs_only: bool,
+    pub materials: Materials,
+    /// Meaningful only with [`Materials::Full`]; frames from before it was
+    /// recorded read as the default.
+    pub masking: Masking,
     pub scene: String,
     /// [`scene::Scene::digest`] of the scene's files.
     pub scene_digest: String,
@@ -57,6 +61,47 @@ pub struct FrameInfo {
     /// Samples dropped from the pixel averages because they were NaN or infinite.
     pub nonfinite_samples: u64,
     pub renderer: String,
+}
+
+/// Which reading of the scene's materials a frame was rendered with.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Materials {
+    /// As the files define them: glTF metallic-roughness with normal maps,
+    /// MTL specular.
+    #[default]
+    Full,
+    /// Every surface Lambertian in its base colour, without normal maps: what
+    /// the renderer did before it read materials, so that frames whose header
+    /// has no `materials` attribute (made then) read as this.
+    Diffuse,
+}
+
+impl Materials {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Full => "full",
+            Self::Diffuse => "diffuse",
+        }
+    }
+}
+
+/// Which form of Smith's masking-shadowing the GGX lobes use.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Masking {
+    /// 1 / (1 + Lambda(wo) + Lambda(wi)): glTF's and Cycles' form.
+    #[default]
+    HeightCorrelated,
+    /// G1(wo) G1(wi): Mitsuba 3's form, for cross-checks against it.
+    Separable,
+}
+
+impl Masking {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::HeightCorrelated => "height-correlated",
+            Self::Separable => "separable",
+        }
+    }
 }
 
 /// Linear radiance, the channels every EXR image sppkit reads must have.
@@ -176,6 +221,8 @@ impl Frame {
         if info.aovs_only {
             set("aovsOnly", AttributeValue::I32(1));
         }
+        set("materials", AttributeValue::Text(Text::from(info.materials.as_str())));
+        set("masking", AttributeValue::Text(Text::from(info.masking.as_str())));
         set("scene", AttributeValue::Text(Text::from(info.scene.as_str())));
         set("sceneDigest", AttributeValue::Text(Text::from(info.scene_digest.as_str())));
         set("camera", AttributeValue::Text(Text::from(info.camera.as_str())));
@@ -301,6 +348,12 @@ impl FrameInfo {
             let what = |aovs_only| if aovs_only { "albedo and normal only" } else { "colour traced" };
             differences.push(format!("{} vs {}", what(self.aovs_only), what(other.aovs_only)));
         }
+        if self.materials == Materials::Full && self.masking != other.masking {
+            differences.push(format!("{} vs {} masking", self.masking.as_str(), other.masking.as_str()));
+        }
+        if self.materials != other.materials {
+            differences.push(format!("{} vs {} materials", self.materials.as_str(), other.materials.as_str()));
+        }
         if self.scene != other.scene {
             differences.push(format!("scene {} vs {}", self.scene, other.scene));
         }
@@ -342,6 +395,24 @@ impl FrameInfo {
             frame: integer("frame")?,
             max_bounces: integer("maxBounces")?,
             aovs_only: other.contains_key(&Text::from("aovsOnly")) && integer("aovsOnly")? == 1,
+            materials: match other.get(&Text::from("materials")) {
+                None => Materials::Diffuse,
+                Some(_) => match text("materials")?.as_str() {
+                    "full" => Materials::Full,
+                    "diffuse" => Materials::Diffuse,
+                    value => return Err(format!("header attribute `materials` is `{value}`, not full or diffuse")),
+                },
+            },
+            masking: match other.get(&Text::from("masking")) {
+                None => Masking::HeightCorrelated,
+                Some(_) => match text("masking")?.as_str() {
+                    "height-correlated" => Masking::HeightCorrelated,
+                    "separable" => Masking::Separable,
+                    value => {
+                        return Err(format!("header attribute `masking` is `{value}`, not height-correlated or separable"));
+                    }
+                },
+            },
             scene: text("scene")?,
             scene_digest: text("sceneDigest")?,
             camera: text("camera")?,
@@ -363,6 +434,8 @@ mod tests {
             frame: 12,
             max_bounces: 1,
             aovs_only: false,
+            materials: Materials::Full,
+            masking: Masking::Separable,
             scene: "scenes/cornell-box".into(),
             scene_digest: "ab12".into(),
             camera: "scenes/cornell-box/camera.toml".into(),

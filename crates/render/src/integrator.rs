@@ -1,17 +1,22 @@
 //! The path tracer: direct light at every surface vertex by next-event
 //! estimation and by the BSDF sample, combined by multiple importance sampling,
 //! over `max_bounces` indirect bounces (sppkit's data uses one).
+//!
+//! Shading normals (interpolated or normal-mapped) orient the BSDF, but the
+//! geometric normal decides the side: a direction below the surface it leaves
+//! carries nothing, for light samples and BSDF samples alike, so no shading
+//! normal lets light through a surface.
 
-use std::f32::consts::FRAC_1_PI;
-
+use frames::{Masking, Materials};
 use glam::{Vec2, Vec3};
-use scene::{Material, Scene};
+use scene::{Material, Scene, Triangle};
 
+use crate::bsdf::{Bsdf, Reflectance};
 use crate::bvh::{Bvh, Hit, interpolate};
 use crate::light::Lights;
 use crate::material;
 use crate::sampler::Sampler;
-use crate::sampling::{luminance, power_heuristic, sample_cosine_hemisphere};
+use crate::sampling::{luminance, power_heuristic};
 
 /// What one camera sample returns: radiance and the first-hit features.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -35,11 +40,15 @@ struct Surface<'a> {
     geometric_normal: Vec3,
     /// Unit shading normal, in the same hemisphere as `geometric_normal`.
     shading_normal: Vec3,
+    /// Unit direction back along the ray that found the point.
+    outgoing: Vec3,
     /// Cosine between the ray and the geometric normal of the front face;
     /// positive when the front (emitting) side was hit.
     front_cosine: f32,
     material: &'a Material,
-    reflectance: Vec3,
+    /// The base colour: what the albedo feature records.
+    albedo: Vec3,
+    bsdf: Bsdf,
     /// Texture coordinates of both UV sets at the point.
     uvs: [Vec2; 2],
 }
@@ -49,6 +58,8 @@ pub struct Integrator<'a> {
     pub bvh: &'a Bvh,
     pub lights: &'a Lights,
     pub max_bounces: u32,
+    pub materials: Materials,
+    pub masking: Masking,
 }
 
 impl<'a> Integrator<'a> {
@@ -69,15 +80,15 @@ impl<'a> Integrator<'a> {
             // Next-event estimation: one emitter sample, shadow ray, MIS against the BSDF.
             radiance += throughput * self.direct_light(&surface, sampler);
 
-            // BSDF sample: cosine-weighted about the shading normal.
-            let to_next = sample_cosine_hemisphere(surface.shading_normal, sampler.next_2d());
-            let cosine = to_next.dot(surface.shading_normal);
-            if to_next.dot(surface.geometric_normal) <= 0.0 || cosine <= 0.0 {
+            let Some(bsdf_sample) = surface.bsdf.sample(surface.outgoing, sampler.next_2d()) else {
+                break;
+            };
+            let to_next = bsdf_sample.direction;
+            if to_next.dot(surface.geometric_normal) <= 0.0 {
                 break;
             }
-            let bsdf_pdf = cosine * FRAC_1_PI;
-            // Lambertian: f cos / pdf is the reflectance.
-            throughput *= surface.reflectance;
+            let bsdf_pdf = bsdf_sample.pdf;
+            throughput *= bsdf_sample.weight;
             if throughput == Vec3::ZERO {
                 break;
             }
@@ -87,7 +98,7 @@ impl<'a> Integrator<'a> {
             // occlusion test, not the closest hit.
             if bounce == self.max_bounces && !self.lights.has_emissive_triangles() {
                 if !self.bvh.occluded(self.scene, origin, to_next, f32::INFINITY) {
-                    for (emitted, light_pdf) in self.lights.escaped(to_next, surface.shading_normal) {
+                    for (emitted, light_pdf) in self.lights.escaped(to_next, surface.bsdf.normal()) {
                         radiance += throughput * emitted * power_heuristic(bsdf_pdf, light_pdf);
                     }
                 }
@@ -95,7 +106,7 @@ impl<'a> Integrator<'a> {
             }
             let Some(hit) = self.bvh.closest_hit(self.scene, origin, to_next, f32::INFINITY) else {
                 // The BSDF sample left the scene: the sun and sky it sees, MIS-weighted.
-                for (emitted, light_pdf) in self.lights.escaped(to_next, surface.shading_normal) {
+                for (emitted, light_pdf) in self.lights.escaped(to_next, surface.bsdf.normal()) {
                     radiance += throughput * emitted * power_heuristic(bsdf_pdf, light_pdf);
                 }
                 break;
@@ -131,7 +142,7 @@ impl<'a> Integrator<'a> {
         let emitted = self.emitted(&surface);
         let first = PathSample {
             radiance: Vec3::ZERO,
-            albedo: if emitted.max_element() > 0.0 { Vec3::ONE } else { surface.reflectance },
+            albedo: if emitted.max_element() > 0.0 { Vec3::ONE } else { surface.albedo },
             normal: surface.shading_normal,
             depth: Some(hit.distance),
         };
@@ -142,11 +153,16 @@ impl<'a> Integrator<'a> {
     fn direct_light(&self, surface: &Surface, sampler: &mut Sampler) -> Vec3 {
         let choice = sampler.next_1d();
         let u = sampler.next_2d();
-        let Some(light) = self.lights.sample(self.scene, surface.point, surface.shading_normal, choice, u) else {
+        let normal = surface.bsdf.normal();
+        let Some(light) = self.lights.sample(self.scene, surface.point, normal, choice, u) else {
             return Vec3::ZERO;
         };
-        let cosine = light.direction.dot(surface.shading_normal);
+        let cosine = light.direction.dot(normal);
         if light.direction.dot(surface.geometric_normal) <= 0.0 || cosine <= 0.0 || luminance(light.radiance) <= 0.0 {
+            return Vec3::ZERO;
+        }
+        let (f, bsdf_pdf) = surface.bsdf.eval(surface.outgoing, light.direction);
+        if f == Vec3::ZERO {
             return Vec3::ZERO;
         }
         // The shadow ray joins points moved off both surfaces, so that at grazing
@@ -163,9 +179,8 @@ impl<'a> Integrator<'a> {
         if self.bvh.occluded(self.scene, origin, shadow_direction, max_distance) {
             return Vec3::ZERO;
         }
-        let bsdf_pdf = cosine * FRAC_1_PI;
         let weight = if light.is_delta { 1.0 } else { power_heuristic(light.pdf, bsdf_pdf) };
-        surface.reflectance * FRAC_1_PI * cosine * light.radiance * (weight / light.pdf)
+        f * cosine * light.radiance * (weight / light.pdf)
     }
 
     fn emitted(&self, surface: &Surface) -> Vec3 {
@@ -182,21 +197,109 @@ impl<'a> Integrator<'a> {
         let front = triangle.edge_cross().normalize();
         let front_cosine = -direction.dot(front);
         let geometric_normal = if front_cosine > 0.0 { front } else { -front };
-        let mut shading_normal = interpolate(triangle.normals, hit.barycentric).normalize_or(geometric_normal);
+        let uv = triangle.uvs.map(|set| interpolate(set, hit.barycentric));
+        let mut shading_normal = interpolate(triangle.normals, hit.barycentric).normalize_or(front);
+        let full = self.materials == Materials::Full;
+        let normal_map = material.normal_texture.filter(|_| full);
+        if let Some(map) = normal_map {
+            shading_normal = normal_mapped(triangle, hit.barycentric, shading_normal, map, &self.scene.textures, uv);
+        }
         if shading_normal.dot(geometric_normal) < 0.0 {
             shading_normal = -shading_normal;
         }
-        let uv = triangle.uvs.map(|set| interpolate(set, hit.barycentric));
+        let outgoing = -direction;
+        let reflectance = if full {
+            material::reflectance(material, &self.scene.textures, uv)
+        } else {
+            Reflectance::lambertian(material::base_color(material, &self.scene.textures, uv))
+        };
+        // A BSDF that depends on the outgoing direction needs it above the
+        // shading normal's horizon, which interpolated and mapped normals can
+        // leave behind: tilt the normal towards it, no further than that.
+        let bsdf_normal = if reflectance.is_lambertian() && normal_map.is_none() {
+            shading_normal
+        } else {
+            normal_facing(shading_normal, outgoing)
+        };
         Surface {
             point: origin + direction * hit.distance,
             geometric_normal,
             shading_normal,
+            outgoing,
             front_cosine,
             material,
-            reflectance: material::reflectance(material, &self.scene.textures, uv),
+            albedo: reflectance.base_color,
+            bsdf: Bsdf::new(bsdf_normal, reflectance, self.masking),
             uvs: uv,
         }
     }
+}
+
+/// The smallest cosine between a BSDF's normal and the outgoing direction.
+const MIN_OUTGOING_COSINE: f32 = 1e-3;
+
+/// `normal`, turned about the axis normal to it and `outgoing` just far
+/// enough that `outgoing` lies [`MIN_OUTGOING_COSINE`] above its horizon.
+fn normal_facing(normal: Vec3, outgoing: Vec3) -> Vec3 {
+    let cosine = normal.dot(outgoing);
+    if cosine >= MIN_OUTGOING_COSINE {
+        return normal;
+    }
+    let across = (normal - outgoing * cosine).normalize_or_zero();
+    if across == Vec3::ZERO {
+        return outgoing;
+    }
+    let sine = (1.0 - MIN_OUTGOING_COSINE * MIN_OUTGOING_COSINE).sqrt();
+    outgoing * MIN_OUTGOING_COSINE + across * sine
+}
+
+/// The shading normal a tangent-space normal map gives at the point: the map
+/// read in the frame of the interpolated `normal`, the tangent (towards
+/// increasing u) and the bitangent (towards the image's up, glTF's and
+/// MikkTSpace's convention), from the file's tangents or else from the
+/// triangle's UVs. Where the UVs give no frame, `normal` is kept.
+fn normal_mapped(
+    triangle: &Triangle,
+    barycentric: Vec2,
+    normal: Vec3,
+    map: scene::NormalMap,
+    textures: &[scene::Texture],
+    uvs: [Vec2; 2],
+) -> Vec3 {
+    let frame = match triangle.tangents {
+        Some(tangents) => {
+            let tangent = interpolate(tangents.map(|t| Vec3::new(t[0], t[1], t[2])), barycentric);
+            Some((tangent, tangents[0][3]))
+        }
+        None => tangent_from_uvs(triangle, map.texture.uv_set as usize),
+    };
+    let Some((tangent, sign)) = frame else { return normal };
+    let tangent = (tangent - normal * normal.dot(tangent)).normalize_or_zero();
+    if tangent == Vec3::ZERO {
+        return normal;
+    }
+    let bitangent = normal.cross(tangent) * sign;
+    let texel = material::normal_texel(map, textures, uvs);
+    let local = Vec3::new((2.0 * texel.x - 1.0) * map.scale, (2.0 * texel.y - 1.0) * map.scale, 2.0 * texel.z - 1.0);
+    (tangent * local.x + bitangent * local.y + normal * local.z).normalize_or(normal)
+}
+
+/// The triangle's tangent (dP/du) and the side of its bitangent (dP/dv with v
+/// running up the image) from UV set `set`; `None` where its UVs are degenerate.
+fn tangent_from_uvs(triangle: &Triangle, set: usize) -> Option<(Vec3, f32)> {
+    let [p0, p1, p2] = triangle.positions;
+    let [t0, t1, t2] = triangle.uvs[set];
+    let (dp1, dp2) = (p1 - p0, p2 - p0);
+    // Scene UVs have v = 0 at the image's top, so "up" is decreasing v.
+    let (du1, dv1, du2, dv2) = (t1.x - t0.x, t0.y - t1.y, t2.x - t0.x, t0.y - t2.y);
+    let determinant = du1 * dv2 - du2 * dv1;
+    if determinant.abs() < 1e-12 {
+        return None;
+    }
+    let tangent = (dp1 * dv2 - dp2 * dv1) / determinant;
+    let bitangent = (dp2 * du1 - dp1 * du2) / determinant;
+    let sign = if triangle.edge_cross().cross(tangent).dot(bitangent) < 0.0 { -1.0 } else { 1.0 };
+    Some((tangent, sign))
 }
 
 /// How far ray origins move off their surface: relative to the coordinates'

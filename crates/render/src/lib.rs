@@ -4,6 +4,7 @@
 //! do not depend on the thread count; tiles are rendered in parallel with rayon
 //! into owned buffers, with no locks.
 
+pub mod bsdf;
 pub mod bvh;
 pub mod camera;
 mod error;

@@ -1,7 +1,10 @@
-//! Lambertian surfaces: texture lookups for reflectance and cut-out opacity.
+//! Materials at a surface point: texture lookups for the BSDF's parameters,
+//! emission, normal maps and cut-out opacity.
 
 use glam::{Vec2, Vec3, Vec4};
-use scene::{Material, Texture, TextureChannel, TextureRef, Wrap};
+use scene::{Material, NormalMap, Texture, TextureChannel, TextureRef, Wrap};
+
+use crate::bsdf::{MIN_ALPHA, Reflectance};
 
 /// Texel index for coordinate `i` on an axis of `n` texels.
 fn wrap(i: i64, n: i64, mode: Wrap) -> u32 {
@@ -15,9 +18,13 @@ fn wrap(i: i64, n: i64, mode: Wrap) -> u32 {
     }) as u32
 }
 
-/// Lookup at `uv` (image convention: v = 0 is row 0), bilinear or nearest.
-pub fn sample(texture: &Texture, uv: Vec2, modes: [Wrap; 2], nearest: bool) -> Vec4 {
-    filtered(texture, uv, modes, nearest, |x, y| texture.texel(x, y))
+/// Lookup at `uv` (image convention: v = 0 is row 0), bilinear or nearest,
+/// of colour decoded to linear or of data as stored.
+pub fn sample(texture: &Texture, uv: Vec2, modes: [Wrap; 2], nearest: bool, channel: TextureChannel) -> Vec4 {
+    match channel {
+        TextureChannel::Linear => filtered(texture, uv, modes, nearest, |x, y| texture.raw(x, y)),
+        _ => filtered(texture, uv, modes, nearest, |x, y| texture.texel(x, y)),
+    }
 }
 
 /// Filters whatever `fetch` reads of a texel, so that opacity tests need not
@@ -45,7 +52,8 @@ where
 
 /// The texel a material's reference selects, for a point with UV sets `uvs`.
 fn lookup(textures: &[Texture], reference: TextureRef, uvs: [Vec2; 2]) -> Vec4 {
-    sample(&textures[reference.index as usize], transformed_uv(reference, uvs), reference.wrap, reference.nearest)
+    let texture = &textures[reference.index as usize];
+    sample(texture, transformed_uv(reference, uvs), reference.wrap, reference.nearest, reference.channel)
 }
 
 fn transformed_uv(reference: TextureRef, uvs: [Vec2; 2]) -> Vec2 {
@@ -54,11 +62,39 @@ fn transformed_uv(reference: TextureRef, uvs: [Vec2; 2]) -> Vec2 {
     Vec2::new(a * uv.x + b * uv.y + c, d * uv.x + e * uv.y + f)
 }
 
-/// Diffuse reflectance, clamped to [0, 1] so that no surface creates energy.
-pub fn reflectance(material: &Material, textures: &[Texture], uvs: [Vec2; 2]) -> Vec3 {
+/// The BSDF's parameters at the point, each clamped to its range so that no
+/// surface reflects more light than arrives.
+pub fn reflectance(material: &Material, textures: &[Texture], uvs: [Vec2; 2]) -> Reflectance {
+    let base_color = base_color(material, textures, uvs);
+    if material.is_lambertian() {
+        return Reflectance::lambertian(base_color);
+    }
+    // glTF's metallic-roughness texture: roughness in green, metallic in blue.
+    let factors = material.metallic_roughness_texture.map_or(Vec4::ONE, |reference| lookup(textures, reference, uvs));
+    let metallic = (material.metallic * factors.z).clamp(0.0, 1.0);
+    let roughness = (material.roughness * factors.y).clamp(0.0, 1.0);
+    let specular_colour =
+        material.specular_color_texture.map_or(Vec3::ONE, |reference| lookup(textures, reference, uvs).truncate());
+    let weight = material.specular_weight.clamp(0.0, 1.0);
+    Reflectance {
+        base_color,
+        metallic,
+        alpha: (roughness * roughness).max(MIN_ALPHA),
+        dielectric_f0: (material.specular_f0 * specular_colour).clamp(Vec3::ZERO, Vec3::ONE) * weight,
+        dielectric_f90: weight,
+    }
+}
+
+/// The base colour (diffuse reflectance, or a metal's f0) at the point, in [0, 1].
+pub fn base_color(material: &Material, textures: &[Texture], uvs: [Vec2; 2]) -> Vec3 {
     let texture =
         material.base_color_texture.map_or(Vec3::ONE, |reference| lookup(textures, reference, uvs).truncate());
     (material.base_color * texture).clamp(Vec3::ZERO, Vec3::ONE)
+}
+
+/// The normal map's texel at the point, as stored (each channel in [0, 1]).
+pub fn normal_texel(map: NormalMap, textures: &[Texture], uvs: [Vec2; 2]) -> Vec3 {
+    lookup(textures, TextureRef { channel: TextureChannel::Linear, ..map.texture }, uvs).truncate()
 }
 
 /// Emitted radiance of the front face.
@@ -76,7 +112,7 @@ pub fn opacity(material: &Material, textures: &[Texture], uvs: [Vec2; 2]) -> f32
             let uv = transformed_uv(reference, uvs);
             filtered(texture, uv, reference.wrap, reference.nearest, |x, y| texture.opacity(x, y))
         }
-        TextureChannel::Rgb => lookup(textures, reference, uvs).x,
+        TextureChannel::Rgb | TextureChannel::Linear => lookup(textures, reference, uvs).x,
     });
     material.opacity * mask
 }
@@ -109,18 +145,18 @@ mod tests {
     fn texel_centres_return_the_texel_and_midpoints_average_neighbours() {
         let texture = checker();
         let repeat = [Wrap::Repeat; 2];
-        assert_eq!(sample(&texture, Vec2::new(0.25, 0.25), repeat, false), Vec4::ZERO);
-        assert_eq!(sample(&texture, Vec2::new(0.75, 0.25), repeat, false), Vec4::ONE);
-        assert_eq!(sample(&texture, Vec2::new(0.5, 0.25), repeat, false), Vec4::splat(0.5));
-        assert_eq!(sample(&texture, Vec2::new(0.6, 0.25), repeat, true), Vec4::ONE);
+        assert_eq!(sample(&texture, Vec2::new(0.25, 0.25), repeat, false, TextureChannel::Rgb), Vec4::ZERO);
+        assert_eq!(sample(&texture, Vec2::new(0.75, 0.25), repeat, false, TextureChannel::Rgb), Vec4::ONE);
+        assert_eq!(sample(&texture, Vec2::new(0.5, 0.25), repeat, false, TextureChannel::Rgb), Vec4::splat(0.5));
+        assert_eq!(sample(&texture, Vec2::new(0.6, 0.25), repeat, true, TextureChannel::Rgb), Vec4::ONE);
         // Repeat wrapping: one period to the left is the same texel.
-        assert_eq!(sample(&texture, Vec2::new(-0.25, 0.25), repeat, false), Vec4::ONE);
+        assert_eq!(sample(&texture, Vec2::new(-0.25, 0.25), repeat, false, TextureChannel::Rgb), Vec4::ONE);
         // Clamping holds the edge texel; mirroring reflects it.
         let clamp = [Wrap::ClampToEdge; 2];
-        assert_eq!(sample(&texture, Vec2::new(-3.0, 0.25), clamp, false), Vec4::ZERO);
+        assert_eq!(sample(&texture, Vec2::new(-3.0, 0.25), clamp, false, TextureChannel::Rgb), Vec4::ZERO);
         let mirror = [Wrap::MirroredRepeat; 2];
-        assert_eq!(sample(&texture, Vec2::new(-0.25, 0.25), mirror, true), Vec4::ZERO);
-        assert_eq!(sample(&texture, Vec2::new(1.25, 0.25), mirror, true), Vec4::ONE);
+        assert_eq!(sample(&texture, Vec2::new(-0.25, 0.25), mirror, true, TextureChannel::Rgb), Vec4::ZERO);
+        assert_eq!(sample(&texture, Vec2::new(1.25, 0.25), mirror, true, TextureChannel::Rgb), Vec4::ONE);
     }
 
     #[test]

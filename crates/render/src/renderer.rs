@@ -4,7 +4,7 @@
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use frames::Frame;
+use frames::{Frame, Masking, Materials};
 use glam::{DVec3, Vec3};
 use rayon::prelude::*;
 use scene::Scene;
@@ -30,6 +30,11 @@ pub struct RenderSettings {
     /// full render of the same seed writes, since the camera ray takes the
     /// sampler's first numbers either way.
     pub aovs_only: bool,
+    /// The files' materials, or every surface Lambertian in its base colour
+    /// (for comparisons: the renderer before it read materials).
+    pub materials: Materials,
+    /// The GGX lobes' masking-shadowing form.
+    pub masking: Masking,
 }
 
 impl RenderSettings {
@@ -92,7 +97,14 @@ impl<'a> Renderer<'a> {
         paths_done: &AtomicU64,
     ) -> RenderedFrame {
         let integrator =
-            Integrator { scene: self.scene, bvh: &self.bvh, lights: &self.lights, max_bounces: settings.max_bounces };
+            Integrator {
+                scene: self.scene,
+                bvh: &self.bvh,
+                lights: &self.lights,
+                max_bounces: settings.max_bounces,
+                materials: settings.materials,
+                masking: settings.masking,
+            };
         let (width, height) = (settings.width, settings.height);
         let tiles: Vec<(u32, u32)> = (0..height.div_ceil(TILE))
             .flat_map(|ty| (0..width.div_ceil(TILE)).map(move |tx| (tx * TILE, ty * TILE)))

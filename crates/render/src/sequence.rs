@@ -78,6 +78,8 @@ pub fn render_sequence(job: &SequenceJob) -> Result<SequenceReport, RenderError>
         frame: 0,
         max_bounces: job.settings.max_bounces,
         aovs_only: job.settings.aovs_only,
+        materials: job.settings.materials,
+        masking: job.settings.masking,
         scene: scene_name,
         scene_digest,
         camera: job.camera_name.clone(),

@@ -37,7 +37,7 @@ fn scene(triangles: Vec<Triangle>) -> Scene {
 
 fn triangle(positions: [Vec3; 3]) -> Triangle {
     let normal = (positions[1] - positions[0]).cross(positions[2] - positions[0]).normalize();
-    Triangle { positions, normals: [normal; 3], uvs: [[Vec2::ZERO; 3]; 2], material: 0 }
+    Triangle { positions, normals: [normal; 3], uvs: [[Vec2::ZERO; 3]; 2], tangents: None, material: 0 }
 }
 
 /// Möller-Trumbore against every triangle: the nearest hit in (0, max_distance).

@@ -13,7 +13,7 @@ fn quad(corners: [Vec3; 4], material: u32) -> [Triangle; 2] {
     let tri = |a: usize, b: usize, c: usize| {
         let positions = [corners[a], corners[b], corners[c]];
         let normal = (positions[1] - positions[0]).cross(positions[2] - positions[0]).normalize();
-        Triangle { positions, normals: [normal; 3], uvs: [[Vec2::ZERO; 3]; 2], material }
+        Triangle { positions, normals: [normal; 3], uvs: [[Vec2::ZERO; 3]; 2], tangents: None, material }
     };
     [tri(0, 1, 2), tri(0, 2, 3)]
 }
@@ -58,7 +58,7 @@ fn scene(triangles: Vec<Triangle>, materials: Vec<Material>, environment: Enviro
 
 /// Mean radiance over a small image.
 fn mean_radiance(scene: &Scene, pose: CameraPose, spp: u32, max_bounces: u32) -> Vec3 {
-    let settings = RenderSettings { width: 16, height: 16, spp, seed: 3, max_bounces, aovs_only: false };
+    let settings = RenderSettings { width: 16, height: 16, spp, seed: 3, max_bounces, aovs_only: false, materials: Default::default(), masking: Default::default() };
     let renderer = Renderer::new(scene);
     let camera = Camera::new(pose, settings.width, settings.height);
     let rendered = renderer.render_frame(&camera, 0, &settings, &AtomicU64::new(0));
@@ -152,7 +152,7 @@ fn floor_close_below_a_square_emitter_matches_the_view_factor() {
     let scene = scene([floor, emitter].concat(), materials, Environment::default());
     let renderer = Renderer::new(&scene);
     let integrator =
-        render::integrator::Integrator { scene: &scene, bvh: &renderer.bvh, lights: &renderer.lights, max_bounces: 0 };
+        render::integrator::Integrator { scene: &scene, bvh: &renderer.bvh, lights: &renderer.lights, max_bounces: 0, materials: Default::default(), masking: Default::default() };
     let samples = 50_000;
     let origin = Vec3::new(0.0, 0.5 * height, 0.0);
     let mean: f32 = (0..samples)
@@ -176,7 +176,7 @@ fn light_sampling_densities_integrate_to_one_and_agree_with_their_samples() {
         let positions = [Vec3::new(x, 1.0, -0.5), Vec3::new(x + 0.8, 1.0, -0.5), Vec3::new(x, 1.0, 0.5 * emission)];
         let normal = (positions[1] - positions[0]).cross(positions[2] - positions[0]).normalize();
         assert!(normal.y < 0.0);
-        Triangle { positions, normals: [normal; 3], uvs: [[Vec2::ZERO; 3]; 2], material }
+        Triangle { positions, normals: [normal; 3], uvs: [[Vec2::ZERO; 3]; 2], tangents: None, material }
     };
     let materials = vec![
         Material { emission: Vec3::splat(2.0), ..Material::fallback("a") },
@@ -270,7 +270,7 @@ fn punctual_lights_give_the_inverse_square_and_cosine_laws() {
     let scene = scene(floor, vec![material], environment);
     let renderer = Renderer::new(&scene);
     let integrator =
-        render::integrator::Integrator { scene: &scene, bvh: &renderer.bvh, lights: &renderer.lights, max_bounces: 0 };
+        render::integrator::Integrator { scene: &scene, bvh: &renderer.bvh, lights: &renderer.lights, max_bounces: 0, materials: Default::default(), masking: Default::default() };
 
     let receiver = Vec3::ZERO;
     let to_point = Vec3::new(1.0, 2.0, 0.0) - receiver;

@@ -10,7 +10,7 @@ use scene::{CameraPose, GltfOptions, Scene};
 use serde_json::{Value, json};
 
 /// Accumulates a binary buffer with its views and accessors.
-#[derive(Default)]
+#[derive(Clone, Default)]
 struct Builder {
     bin: Vec<u8>,
     views: Vec<Value>,
@@ -112,12 +112,12 @@ fn write_png(path: &Path, pixels: &[[u8; 4]], width: u32) {
     image.save(path).unwrap();
 }
 
-/// Renders the albedo buffer of `scene` seen head-on by a camera at +Z.
-fn albedo_image(scene: &Scene, size: u32) -> Vec<[f32; 3]> {
+/// Renders `scene` seen head-on by a camera at +Z, without bounces.
+fn head_on_frame(scene: &Scene, size: u32) -> frames::Frame {
     let renderer = Renderer::new(scene);
     let pose = CameraPose { position: Vec3::new(0.0, 0.0, 3.0), look_at: Vec3::ZERO, up: Vec3::Y, fov_y_deg: 30.0 };
-    let settings = RenderSettings { width: size, height: size, spp: 4, seed: 1, max_bounces: 0, aovs_only: false };
-    renderer.render_frame(&Camera::new(pose, size, size), 0, &settings, &AtomicU64::new(0)).frame.albedo
+    let settings = RenderSettings { width: size, height: size, spp: 4, seed: 1, max_bounces: 0, aovs_only: false, materials: Default::default(), masking: Default::default() };
+    renderer.render_frame(&Camera::new(pose, size, size), 0, &settings, &AtomicU64::new(0)).frame
 }
 
 #[test]
@@ -142,13 +142,157 @@ fn a_textured_quad_shows_each_texel_where_its_uvs_put_it() {
     });
     let scene = Scene::load(&builder.write(dir.path(), document)).unwrap();
     assert!(scene.files.iter().any(|f| f.ends_with("checker.png")));
-    let albedo = albedo_image(&scene, 32);
+    let albedo = head_on_frame(&scene, 32).albedo;
     let at = |x: usize, y: usize| Vec3::from(albedo[y * 32 + x]);
     // The quad spans the middle of the view: quadrants near the centre.
     assert!((at(12, 12) - Vec3::X).length() < 1e-6, "top left {}", at(12, 12));
     assert!((at(19, 12) - Vec3::Y).length() < 1e-6, "top right {}", at(19, 12));
     assert!((at(12, 19) - Vec3::Z).length() < 1e-6, "bottom left {}", at(12, 19));
     assert!((at(19, 19) - Vec3::ONE).length() < 1e-6, "bottom right {}", at(19, 19));
+}
+
+/// The normal feature at the centre of a quad facing +Z whose normal map is
+/// one texel, with the file's tangents or none, its u axis mirrored or not.
+fn mapped_normal(texel: [u8; 3], scale: f32, tangents: Option<[f32; 4]>, mirrored_u: bool) -> Vec3 {
+    let dir = tempfile::tempdir().unwrap();
+    write_png(&dir.path().join("normal.png"), &[[texel[0], texel[1], texel[2], 255]], 1);
+    let mut builder = Builder::default();
+    let mut primitive = quad(&mut builder);
+    if mirrored_u {
+        primitive["attributes"]["TEXCOORD_0"] = json!(builder.floats(&[1.0, 1.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0], "VEC2"));
+    }
+    if let Some(tangent) = tangents {
+        primitive["attributes"]["TANGENT"] = json!(builder.floats(&tangent.repeat(4), "VEC4"));
+    }
+    let document = json!({
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"mesh": 0}],
+        "meshes": [{"primitives": [primitive]}],
+        "materials": [{"pbrMetallicRoughness": {"metallicFactor": 0.0}, "normalTexture": {"index": 0, "scale": scale}}],
+        "textures": [{"source": 0}],
+        "images": [{"uri": "normal.png"}]
+    });
+    let scene = Scene::load(&builder.write(dir.path(), document)).unwrap();
+    assert!(scene.warnings.iter().all(|w| !w.contains("normal")), "{:?}", scene.warnings);
+    Vec3::from(head_on_frame(&scene, 16).normal[8 * 16 + 8])
+}
+
+/// A normal-map texel for the unit tangent-space vector `v`.
+fn encoded(v: Vec3) -> [u8; 3] {
+    v.to_array().map(|c| ((c * 0.5 + 0.5) * 255.0).round() as u8)
+}
+
+#[test]
+fn a_normal_map_turns_the_shading_normal_in_the_frame_of_the_uvs() {
+    // The quad's u runs along +x and the image's up along +y: a tangent-space
+    // tilt towards +X (right) or +Y (up) turns the normal that way, as
+    // glTF's convention (MikkTSpace's) has it.
+    let tilt = 0.6f32;
+    let right = Vec3::new(tilt, 0.0, (1.0 - tilt * tilt).sqrt());
+    let up = Vec3::new(0.0, tilt, (1.0 - tilt * tilt).sqrt());
+    // 8-bit texels hold each component to about 1/255.
+    let close = |a: Vec3, b: Vec3| (a - b).length() < 0.01;
+    for tangents in [None, Some([1.0, 0.0, 0.0, 1.0])] {
+        let got = mapped_normal(encoded(right), 1.0, tangents, false);
+        assert!(close(got, right), "tangents {tangents:?}: {got}");
+        let got = mapped_normal(encoded(up), 1.0, tangents, false);
+        assert!(close(got, up), "tangents {tangents:?}: {got}");
+    }
+    // Mirrored UVs turn the tangent round, and the derived frame with it.
+    let got = mapped_normal(encoded(right), 1.0, None, true);
+    assert!(close(got, Vec3::new(-right.x, 0.0, right.z)), "mirrored: {got}");
+    // A bitangent sign of -1 in the file points the map's up along -y.
+    let got = mapped_normal(encoded(up), 1.0, Some([1.0, 0.0, 0.0, -1.0]), false);
+    assert!(close(got, Vec3::new(0.0, -up.y, up.z)), "w = -1: {got}");
+    // glTF's scale multiplies the map's X and Y before normalising.
+    let got = mapped_normal(encoded(right), 0.5, None, false);
+    let scaled = Vec3::new(0.5 * right.x, 0.0, right.z).normalize();
+    assert!(close(got, scaled), "scale 0.5: {got} vs {scaled}");
+    // The flat texel (128, 128, 255) leaves the normal as it was.
+    assert!(close(mapped_normal([128, 128, 255], 1.0, None, false), Vec3::Z));
+}
+
+#[test]
+fn metallic_roughness_ior_and_specular_are_read_as_the_specification_defines() {
+    let dir = tempfile::tempdir().unwrap();
+    // Metallic in blue, roughness in green, read linear: 51/255 = 0.2 and 204/255 = 0.8.
+    write_png(&dir.path().join("mr.png"), &[[0, 204, 51, 255]], 1);
+    let mut builder = Builder::default();
+    let primitive = quad(&mut builder);
+    let document = json!({
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"mesh": 0}],
+        "meshes": [{"primitives": [primitive]}],
+        "materials": [{
+            "pbrMetallicRoughness": {
+                "baseColorFactor": [0.5, 0.5, 0.5, 1],
+                "metallicFactor": 0.5,
+                "roughnessFactor": 0.5,
+                "metallicRoughnessTexture": {"index": 0}
+            },
+            "extensions": {
+                "KHR_materials_ior": {"ior": 2.0},
+                "KHR_materials_specular": {"specularFactor": 0.5, "specularColorFactor": [1.0, 0.5, 0.25]}
+            }
+        }],
+        "extensionsUsed": ["KHR_materials_ior", "KHR_materials_specular"],
+        "textures": [{"source": 0}],
+        "images": [{"uri": "mr.png"}]
+    });
+    let scene = Scene::load(&builder.write(dir.path(), document)).unwrap();
+    assert!(scene.warnings.iter().all(|w| w.contains("no emitters")), "{:?}", scene.warnings);
+    let material = &scene.materials[0];
+    let reflectance = render::material::reflectance(material, &scene.textures, [Vec2::splat(0.5); 2]);
+    let close = |a: f32, b: f32| (a - b).abs() < 1e-6;
+    assert!(close(reflectance.metallic, 0.5 * 0.2), "{reflectance:?}");
+    let roughness = 0.5 * 0.8;
+    assert!(close(reflectance.alpha, roughness * roughness), "{reflectance:?}");
+    // KHR_materials_specular: f0 = ((ior - 1) / (ior + 1))^2 x colour x factor; f90 = factor.
+    let f0 = (1.0f32 / 3.0).powi(2);
+    for (channel, colour) in [1.0f32, 0.5, 0.25].into_iter().enumerate() {
+        assert!(close(reflectance.dielectric_f0[channel], f0 * colour * 0.5), "{reflectance:?}");
+    }
+    assert_eq!(reflectance.dielectric_f90, 0.5);
+    // The specification's defaults: metallic 1, roughness 1, ior 1.5, full specular.
+    let default = scene.materials.last().unwrap();
+    assert_eq!((default.metallic, default.roughness, default.specular_weight), (1.0, 1.0, 1.0));
+}
+
+#[test]
+fn a_normal_mapped_surface_lets_no_light_through_from_behind() {
+    // A quad whose normal map leans its shading normal almost into its plane,
+    // lit only by a sun behind it: seen from the front it must stay black,
+    // for light samples and BSDF samples alike.
+    let dir = tempfile::tempdir().unwrap();
+    write_png(&dir.path().join("normal.png"), &[[250, 128, 140, 255]], 1);
+    let mut builder = Builder::default();
+    let primitive = quad(&mut builder);
+    for roughness in [0.2, 1.0] {
+        let document = json!({
+            "scenes": [{"nodes": [0]}],
+            "nodes": [{"mesh": 0}],
+            "meshes": [{"primitives": [primitive.clone()]}],
+            "materials": [{
+                "pbrMetallicRoughness": {"metallicFactor": 0.0, "roughnessFactor": roughness},
+                "normalTexture": {"index": 0}
+            }],
+            "textures": [{"source": 0}],
+            "images": [{"uri": "normal.png"}]
+        });
+        let mut scene = Scene::load(&builder.clone().write(dir.path(), document)).unwrap();
+        let environment = dir.path().join("sun.toml");
+        std::fs::write(&environment, "[sun]\ndirection = [0.7, 0, -0.714]\nirradiance = [5, 5, 5]\n").unwrap();
+        scene.set_environment_file(&environment).unwrap();
+        let renderer = Renderer::new(&scene);
+        let integrator =
+            render::integrator::Integrator { scene: &scene, bvh: &renderer.bvh, lights: &renderer.lights, max_bounces: 1, materials: Default::default(), masking: Default::default() };
+        for sample in 0..2000 {
+            let mut sampler = render::sampler::Sampler::new(1, 0, 0, sample);
+            let origin = Vec3::new(-0.3, 0.2, 2.0);
+            let radiance = integrator.sample(origin, (Vec3::new(0.1, 0.0, 0.0) - origin).normalize(), &mut sampler);
+            assert_eq!(radiance.radiance, Vec3::ZERO, "roughness {roughness}, sample {sample}");
+        }
+    }
 }
 
 #[test]
@@ -169,8 +313,13 @@ fn an_alpha_masked_quad_casts_shadow_only_where_it_is_opaque() {
         "meshes": [{"primitives": [mask]}, {"primitives": [floor]}],
         "materials": [
             {"alphaMode": "MASK", "alphaCutoff": 0.5, "pbrMetallicRoughness": {"baseColorTexture": {"index": 0}}},
-            {"pbrMetallicRoughness": {"baseColorFactor": [0.5, 0.5, 0.5, 1]}}
+            // Lambertian: no metal and no specular layer.
+            {
+                "pbrMetallicRoughness": {"baseColorFactor": [0.5, 0.5, 0.5, 1], "metallicFactor": 0.0},
+                "extensions": {"KHR_materials_specular": {"specularFactor": 0.0}}
+            }
         ],
+        "extensionsUsed": ["KHR_materials_specular"],
         "textures": [{"source": 0, "sampler": 0}],
         "samplers": [{"magFilter": 9728, "wrapS": 33071, "wrapT": 33071}],
         "images": [{"uri": "mask.png"}]
@@ -183,7 +332,7 @@ fn an_alpha_masked_quad_casts_shadow_only_where_it_is_opaque() {
     scene.set_environment_file(&environment).unwrap();
     let renderer = Renderer::new(&scene);
     let integrator =
-        render::integrator::Integrator { scene: &scene, bvh: &renderer.bvh, lights: &renderer.lights, max_bounces: 0 };
+        render::integrator::Integrator { scene: &scene, bvh: &renderer.bvh, lights: &renderer.lights, max_bounces: 0, materials: Default::default(), masking: Default::default() };
     // Look at the floor from between the mask and the floor, straight down -Z.
     let radiance = |x: f32| {
         let mut sampler = render::sampler::Sampler::new(1, 0, 0, 0);
@@ -344,7 +493,7 @@ fn every_shared_asset_loads_and_renders() {
         let scene = Scene::load(&file).unwrap_or_else(|err| panic!("{err}"));
         let pose = scene.camera_path().at(0);
         let renderer = Renderer::new(&scene);
-        let settings = RenderSettings { width: 64, height: 64, spp: 4, seed: 1, max_bounces: 1, aovs_only: false };
+        let settings = RenderSettings { width: 64, height: 64, spp: 4, seed: 1, max_bounces: 1, aovs_only: false, materials: Default::default(), masking: Default::default() };
         let rendered = renderer.render_frame(&Camera::new(pose, 64, 64), 0, &settings, &AtomicU64::new(0));
         assert_eq!(rendered.nonfinite_samples, 0, "{}", file.display());
         let emissive = scene.materials.iter().filter(|m| m.is_emissive()).count();
@@ -379,7 +528,7 @@ fn a_gltf_scene_and_its_obj_export_render_the_same_image() {
     assert_eq!(outside.len(), gltf_scene.textures.len(), "{outside:?}");
     assert_eq!(obj_scene.triangles.len(), gltf_scene.triangles.len());
     let pose = gltf_scene.camera_path().at(60);
-    let settings = RenderSettings { width: 48, height: 48, spp: 8, seed: 3, max_bounces: 1, aovs_only: false };
+    let settings = RenderSettings { width: 48, height: 48, spp: 8, seed: 3, max_bounces: 1, aovs_only: false, materials: Default::default(), masking: Default::default() };
     let render = |scene: &Scene| {
         let renderer = Renderer::new(scene);
         renderer.render_frame(&Camera::new(pose, 48, 48), 60, &settings, &AtomicU64::new(0)).frame

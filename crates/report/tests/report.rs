@@ -59,6 +59,8 @@ fn write_frame(path: &Path, value: f32) {
         frame: 11,
         max_bounces: 1,
         aovs_only: false,
+        materials: frames::Materials::Full,
+        masking: frames::Masking::HeightCorrelated,
         scene: "s".into(),
         scene_digest: "d".into(),
         camera: "c".into(),

@@ -17,7 +17,7 @@ use gltf::json::validation::Validate;
 use crate::cameras::{CameraKey, CameraPath};
 use crate::lights::PunctualLight;
 use crate::textures::{IDENTITY_UV_TRANSFORM, Texture, TextureChannel, TextureRef, Wrap};
-use crate::{Environment, Material, Scene, SceneError, Triangle, reading};
+use crate::{Environment, Material, NormalMap, Scene, SceneError, Triangle, dielectric_f0, reading};
 
 /// How a glTF camera becomes a camera path.
 #[derive(Clone, Debug)]
@@ -34,8 +34,13 @@ impl Default for GltfOptions {
     }
 }
 
-const SUPPORTED_EXTENSIONS: [&str; 3] =
-    ["KHR_lights_punctual", "KHR_materials_emissive_strength", "KHR_texture_transform"];
+const SUPPORTED_EXTENSIONS: [&str; 5] = [
+    "KHR_lights_punctual",
+    "KHR_materials_emissive_strength",
+    "KHR_materials_ior",
+    "KHR_materials_specular",
+    "KHR_texture_transform",
+];
 
 /// Where a glTF URI that is not a `data:` URI points: `file:` URIs as they
 /// are, others percent-decoded relative to the file's folder (as the gltf
@@ -127,7 +132,13 @@ pub fn load(path: &Path, options: &GltfOptions) -> Result<Scene, SceneError> {
     };
     let mut materials: Vec<Material> = document.materials().map(|m| loader.material(&m)).collect();
     let default_material = materials.len() as u32;
-    materials.push(Material { base_color: Vec3::ONE, ..Material::fallback("gltf-default") });
+    // The specification's default material: white, metallic 1 and roughness 1.
+    materials.push(Material {
+        base_color: Vec3::ONE,
+        metallic: 1.0,
+        specular_weight: 1.0,
+        ..Material::fallback("gltf-default")
+    });
 
     let scene = document
         .default_scene()
@@ -143,9 +154,6 @@ pub fn load(path: &Path, options: &GltfOptions) -> Result<Scene, SceneError> {
             path.display(),
             loader.skipped_primitives
         ));
-    }
-    if document.materials().any(|m| m.normal_texture().is_some()) {
-        loader.warnings.push(format!("{}: normal maps are not supported yet and are ignored", path.display()));
     }
     let (camera, camera_source) = loader.camera_path(&parents, options)?.unzip();
 
@@ -345,6 +353,32 @@ impl Loader<'_> {
         let emission_texture = material.emissive_texture().and_then(|info| {
             self.texture_ref(&info.texture(), info.tex_coord(), info.texture_transform(), TextureChannel::Rgb)
         });
+        let metallic_roughness_texture = pbr.metallic_roughness_texture().and_then(|info| {
+            self.texture_ref(&info.texture(), info.tex_coord(), info.texture_transform(), TextureChannel::Linear)
+        });
+        let normal_texture = material.normal_texture().and_then(|normal| {
+            if normal.extension_value("KHR_texture_transform").is_some() {
+                self.warnings.push(format!(
+                    "{}: material `{name}`: KHR_texture_transform on a normal texture is not read; it is untransformed",
+                    self.path.display()
+                ));
+            }
+            let texture = self.texture_ref(&normal.texture(), normal.tex_coord(), None, TextureChannel::Linear)?;
+            Some(NormalMap { texture, scale: normal.scale() })
+        });
+        // KHR_materials_specular scales the dielectric layer: its colour the f0
+        // the index of refraction gives, its factor the whole Fresnel term.
+        let specular = material.specular();
+        let specular_color = specular.as_ref().map_or([1.0; 3], |s| s.specular_color_factor());
+        let specular_color_texture = specular.as_ref().and_then(|s| s.specular_color_texture()).and_then(|info| {
+            self.texture_ref(&info.texture(), info.tex_coord(), info.texture_transform(), TextureChannel::Rgb)
+        });
+        if specular.as_ref().is_some_and(|s| s.specular_texture().is_some()) {
+            self.warnings.push(format!(
+                "{}: material `{name}`: KHR_materials_specular's specularTexture is not read; its factor alone applies",
+                self.path.display()
+            ));
+        }
         let mut result = Material {
             name,
             base_color: Vec3::new(r, g, b),
@@ -358,6 +392,11 @@ impl Loader<'_> {
             double_sided: material.double_sided(),
             metallic: pbr.metallic_factor(),
             roughness: pbr.roughness_factor(),
+            metallic_roughness_texture,
+            specular_f0: Vec3::from(specular_color) * dielectric_f0(material.ior().unwrap_or(1.5)),
+            specular_color_texture,
+            specular_weight: specular.as_ref().map_or(1.0, |s| s.specular_factor()),
+            normal_texture,
         };
         match material.alpha_mode() {
             gltf::material::AlphaMode::Opaque => {}
@@ -569,12 +608,27 @@ impl Loader<'_> {
         let normals: Option<Vec<Vec3>> = reader
             .read_normals()
             .map(|normals| normals.map(|n| (normal_matrix * Vec3::from(n)).normalize_or_zero()).collect());
+        // Tangents follow the surface, so they take the transform itself; a
+        // mirroring one flips the bitangent's side.
+        let handedness = if world.determinant() < 0.0 { -1.0 } else { 1.0 };
+        let tangents: Option<Vec<[f32; 4]>> = reader.read_tangents().map(|tangents| {
+            tangents
+                .map(|[x, y, z, w]| {
+                    let tangent = world.transform_vector3(Vec3::new(x, y, z)).normalize_or_zero();
+                    [tangent.x, tangent.y, tangent.z, w.signum() * handedness]
+                })
+                .collect()
+        });
         let uv_set = |set| -> Option<Vec<Vec2>> {
             reader.read_tex_coords(set).map(|uvs| uvs.into_f32().map(Vec2::from).collect())
         };
         let uv_sets = [uv_set(0), uv_set(1)];
         let count = positions.len();
-        let other_counts = normals.iter().map(Vec::len).chain(uv_sets.iter().flatten().map(Vec::len));
+        let other_counts = normals
+            .iter()
+            .map(Vec::len)
+            .chain(tangents.iter().map(Vec::len))
+            .chain(uv_sets.iter().flatten().map(Vec::len));
         if let Some(other) = other_counts.into_iter().find(|&other| other != count) {
             return Err(invalid(format!(
                 "its attributes have different counts: POSITION has {count}, another {other}"
@@ -615,7 +669,14 @@ impl Loader<'_> {
             let vertex_normals =
                 [a, b, c].map(|i| normals.as_ref().map(|n| n[i]).filter(|n| *n != Vec3::ZERO).unwrap_or(geometric));
             let uvs = uv_sets.each_ref().map(|set| [a, b, c].map(|i| set.as_ref().map_or(Vec2::ZERO, |uvs| uvs[i])));
-            self.triangles.push(Triangle { positions: triangle_positions, normals: vertex_normals, uvs, material });
+            let tangents = tangents.as_ref().map(|t| [t[a], t[b], t[c]]);
+            self.triangles.push(Triangle {
+                positions: triangle_positions,
+                normals: vertex_normals,
+                uvs,
+                tangents,
+                material,
+            });
         }
         Ok(())
     }

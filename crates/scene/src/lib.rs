@@ -37,6 +37,10 @@ pub struct Triangle {
     /// Texture coordinates per UV set (glTF TEXCOORD_0 and _1), per vertex,
     /// in image convention: v = 0 is the top row.
     pub uvs: [[Vec2; 3]; 2],
+    /// Per-vertex tangents (the direction of increasing u, as glTF's TANGENT
+    /// gives them) with the bitangent's sign in the fourth component; `None`
+    /// where the file gives none, and normal maps derive them from the UVs.
+    pub tangents: Option<[[f32; 4]; 3]>,
     pub material: u32,
 }
 
@@ -53,7 +57,8 @@ impl Triangle {
     }
 }
 
-/// Lambertian material with optional emission and cut-out opacity.
+/// A surface's material: glTF metallic-roughness (Lambertian where it has no
+/// specular layer), with optional emission, cut-out opacity and normal map.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Material {
     pub name: String,
@@ -75,10 +80,37 @@ pub struct Material {
     /// Whether the back face emits too (glTF doubleSided); reflection is
     /// two-sided for every material.
     pub double_sided: bool,
-    /// glTF's metallic and roughness factors, kept for a future BSDF; the
-    /// renderer is Lambertian and does not use them.
+    /// glTF metallic-roughness: `metallic` blends a dielectric (a GGX specular
+    /// layer over the Lambertian base) into a conductor whose reflectance at
+    /// normal incidence is the base colour; the GGX alpha is `roughness` squared.
     pub metallic: f32,
     pub roughness: f32,
+    /// Multiplies them: metallic in its blue channel, roughness in its green
+    /// (read linear, as glTF stores data textures).
+    pub metallic_roughness_texture: Option<TextureRef>,
+    /// The dielectric layer's reflectance at normal incidence: ((ior - 1) /
+    /// (ior + 1))^2 times KHR_materials_specular's colour, or MTL's `Ks`;
+    /// clamped to 1 after its texture multiplies it.
+    pub specular_f0: Vec3,
+    pub specular_color_texture: Option<TextureRef>,
+    /// KHR_materials_specular's factor: scales the dielectric layer's Fresnel
+    /// term (its f0 and its grazing reflectance); 0 leaves the base Lambertian.
+    pub specular_weight: f32,
+    /// Tangent-space normal map (glTF `normalTexture`, MTL `norm` or `map_Bump`).
+    pub normal_texture: Option<NormalMap>,
+}
+
+/// A tangent-space normal map: the texture, read linear, and glTF's `scale`
+/// on its X and Y.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NormalMap {
+    pub texture: TextureRef,
+    pub scale: f32,
+}
+
+/// The dielectric layer's f0 for an index of refraction `ior` against air.
+pub fn dielectric_f0(ior: f32) -> f32 {
+    ((ior - 1.0) / (ior + 1.0)).powi(2)
 }
 
 impl Material {
@@ -97,7 +129,18 @@ impl Material {
             double_sided: false,
             metallic: 0.0,
             roughness: 1.0,
+            metallic_roughness_texture: None,
+            specular_f0: Vec3::splat(dielectric_f0(1.5)),
+            specular_color_texture: None,
+            specular_weight: 0.0,
+            normal_texture: None,
         }
+    }
+
+    /// Whether the material reflects only diffusely: no metal and no specular
+    /// layer, so that its BSDF needs neither the outgoing direction nor a lobe choice.
+    pub fn is_lambertian(&self) -> bool {
+        self.metallic == 0.0 && self.specular_weight == 0.0
     }
 
     pub fn is_emissive(&self) -> bool {

@@ -7,13 +7,32 @@
 //! - a missing or undecodable `map_d`: the material keeps its constant `d`;
 //! - `Ka` above 1 with no `Ke` (the convention of tinyobjloader's Cornell box):
 //!   `Ka` is taken as the emitted radiance.
+//!
+//! Glossy materials map onto glTF's metallic-roughness model
+//! ([`Material`]), in one of two readings:
+//! - with `Pr` or `Pm` (the PBR extension to MTL that exporters write):
+//!   roughness `Pr` (default 1), metallic `Pm` (default 0), and a dielectric
+//!   layer whose f0 follows from `Ni` (default 1.5); `Ks` is not read;
+//! - else with a non-zero `Ks` and an `illum` that has highlights (2 and up,
+//!   or none given): a dielectric layer whose f0 is `Ks` (times `map_Ks`)
+//!   over the `Kd` base, with the Phong exponent `Ns` taken to GGX as
+//!   alpha = sqrt(2 / (Ns + 2)) (Walter et al. 2007's correspondence).
+//!
+//! `illum` 0 and 1 (no highlights) and a zero `Ks` stay Lambertian; `illum`
+//! modes with refraction (4, 6, 7, 9) are read as 2, with a warning, since
+//! sppkit does not transmit light. `norm`, and `map_Bump`/`bump` where the
+//! image is coloured, are tangent-space normal maps (with `-bm` as their
+//! scale); a grey `map_Bump` is a height map, which sppkit ignores with a warning.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use glam::{Vec2, Vec3};
 
-use crate::{Environment, Material, Scene, SceneError, Texture, TextureChannel, TextureRef, Triangle, reading};
+use crate::{
+    Environment, Material, NormalMap, Scene, SceneError, Texture, TextureChannel, TextureRef, Triangle, dielectric_f0,
+    reading,
+};
 
 pub fn load(path: &Path) -> Result<Scene, SceneError> {
     let options = tobj::LoadOptions { triangulate: true, single_index: true, ignore_points: true, ignore_lines: true };
@@ -87,7 +106,7 @@ pub fn load(path: &Path) -> Result<Scene, SceneError> {
                 let v = vertex(i);
                 mesh.texcoords.get(2 * v..2 * v + 2).map_or(Vec2::ZERO, |uv| Vec2::new(uv[0], 1.0 - uv[1]))
             });
-            triangles.push(Triangle { positions, normals, uvs: [uvs; 2], material });
+            triangles.push(Triangle { positions, normals, uvs: [uvs; 2], tangents: None, material });
         }
     }
     if uses_fallback {
@@ -135,15 +154,57 @@ fn convert_material(
         _ => Vec3::ZERO,
     };
     result.opacity = material.dissolve.unwrap_or(1.0);
-    result.base_color_texture = material
-        .diffuse_texture
-        .as_deref()
-        .and_then(|name| textures.get(folder, name, TextureChannel::Rgb, &material.name, warnings));
-    result.opacity_texture = material
-        .dissolve_texture
-        .as_deref()
-        .and_then(|name| textures.get(folder, name, TextureChannel::Opacity, &material.name, warnings));
+    let mut texture = |name: &Option<String>, channel, fallback: &str, warnings: &mut Vec<String>| {
+        name.as_deref().and_then(|name| textures.get(folder, name, channel, &material.name, fallback, warnings))
+    };
+    result.base_color_texture = texture(&material.diffuse_texture, TextureChannel::Rgb, "its Kd alone", warnings);
+    result.opacity_texture = texture(&material.dissolve_texture, TextureChannel::Opacity, "its constant d", warnings);
+
+    let parameter = |key: &str| material.unknown_param.get(key).and_then(|value| value.trim().parse::<f32>().ok());
+    let (roughness, metallic) = (parameter("Pr"), parameter("Pm"));
+    let specular = material.specular.map(Vec3::from).unwrap_or(Vec3::ZERO);
+    let highlights = !matches!(material.illumination_model, Some(0 | 1));
+    if roughness.is_some() || metallic.is_some() {
+        result.roughness = roughness.unwrap_or(1.0);
+        result.metallic = metallic.unwrap_or(0.0);
+        result.specular_f0 = Vec3::splat(dielectric_f0(material.optical_density.unwrap_or(1.5)));
+        result.specular_weight = 1.0;
+    } else if highlights && specular.max_element() > 0.0 {
+        let exponent = material.shininess.unwrap_or(0.0).max(0.0);
+        result.roughness = (2.0 / (exponent + 2.0)).sqrt().sqrt();
+        result.specular_f0 = specular;
+        result.specular_weight = 1.0;
+        result.specular_color_texture = texture(&material.specular_texture, TextureChannel::Rgb, "its Ks alone", warnings);
+    }
+    if let Some(mode @ (4 | 6 | 7 | 9)) = material.illumination_model {
+        warnings.push(format!(
+            "material `{}`: illum {mode} refracts light, which sppkit does not; it reflects as illum 2",
+            material.name
+        ));
+    }
+    let normal_map = material.unknown_param.get("norm").or(material.normal_texture.as_ref());
+    if let Some(statement) = normal_map {
+        let scale = bump_multiplier(statement);
+        let map = texture(&Some(statement.clone()), TextureChannel::Linear, "no normal map", warnings);
+        if let Some(reference) = map {
+            if textures.textures[reference.index as usize].is_grey() {
+                warnings.push(format!(
+                    "material `{}`: {} is a height (bump) map, which sppkit does not support; ignored",
+                    material.name,
+                    texture_file_name(statement)
+                ));
+            } else {
+                result.normal_texture = Some(NormalMap { texture: reference, scale });
+            }
+        }
+    }
     result
+}
+
+/// The `-bm` option of a texture statement: the bump or normal map's scale.
+fn bump_multiplier(statement: &str) -> f32 {
+    let words: Vec<&str> = statement.split_whitespace().collect();
+    words.iter().position(|&word| word == "-bm").and_then(|i| words.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(1.0)
 }
 
 /// Decodes each image file once, however many materials use it.
@@ -160,6 +221,7 @@ impl TextureCache {
         name: &str,
         channel: TextureChannel,
         material: &str,
+        fallback: &str,
         warnings: &mut Vec<String>,
     ) -> Option<TextureRef> {
         let path = folder.join(texture_file_name(name));
@@ -177,10 +239,6 @@ impl TextureCache {
                 Some(TextureRef::plain(index, channel))
             }
             Err(err) => {
-                let fallback = match channel {
-                    TextureChannel::Rgb => "its Kd alone",
-                    TextureChannel::Opacity => "its constant d",
-                };
                 warnings.push(format!("material `{material}`: {err}; using {fallback}"));
                 None
             }
@@ -290,6 +348,41 @@ mod tests {
         assert_eq!(material.opacity_texture, Some(TextureRef::plain(0, TextureChannel::Opacity)));
         assert_eq!(material.opacity, 0.9);
         assert!(material.is_cut_out());
+    }
+
+    #[test]
+    fn mtl_specular_and_pbr_statements_map_onto_metallic_roughness() {
+        let dir = tempfile::tempdir().unwrap();
+        image::RgbImage::from_pixel(2, 2, image::Rgb([128, 140, 250])).save(dir.path().join("normal.png")).unwrap();
+        image::RgbImage::from_pixel(2, 2, image::Rgb([90, 90, 90])).save(dir.path().join("height.png")).unwrap();
+        let mtl = "newmtl phong\nKd 0.5 0.5 0.5\nKs 0.2 0.3 0.4\nNs 98\nillum 2\nnorm -bm 0.5 normal.png\n\
+                   newmtl matte\nKd 0.5 0.5 0.5\nKs 0.9 0.9 0.9\nillum 1\nmap_Bump height.png\n\
+                   newmtl pbr\nKd 0.9 0.8 0.7\nKs 0.5 0.5 0.5\nPr 0.25\nPm 1\nNi 2\n\
+                   newmtl glass\nKd 0.1 0.1 0.1\nKs 1 1 1\nillum 7\n";
+        write(dir.path(), "quad.mtl", mtl);
+        let scene = load(&write(dir.path(), "quad.obj", QUAD)).unwrap();
+        let by_name = |name: &str| scene.materials.iter().find(|m| m.name == name).unwrap();
+
+        let phong = by_name("phong");
+        assert_eq!(phong.specular_f0, Vec3::new(0.2, 0.3, 0.4));
+        assert_eq!((phong.specular_weight, phong.metallic), (1.0, 0.0));
+        // alpha = sqrt(2 / (Ns + 2)) = sqrt(0.02); roughness is its square root.
+        assert!((phong.roughness.powi(2) - 0.02f32.sqrt()).abs() < 1e-6, "{}", phong.roughness);
+        let normal_map = phong.normal_texture.expect("norm is a normal map");
+        assert_eq!((normal_map.scale, normal_map.texture.channel), (0.5, TextureChannel::Linear));
+
+        let matte = by_name("matte");
+        assert!(matte.is_lambertian(), "illum 1 has no highlights");
+        assert_eq!(matte.normal_texture, None, "a grey map_Bump is a height map");
+
+        let pbr = by_name("pbr");
+        assert_eq!((pbr.roughness, pbr.metallic, pbr.specular_weight), (0.25, 1.0, 1.0));
+        assert_eq!(pbr.specular_f0, Vec3::splat(dielectric_f0(2.0)), "Ni decides f0; Ks is not read");
+
+        assert!(!by_name("glass").is_lambertian());
+        for needle in ["height (bump) map", "illum 7 refracts"] {
+            assert_eq!(scene.warnings.iter().filter(|w| w.contains(needle)).count(), 1, "{:?}", scene.warnings);
+        }
     }
 
     #[test]

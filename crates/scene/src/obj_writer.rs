@@ -1,7 +1,10 @@
 //! Writes a loaded scene back out as OBJ + MTL, so that one scene can be
 //! rendered by sppkit's two loaders and by tools that read only OBJ (Mitsuba's
 //! cross-check). What OBJ cannot say is dropped: UV transforms, wrap modes, the
-//! second UV set, stochastic opacity, punctual lights, the sky and sun.
+//! second UV set, stochastic opacity, punctual lights, the sky and sun, file
+//! tangents, and of the metallic-roughness model its textures (but the normal
+//! map) and a dielectric layer that is coloured or partly weighted (which MTL's
+//! PBR reading, `Pr`/`Pm`/`Ni`, cannot say).
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -44,6 +47,17 @@ impl Scene {
             }
             if let Some(path) = self.image_file(material.opacity_texture) {
                 let _ = writeln!(mtl, "map_d {path}");
+            }
+            if !material.is_lambertian() {
+                // The index of refraction whose f0 is the layer's (grey) f0.
+                let f0 = material.specular_f0.x.sqrt();
+                let ior = (1.0 + f0) / (1.0 - f0);
+                let _ = writeln!(mtl, "Pr {:?}\nPm {:?}\nNi {ior:?}", material.roughness, material.metallic);
+            }
+            if let Some(map) = material.normal_texture
+                && let Some(path) = self.image_file(Some(map.texture))
+            {
+                let _ = writeln!(mtl, "norm -bm {:?} {path}", map.scale);
             }
         }
         for (file, text) in [(format!("{name}.obj"), obj), (format!("{name}.mtl"), mtl)] {

@@ -23,7 +23,10 @@ pub struct Texture {
 /// Which part of a texture a material reads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum TextureChannel {
+    /// Colour, sRGB-encoded in the file.
     Rgb,
+    /// Data stored linear (normal maps, metallic-roughness): read as stored.
+    Linear,
     /// Alpha where the image has an alpha channel, else its first channel
     /// (`map_d` images are usually single-channel masks).
     Opacity,
@@ -82,6 +85,17 @@ impl Texture {
     pub fn opacity(&self, x: u32, y: u32) -> f32 {
         let [r, _, _, a] = self.texels[(y * self.width + x) as usize];
         (if self.has_alpha { a } else { r }) as f32 / 255.0
+    }
+
+    /// Whether every texel has equal red, green and blue: a grey image, such
+    /// as a height map (a normal map's texels point somewhere).
+    pub fn is_grey(&self) -> bool {
+        self.texels.iter().all(|[r, g, b, _]| r == g && g == b)
+    }
+
+    /// One texel's channels as stored, scaled to [0, 1], for data textures.
+    pub fn raw(&self, x: u32, y: u32) -> Vec4 {
+        Vec4::from(self.texels[(y * self.width + x) as usize].map(f32::from)) / 255.0
     }
 
     /// Linear RGB and opacity of one texel.

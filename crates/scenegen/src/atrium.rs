@@ -18,8 +18,9 @@ const GALLERY: f32 = 3.5;
 const STOREY: f32 = 5.0;
 const BAY: f32 = 4.0;
 
-/// One bay of arcade: a fluted column and the arch springing from it, facing -X.
-fn bay(column_radius: f32) -> Mesh {
+/// One bay of arcade, facing -X: a fluted column and the arch springing from
+/// it, in stone, and the balustrade above, in metal.
+fn bay(column_radius: f32) -> (Mesh, Mesh) {
     let mut mesh = Mesh::default();
     mesh.cuboid(Vec3::new(-0.45, 0.0, -0.45), Vec3::new(0.45, 0.35, 0.45), 1.0, false);
     mesh.cylinder(Vec3::new(0.0, 0.35, 0.0), column_radius, 3.2, 48);
@@ -44,12 +45,13 @@ fn bay(column_radius: f32) -> Mesh {
     // The wall above the arch up to the next floor.
     mesh.cuboid(Vec3::new(-0.35, 3.8 + span + 0.05, -0.4), Vec3::new(0.35, STOREY, BAY - 0.4), 0.5, false);
     // A balustrade of turned balusters along the bay, on the upper storey only it shows.
+    let mut balustrade = Mesh::default();
     for i in 0..12 {
         let z = 0.3 + i as f32 * (BAY - 0.6) / 11.0;
-        mesh.cylinder(Vec3::new(0.0, STOREY, z), 0.06, 0.9, 16);
+        balustrade.cylinder(Vec3::new(0.0, STOREY, z), 0.06, 0.9, 16);
     }
-    mesh.cuboid(Vec3::new(-0.12, STOREY + 0.9, 0.0), Vec3::new(0.12, STOREY + 1.0, BAY), 1.0, false);
-    mesh
+    balustrade.cuboid(Vec3::new(-0.12, STOREY + 0.9, 0.0), Vec3::new(0.12, STOREY + 1.0, BAY), 1.0, false);
+    (mesh, balustrade)
 }
 
 /// A banner hanging from (0, top, 0) in the XY plane, folded by a sine wave.
@@ -87,7 +89,8 @@ pub fn generate(folder: &Path) -> Result<usize> {
 
     let mut gltf = GltfWriter::default();
     let stone = gltf.material(MaterialSpec::textured("stone", "stone.png"));
-    let paving = gltf.material(MaterialSpec::textured("paving", "paving.png"));
+    let paving = gltf.material(MaterialSpec::textured("paving", "paving.png").glossy(0.3));
+    let bronze = gltf.material(MaterialSpec::plain("bronze", [0.71, 0.5, 0.3]).metal(0.3));
     let cloths = ["cloth-red.png", "cloth-green.png", "cloth-blue.png"]
         .map(|file| gltf.material(MaterialSpec::textured(file, file)));
 
@@ -127,8 +130,9 @@ pub fn generate(folder: &Path) -> Result<usize> {
 
     // The arcades on the two long sides, both storeys, facing the court; the
     // last column of each row closes it without an arch past the court.
-    let lower = gltf.mesh("lower bay", &[(&bay(0.32), stone)]);
-    let upper = gltf.mesh("upper bay", &[(&bay(0.24), stone)]);
+    let ((lower_stone, lower_metal), (upper_stone, upper_metal)) = (bay(0.32), bay(0.24));
+    let lower = gltf.mesh("lower bay", &[(&lower_stone, stone), (&lower_metal, bronze)]);
+    let upper = gltf.mesh("upper bay", &[(&upper_stone, stone), (&upper_metal, bronze)]);
     let mut column = Mesh::default();
     column.cylinder(Vec3::ZERO, 0.32, 3.8, 48);
     let last_column = gltf.mesh("last column", &[(&column, stone)]);

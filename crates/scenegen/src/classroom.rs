@@ -24,15 +24,15 @@ pub fn generate(folder: &Path) -> Result<usize> {
     textures::tiles(&folder.join("floor.png"), [0.55, 0.5, 0.42], [0.35, 0.3, 0.25], 4, 5)?;
 
     let mut gltf = GltfWriter::default();
-    let floor_material = gltf.material(MaterialSpec::textured("floor", "floor.png"));
+    let floor_material = gltf.material(MaterialSpec::textured("floor", "floor.png").glossy(0.35));
     let wall_material = gltf.material(MaterialSpec::textured("plaster", "plaster.png"));
     let ceiling_material = gltf.material(MaterialSpec::plain("ceiling", [0.8, 0.8, 0.78]));
-    let board_material = gltf.material(MaterialSpec::textured("chalkboard", "chalkboard.png"));
-    let wood_material = gltf.material(MaterialSpec::textured("wood", "wood.png"));
-    let chair_material = gltf.material(MaterialSpec::plain("chair", [0.1, 0.22, 0.45]));
-    let metal_material = gltf.material(MaterialSpec::plain("steel", [0.35, 0.35, 0.36]));
+    let board_material = gltf.material(MaterialSpec::textured("chalkboard", "chalkboard.png").glossy(0.45));
+    let wood_material = gltf.material(MaterialSpec::textured("wood", "wood.png").glossy(0.25));
+    let chair_material = gltf.material(MaterialSpec::plain("chair", [0.1, 0.22, 0.45]).glossy(0.4));
+    let metal_material = gltf.material(MaterialSpec::plain("steel", [0.56, 0.57, 0.58]).metal(0.3));
     let books_material = gltf.material(MaterialSpec::textured("books", "books.png"));
-    let frame_material = gltf.material(MaterialSpec::plain("window frame", [0.85, 0.85, 0.85]));
+    let frame_material = gltf.material(MaterialSpec::plain("window frame", [0.85, 0.85, 0.85]).glossy(0.5));
 
     // The shell: floor, ceiling, three solid walls; the back wall (+Z) has windows.
     let mut floor = Mesh::default();

@@ -73,14 +73,14 @@ pub fn generate(folder: &Path) -> Result<usize> {
     textures::leaf(&folder.join("leaf-light.png"), [0.2, 0.32, 0.07], 27)?;
 
     let mut gltf = GltfWriter::default();
-    let floor_material = gltf.material(MaterialSpec::textured("terracotta", "terracotta.png"));
+    let floor_material = gltf.material(MaterialSpec::textured("terracotta", "terracotta.png").glossy(0.8));
     let wall_material = gltf.material(MaterialSpec::textured("wall", "wall.png"));
-    let wood_material = gltf.material(MaterialSpec::textured("wood", "wood.png"));
+    let wood_material = gltf.material(MaterialSpec::textured("wood", "wood.png").glossy(0.4));
     let bark_material = gltf.material(MaterialSpec::textured("bark", "bark.png"));
     let pot_material = gltf.material(MaterialSpec::textured("pot", "pot.png"));
-    let iron_material = gltf.material(MaterialSpec::plain("wrought iron", [0.08, 0.08, 0.08]));
+    let iron_material = gltf.material(MaterialSpec::plain("wrought iron", [0.53, 0.51, 0.49]).metal(0.35));
     let leaf_materials = ["leaf.png", "leaf-light.png"]
-        .map(|file| gltf.material(MaterialSpec { alpha_mask: true, ..MaterialSpec::textured(file, file) }));
+        .map(|file| gltf.material(MaterialSpec { alpha_mask: true, ..MaterialSpec::textured(file, file).glossy(0.55) }));
 
     // Floor and four walls, each with two doorways, and a dark doorway recess.
     let mut floor = Mesh::default();

@@ -1,5 +1,5 @@
 //! A minimal glTF 2.0 writer: one binary buffer, meshes instanced by nodes,
-//! Lambertian materials with PNG textures and alpha masks.
+//! metallic-roughness materials with PNG textures and alpha masks.
 
 use std::path::Path;
 
@@ -25,28 +25,46 @@ pub struct GltfWriter {
 }
 
 /// A material: base colour factor and optional texture (by image file name),
-/// optional alpha mask from the texture's alpha, optional emission.
+/// glTF's metallic and roughness, optional alpha mask from the texture's
+/// alpha, optional emission.
 pub struct MaterialSpec<'a> {
     pub name: &'a str,
     pub color: [f32; 3],
     pub texture: Option<&'a str>,
+    pub metallic: f32,
+    pub roughness: f32,
     pub alpha_mask: bool,
     pub emission: [f32; 3],
 }
 
 impl<'a> MaterialSpec<'a> {
+    /// A fully rough dielectric: glTF's specular layer at roughness 1 over the colour.
     pub fn plain(name: &'a str, color: [f32; 3]) -> Self {
-        Self { name, color, texture: None, alpha_mask: false, emission: [0.0; 3] }
+        Self { name, color, texture: None, metallic: 0.0, roughness: 1.0, alpha_mask: false, emission: [0.0; 3] }
     }
 
     pub fn textured(name: &'a str, texture: &'a str) -> Self {
-        Self { name, color: [1.0; 3], texture: Some(texture), alpha_mask: false, emission: [0.0; 3] }
+        Self { texture: Some(texture), ..Self::plain(name, [1.0; 3]) }
+    }
+
+    /// A dielectric whose specular layer has this roughness (varnish, polish, plastic).
+    pub fn glossy(self, roughness: f32) -> Self {
+        Self { roughness, ..self }
+    }
+
+    /// A metal of this roughness whose reflectance at normal incidence is the colour.
+    pub fn metal(self, roughness: f32) -> Self {
+        Self { metallic: 1.0, roughness, ..self }
     }
 }
 
 impl GltfWriter {
     pub fn material(&mut self, spec: MaterialSpec) -> usize {
-        let mut pbr = json!({"baseColorFactor": [spec.color[0], spec.color[1], spec.color[2], 1.0], "metallicFactor": 0.0, "roughnessFactor": 1.0});
+        let mut pbr = json!({
+            "baseColorFactor": [spec.color[0], spec.color[1], spec.color[2], 1.0],
+            "metallicFactor": spec.metallic,
+            "roughnessFactor": spec.roughness
+        });
         if let Some(file) = spec.texture {
             let image = match self.images.iter().position(|image| image["uri"] == file) {
                 Some(index) => index,

@@ -1,0 +1,274 @@
+//! The BSDF of glTF's metallic-roughness model, as its specification's
+//! Appendix B defines it: a Lambertian base under a GGX specular layer, the
+//! two mixed by Schlick's Fresnel term of the half vector (the dielectric),
+//! blended by `metallic` into a GGX conductor whose Fresnel term starts at the
+//! base colour.
+//!
+//! Masking-shadowing is Smith's height-correlated form, 1 / (1 + Lambda(wo) +
+//! Lambda(wi)), as glTF's appendix and Cycles write it, or its separable form
+//! G1(wo) G1(wi), as Mitsuba 3 uses it ([`Masking`]): the separable form lets
+//! Mitsuba's `roughconductor` check the lobe, and differs only in the masking
+//! (docs/DESIGN.md gives the difference). Sampling picks a lobe by its Fresnel
+//! weight at the outgoing direction, then draws the GGX lobe's visible normals
+//! (Heitz 2018) or the cosine-weighted hemisphere; the density is the mixture
+//! of both, so that one BSDF sample and one light sample combine by MIS.
+//!
+//! Directions are unit vectors in world space pointing away from the surface:
+//! `wo` towards where the light goes (the camera side), `wi` towards where it
+//! comes from.
+
+use std::f32::consts::{FRAC_1_PI, PI, TAU};
+
+use frames::Masking;
+use glam::Vec3;
+
+use crate::sampling::{basis, luminance, sample_cosine_hemisphere};
+
+/// The smallest GGX alpha: below it the lobe's peak density outgrows what f32
+/// products with radiance keep finite, and it is a mirror to any image.
+pub const MIN_ALPHA: f32 = 1e-3;
+
+/// What a surface point's material gives its BSDF, after texture lookups.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Reflectance {
+    pub base_color: Vec3,
+    pub metallic: f32,
+    /// GGX alpha (the square of glTF's roughness), at least [`MIN_ALPHA`].
+    pub alpha: f32,
+    /// The dielectric layer's Fresnel term at normal incidence and at grazing.
+    pub dielectric_f0: Vec3,
+    pub dielectric_f90: f32,
+}
+
+impl Reflectance {
+    pub fn lambertian(base_color: Vec3) -> Self {
+        Self { base_color, metallic: 0.0, alpha: 1.0, dielectric_f0: Vec3::ZERO, dielectric_f90: 0.0 }
+    }
+
+    pub fn is_lambertian(&self) -> bool {
+        self.metallic == 0.0 && self.dielectric_f0 == Vec3::ZERO && self.dielectric_f90 == 0.0
+    }
+}
+
+/// The BSDF at one surface point, about its shading normal.
+#[derive(Clone, Copy, Debug)]
+pub struct Bsdf {
+    normal: Vec3,
+    tangent: Vec3,
+    bitangent: Vec3,
+    reflectance: Reflectance,
+    masking: Masking,
+    lambertian: bool,
+}
+
+/// A direction drawn from the BSDF.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BsdfSample {
+    pub direction: Vec3,
+    /// f cos(theta_i) / pdf.
+    pub weight: Vec3,
+    /// Solid-angle density of `direction`.
+    pub pdf: f32,
+}
+
+impl Bsdf {
+    pub fn new(normal: Vec3, reflectance: Reflectance, masking: Masking) -> Self {
+        let (tangent, bitangent) = basis(normal);
+        Self { normal, tangent, bitangent, reflectance, masking, lambertian: reflectance.is_lambertian() }
+    }
+
+    pub fn normal(&self) -> Vec3 {
+        self.normal
+    }
+
+    /// Whether the BSDF ignores `wo`: a purely diffuse surface.
+    pub fn is_lambertian(&self) -> bool {
+        self.lambertian
+    }
+
+    /// The BSDF value f(wo, wi) and the density [`Self::sample`] gives `wi`;
+    /// zero for directions below the shading hemisphere.
+    pub fn eval(&self, wo: Vec3, wi: Vec3) -> (Vec3, f32) {
+        let cos_i = wi.dot(self.normal);
+        if cos_i <= 0.0 {
+            return (Vec3::ZERO, 0.0);
+        }
+        if self.lambertian {
+            return (self.reflectance.base_color * FRAC_1_PI, cos_i * FRAC_1_PI);
+        }
+        let (wo, wi) = (self.to_local(wo), self.to_local(wi));
+        let glossy = Glossy::new(&self.reflectance, self.masking, wo);
+        (glossy.eval(wo, wi), glossy.pdf(wo, wi))
+    }
+
+    /// Draws `wi` for `wo` from two uniform numbers; `None` where the draw
+    /// falls below the surface or the surface reflects nothing towards `wo`.
+    pub fn sample(&self, wo: Vec3, u: [f32; 2]) -> Option<BsdfSample> {
+        if self.lambertian {
+            let direction = sample_cosine_hemisphere(self.normal, u);
+            let cosine = direction.dot(self.normal);
+            // Lambertian: f cos / pdf is the reflectance.
+            return (cosine > 0.0).then_some(BsdfSample {
+                direction,
+                weight: self.reflectance.base_color,
+                pdf: cosine * FRAC_1_PI,
+            });
+        }
+        let wo_local = self.to_local(wo);
+        let glossy = Glossy::new(&self.reflectance, self.masking, wo_local);
+        let p_specular = glossy.specular_probability;
+        let direction = if u[0] < p_specular {
+            let u0 = (u[0] / p_specular).min(ONE_MINUS_EPSILON);
+            let microfacet = sample_visible_normal(wo_local, glossy.alpha, [u0, u[1]]);
+            self.to_world(reflect(wo_local, microfacet))
+        } else {
+            let u0 = ((u[0] - p_specular) / (1.0 - p_specular)).min(ONE_MINUS_EPSILON);
+            sample_cosine_hemisphere(self.normal, [u0, u[1]])
+        };
+        let wi_local = self.to_local(direction);
+        if wi_local.z <= 0.0 {
+            return None;
+        }
+        let pdf = glossy.pdf(wo_local, wi_local);
+        let f = glossy.eval(wo_local, wi_local);
+        (pdf > 0.0).then(|| BsdfSample { direction, weight: f * (wi_local.z / pdf), pdf })
+    }
+
+    fn to_local(&self, v: Vec3) -> Vec3 {
+        Vec3::new(v.dot(self.tangent), v.dot(self.bitangent), v.dot(self.normal))
+    }
+
+    fn to_world(&self, v: Vec3) -> Vec3 {
+        self.tangent * v.x + self.bitangent * v.y + self.normal * v.z
+    }
+}
+
+/// The largest f32 below 1, where a rescaled uniform number must stay.
+const ONE_MINUS_EPSILON: f32 = 1.0 - f32::EPSILON / 2.0;
+
+/// The diffuse-plus-GGX BSDF for one outgoing direction, in the local frame
+/// (z along the shading normal).
+struct Glossy<'a> {
+    reflectance: &'a Reflectance,
+    masking: Masking,
+    alpha: f32,
+    /// Probability of drawing the specular lobe for this `wo`.
+    specular_probability: f32,
+}
+
+impl<'a> Glossy<'a> {
+    fn new(reflectance: &'a Reflectance, masking: Masking, wo: Vec3) -> Self {
+        let alpha = reflectance.alpha.max(MIN_ALPHA);
+        let specular_probability = if wo.z > 0.0 {
+            let (specular, diffuse) = lobe_weights(reflectance, wo.z.min(1.0));
+            let (specular, diffuse) = (luminance(specular), luminance(diffuse));
+            if specular + diffuse > 0.0 { specular / (specular + diffuse) } else { 1.0 }
+        } else {
+            0.0
+        };
+        Self { reflectance, masking, alpha, specular_probability }
+    }
+
+    fn eval(&self, wo: Vec3, wi: Vec3) -> Vec3 {
+        if wi.z <= 0.0 {
+            return Vec3::ZERO;
+        }
+        let half = (wo + wi).normalize_or_zero();
+        let cos_half = wo.dot(half).abs().min(1.0);
+        let (specular_fresnel, diffuse) = lobe_weights(self.reflectance, cos_half);
+        let mut f = diffuse * FRAC_1_PI;
+        if wo.z > 0.0 {
+            let alpha2 = self.alpha * self.alpha;
+            let masking = match self.masking {
+                Masking::HeightCorrelated => 1.0 / (1.0 + smith_lambda(wo, alpha2) + smith_lambda(wi, alpha2)),
+                Masking::Separable => smith_g1(wo, alpha2) * smith_g1(wi, alpha2),
+            };
+            let specular = ggx_d(half, alpha2) * masking / (4.0 * wo.z * wi.z);
+            f += specular_fresnel * specular;
+        }
+        f
+    }
+
+    fn pdf(&self, wo: Vec3, wi: Vec3) -> f32 {
+        if wi.z <= 0.0 {
+            return 0.0;
+        }
+        let diffuse = wi.z * FRAC_1_PI;
+        if self.specular_probability == 0.0 {
+            return diffuse;
+        }
+        let half = (wo + wi).normalize_or_zero();
+        let alpha2 = self.alpha * self.alpha;
+        // The visible-normal density of `half`, times the reflection's Jacobian 1 / (4 wo.h).
+        let specular = smith_g1(wo, alpha2) * ggx_d(half, alpha2) / (4.0 * wo.z);
+        self.specular_probability * specular + (1.0 - self.specular_probability) * diffuse
+    }
+}
+
+/// Schlick's Fresnel term, from `f0` at normal incidence to `f90` at grazing.
+fn schlick(f0: Vec3, f90: f32, cosine: f32) -> Vec3 {
+    let w = (1.0 - cosine).powi(5);
+    f0 + (Vec3::splat(f90) - f0) * w
+}
+
+/// The specular lobe's Fresnel weight (the dielectric's and the conductor's,
+/// blended by metallic) and the diffuse base's reflectance after the
+/// dielectric layer takes its part, at half-vector cosine `cosine`.
+fn lobe_weights(reflectance: &Reflectance, cosine: f32) -> (Vec3, Vec3) {
+    let metallic = reflectance.metallic;
+    let dielectric = schlick(reflectance.dielectric_f0, reflectance.dielectric_f90, cosine);
+    let conductor = schlick(reflectance.base_color, 1.0, cosine);
+    let specular = dielectric * (1.0 - metallic) + conductor * metallic;
+    let diffuse = reflectance.base_color * (Vec3::ONE - dielectric) * (1.0 - metallic);
+    (specular, diffuse)
+}
+
+/// GGX normal distribution D(m) for alpha squared `alpha2`.
+fn ggx_d(m: Vec3, alpha2: f32) -> f32 {
+    if m.z <= 0.0 {
+        return 0.0;
+    }
+    let d = m.z * m.z * (alpha2 - 1.0) + 1.0;
+    alpha2 / (PI * d * d)
+}
+
+/// Smith's Lambda for GGX: (sqrt(1 + alpha^2 tan^2) - 1) / 2, for w above the horizon.
+fn smith_lambda(w: Vec3, alpha2: f32) -> f32 {
+    let cos2 = w.z * w.z;
+    let tan2 = (1.0 - cos2).max(0.0) / cos2;
+    0.5 * ((1.0 + alpha2 * tan2).sqrt() - 1.0)
+}
+
+/// Smith's masking of direction `w` for GGX: 1 / (1 + Lambda).
+fn smith_g1(w: Vec3, alpha2: f32) -> f32 {
+    if w.z <= 0.0 {
+        return 0.0;
+    }
+    1.0 / (1.0 + smith_lambda(w, alpha2))
+}
+
+fn reflect(w: Vec3, normal: Vec3) -> Vec3 {
+    normal * (2.0 * w.dot(normal)) - w
+}
+
+/// A microfacet normal drawn from GGX's distribution of normals visible from
+/// `wo` (Heitz 2018, "Sampling the GGX Distribution of Visible Normals").
+fn sample_visible_normal(wo: Vec3, alpha: f32, u: [f32; 2]) -> Vec3 {
+    // The view direction in the hemisphere configuration (alpha = 1).
+    let view = Vec3::new(alpha * wo.x, alpha * wo.y, wo.z).normalize();
+    let length2 = view.x * view.x + view.y * view.y;
+    let t1 = if length2 > 0.0 { Vec3::new(-view.y, view.x, 0.0) / length2.sqrt() } else { Vec3::X };
+    let t2 = view.cross(t1);
+    // A point on the projected disk, its lower half squeezed by the view's tilt.
+    let radius = u[0].sqrt();
+    let phi = TAU * u[1];
+    let p1 = radius * phi.cos();
+    let mut p2 = radius * phi.sin();
+    let s = 0.5 * (1.0 + view.z);
+    p2 = (1.0 - s) * (1.0 - p1 * p1).max(0.0).sqrt() + s * p2;
+    let hemisphere = t1 * p1 + t2 * p2 + view * (1.0 - p1 * p1 - p2 * p2).max(0.0).sqrt();
+    Vec3::new(alpha * hemisphere.x, alpha * hemisphere.y, hemisphere.z.max(0.0)).normalize()
+}
+
+#[cfg(test)]
+mod tests;
