@@ -4,7 +4,9 @@ loader, and compares the two images.
 
 trimesh applies the node matrices (non-uniform scales included) to the
 positions, and this script the inverse transposes to the normals; materials
-come from the glTF's own JSON: base colour as Kd, emissive factor as Ke. Where
+come from the glTF's own JSON: base colour as Kd, emissive factor as Ke, and
+metallic, roughness and KHR_materials_ior as MTL's PBR statements Pm, Pr and
+Ni, which sppkit reads as the same metallic-roughness model. Where
 sppkit does not render a glTF material as OBJ can say it, a copy of the glTF
 is made to agree first: the glass sphere (alphaMode BLEND, alpha 0.05, a
 stochastic cut-out in sppkit, which MTL cannot express) becomes opaque in
@@ -81,8 +83,12 @@ def write_obj(trimesh, gltf_path, document, directory):
         pbr = material.get("pbrMetallicRoughness", {})
         base = pbr.get("baseColorFactor", [1.0, 1.0, 1.0, 1.0])
         emissive = material.get("emissiveFactor", [0.0, 0.0, 0.0])
+        ior = material.get("extensions", {}).get("KHR_materials_ior", {}).get("ior", 1.5)
+        if "KHR_materials_specular" in material.get("extensions", {}) or "normalTexture" in material:
+            raise SystemExit(f"{gltf_path}: material {primitive['material']} has what MTL's PBR statements cannot say")
         mtl += [f"newmtl {node_name}", "Kd {} {} {}".format(*map(repr, base[:3])),
-                "Ke {} {} {}".format(*map(repr, emissive))]
+                "Ke {} {} {}".format(*map(repr, emissive)),
+                f"Pm {pbr.get('metallicFactor', 1.0)!r}", f"Pr {pbr.get('roughnessFactor', 1.0)!r}", f"Ni {ior!r}"]
         linear = transform[:3, :3]
         positions = np.asarray(mesh.vertices) @ linear.T + transform[:3, 3]
         normals = np.asarray(mesh.vertex_normals) @ np.linalg.inv(linear)

@@ -48,12 +48,17 @@ def read_mtl(path):
             elif words[0] in ("Pm", "Pr") and current is not None:
                 current[words[0]] = float(words[1])
             elif words[0] in ("Ks", "Ns", "map_Ks", "norm", "map_Bump", "bump") and current is not None:
-                raise SystemExit(f"{path}: material {words[1]}: {words[0]} has no Mitsuba counterpart in this cross-check")
+                current.setdefault("unsupported", []).append(words[0])
     return materials
 
 
-def bsdf_of(name, material):
-    """Mitsuba's BSDF for an MTL material as sppkit reads it."""
+def bsdf_of(name, material, diffuse):
+    """Mitsuba's BSDF for an MTL material as sppkit reads it (its base colour
+    alone where `diffuse`)."""
+    if diffuse:
+        return {"type": "diffuse", "reflectance": {"type": "rgb", "value": material["Kd"]}}
+    if material.get("unsupported"):
+        raise SystemExit(f"material {name}: {', '.join(material['unsupported'])} has no Mitsuba counterpart here")
     if "Pm" not in material and "Pr" not in material:
         return {"type": "diffuse", "reflectance": {"type": "rgb", "value": material["Kd"]}}
     if material.get("Pm") != 1.0 or material["Kd"] != [1.0, 1.0, 1.0]:
@@ -102,7 +107,9 @@ def split_obj_by_material(obj_path, out_dir):
     return paths, mtl
 
 
-def scene_dict(scene_dir, work_dir, width, height, spp, max_depth=3):
+def scene_dict(scene_dir, work_dir, width, height, spp, max_depth=3, diffuse=False):
+    """Mitsuba's scene for an sppkit OBJ folder; `diffuse` renders every
+    material Lambertian in its Kd (sppkit's `--materials diffuse`)."""
     obj = sorted(f for f in os.listdir(scene_dir) if f.endswith(".obj") and not f.startswith("m-"))
     assert len(obj) == 1, f"{scene_dir}: expected one .obj, found {obj}"
     shapes, materials = split_obj_by_material(os.path.join(scene_dir, obj[0]), work_dir)
@@ -138,7 +145,7 @@ def scene_dict(scene_dir, work_dir, width, height, spp, max_depth=3):
             "type": "obj",
             "filename": path,
             "face_normals": True,
-            "bsdf": bsdf_of(name, material),
+            "bsdf": bsdf_of(name, material, diffuse),
         }
         if material["Ke"] and max(material["Ke"]) > 0:
             shape["emitter"] = {"type": "area", "radiance": {"type": "rgb", "value": material["Ke"]}}

@@ -9,7 +9,11 @@ from bench/make_heavy_scene.py, and with `--sponza PATH` the Sponza glTF (its
 CameraMain, under a uniform sky): sppkit renders the glTF with its textures and
 alpha-masked plants; Mitsuba renders the same triangles exported to OBJ by
 `cargo run --release -p scene --example export_obj` (base colours only, no
-cut-outs), which favours Mitsuba. The sppkit figure excludes scene
+cut-outs, and every material Lambertian), which favours Mitsuba. sppkit renders
+each scene twice, interleaved: with its materials (`--materials full`, the
+default: glTF metallic-roughness and normal maps) and Lambertian in the base
+colour (`--materials diffuse`), so that the cost of the materials shows beside
+the comparison. The sppkit figure excludes scene
 loading and BVH building (reported apart with peak memory); the Mitsuba figure
 is a warm render (kernels already compiled), excluding scene loading.
 """
@@ -42,7 +46,7 @@ def sppkit_run(binary, scene, args, out, extra=()):
 
 def mitsuba_run(mi, dr, scene_path, work, args):
     start = time.perf_counter()
-    scene = mi.load_dict(scene_dict(scene_path, work, args.size, args.size, args.spp))
+    scene = mi.load_dict(scene_dict(scene_path, work, args.size, args.size, args.spp, diffuse=True))
     load = time.perf_counter() - start
     image = mi.render(scene, seed=0)
     dr.eval(image)
@@ -87,16 +91,23 @@ def main():
             scenes.append(("sponza (262,087 triangles)", args.sponza, exported,
                            ("--environment", sky, "--camera-name", "CameraMain")))
         for name, path, mitsuba_path, extra in scenes:
-            runs = [sppkit_run(args.sppkit, path, args, os.path.join(work, "out"), extra) for _ in range(args.repeats)]
+            runs, diffuse_runs = [], []
+            for _ in range(args.repeats):
+                runs.append(sppkit_run(args.sppkit, path, args, os.path.join(work, "out"), extra))
+                diffuse_runs.append(sppkit_run(args.sppkit, path, args, os.path.join(work, "out"),
+                                               (*extra, "--materials", "diffuse")))
             ours = statistics.median(r[0] for r in runs)
+            ours_diffuse = statistics.median(r[0] for r in diffuse_runs)
             theirs, mitsuba_load = mitsuba_run(mi, dr, mitsuba_path or path, work, args)
-            rows.append((name, ours, theirs, runs[0][1], runs[0][2], mitsuba_load))
+            rows.append((name, ours, ours_diffuse, theirs, runs[0][1], runs[0][2], mitsuba_load))
 
     print(f"{args.size}x{args.size}, {args.spp} spp, one bounce, {args.threads} threads, median of {args.repeats}\n")
-    print("| scene | sppkit M paths/s | Mitsuba llvm M paths/s | ratio | sppkit BVH build | sppkit peak memory | Mitsuba scene load |")
-    print("|---|---|---|---|---|---|---|")
-    for name, ours, theirs, bvh, memory, load in rows:
-        print(f"| {name} | {ours / 1e6:.2f} | {theirs / 1e6:.2f} | {ours / theirs:.2f}x | {bvh:.3f} s | {memory} MiB | {load:.2f} s |")
+    print("| scene | sppkit M paths/s | sppkit diffuse M paths/s | Mitsuba llvm M paths/s | ratio | sppkit BVH build "
+          "| sppkit peak memory | Mitsuba scene load |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, ours, ours_diffuse, theirs, bvh, memory, load in rows:
+        print(f"| {name} | {ours / 1e6:.2f} | {ours_diffuse / 1e6:.2f} | {theirs / 1e6:.2f} | {ours / theirs:.2f}x "
+              f"| {bvh:.3f} s | {memory} MiB | {load:.2f} s |")
 
 
 if __name__ == "__main__":

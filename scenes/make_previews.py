@@ -28,18 +28,23 @@ def write_png(path, rgb8):
         f.write(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(raw, 9)) + chunk(b"IEND", b""))
 
 
+def render_png(sppkit, scene, png, width=256, height=256, spp=256, extra=()):
+    """Frame 0 of `scene` (with `extra` render flags), Reinhard-tonemapped to an sRGB-gamma PNG."""
+    with tempfile.TemporaryDirectory() as work:
+        frames, data = os.path.join(work, "frames"), os.path.join(work, "data")
+        subprocess.run([sppkit, "render", "--scene", scene, *extra, "--width", str(width), "--height", str(height),
+                        "--spp", str(spp), "--seed", "1", "--frames", "0..1", "--out", frames, "--quiet"], check=True)
+        subprocess.run([sppkit, "dataset", "build", "--frames", frames, "--out", data, "--quiet"], check=True)
+        color = np.load(os.path.join(data, "color.npy"))[0]
+    tonemapped = np.clip(color / (color + 1.0), 0.0, 1.0) ** (1.0 / 2.2)
+    write_png(png, (tonemapped * 255.0 + 0.5).astype(np.uint8))
+    print(png)
+
+
 def main():
     sppkit = sys.argv[1] if len(sys.argv) > 1 else SPPKIT
-    with tempfile.TemporaryDirectory() as work:
-        for name in SCENES:
-            frames, data = os.path.join(work, name), os.path.join(work, name + "-ds")
-            subprocess.run([sppkit, "render", "--scene", os.path.join(REPO, "scenes", name), "--width", "256", "--height", "256",
-                            "--spp", "256", "--seed", "1", "--frames", "0..1", "--out", frames, "--quiet"], check=True)
-            subprocess.run([sppkit, "dataset", "build", "--frames", frames, "--out", data, "--quiet"], check=True)
-            color = np.load(os.path.join(data, "color.npy"))[0]
-            tonemapped = np.clip(color / (color + 1.0), 0.0, 1.0) ** (1.0 / 2.2)
-            write_png(os.path.join(REPO, "scenes", "previews", name + ".png"), (tonemapped * 255.0 + 0.5).astype(np.uint8))
-            print(f"scenes/previews/{name}.png")
+    for name in SCENES:
+        render_png(sppkit, os.path.join(REPO, "scenes", name), os.path.join(REPO, "scenes", "previews", name + ".png"))
 
 
 if __name__ == "__main__":

@@ -1398,3 +1398,28 @@ fn an_aovs_only_render_writes_the_full_renders_albedo_and_normal_and_guides_but_
     let manifest = dataset::Dataset::open(&data).unwrap().manifest;
     assert_eq!(manifest.guides.map(|g| (g.spp, g.seed)), Some((4, 9)));
 }
+
+#[test]
+fn diffuse_materials_are_the_lambertian_renderer_and_never_mixed_with_full_ones() {
+    let dir = tempfile::tempdir().unwrap();
+    let (full, diffuse) = (dir.path().join("full"), dir.path().join("diffuse"));
+    // The Cornell box is Lambertian: both readings give the same pixels.
+    assert_success(&render(&cornell_box(), &full, 4, 5, "0..1", &[]));
+    assert_success(&render(&cornell_box(), &diffuse, 4, 5, "0..1", &["--materials", "diffuse"]));
+    let ((a, a_info), (b, b_info)) = (read_frame(&full, 0), read_frame(&diffuse, 0));
+    assert_eq!(a, b);
+    assert_eq!((a_info.materials, b_info.materials), (frames::Materials::Full, frames::Materials::Diffuse));
+    assert_failure_mentioning(
+        &render(&cornell_box(), &full, 4, 5, "0..1", &["--materials", "diffuse"]),
+        "full vs diffuse materials",
+    );
+    // The classroom's varnish and metal change its pixels, not its albedo.
+    let (glossy, matte) = (dir.path().join("glossy"), dir.path().join("matte"));
+    let classroom = repo().join("scenes/classroom");
+    assert_success(&render(&classroom, &glossy, 4, 5, "0..1", &[]));
+    assert_success(&render(&classroom, &matte, 4, 5, "0..1", &["--materials", "diffuse"]));
+    let ((a, _), (b, _)) = (read_frame(&glossy, 0), read_frame(&matte, 0));
+    assert_eq!(a.albedo, b.albedo);
+    assert_ne!(a.color, b.color);
+    assert_failure_mentioning(&render(&classroom, &glossy, 4, 5, "0..1", &["--materials", "shiny"]), "--materials");
+}
