@@ -1,7 +1,7 @@
 """Renders the before/after pictures of the README's "Materials": each glTF
 asset with `--materials diffuse` (every surface Lambertian in its base colour,
 the renderer before it read materials) and with its materials (`--materials
-full`), 256 spp, Reinhard-tonemapped, into docs/materials/.
+full`), 128 spp, Reinhard-tonemapped, into docs/materials/.
 
     cargo build --release && python3 bench/material_pictures.py [--sppkit PATH] [--spp N]
 
@@ -33,7 +33,7 @@ ASSETS = [
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sppkit", default=os.path.join(REPO, "target", "release", "sppkit"))
-    parser.add_argument("--spp", type=int, default=256)
+    parser.add_argument("--spp", type=int, default=128)
     args = parser.parse_args()
     out = os.path.join(REPO, "docs", "materials")
     os.makedirs(out, exist_ok=True)

@@ -492,6 +492,33 @@ mod tests {
     }
 
     #[test]
+    fn frames_from_before_materials_read_as_diffuse_and_unknown_readings_are_refused() {
+        let frame = Frame {
+            width: 1,
+            height: 1,
+            color: vec![[1.0; 3]],
+            albedo: vec![[0.5; 3]],
+            normal: vec![[0.0, 0.0, 1.0]],
+            depth: vec![1.0],
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(file_name(0));
+        frame.write(&path, &info()).unwrap();
+        let meta = exr::meta::MetaData::read_from_file(&path, false).unwrap();
+        let mut attributes = meta.headers[0].own_attributes.other.clone();
+        for name in ["materials", "masking"] {
+            attributes.remove(&Text::from(name));
+        }
+        let old = FrameInfo::from_attributes(&attributes).unwrap();
+        assert_eq!((old.materials, old.masking), (Materials::Diffuse, Masking::HeightCorrelated));
+        // A full render meeting such a frame re-renders it rather than keeping it.
+        assert!(info().differences(&old).contains(&"full vs diffuse materials".to_string()), "{:?}", info().differences(&old));
+        attributes.insert(Text::from("materials"), AttributeValue::Text(Text::from("shiny")));
+        let err = FrameInfo::from_attributes(&attributes).unwrap_err();
+        assert!(err.contains("`shiny`"), "{err}");
+    }
+
+    #[test]
     fn frame_names_are_parsed_back_and_other_files_are_not_frames() {
         for frame in [0, 7, 99_999, 123_456, u32::MAX] {
             assert_eq!(parse_file_name(&file_name(frame)), Some(frame));
