@@ -1,8 +1,14 @@
-//! The BSDF of glTF's metallic-roughness model, as its specification's
-//! Appendix B defines it: a Lambertian base under a GGX specular layer, the
-//! two mixed by Schlick's Fresnel term of the half vector (the dielectric),
-//! blended by `metallic` into a GGX conductor whose Fresnel term starts at the
-//! base colour.
+//! The BSDF of glTF's metallic-roughness model: a Lambertian base under a GGX
+//! specular layer with Schlick's Fresnel term (the dielectric), blended by
+//! `metallic` into a GGX conductor whose Fresnel term starts at the base
+//! colour, as its specification's Appendix B has it, but for how the layer
+//! and the base share energy. Appendix B mixes them by the Fresnel term of
+//! the half vector, which reflects more light than arrives at grazing angles
+//! (a white surface up to 1.5 times, docs/DESIGN.md); here the base receives
+//! what the layer's directional albedo E leaves, coupled as Kelemen and
+//! Szirmay-Kalos (2001) do so that the BSDF stays reciprocal:
+//! f_base = base (1 - E(wo)) (1 - E(wi)) / (pi (1 - E_avg)), which makes a
+//! white dielectric reflect exactly what arrives.
 //!
 //! Masking-shadowing is Smith's height-correlated form, 1 / (1 + Lambda(wo) +
 //! Lambda(wi)), as glTF's appendix and Cycles write it, or its separable form
@@ -152,6 +158,11 @@ struct Glossy<'a> {
     reflectance: &'a Reflectance,
     masking: Masking,
     alpha: f32,
+    /// The dielectric layer's directional albedo at each channel's f0 and f90.
+    layer: LayerAlbedo,
+    /// What the base reflects for this `wo`, less its cosine-weighted
+    /// hemisphere: base (1 - metallic) (1 - E(wo)) / (1 - E_avg).
+    diffuse_scale: Vec3,
     /// Probability of drawing the specular lobe for this `wo`.
     specular_probability: f32,
 }
@@ -159,32 +170,43 @@ struct Glossy<'a> {
 impl<'a> Glossy<'a> {
     fn new(reflectance: &'a Reflectance, masking: Masking, wo: Vec3) -> Self {
         let alpha = reflectance.alpha.max(MIN_ALPHA);
+        let layer = LayerAlbedo::new(masking, alpha, reflectance.dielectric_f0, reflectance.dielectric_f90);
+        let cos_o = wo.z.clamp(0.0, 1.0);
+        let metallic = reflectance.metallic;
+        let layer_at_wo = layer.at(cos_o);
+        let diffuse = reflectance.base_color * (Vec3::ONE - layer_at_wo) * (1.0 - metallic);
+        let diffuse_scale = diffuse / (Vec3::ONE - layer.mean()).max(Vec3::splat(1e-4));
         let specular_probability = if wo.z > 0.0 {
-            let (specular, diffuse) = lobe_weights(reflectance, wo.z.min(1.0));
-            let (specular, diffuse) = (luminance(specular), luminance(diffuse));
+            // Each lobe's share of what the surface reflects towards wo.
+            let conductor = if metallic > 0.0 {
+                LayerAlbedo::new(masking, alpha, reflectance.base_color, 1.0).at(cos_o) * metallic
+            } else {
+                Vec3::ZERO
+            };
+            let specular = luminance(layer_at_wo * (1.0 - metallic) + conductor);
+            let diffuse = luminance(diffuse);
             if specular + diffuse > 0.0 { specular / (specular + diffuse) } else { 1.0 }
         } else {
             0.0
         };
-        Self { reflectance, masking, alpha, specular_probability }
+        Self { reflectance, masking, alpha, layer, diffuse_scale, specular_probability }
     }
 
     fn eval(&self, wo: Vec3, wi: Vec3) -> Vec3 {
         if wi.z <= 0.0 {
             return Vec3::ZERO;
         }
-        let half = (wo + wi).normalize_or_zero();
-        let cos_half = wo.dot(half).abs().min(1.0);
-        let (specular_fresnel, diffuse) = lobe_weights(self.reflectance, cos_half);
-        let mut f = diffuse * FRAC_1_PI;
+        // Kelemen and Szirmay-Kalos's coupling: the base sees what the layer
+        // does not reflect, on the way in and on the way out.
+        let mut f = self.diffuse_scale * (Vec3::ONE - self.layer.at(wi.z.min(1.0))) * FRAC_1_PI;
         if wo.z > 0.0 {
-            let alpha2 = self.alpha * self.alpha;
-            let masking = match self.masking {
-                Masking::HeightCorrelated => 1.0 / (1.0 + smith_lambda(wo, alpha2) + smith_lambda(wi, alpha2)),
-                Masking::Separable => smith_g1(wo, alpha2) * smith_g1(wi, alpha2),
-            };
-            let specular = ggx_d(half, alpha2) * masking / (4.0 * wo.z * wi.z);
-            f += specular_fresnel * specular;
+            let half = (wo + wi).normalize_or_zero();
+            let cos_half = wo.dot(half).abs().min(1.0);
+            let metallic = self.reflectance.metallic;
+            let dielectric = schlick(self.reflectance.dielectric_f0, self.reflectance.dielectric_f90, cos_half);
+            let conductor = schlick(self.reflectance.base_color, 1.0, cos_half);
+            let fresnel = dielectric * (1.0 - metallic) + conductor * metallic;
+            f += fresnel * specular_lobe(wo, wi, half, self.alpha * self.alpha, self.masking);
         }
         f
     }
@@ -205,22 +227,153 @@ impl<'a> Glossy<'a> {
     }
 }
 
+/// The GGX lobe without its Fresnel term: D G / (4 cos_o cos_i).
+fn specular_lobe(wo: Vec3, wi: Vec3, half: Vec3, alpha2: f32, masking: Masking) -> f32 {
+    ggx_d(half, alpha2) * shadowing(wo, wi, alpha2, masking) / (4.0 * wo.z * wi.z)
+}
+
+/// Smith's masking-shadowing G(wo, wi) in the chosen form, both above the horizon.
+fn shadowing(wo: Vec3, wi: Vec3, alpha2: f32, masking: Masking) -> f32 {
+    match masking {
+        Masking::HeightCorrelated => 1.0 / (1.0 + smith_lambda(wo, alpha2) + smith_lambda(wi, alpha2)),
+        Masking::Separable => smith_g1(wo, alpha2) * smith_g1(wi, alpha2),
+    }
+}
+
 /// Schlick's Fresnel term, from `f0` at normal incidence to `f90` at grazing.
 fn schlick(f0: Vec3, f90: f32, cosine: f32) -> Vec3 {
     let w = (1.0 - cosine).powi(5);
     f0 + (Vec3::splat(f90) - f0) * w
 }
 
-/// The specular lobe's Fresnel weight (the dielectric's and the conductor's,
-/// blended by metallic) and the diffuse base's reflectance after the
-/// dielectric layer takes its part, at half-vector cosine `cosine`.
-fn lobe_weights(reflectance: &Reflectance, cosine: f32) -> (Vec3, Vec3) {
-    let metallic = reflectance.metallic;
-    let dielectric = schlick(reflectance.dielectric_f0, reflectance.dielectric_f90, cosine);
-    let conductor = schlick(reflectance.base_color, 1.0, cosine);
-    let specular = dielectric * (1.0 - metallic) + conductor * metallic;
-    let diffuse = reflectance.base_color * (Vec3::ONE - dielectric) * (1.0 - metallic);
-    (specular, diffuse)
+/// The directional albedo E(cos) of a GGX lobe with Schlick's Fresnel from
+/// `f0` to `f90`, per channel, and its cosine-weighted mean over the
+/// hemisphere. Schlick's term is linear in f0 and f90, so E = f0 A + f90 B
+/// with A and B tabulated once over (cos, roughness).
+struct LayerAlbedo {
+    f0: Vec3,
+    f90: f32,
+    /// A and B at each tabulated cosine for this alpha, and their means.
+    table: &'static AlbedoTable,
+    roughness: f32,
+}
+
+impl LayerAlbedo {
+    fn new(masking: Masking, alpha: f32, f0: Vec3, f90: f32) -> Self {
+        Self { f0, f90, table: AlbedoTable::get(masking), roughness: alpha.sqrt() }
+    }
+
+    fn at(&self, cosine: f32) -> Vec3 {
+        let (a, b) = self.table.lookup(cosine, self.roughness);
+        self.f0 * a + Vec3::splat(self.f90 * b)
+    }
+
+    fn mean(&self) -> Vec3 {
+        let (a, b) = self.table.mean(self.roughness);
+        self.f0 * a + Vec3::splat(self.f90 * b)
+    }
+}
+
+const TABLE_COSINES: usize = 64;
+const TABLE_ROUGHNESSES: usize = 32;
+/// Visible normals per table entry (a stratified grid of this side squared).
+const TABLE_STRATA: usize = 48;
+
+/// A and B (see [`LayerAlbedo`]) at cosines i / (N - 1) (the first at
+/// 0.001) and roughnesses j / (M - 1), and their cosine-weighted means.
+struct AlbedoTable {
+    a: Vec<f32>,
+    b: Vec<f32>,
+    mean_a: Vec<f32>,
+    mean_b: Vec<f32>,
+}
+
+impl AlbedoTable {
+    fn get(masking: Masking) -> &'static Self {
+        static TABLES: [std::sync::OnceLock<AlbedoTable>; 2] = [std::sync::OnceLock::new(), std::sync::OnceLock::new()];
+        let index = match masking {
+            Masking::HeightCorrelated => 0,
+            Masking::Separable => 1,
+        };
+        TABLES[index].get_or_init(|| Self::compute(masking))
+    }
+
+    fn cosine(i: usize) -> f32 {
+        (i as f32 / (TABLE_COSINES - 1) as f32).max(1e-3)
+    }
+
+    /// Each entry by stratified visible-normal sampling, which resolves the
+    /// narrowest lobes that a quadrature over directions would miss.
+    fn compute(masking: Masking) -> Self {
+        let mut a = vec![0.0; TABLE_COSINES * TABLE_ROUGHNESSES];
+        let mut b = vec![0.0; TABLE_COSINES * TABLE_ROUGHNESSES];
+        for j in 0..TABLE_ROUGHNESSES {
+            let roughness = j as f32 / (TABLE_ROUGHNESSES - 1) as f32;
+            let alpha = (roughness * roughness).max(MIN_ALPHA);
+            let alpha2 = alpha * alpha;
+            for i in 0..TABLE_COSINES {
+                let cos = Self::cosine(i);
+                let wo = Vec3::new((1.0 - cos * cos).sqrt(), 0.0, cos);
+                let (mut sum_a, mut sum_b) = (0.0f64, 0.0f64);
+                for k in 0..TABLE_STRATA * TABLE_STRATA {
+                    let u = [(k / TABLE_STRATA) as f32 + 0.5, (k % TABLE_STRATA) as f32 + 0.5]
+                        .map(|x| x / TABLE_STRATA as f32);
+                    let half = sample_visible_normal(wo, alpha, u);
+                    let wi = reflect(wo, half);
+                    if wi.z <= 0.0 {
+                        continue;
+                    }
+                    // f cos / pdf of the visible-normal sample, Fresnel aside: G / G1(wo).
+                    let weight = shadowing(wo, wi, alpha2, masking) / smith_g1(wo, alpha2);
+                    let w = f64::from((1.0 - wo.dot(half).clamp(0.0, 1.0)).powi(5));
+                    sum_a += f64::from(weight) * (1.0 - w);
+                    sum_b += f64::from(weight) * w;
+                }
+                let strata = (TABLE_STRATA * TABLE_STRATA) as f64;
+                a[j * TABLE_COSINES + i] = (sum_a / strata) as f32;
+                b[j * TABLE_COSINES + i] = (sum_b / strata) as f32;
+            }
+        }
+        // The mean 2 \int E(mu) mu dmu of the piecewise-linear table, by the trapezoid rule.
+        let mean = |values: &[f32]| -> Vec<f32> {
+            (0..TABLE_ROUGHNESSES)
+                .map(|j| {
+                    let row = &values[j * TABLE_COSINES..(j + 1) * TABLE_COSINES];
+                    let step = 1.0 / (TABLE_COSINES - 1) as f32;
+                    (0..TABLE_COSINES - 1)
+                        .map(|i| {
+                            let (m0, m1) = (i as f32 * step, (i + 1) as f32 * step);
+                            step * (row[i] * m0 + row[i + 1] * m1)
+                        })
+                        .sum()
+                })
+                .collect()
+        };
+        let (mean_a, mean_b) = (mean(&a), mean(&b));
+        Self { a, b, mean_a, mean_b }
+    }
+
+    fn lookup(&self, cosine: f32, roughness: f32) -> (f32, f32) {
+        let x = cosine.clamp(0.0, 1.0) * (TABLE_COSINES - 1) as f32;
+        let y = roughness.clamp(0.0, 1.0) * (TABLE_ROUGHNESSES - 1) as f32;
+        let (i, j) = ((x as usize).min(TABLE_COSINES - 2), (y as usize).min(TABLE_ROUGHNESSES - 2));
+        let (fx, fy) = (x - i as f32, y - j as f32);
+        let bilinear = |values: &[f32]| {
+            let at = |i: usize, j: usize| values[j * TABLE_COSINES + i];
+            let top = at(i, j) * (1.0 - fx) + at(i + 1, j) * fx;
+            let bottom = at(i, j + 1) * (1.0 - fx) + at(i + 1, j + 1) * fx;
+            top * (1.0 - fy) + bottom * fy
+        };
+        (bilinear(&self.a), bilinear(&self.b))
+    }
+
+    fn mean(&self, roughness: f32) -> (f32, f32) {
+        let y = roughness.clamp(0.0, 1.0) * (TABLE_ROUGHNESSES - 1) as f32;
+        let j = (y as usize).min(TABLE_ROUGHNESSES - 2);
+        let fy = y - j as f32;
+        let lerp = |values: &[f32]| values[j] * (1.0 - fy) + values[j + 1] * fy;
+        (lerp(&self.mean_a), lerp(&self.mean_b))
+    }
 }
 
 /// GGX normal distribution D(m) for alpha squared `alpha2`.

@@ -14,6 +14,7 @@ pub mod lights;
 mod obj;
 mod obj_writer;
 pub mod reading;
+mod tangents;
 pub mod textures;
 
 use std::path::{Path, PathBuf};
@@ -38,8 +39,9 @@ pub struct Triangle {
     /// in image convention: v = 0 is the top row.
     pub uvs: [[Vec2; 3]; 2],
     /// Per-vertex tangents (the direction of increasing u, as glTF's TANGENT
-    /// gives them) with the bitangent's sign in the fourth component; `None`
-    /// where the file gives none, and normal maps derive them from the UVs.
+    /// gives them) with the bitangent's sign in the fourth component: the
+    /// file's, else MikkTSpace's for normal-mapped triangles; `None` where
+    /// neither gives one (the renderer then derives them from the UVs).
     pub tangents: Option<[[f32; 4]; 3]>,
     pub material: u32,
 }
@@ -242,6 +244,7 @@ impl Scene {
         }
         scene.validate_materials(&geometry_path)?;
         scene.validate_geometry(&geometry_path)?;
+        tangents::generate(&mut scene.triangles, &scene.materials);
         if !scene.has_emitters() {
             scene.warnings.push(format!(
                 "{}: the scene has no emitters (no emissive material, light, sky or sun); it renders black",

@@ -316,6 +316,32 @@ fn the_masking_forms_agree_at_normal_incidence_and_height_correlation_masks_less
 }
 
 #[test]
+fn no_white_surface_reflects_more_than_arrives_and_a_white_dielectric_all_of_it() {
+    // The directional albedo of every lobe and blend with a white base colour,
+    // by quadrature, from normal incidence to grazing. A white dielectric's base
+    // takes exactly what its layer leaves, so it reflects everything (to the
+    // albedo table's interpolation); a metal loses what masking takes.
+    for (alpha, metallic, masking) in [0.05f32, 0.3, 1.0]
+        .into_iter()
+        .flat_map(|alpha| [0.0f32, 0.5, 1.0].map(|metallic| (alpha, metallic)))
+        .flat_map(|(alpha, metallic)| MASKINGS.map(|masking| (alpha, metallic, masking)))
+    {
+        let bsdf = bsdf_with(Reflectance { metallic, ..dielectric(Vec3::ONE, alpha) }, masking);
+        for cos_o in [1.0f32, 0.6, 0.2, 0.05] {
+            let wo = bsdf.to_world(Vec3::new((1.0 - cos_o * cos_o).sqrt(), 0.0, cos_o));
+            let albedo = integrate([0.0, FRAC_PI_2], [0.0, TAU], if alpha < 0.1 { 2000 } else { 600 }, |local| {
+                f64::from(bsdf.eval(wo, bsdf.to_world(local)).0.max_element() * local.z)
+            });
+            let case = format!("alpha {alpha}, metallic {metallic}, {masking:?}, cos {cos_o}: {albedo}");
+            assert!(albedo <= 1.0 + 5e-3, "{case}");
+            if metallic == 0.0 {
+                assert!(albedo > 0.99, "{case}");
+            }
+        }
+    }
+}
+
+#[test]
 fn a_black_dielectric_keeps_only_its_specular_layer() {
     // glTF's dielectric with a black base is the specular layer alone: at normal
     // incidence its albedo is close to f0 (0.04), reduced by masking.
