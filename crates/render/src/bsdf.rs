@@ -4,8 +4,8 @@
 //! colour, as its specification's Appendix B has it, but for how the layer
 //! and the base share energy. Appendix B mixes them by the Fresnel term of
 //! the half vector, which reflects more light than arrives at grazing angles
-//! (a white surface up to 1.5 times, docs/DESIGN.md); here the base receives
-//! what the layer's directional albedo E leaves, coupled as Kelemen and
+//! (a white surface up to 1.4 times at alpha 0.05, docs/DESIGN.md); here the
+//! base receives what the layer's directional albedo E leaves, coupled as Kelemen and
 //! Szirmay-Kalos (2001) do so that the BSDF stays reciprocal:
 //! f_base = base (1 - E(wo)) (1 - E(wi)) / (pi (1 - E_avg)), which makes a
 //! white dielectric reflect exactly what arrives.
