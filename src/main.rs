@@ -651,6 +651,22 @@ fn peak_memory_mib() -> Option<f64> {
     Some(kib / 1024.0)
 }
 
+fn parse_materials(value: &str) -> Result<frames::Materials, String> {
+    match value {
+        "full" => Ok(frames::Materials::Full),
+        "diffuse" => Ok(frames::Materials::Diffuse),
+        _ => Err(format!("`{value}` is not a material reading: use full or diffuse")),
+    }
+}
+
+fn parse_masking(value: &str) -> Result<frames::Masking, String> {
+    match value {
+        "height-correlated" => Ok(frames::Masking::HeightCorrelated),
+        "separable" => Ok(frames::Masking::Separable),
+        _ => Err(format!("`{value}` is not a masking form: use height-correlated or separable")),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use std::path::Path;
@@ -675,21 +691,5 @@ mod tests {
         assert!(err.contains("--spp") && err.contains("render --scene s"), "{err}");
         let misspelt = "\telse $(SPPKIT) eval --inputs a --target b --out $@; fi";
         assert!(format!("{:#}", check_recipes(misspelt).unwrap_err()).contains("--inputs"));
-    }
-}
-
-fn parse_materials(value: &str) -> Result<frames::Materials, String> {
-    match value {
-        "full" => Ok(frames::Materials::Full),
-        "diffuse" => Ok(frames::Materials::Diffuse),
-        _ => Err(format!("`{value}` is not a material reading: use full or diffuse")),
-    }
-}
-
-fn parse_masking(value: &str) -> Result<frames::Masking, String> {
-    match value {
-        "height-correlated" => Ok(frames::Masking::HeightCorrelated),
-        "separable" => Ok(frames::Masking::Separable),
-        _ => Err(format!("`{value}` is not a masking form: use height-correlated or separable")),
     }
 }

@@ -239,8 +239,11 @@ pub fn read_curves(path: &Path) -> Result<Vec<EpochRecord>, DenoiseError> {
     Ok(read_curves_with_devices(path)?.1)
 }
 
-/// [`read_curves`], with the devices of its comment lines: (first epoch, device).
-pub fn read_curves_with_devices(path: &Path) -> Result<(Vec<(u32, String)>, Vec<EpochRecord>), DenoiseError> {
+/// The devices a run trained on, from the comment lines of `curves.csv`: (first epoch, device).
+pub type DeviceChanges = Vec<(u32, String)>;
+
+/// [`read_curves`], with the devices of its comment lines.
+pub fn read_curves_with_devices(path: &Path) -> Result<(DeviceChanges, Vec<EpochRecord>), DenoiseError> {
     let text = files::read_text(path)?;
     let invalid = |message: String| DenoiseError::Invalid { path: path.to_path_buf(), message };
     let mut lines = text.lines().peekable();

@@ -409,7 +409,9 @@ impl FrameInfo {
                     "height-correlated" => Masking::HeightCorrelated,
                     "separable" => Masking::Separable,
                     value => {
-                        return Err(format!("header attribute `masking` is `{value}`, not height-correlated or separable"));
+                        return Err(format!(
+                            "header attribute `masking` is `{value}`, not height-correlated or separable"
+                        ));
                     }
                 },
             },
@@ -512,7 +514,11 @@ mod tests {
         let old = FrameInfo::from_attributes(&attributes).unwrap();
         assert_eq!((old.materials, old.masking), (Materials::Diffuse, Masking::HeightCorrelated));
         // A full render meeting such a frame re-renders it rather than keeping it.
-        assert!(info().differences(&old).contains(&"full vs diffuse materials".to_string()), "{:?}", info().differences(&old));
+        assert!(
+            info().differences(&old).contains(&"full vs diffuse materials".to_string()),
+            "{:?}",
+            info().differences(&old)
+        );
         attributes.insert(Text::from("materials"), AttributeValue::Text(Text::from("shiny")));
         let err = FrameInfo::from_attributes(&attributes).unwrap_err();
         assert!(err.contains("`shiny`"), "{err}");

@@ -102,7 +102,7 @@ impl Bsdf {
         if self.lambertian {
             return (self.reflectance.base_color * FRAC_1_PI, cos_i * FRAC_1_PI);
         }
-        let (wo, wi) = (self.to_local(wo), self.to_local(wi));
+        let (wo, wi) = (self.local_of(wo), self.local_of(wi));
         let glossy = Glossy::new(&self.reflectance, self.masking, wo);
         (glossy.eval(wo, wi), glossy.pdf(wo, wi))
     }
@@ -120,18 +120,18 @@ impl Bsdf {
                 pdf: cosine * FRAC_1_PI,
             });
         }
-        let wo_local = self.to_local(wo);
+        let wo_local = self.local_of(wo);
         let glossy = Glossy::new(&self.reflectance, self.masking, wo_local);
         let p_specular = glossy.specular_probability;
         let direction = if u[0] < p_specular {
             let u0 = (u[0] / p_specular).min(ONE_MINUS_EPSILON);
             let microfacet = sample_visible_normal(wo_local, glossy.alpha, [u0, u[1]]);
-            self.to_world(reflect(wo_local, microfacet))
+            self.world_of(reflect(wo_local, microfacet))
         } else {
             let u0 = ((u[0] - p_specular) / (1.0 - p_specular)).min(ONE_MINUS_EPSILON);
             sample_cosine_hemisphere(self.normal, [u0, u[1]])
         };
-        let wi_local = self.to_local(direction);
+        let wi_local = self.local_of(direction);
         if wi_local.z <= 0.0 {
             return None;
         }
@@ -140,11 +140,11 @@ impl Bsdf {
         (pdf > 0.0).then(|| BsdfSample { direction, weight: f * (wi_local.z / pdf), pdf })
     }
 
-    fn to_local(&self, v: Vec3) -> Vec3 {
+    fn local_of(&self, v: Vec3) -> Vec3 {
         Vec3::new(v.dot(self.tangent), v.dot(self.bitangent), v.dot(self.normal))
     }
 
-    fn to_world(&self, v: Vec3) -> Vec3 {
+    fn world_of(&self, v: Vec3) -> Vec3 {
         self.tangent * v.x + self.bitangent * v.y + self.normal * v.z
     }
 }

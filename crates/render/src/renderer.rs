@@ -96,15 +96,14 @@ impl<'a> Renderer<'a> {
         settings: &RenderSettings,
         paths_done: &AtomicU64,
     ) -> RenderedFrame {
-        let integrator =
-            Integrator {
-                scene: self.scene,
-                bvh: &self.bvh,
-                lights: &self.lights,
-                max_bounces: settings.max_bounces,
-                materials: settings.materials,
-                masking: settings.masking,
-            };
+        let integrator = Integrator {
+            scene: self.scene,
+            bvh: &self.bvh,
+            lights: &self.lights,
+            max_bounces: settings.max_bounces,
+            materials: settings.materials,
+            masking: settings.masking,
+        };
         let (width, height) = (settings.width, settings.height);
         let tiles: Vec<(u32, u32)> = (0..height.div_ceil(TILE))
             .flat_map(|ty| (0..width.div_ceil(TILE)).map(move |tx| (tx * TILE, ty * TILE)))

@@ -58,7 +58,16 @@ fn scene(triangles: Vec<Triangle>, materials: Vec<Material>, environment: Enviro
 
 /// Mean radiance over a small image.
 fn mean_radiance(scene: &Scene, pose: CameraPose, spp: u32, max_bounces: u32) -> Vec3 {
-    let settings = RenderSettings { width: 16, height: 16, spp, seed: 3, max_bounces, aovs_only: false, materials: Default::default(), masking: Default::default() };
+    let settings = RenderSettings {
+        width: 16,
+        height: 16,
+        spp,
+        seed: 3,
+        max_bounces,
+        aovs_only: false,
+        materials: Default::default(),
+        masking: Default::default(),
+    };
     let renderer = Renderer::new(scene);
     let camera = Camera::new(pose, settings.width, settings.height);
     let rendered = renderer.render_frame(&camera, 0, &settings, &AtomicU64::new(0));
@@ -151,8 +160,14 @@ fn floor_close_below_a_square_emitter_matches_the_view_factor() {
     ];
     let scene = scene([floor, emitter].concat(), materials, Environment::default());
     let renderer = Renderer::new(&scene);
-    let integrator =
-        render::integrator::Integrator { scene: &scene, bvh: &renderer.bvh, lights: &renderer.lights, max_bounces: 0, materials: Default::default(), masking: Default::default() };
+    let integrator = render::integrator::Integrator {
+        scene: &scene,
+        bvh: &renderer.bvh,
+        lights: &renderer.lights,
+        max_bounces: 0,
+        materials: Default::default(),
+        masking: Default::default(),
+    };
     let samples = 50_000;
     let origin = Vec3::new(0.0, 0.5 * height, 0.0);
     let mean: f32 = (0..samples)
@@ -269,8 +284,14 @@ fn punctual_lights_give_the_inverse_square_and_cosine_laws() {
     let environment = Environment { lights: vec![point, spot, directional], ..Environment::default() };
     let scene = scene(floor, vec![material], environment);
     let renderer = Renderer::new(&scene);
-    let integrator =
-        render::integrator::Integrator { scene: &scene, bvh: &renderer.bvh, lights: &renderer.lights, max_bounces: 0, materials: Default::default(), masking: Default::default() };
+    let integrator = render::integrator::Integrator {
+        scene: &scene,
+        bvh: &renderer.bvh,
+        lights: &renderer.lights,
+        max_bounces: 0,
+        materials: Default::default(),
+        masking: Default::default(),
+    };
 
     let receiver = Vec3::ZERO;
     let to_point = Vec3::new(1.0, 2.0, 0.0) - receiver;

@@ -76,6 +76,18 @@ fn quad(builder: &mut Builder) -> Value {
     json!({"attributes": {"POSITION": positions, "TEXCOORD_0": uvs}, "indices": indices, "material": 0})
 }
 
+/// A document of one quad and one material, whose textures all read `image`.
+fn quad_document(primitive: Value, material: Value, image: &str) -> Value {
+    json!({
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"mesh": 0}],
+        "meshes": [{"primitives": [primitive]}],
+        "materials": [material],
+        "textures": [{"source": 0}],
+        "images": [{"uri": image}]
+    })
+}
+
 #[test]
 fn a_triangle_under_nested_node_transforms_lands_where_the_matrices_say() {
     let dir = tempfile::tempdir().unwrap();
@@ -116,7 +128,16 @@ fn write_png(path: &Path, pixels: &[[u8; 4]], width: u32) {
 fn head_on_frame(scene: &Scene, size: u32) -> frames::Frame {
     let renderer = Renderer::new(scene);
     let pose = CameraPose { position: Vec3::new(0.0, 0.0, 3.0), look_at: Vec3::ZERO, up: Vec3::Y, fov_y_deg: 30.0 };
-    let settings = RenderSettings { width: size, height: size, spp: 4, seed: 1, max_bounces: 0, aovs_only: false, materials: Default::default(), masking: Default::default() };
+    let settings = RenderSettings {
+        width: size,
+        height: size,
+        spp: 4,
+        seed: 1,
+        max_bounces: 0,
+        aovs_only: false,
+        materials: Default::default(),
+        masking: Default::default(),
+    };
     renderer.render_frame(&Camera::new(pose, size, size), 0, &settings, &AtomicU64::new(0)).frame
 }
 
@@ -159,19 +180,15 @@ fn mapped_normal(texel: [u8; 3], scale: f32, tangents: Option<[f32; 4]>, mirrore
     let mut builder = Builder::default();
     let mut primitive = quad(&mut builder);
     if mirrored_u {
-        primitive["attributes"]["TEXCOORD_0"] = json!(builder.floats(&[1.0, 1.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0], "VEC2"));
+        primitive["attributes"]["TEXCOORD_0"] =
+            json!(builder.floats(&[1.0, 1.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0], "VEC2"));
     }
     if let Some(tangent) = tangents {
         primitive["attributes"]["TANGENT"] = json!(builder.floats(&tangent.repeat(4), "VEC4"));
     }
-    let document = json!({
-        "scenes": [{"nodes": [0]}],
-        "nodes": [{"mesh": 0}],
-        "meshes": [{"primitives": [primitive]}],
-        "materials": [{"pbrMetallicRoughness": {"metallicFactor": 0.0}, "normalTexture": {"index": 0, "scale": scale}}],
-        "textures": [{"source": 0}],
-        "images": [{"uri": "normal.png"}]
-    });
+    let material =
+        json!({"pbrMetallicRoughness": {"metallicFactor": 0.0}, "normalTexture": {"index": 0, "scale": scale}});
+    let document = quad_document(primitive, material, "normal.png");
     let scene = Scene::load(&builder.write(dir.path(), document)).unwrap();
     assert!(scene.warnings.iter().all(|w| !w.contains("normal")), "{:?}", scene.warnings);
     Vec3::from(head_on_frame(&scene, 16).normal[8 * 16 + 8])
@@ -219,26 +236,20 @@ fn metallic_roughness_ior_and_specular_are_read_as_the_specification_defines() {
     write_png(&dir.path().join("mr.png"), &[[0, 204, 51, 255]], 1);
     let mut builder = Builder::default();
     let primitive = quad(&mut builder);
-    let document = json!({
-        "scenes": [{"nodes": [0]}],
-        "nodes": [{"mesh": 0}],
-        "meshes": [{"primitives": [primitive]}],
-        "materials": [{
-            "pbrMetallicRoughness": {
-                "baseColorFactor": [0.5, 0.5, 0.5, 1],
-                "metallicFactor": 0.5,
-                "roughnessFactor": 0.5,
-                "metallicRoughnessTexture": {"index": 0}
-            },
-            "extensions": {
-                "KHR_materials_ior": {"ior": 2.0},
-                "KHR_materials_specular": {"specularFactor": 0.5, "specularColorFactor": [1.0, 0.5, 0.25]}
-            }
-        }],
-        "extensionsUsed": ["KHR_materials_ior", "KHR_materials_specular"],
-        "textures": [{"source": 0}],
-        "images": [{"uri": "mr.png"}]
+    let material = json!({
+        "pbrMetallicRoughness": {
+            "baseColorFactor": [0.5, 0.5, 0.5, 1],
+            "metallicFactor": 0.5,
+            "roughnessFactor": 0.5,
+            "metallicRoughnessTexture": {"index": 0}
+        },
+        "extensions": {
+            "KHR_materials_ior": {"ior": 2.0},
+            "KHR_materials_specular": {"specularFactor": 0.5, "specularColorFactor": [1.0, 0.5, 0.25]}
+        }
     });
+    let mut document = quad_document(primitive, material, "mr.png");
+    document["extensionsUsed"] = json!(["KHR_materials_ior", "KHR_materials_specular"]);
     let scene = Scene::load(&builder.write(dir.path(), document)).unwrap();
     assert!(scene.warnings.iter().all(|w| w.contains("no emitters")), "{:?}", scene.warnings);
     let material = &scene.materials[0];
@@ -268,24 +279,24 @@ fn a_normal_mapped_surface_lets_no_light_through_from_behind() {
     let mut builder = Builder::default();
     let primitive = quad(&mut builder);
     for roughness in [0.2, 1.0] {
-        let document = json!({
-            "scenes": [{"nodes": [0]}],
-            "nodes": [{"mesh": 0}],
-            "meshes": [{"primitives": [primitive.clone()]}],
-            "materials": [{
-                "pbrMetallicRoughness": {"metallicFactor": 0.0, "roughnessFactor": roughness},
-                "normalTexture": {"index": 0}
-            }],
-            "textures": [{"source": 0}],
-            "images": [{"uri": "normal.png"}]
+        let material = json!({
+            "pbrMetallicRoughness": {"metallicFactor": 0.0, "roughnessFactor": roughness},
+            "normalTexture": {"index": 0}
         });
+        let document = quad_document(primitive.clone(), material, "normal.png");
         let mut scene = Scene::load(&builder.clone().write(dir.path(), document)).unwrap();
         let environment = dir.path().join("sun.toml");
         std::fs::write(&environment, "[sun]\ndirection = [0.7, 0, -0.714]\nirradiance = [5, 5, 5]\n").unwrap();
         scene.set_environment_file(&environment).unwrap();
         let renderer = Renderer::new(&scene);
-        let integrator =
-            render::integrator::Integrator { scene: &scene, bvh: &renderer.bvh, lights: &renderer.lights, max_bounces: 1, materials: Default::default(), masking: Default::default() };
+        let integrator = render::integrator::Integrator {
+            scene: &scene,
+            bvh: &renderer.bvh,
+            lights: &renderer.lights,
+            max_bounces: 1,
+            materials: Default::default(),
+            masking: Default::default(),
+        };
         for sample in 0..2000 {
             let mut sampler = render::sampler::Sampler::new(1, 0, 0, sample);
             let origin = Vec3::new(-0.3, 0.2, 2.0);
@@ -331,8 +342,14 @@ fn an_alpha_masked_quad_casts_shadow_only_where_it_is_opaque() {
         .unwrap();
     scene.set_environment_file(&environment).unwrap();
     let renderer = Renderer::new(&scene);
-    let integrator =
-        render::integrator::Integrator { scene: &scene, bvh: &renderer.bvh, lights: &renderer.lights, max_bounces: 0, materials: Default::default(), masking: Default::default() };
+    let integrator = render::integrator::Integrator {
+        scene: &scene,
+        bvh: &renderer.bvh,
+        lights: &renderer.lights,
+        max_bounces: 0,
+        materials: Default::default(),
+        masking: Default::default(),
+    };
     // Look at the floor from between the mask and the floor, straight down -Z.
     let radiance = |x: f32| {
         let mut sampler = render::sampler::Sampler::new(1, 0, 0, 0);
@@ -493,7 +510,16 @@ fn every_shared_asset_loads_and_renders() {
         let scene = Scene::load(&file).unwrap_or_else(|err| panic!("{err}"));
         let pose = scene.camera_path().at(0);
         let renderer = Renderer::new(&scene);
-        let settings = RenderSettings { width: 64, height: 64, spp: 4, seed: 1, max_bounces: 1, aovs_only: false, materials: Default::default(), masking: Default::default() };
+        let settings = RenderSettings {
+            width: 64,
+            height: 64,
+            spp: 4,
+            seed: 1,
+            max_bounces: 1,
+            aovs_only: false,
+            materials: Default::default(),
+            masking: Default::default(),
+        };
         let rendered = renderer.render_frame(&Camera::new(pose, 64, 64), 0, &settings, &AtomicU64::new(0));
         assert_eq!(rendered.nonfinite_samples, 0, "{}", file.display());
         let emissive = scene.materials.iter().filter(|m| m.is_emissive()).count();
@@ -528,7 +554,16 @@ fn a_gltf_scene_and_its_obj_export_render_the_same_image() {
     assert_eq!(outside.len(), gltf_scene.textures.len(), "{outside:?}");
     assert_eq!(obj_scene.triangles.len(), gltf_scene.triangles.len());
     let pose = gltf_scene.camera_path().at(60);
-    let settings = RenderSettings { width: 48, height: 48, spp: 8, seed: 3, max_bounces: 1, aovs_only: false, materials: Default::default(), masking: Default::default() };
+    let settings = RenderSettings {
+        width: 48,
+        height: 48,
+        spp: 8,
+        seed: 3,
+        max_bounces: 1,
+        aovs_only: false,
+        materials: Default::default(),
+        masking: Default::default(),
+    };
     let render = |scene: &Scene| {
         let renderer = Renderer::new(scene);
         renderer.render_frame(&Camera::new(pose, 48, 48), 60, &settings, &AtomicU64::new(0)).frame

@@ -174,7 +174,8 @@ fn convert_material(
         result.roughness = (2.0 / (exponent + 2.0)).sqrt().sqrt();
         result.specular_f0 = specular;
         result.specular_weight = 1.0;
-        result.specular_color_texture = texture(&material.specular_texture, TextureChannel::Rgb, "its Ks alone", warnings);
+        result.specular_color_texture =
+            texture(&material.specular_texture, TextureChannel::Rgb, "its Ks alone", warnings);
     }
     if let Some(mode @ (4 | 6 | 7 | 9)) = material.illumination_model {
         warnings.push(format!(
@@ -204,7 +205,12 @@ fn convert_material(
 /// The `-bm` option of a texture statement: the bump or normal map's scale.
 fn bump_multiplier(statement: &str) -> f32 {
     let words: Vec<&str> = statement.split_whitespace().collect();
-    words.iter().position(|&word| word == "-bm").and_then(|i| words.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(1.0)
+    words
+        .iter()
+        .position(|&word| word == "-bm")
+        .and_then(|i| words.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1.0)
 }
 
 /// Decodes each image file once, however many materials use it.

@@ -79,8 +79,9 @@ pub fn generate(folder: &Path) -> Result<usize> {
     let bark_material = gltf.material(MaterialSpec::textured("bark", "bark.png"));
     let pot_material = gltf.material(MaterialSpec::textured("pot", "pot.png"));
     let iron_material = gltf.material(MaterialSpec::plain("wrought iron", [0.53, 0.51, 0.49]).metal(0.35));
-    let leaf_materials = ["leaf.png", "leaf-light.png"]
-        .map(|file| gltf.material(MaterialSpec { alpha_mask: true, ..MaterialSpec::textured(file, file).glossy(0.55) }));
+    let leaf_materials = ["leaf.png", "leaf-light.png"].map(|file| {
+        gltf.material(MaterialSpec { alpha_mask: true, ..MaterialSpec::textured(file, file).glossy(0.55) })
+    });
 
     // Floor and four walls, each with two doorways, and a dark doorway recess.
     let mut floor = Mesh::default();

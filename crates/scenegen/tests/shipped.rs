@@ -47,8 +47,16 @@ fn shipped_scenes_load_with_their_sizes_lights_and_camera_paths() {
         );
         // It renders: a lit, finite frame.
         let renderer = render::Renderer::new(&scene);
-        let settings =
-            render::RenderSettings { width: 16, height: 16, spp: 2, seed: 1, max_bounces: 1, aovs_only: false, materials: Default::default(), masking: Default::default() };
+        let settings = render::RenderSettings {
+            width: 16,
+            height: 16,
+            spp: 2,
+            seed: 1,
+            max_bounces: 1,
+            aovs_only: false,
+            materials: Default::default(),
+            masking: Default::default(),
+        };
         let view = render::camera::Camera::new(camera.at(0), 16, 16);
         let rendered = renderer.render_frame(&view, 0, &settings, &std::sync::atomic::AtomicU64::new(0));
         let mean = rendered.frame.color.iter().flatten().sum::<f32>() / (16 * 16 * 3) as f32;
