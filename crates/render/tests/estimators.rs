@@ -313,3 +313,78 @@ fn punctual_lights_give_the_inverse_square_and_cosine_laws() {
     assert!(ramp > 0.0 && ramp < 1.0, "the receiver sits in the spot's falloff band: {ramp}");
     assert!((mean - expected).abs() / expected < 0.01, "{mean} vs {expected}");
 }
+
+/// A white furnace through the integrator: a plane of white metal (or white
+/// dielectric) under a uniform unit sky, direct light only, seen along one
+/// direction. Light sampling and BSDF sampling, weighed by MIS, must sum to
+/// the BSDF's directional albedo, which quadrature of its `eval` gives; the
+/// white dielectric's is 1.
+#[test]
+fn a_glossy_plane_under_a_unit_sky_reflects_its_directional_albedo() {
+    use render::bsdf::Bsdf;
+    let ground = quad(
+        [
+            Vec3::new(-50.0, 0.0, -50.0),
+            Vec3::new(-50.0, 0.0, 50.0),
+            Vec3::new(50.0, 0.0, 50.0),
+            Vec3::new(50.0, 0.0, -50.0),
+        ],
+        0,
+    )
+    .to_vec();
+    let cos_o = 0.5f32;
+    let outgoing = Vec3::new((1.0 - cos_o * cos_o).sqrt(), cos_o, 0.0);
+    for (metallic, roughness) in [(1.0f32, 0.3f32), (1.0, 0.7), (0.0, 0.3)] {
+        let material = Material {
+            base_color: Vec3::ONE,
+            metallic,
+            roughness,
+            specular_weight: 1.0,
+            ..Material::fallback("white")
+        };
+        let scene =
+            scene(ground.clone(), vec![material], Environment { sky: Some(Vec3::ONE), ..Environment::default() });
+        let renderer = Renderer::new(&scene);
+        let integrator = render::integrator::Integrator {
+            scene: &scene,
+            bvh: &renderer.bvh,
+            lights: &renderer.lights,
+            max_bounces: 0,
+            materials: Default::default(),
+            masking: Default::default(),
+        };
+        let count = 40_000;
+        let (mut sum, mut sum2) = (0.0f64, 0.0f64);
+        for sample in 0..count {
+            let mut sampler = render::sampler::Sampler::new(5, 0, 0, sample);
+            let value = f64::from(integrator.sample(outgoing, -outgoing, &mut sampler).radiance.x);
+            sum += value;
+            sum2 += value * value;
+        }
+        let mean = sum / f64::from(count);
+        let standard_error = ((sum2 / f64::from(count) - mean * mean) / f64::from(count)).sqrt();
+
+        let reflectance = render::material::reflectance(&scene.materials[0], &[], [Vec2::ZERO; 2]);
+        let bsdf = Bsdf::new(Vec3::Y, reflectance, Default::default());
+        let (steps_theta, steps_phi) = (1000, 2000);
+        let mut albedo = 0.0f64;
+        for i in 0..steps_theta {
+            let theta = (i as f32 + 0.5) / steps_theta as f32 * std::f32::consts::FRAC_PI_2;
+            for j in 0..steps_phi {
+                let phi = (j as f32 + 0.5) / steps_phi as f32 * std::f32::consts::TAU;
+                let wi = Vec3::new(theta.sin() * phi.cos(), theta.cos(), theta.sin() * phi.sin());
+                albedo += f64::from(bsdf.eval(outgoing, wi).0.x * wi.y * theta.sin());
+            }
+        }
+        albedo *=
+            f64::from(std::f32::consts::FRAC_PI_2 / steps_theta as f32 * std::f32::consts::TAU / steps_phi as f32);
+        assert!(
+            (mean - albedo).abs() < 4.0 * standard_error + 2e-3,
+            "metallic {metallic}, roughness {roughness}: integrator {mean} vs albedo {albedo} (standard error {standard_error})"
+        );
+        assert!(mean < 1.0 + 4.0 * standard_error, "metallic {metallic}, roughness {roughness}: {mean}");
+        if metallic == 0.0 {
+            assert!((albedo - 1.0).abs() < 1e-2, "a white dielectric reflects all: {albedo}");
+        }
+    }
+}
