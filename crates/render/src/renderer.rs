@@ -88,6 +88,11 @@ impl<'a> Renderer<'a> {
         Self { scene, bvh: Bvh::build(scene), lights: Lights::new(scene) }
     }
 
+    /// The path tracer over this scene, its BVH and its lights.
+    pub fn integrator(&self, max_bounces: u32, materials: Materials, masking: Masking) -> Integrator<'_> {
+        Integrator { scene: self.scene, bvh: &self.bvh, lights: &self.lights, max_bounces, materials, masking }
+    }
+
     /// Renders one frame; `paths_done` is advanced by each tile's paths as it finishes.
     pub fn render_frame(
         &self,
@@ -96,14 +101,7 @@ impl<'a> Renderer<'a> {
         settings: &RenderSettings,
         paths_done: &AtomicU64,
     ) -> RenderedFrame {
-        let integrator = Integrator {
-            scene: self.scene,
-            bvh: &self.bvh,
-            lights: &self.lights,
-            max_bounces: settings.max_bounces,
-            materials: settings.materials,
-            masking: settings.masking,
-        };
+        let integrator = self.integrator(settings.max_bounces, settings.materials, settings.masking);
         let (width, height) = (settings.width, settings.height);
         let tiles: Vec<(u32, u32)> = (0..height.div_ceil(TILE))
             .flat_map(|ty| (0..width.div_ceil(TILE)).map(move |tx| (tx * TILE, ty * TILE)))

@@ -42,6 +42,17 @@ fn inward_cube(material: u32) -> Vec<Triangle> {
     triangles
 }
 
+/// A 100 m square at y = 0 facing +Y, of material 0.
+fn ground_plane() -> Vec<Triangle> {
+    let corners = [
+        Vec3::new(-50.0, 0.0, -50.0),
+        Vec3::new(-50.0, 0.0, 50.0),
+        Vec3::new(50.0, 0.0, 50.0),
+        Vec3::new(50.0, 0.0, -50.0),
+    ];
+    quad(corners, 0).to_vec()
+}
+
 fn scene(triangles: Vec<Triangle>, materials: Vec<Material>, environment: Environment) -> Scene {
     Scene {
         source: PathBuf::from("test"),
@@ -106,16 +117,7 @@ fn closed_emitting_box_matches_the_furnace_series() {
 #[test]
 fn plane_under_a_uniform_sky_reflects_albedo_times_sky() {
     let (albedo, sky) = (0.5f32, 1.5f32);
-    let ground = quad(
-        [
-            Vec3::new(-50.0, 0.0, -50.0),
-            Vec3::new(-50.0, 0.0, 50.0),
-            Vec3::new(50.0, 0.0, 50.0),
-            Vec3::new(50.0, 0.0, -50.0),
-        ],
-        0,
-    )
-    .to_vec();
+    let ground = ground_plane();
     let material = Material { base_color: Vec3::splat(albedo), ..Material::fallback("ground") };
     let scene = scene(ground, vec![material], Environment { sky: Some(Vec3::splat(sky)), ..Environment::default() });
     let pose = CameraPose {
@@ -160,14 +162,7 @@ fn floor_close_below_a_square_emitter_matches_the_view_factor() {
     ];
     let scene = scene([floor, emitter].concat(), materials, Environment::default());
     let renderer = Renderer::new(&scene);
-    let integrator = render::integrator::Integrator {
-        scene: &scene,
-        bvh: &renderer.bvh,
-        lights: &renderer.lights,
-        max_bounces: 0,
-        materials: Default::default(),
-        masking: Default::default(),
-    };
+    let integrator = renderer.integrator(0, Default::default(), Default::default());
     let samples = 50_000;
     let origin = Vec3::new(0.0, 0.5 * height, 0.0);
     let mean: f32 = (0..samples)
@@ -284,14 +279,7 @@ fn punctual_lights_give_the_inverse_square_and_cosine_laws() {
     let environment = Environment { lights: vec![point, spot, directional], ..Environment::default() };
     let scene = scene(floor, vec![material], environment);
     let renderer = Renderer::new(&scene);
-    let integrator = render::integrator::Integrator {
-        scene: &scene,
-        bvh: &renderer.bvh,
-        lights: &renderer.lights,
-        max_bounces: 0,
-        materials: Default::default(),
-        masking: Default::default(),
-    };
+    let integrator = renderer.integrator(0, Default::default(), Default::default());
 
     let receiver = Vec3::ZERO;
     let to_point = Vec3::new(1.0, 2.0, 0.0) - receiver;
@@ -322,16 +310,7 @@ fn punctual_lights_give_the_inverse_square_and_cosine_laws() {
 #[test]
 fn a_glossy_plane_under_a_unit_sky_reflects_its_directional_albedo() {
     use render::bsdf::Bsdf;
-    let ground = quad(
-        [
-            Vec3::new(-50.0, 0.0, -50.0),
-            Vec3::new(-50.0, 0.0, 50.0),
-            Vec3::new(50.0, 0.0, 50.0),
-            Vec3::new(50.0, 0.0, -50.0),
-        ],
-        0,
-    )
-    .to_vec();
+    let ground = ground_plane();
     let cos_o = 0.5f32;
     let outgoing = Vec3::new((1.0 - cos_o * cos_o).sqrt(), cos_o, 0.0);
     for (metallic, roughness) in [(1.0f32, 0.3f32), (1.0, 0.7), (0.0, 0.3)] {
@@ -345,14 +324,7 @@ fn a_glossy_plane_under_a_unit_sky_reflects_its_directional_albedo() {
         let scene =
             scene(ground.clone(), vec![material], Environment { sky: Some(Vec3::ONE), ..Environment::default() });
         let renderer = Renderer::new(&scene);
-        let integrator = render::integrator::Integrator {
-            scene: &scene,
-            bvh: &renderer.bvh,
-            lights: &renderer.lights,
-            max_bounces: 0,
-            materials: Default::default(),
-            masking: Default::default(),
-        };
+        let integrator = renderer.integrator(0, Default::default(), Default::default());
         let count = 40_000;
         let (mut sum, mut sum2) = (0.0f64, 0.0f64);
         for sample in 0..count {

@@ -289,14 +289,7 @@ fn a_normal_mapped_surface_lets_no_light_through_from_behind() {
         std::fs::write(&environment, "[sun]\ndirection = [0.7, 0, -0.714]\nirradiance = [5, 5, 5]\n").unwrap();
         scene.set_environment_file(&environment).unwrap();
         let renderer = Renderer::new(&scene);
-        let integrator = render::integrator::Integrator {
-            scene: &scene,
-            bvh: &renderer.bvh,
-            lights: &renderer.lights,
-            max_bounces: 1,
-            materials: Default::default(),
-            masking: Default::default(),
-        };
+        let integrator = renderer.integrator(1, Default::default(), Default::default());
         for sample in 0..2000 {
             let mut sampler = render::sampler::Sampler::new(1, 0, 0, sample);
             let origin = Vec3::new(-0.3, 0.2, 2.0);
@@ -342,14 +335,7 @@ fn an_alpha_masked_quad_casts_shadow_only_where_it_is_opaque() {
         .unwrap();
     scene.set_environment_file(&environment).unwrap();
     let renderer = Renderer::new(&scene);
-    let integrator = render::integrator::Integrator {
-        scene: &scene,
-        bvh: &renderer.bvh,
-        lights: &renderer.lights,
-        max_bounces: 0,
-        materials: Default::default(),
-        masking: Default::default(),
-    };
+    let integrator = renderer.integrator(0, Default::default(), Default::default());
     // Look at the floor from between the mask and the floor, straight down -Z.
     let radiance = |x: f32| {
         let mut sampler = render::sampler::Sampler::new(1, 0, 0, 0);
