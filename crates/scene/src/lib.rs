@@ -332,6 +332,21 @@ impl Scene {
                     ),
                 ));
             }
+            let scale = material.normal_texture.map_or(1.0, |map| map.scale);
+            let glossy = [material.metallic, material.roughness, material.specular_weight, scale];
+            if glossy.iter().chain(&material.specular_f0.to_array()).any(|v| !v.is_finite()) {
+                return Err(SceneError::invalid(
+                    geometry_path,
+                    format!(
+                        "material `{name}` has a value that is not a finite number (metallic {}, roughness {}, \
+                         specular f0 {:?}, specular weight {}, normal scale {scale})",
+                        material.metallic,
+                        material.roughness,
+                        material.specular_f0.to_array(),
+                        material.specular_weight
+                    ),
+                ));
+            }
             if material.emission.min_element() < 0.0 || material.emission.max_element() > MAX_EMISSION {
                 return Err(SceneError::invalid(
                     geometry_path,

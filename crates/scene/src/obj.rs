@@ -285,6 +285,8 @@ mod tests {
             ("Kd 0.5 0.5 0.5\nKe 1e39 1 1", "not a finite number"),
             ("Kd 0.5 0.5 0.5\nKe 1e20 1 1", "emission must lie in"),
             ("Kd 0.5 0.5 0.5\nKe -1 2 2", "emission must lie in"),
+            ("Kd 0.5 0.5 0.5\nPr nan", "not a finite number"),
+            ("Kd 0.5 0.5 0.5\nKs inf 0 0", "not a finite number"),
         ] {
             write(dir.path(), "quad.mtl", &format!("newmtl lamp\n{mtl}\n"));
             let err = crate::Scene::load(&obj).err().unwrap_or_else(|| panic!("{mtl:?} accepted")).to_string();
