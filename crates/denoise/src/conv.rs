@@ -1,31 +1,29 @@
-//! The network's 3x3 convolutions (stride 1, zero padding 1), with a faster
-//! implementation for the flex CPU backend, through burn's backend-extension
-//! API.
+//! The network's 3x3 convolutions (stride 1, zero padding 1) over
+//! channels-last activations ([batch, height, width, channels]), each fused
+//! with its bias, its activation and, for a convolution over a concatenation,
+//! the sum over the concatenation's parts; on the flex CPU backend through
+//! sppkit's own kernels ([`kernels`]), by burn's backend-extension API with a
+//! hand-written backward.
 //!
 //! burn 0.22's flex convolution copies its input into an im2col matrix with
-//! scalar loops, computes the input gradient through a scalar col2im, and
-//! computes the weight gradient as a convolution with the output gradient as
-//! its kernel (burn-backend's default): most of a training step went there
-//! (bench/README.md). Here a convolution is three matrix products over one
-//! padded channels-last copy of the input, no im2col: with the input laid out
-//! as rows of (pixel, channel) and every image row padded by one pixel on each
-//! side, the 3 x C inputs of kernel row `ky` at output pixel `q` are the 3C
-//! consecutive values starting at pixel `q + ky * padded_width`, so each
-//! kernel row is one strided product of the `gemm` crate (the one flex uses)
-//! over all pixels of the batch at once. Positions in the padding columns are
-//! computed and dropped. The input gradient is the same convolution of the
-//! output gradient with the flipped, transposed kernel; the weight gradient is
-//! three products with the pixels as the inner dimension.
+//! scalar loops and computes the weight gradient as a convolution with the
+//! output gradient as its kernel; an earlier sppkit convolution used three
+//! `gemm` products per convolution over a padded copy of its input, and spent
+//! a fifth of a training step packing matrices and another fifth converting
+//! layouts, zeroing buffers and applying biases and activations as separate
+//! tensor operations (bench/README.md). Here the activations stay
+//! channels-last from layer to layer, and one pass computes a layer's output.
 //!
-//! Other backends (cuda, wgpu) use burn's `conv2d`.
+//! Other backends (cuda, wgpu) use burn's `conv2d`, between permutations to
+//! and from its channels-first layout.
 
-use std::borrow::Cow;
+pub mod kernels;
 
+use burn::backend::autodiff::NodeId;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
-use burn::backend::ops::ModuleOps;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Backend, Dispatch, Flex, TensorMetadata, backend_extension};
 use burn::tensor::ops::ConvOptions;
@@ -33,52 +31,94 @@ use burn::tensor::{DType, Tensor, TensorData};
 use burn_flex::FlexTensor;
 use rayon::prelude::*;
 
-fn options() -> ConvOptions<2> {
-    ConvOptions::new([1, 1], [1, 1], [1, 1], 1)
+use kernels::{Image, PackedWeights, Part};
+
+/// What follows a convolution.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Activation {
+    /// max(v, 0.01 v), the study's.
+    LeakyRelu,
+    /// None (the network's output layer).
+    Linear,
 }
 
-/// A 3x3 convolution, stride 1, zero padding 1, no bias:
-/// x [B, C_in, H, W], weight [C_out, C_in, 3, 3] -> [B, C_out, H, W].
-pub fn conv3x3(x: Tensor<4>, weight: Tensor<4>) -> Tensor<4> {
-    if crate::is_flex(&x.device()) {
-        Tensor::from_dispatch(<Dispatch as Conv3x3Backend>::conv3x3(x.into_dispatch(), weight.into_dispatch()))
-    } else {
-        burn::tensor::module::conv2d(x, weight, None, options())
+impl Activation {
+    /// The activation's slope below zero: it is v for v > 0 and this times v
+    /// otherwise.
+    fn negative_slope(self) -> f32 {
+        match self {
+            Activation::LeakyRelu => 0.01,
+            Activation::Linear => 1.0,
+        }
     }
+}
+
+/// activation(sum over parts of conv3x3(x, weight) + bias): each part an
+/// input x [B, H, W, C_k] (channels last) and its weights [C_out, C_k, 3, 3];
+/// the output is [B, H, W, C_out]. Two parts are a convolution over the
+/// concatenation of their inputs along the channels, without the
+/// concatenation.
+pub fn conv3x3(parts: Vec<(Tensor<4>, Tensor<4>)>, bias: Tensor<1>, activation: Activation) -> Tensor<4> {
+    let slope = activation.negative_slope();
+    if crate::is_flex(&bias.device()) {
+        let mut parts = parts.into_iter().map(|(x, weight)| (x.into_dispatch(), weight.into_dispatch()));
+        let bias = bias.into_dispatch();
+        let output = match (parts.next(), parts.next(), parts.next()) {
+            (Some((x, weight)), None, None) => <Dispatch as Conv3x3Backend>::conv3x3(x, weight, bias, slope),
+            (Some((x, weight)), Some((second_x, second_weight)), None) => {
+                <Dispatch as Conv3x3Backend>::conv3x3_sum(x, weight, second_x, second_weight, bias, slope)
+            }
+            _ => panic!("a convolution over one or two parts"),
+        };
+        return Tensor::from_dispatch(output);
+    }
+    let options = ConvOptions::new([1, 1], [1, 1], [1, 1], 1);
+    let channels = bias.dims()[0];
+    let sum = parts
+        .into_iter()
+        .map(|(x, weight)| burn::tensor::module::conv2d(x.permute([0, 3, 1, 2]), weight, None, options.clone()))
+        .reduce(|a, b| a + b)
+        .expect("a convolution has at least one part");
+    let y = sum + bias.reshape([1, channels, 1, 1]);
+    let y = match activation {
+        Activation::LeakyRelu => burn::tensor::activation::leaky_relu(y, f64::from(slope)),
+        Activation::Linear => y,
+    };
+    y.permute([0, 2, 3, 1])
 }
 
 #[backend_extension(Flex, Autodiff)]
 pub trait Conv3x3Backend: Backend {
-    fn conv3x3(x: FloatTensor<Self>, weight: FloatTensor<Self>) -> FloatTensor<Self> {
-        Self::conv2d(x, weight, None, options())
-    }
-
-    fn conv3x3_input_grad(
+    /// One part.
+    fn conv3x3(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
-        output_grad: FloatTensor<Self>,
-    ) -> FloatTensor<Self> {
-        Self::conv2d_x_backward(x, weight, output_grad, options())
-    }
+        bias: FloatTensor<Self>,
+        negative_slope: f32,
+    ) -> FloatTensor<Self>;
 
-    fn conv3x3_weight_grad(
+    /// Two parts.
+    fn conv3x3_sum(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
-        output_grad: FloatTensor<Self>,
-    ) -> FloatTensor<Self> {
-        Self::conv2d_weight_backward(x, weight, output_grad, options())
-    }
+        second_x: FloatTensor<Self>,
+        second_weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        negative_slope: f32,
+    ) -> FloatTensor<Self>;
 }
 
-/// f32 values of a flex tensor in row-major order, or `None` for other dtypes.
-fn flex_values(tensor: &FlexTensor) -> Option<Cow<'_, [f32]>> {
-    if tensor.dtype() != DType::F32 {
-        return None;
+/// The f32 values of a flex tensor in row-major order, copied only if it is
+/// not laid out contiguously. The network runs in f32 on flex
+/// ([`crate::model::Precision::runs_on`]).
+fn flex_values(tensor: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
+    assert_eq!(tensor.dtype(), DType::F32, "the flex convolution runs in f32");
+    match tensor.as_slice::<f32>() {
+        Some(values) => std::borrow::Cow::Borrowed(values),
+        None => std::borrow::Cow::Owned(
+            tensor.to_contiguous().as_slice::<f32>().expect("contiguous f32 after the copy").to_vec(),
+        ),
     }
-    Some(match tensor.as_slice::<f32>() {
-        Some(values) => Cow::Borrowed(values),
-        None => Cow::Owned(tensor.to_contiguous().as_slice::<f32>()?.to_vec()),
-    })
 }
 
 fn dims4(tensor: &FlexTensor) -> [usize; 4] {
@@ -86,281 +126,215 @@ fn dims4(tensor: &FlexTensor) -> [usize; 4] {
     [shape[0], shape[1], shape[2], shape[3]]
 }
 
-fn flex_tensor(values: Vec<f32>, shape: [usize; 4]) -> FlexTensor {
+fn flex_tensor(values: Vec<f32>, shape: Vec<usize>) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(values, shape))
 }
 
+/// One part of a convolution, as flex tensors: an input and its weights.
+struct FlexPart<'a> {
+    x: &'a FlexTensor,
+    weight: &'a FlexTensor,
+}
+
+/// The forward pass over any number of parts.
+fn flex_forward(parts: &[FlexPart], bias: &FlexTensor, slope: f32) -> FlexTensor {
+    let bias = flex_values(bias);
+    let values: Vec<_> = parts.iter().map(|part| (flex_values(part.x), flex_values(part.weight))).collect();
+    let weights: Vec<_> = parts
+        .iter()
+        .zip(&values)
+        .map(|(part, (_, weight))| {
+            let [out_channels, in_channels, _, _] = dims4(part.weight);
+            PackedWeights::new(weight, out_channels, in_channels)
+        })
+        .collect();
+    let kernel_parts: Vec<_> = parts
+        .iter()
+        .zip(&values)
+        .zip(&weights)
+        .map(|((part, (x, _)), weights)| Part { image: Image::new(x, dims4(part.x)), weights })
+        .collect();
+    let [batch, height, width, _] = dims4(parts[0].x);
+    flex_tensor(kernels::forward(&kernel_parts, &bias, slope), vec![batch, height, width, bias.len()])
+}
+
 impl Conv3x3Backend for Flex {
-    fn conv3x3(x: FloatTensor<Self>, weight: FloatTensor<Self>) -> FloatTensor<Self> {
-        match (flex_values(&x), flex_values(&weight)) {
-            (Some(x_values), Some(weight_values)) => {
-                let [batch, _, height, width] = dims4(&x);
-                let out_channels = dims4(&weight)[0];
-                let y = forward(&x_values, dims4(&x), &weight_values, out_channels);
-                flex_tensor(y, [batch, out_channels, height, width])
-            }
-            _ => Self::conv2d(x, weight, None, options()),
-        }
+    fn conv3x3(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, negative_slope: f32) -> FlexTensor {
+        flex_forward(&[FlexPart { x: &x, weight: &weight }], &bias, negative_slope)
     }
 
-    fn conv3x3_input_grad(
-        x: FloatTensor<Self>,
-        weight: FloatTensor<Self>,
-        output_grad: FloatTensor<Self>,
-    ) -> FloatTensor<Self> {
-        match (flex_values(&weight), flex_values(&output_grad)) {
-            (Some(weight_values), Some(grad_values)) => {
-                let dims = dims4(&x);
-                let [out_channels, in_channels, _, _] = dims4(&weight);
-                let adjoint = flipped_transposed(&weight_values, out_channels, in_channels);
-                let grad = forward(&grad_values, dims4(&output_grad), &adjoint, in_channels);
-                flex_tensor(grad, dims)
+    fn conv3x3_sum(
+        x: FlexTensor,
+        weight: FlexTensor,
+        second_x: FlexTensor,
+        second_weight: FlexTensor,
+        bias: FlexTensor,
+        negative_slope: f32,
+    ) -> FlexTensor {
+        let parts = [FlexPart { x: &x, weight: &weight }, FlexPart { x: &second_x, weight: &second_weight }];
+        flex_forward(&parts, &bias, negative_slope)
+    }
+}
+
+/// The gradient before the activation, from the output y and its gradient:
+/// the activation's slope is 1 where y > 0 and `slope` elsewhere (y and the
+/// value before the activation have the same sign).
+fn before_activation(y: &FlexTensor, output_grad: FlexTensor, slope: f32) -> FlexTensor {
+    if slope == 1.0 {
+        return output_grad;
+    }
+    let y = flex_values(y);
+    let mut grad = flex_values(&output_grad).into_owned();
+    grad.par_chunks_mut(1 << 14).zip(y.par_chunks(1 << 14)).for_each(|(grad, y)| {
+        for (g, &v) in grad.iter_mut().zip(y) {
+            if v <= 0.0 {
+                *g *= slope;
             }
-            _ => Self::conv2d_x_backward(x, weight, output_grad, options()),
+        }
+    });
+    flex_tensor(grad, output_grad.shape().to_vec())
+}
+
+/// d loss / d bias: the gradient before the activation summed over pixels.
+fn bias_grad(grad: &[f32], channels: usize) -> Vec<f32> {
+    let mut sums = vec![0.0f32; channels];
+    for pixel in grad.chunks(channels) {
+        for (sum, value) in sums.iter_mut().zip(pixel) {
+            *sum += value;
         }
     }
+    sums
+}
 
-    fn conv3x3_weight_grad(
-        x: FloatTensor<Self>,
-        weight: FloatTensor<Self>,
-        output_grad: FloatTensor<Self>,
-    ) -> FloatTensor<Self> {
-        match (flex_values(&x), flex_values(&output_grad)) {
-            (Some(x_values), Some(grad_values)) => {
-                let dims = dims4(&weight);
-                flex_tensor(weight_grad(&x_values, dims4(&x), &grad_values, dims[0]), dims)
-            }
-            _ => Self::conv2d_weight_backward(x, weight, output_grad, options()),
-        }
+/// Registers the gradients of one part's input and weights, from the
+/// gradient before the activation.
+fn register_part_grads(
+    grads: &mut Gradients,
+    (x_node, weight_node): (Option<NodeId>, Option<NodeId>),
+    part: &FlexPart,
+    grad: &[f32],
+    grad_dims: [usize; 4],
+) {
+    let [out_channels, in_channels, _, _] = dims4(part.weight);
+    if let Some(node) = weight_node {
+        let x = flex_values(part.x);
+        let weight_grad = kernels::weight_grad(Image::new(&x, dims4(part.x)), grad, out_channels);
+        grads.register::<Flex>(node, flex_tensor(weight_grad, vec![out_channels, in_channels, 3, 3]));
+    }
+    if let Some(node) = x_node {
+        let adjoint = PackedWeights::adjoint(&flex_values(part.weight), out_channels, in_channels);
+        let zero_bias = vec![0.0f32; in_channels];
+        let parts = [Part { image: Image::new(grad, grad_dims), weights: &adjoint }];
+        let [batch, height, width, _] = grad_dims;
+        grads.register::<Flex>(
+            node,
+            flex_tensor(kernels::forward(&parts, &zero_bias, 1.0), vec![batch, height, width, in_channels]),
+        );
     }
 }
 
 #[derive(Debug)]
-struct Conv3x3Grad;
+struct ConvGrad {
+    slope: f32,
+}
 
-impl<B: Conv3x3Backend> Backward<B, 2> for Conv3x3Grad {
-    type State = (FloatTensor<B>, FloatTensor<B>);
+impl Backward<Flex, 3> for ConvGrad {
+    /// The input, the weights and the output.
+    type State = (FlexTensor, FlexTensor, FlexTensor);
 
-    fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
-        let [node_x, node_weight] = ops.parents;
-        let grad = grads.consume::<B>(&ops.node);
-        let (x, weight) = ops.state;
-        if let Some(node) = node_weight {
-            grads.register::<B>(node.id, B::conv3x3_weight_grad(x.clone(), weight.clone(), grad.clone()));
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
+        let [node_x, node_weight, node_bias] = ops.parents;
+        let (x, weight, y) = ops.state;
+        let grad = before_activation(&y, grads.consume::<Flex>(&ops.node), self.slope);
+        let (grad_dims, grad) = (dims4(&grad), flex_values(&grad));
+        if let Some(node) = node_bias {
+            grads.register::<Flex>(node.id, flex_tensor(bias_grad(&grad, grad_dims[3]), vec![grad_dims[3]]));
         }
-        if let Some(node) = node_x {
-            grads.register::<B>(node.id, B::conv3x3_input_grad(x, weight, grad));
-        }
+        register_part_grads(
+            grads,
+            (node_x.map(|n| n.id), node_weight.map(|n| n.id)),
+            &FlexPart { x: &x, weight: &weight },
+            &grad,
+            grad_dims,
+        );
     }
 }
 
-impl<B: Conv3x3Backend, C: CheckpointStrategy> Conv3x3Backend for Autodiff<B, C> {
-    fn conv3x3(x: FloatTensor<Self>, weight: FloatTensor<Self>) -> FloatTensor<Self> {
-        match Conv3x3Grad.prepare::<C>([x.node(), weight.node()]).compute_bound().stateful() {
+#[derive(Debug)]
+struct ConvSumGrad {
+    slope: f32,
+}
+
+impl Backward<Flex, 5> for ConvSumGrad {
+    /// Each part's input and weights, and the output.
+    type State = (FlexTensor, FlexTensor, FlexTensor, FlexTensor, FlexTensor);
+
+    fn backward(self, ops: Ops<Self::State, 5>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
+        let [node_x, node_weight, node_second_x, node_second_weight, node_bias] = ops.parents;
+        let (x, weight, second_x, second_weight, y) = ops.state;
+        let grad = before_activation(&y, grads.consume::<Flex>(&ops.node), self.slope);
+        let (grad_dims, grad) = (dims4(&grad), flex_values(&grad));
+        if let Some(node) = node_bias {
+            grads.register::<Flex>(node.id, flex_tensor(bias_grad(&grad, grad_dims[3]), vec![grad_dims[3]]));
+        }
+        register_part_grads(
+            grads,
+            (node_x.map(|n| n.id), node_weight.map(|n| n.id)),
+            &FlexPart { x: &x, weight: &weight },
+            &grad,
+            grad_dims,
+        );
+        let second = FlexPart { x: &second_x, weight: &second_weight };
+        register_part_grads(
+            grads,
+            (node_second_x.map(|n| n.id), node_second_weight.map(|n| n.id)),
+            &second,
+            &grad,
+            grad_dims,
+        );
+    }
+}
+
+impl<C: CheckpointStrategy> Conv3x3Backend for Autodiff<Flex, C> {
+    fn conv3x3(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        negative_slope: f32,
+    ) -> FloatTensor<Self> {
+        let slope = negative_slope;
+        match (ConvGrad { slope }).prepare::<C>([x.node(), weight.node(), bias.node()]).compute_bound().stateful() {
             OpsKind::Tracked(prep) => {
-                let (x, weight) = (x.into_primitive(), weight.into_primitive());
-                let output = B::conv3x3(x.clone(), weight.clone());
-                prep.finish((x, weight), output)
+                let (x, weight, bias) = (x.into_primitive(), weight.into_primitive(), bias.into_primitive());
+                let output = Flex::conv3x3(x.clone(), weight.clone(), bias, slope);
+                prep.finish((x, weight, output.clone()), output)
             }
-            OpsKind::UnTracked(prep) => prep.finish(B::conv3x3(x.into_primitive(), weight.into_primitive())),
-        }
-    }
-}
-
-/// The input of a convolution as rows of (pixel, channel), every image padded
-/// by one zero pixel on each side and one zero row above and below, and three
-/// zero rows after the last image, where the last padding pixels' products
-/// read.
-struct PaddedInput {
-    values: Vec<f32>,
-    padded_width: usize,
-    /// Pixels per image, padding included.
-    image_pixels: usize,
-    /// Pixels whose outputs are computed: all images, padding columns included.
-    output_pixels: usize,
-}
-
-impl PaddedInput {
-    fn new(x: &[f32], [batch, channels, height, width]: [usize; 4]) -> Self {
-        let padded_width = width + 2;
-        let image_rows = height + 2;
-        let rows = batch * image_rows + 3;
-        let mut values = vec![0.0f32; rows * padded_width * channels];
-        values.par_chunks_mut(padded_width * channels).enumerate().for_each(|(row, out)| {
-            let (image, image_row) = (row / image_rows, row % image_rows);
-            if image >= batch || image_row == 0 || image_row > height {
-                return;
-            }
-            let y = image_row - 1;
-            for channel in 0..channels {
-                let source = &x[((image * channels + channel) * height + y) * width..][..width];
-                for (column, &value) in source.iter().enumerate() {
-                    out[(column + 1) * channels + channel] = value;
-                }
-            }
-        });
-        let image_pixels = image_rows * padded_width;
-        Self { values, padded_width, image_pixels, output_pixels: batch * image_pixels }
-    }
-}
-
-fn parallelism() -> gemm::Parallelism {
-    gemm::Parallelism::Rayon(rayon::current_num_threads())
-}
-
-/// `weight` [C_out, C_in, 3, 3] as [C_out, ky, kx, C_in]: kernel row `ky` of
-/// output channel `o` is then 3 C_in consecutive values.
-fn taps_last(weight: &[f32], out_channels: usize, in_channels: usize) -> Vec<f32> {
-    let mut permuted = vec![0.0f32; weight.len()];
-    for o in 0..out_channels {
-        for i in 0..in_channels {
-            for tap in 0..9 {
-                permuted[(o * 9 + tap) * in_channels + i] = weight[(o * in_channels + i) * 9 + tap];
+            OpsKind::UnTracked(prep) => {
+                prep.finish(Flex::conv3x3(x.into_primitive(), weight.into_primitive(), bias.into_primitive(), slope))
             }
         }
     }
-    permuted
-}
 
-/// The kernel of the adjoint convolution: [C_in, C_out, 3, 3], flipped in
-/// both directions.
-fn flipped_transposed(weight: &[f32], out_channels: usize, in_channels: usize) -> Vec<f32> {
-    let mut adjoint = vec![0.0f32; weight.len()];
-    for o in 0..out_channels {
-        for i in 0..in_channels {
-            for tap in 0..9 {
-                adjoint[(i * out_channels + o) * 9 + (8 - tap)] = weight[(o * in_channels + i) * 9 + tap];
+    fn conv3x3_sum(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        second_x: FloatTensor<Self>,
+        second_weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        negative_slope: f32,
+    ) -> FloatTensor<Self> {
+        let slope = negative_slope;
+        let nodes = [x.node(), weight.node(), second_x.node(), second_weight.node(), bias.node()];
+        let (x, weight) = (x.into_primitive(), weight.into_primitive());
+        let (second_x, second_weight) = (second_x.into_primitive(), second_weight.into_primitive());
+        let bias = bias.into_primitive();
+        match (ConvSumGrad { slope }).prepare::<C>(nodes).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => {
+                let output =
+                    Flex::conv3x3_sum(x.clone(), weight.clone(), second_x.clone(), second_weight.clone(), bias, slope);
+                prep.finish((x, weight, second_x, second_weight, output.clone()), output)
             }
+            OpsKind::UnTracked(prep) => prep.finish(Flex::conv3x3_sum(x, weight, second_x, second_weight, bias, slope)),
         }
     }
-    adjoint
-}
-
-/// y [B, C_out, H, W] = conv3x3(x [B, C_in, H, W], weight [C_out, C_in, 3, 3]).
-fn forward(x: &[f32], dims: [usize; 4], weight: &[f32], out_channels: usize) -> Vec<f32> {
-    let [batch, in_channels, height, width] = dims;
-    let input = PaddedInput::new(x, dims);
-    let kernel = taps_last(weight, out_channels, in_channels);
-    let pixels = input.output_pixels;
-    let mut extended = vec![0.0f32; out_channels * pixels];
-    for ky in 0..3 {
-        // SAFETY: the destination is [C_out, pixels] (row stride `pixels`);
-        // the kernel row is [C_out, 3 C_in] inside `kernel` (row stride
-        // 9 C_in); the input block is [3 C_in, pixels] with pixel stride C_in
-        // starting at pixel `ky * padded_width`, whose last read, pixel
-        // `pixels - 1 + 2 * padded_width + 2`, lies inside the three zero rows
-        // `PaddedInput` adds after the last image.
-        unsafe {
-            gemm::gemm(
-                out_channels,
-                pixels,
-                3 * in_channels,
-                extended.as_mut_ptr(),
-                1,
-                pixels as isize,
-                ky > 0,
-                kernel.as_ptr().add(ky * 3 * in_channels),
-                1,
-                (9 * in_channels) as isize,
-                input.values.as_ptr().add(ky * input.padded_width * in_channels),
-                in_channels as isize,
-                1,
-                1.0,
-                1.0,
-                false,
-                false,
-                false,
-                parallelism(),
-            );
-        }
-    }
-    let mut y = vec![0.0f32; batch * out_channels * height * width];
-    y.par_chunks_mut(height * width).enumerate().for_each(|(plane, out)| {
-        let (image, channel) = (plane / out_channels, plane % out_channels);
-        let source = &extended[channel * pixels + image * input.image_pixels..];
-        for row in 0..height {
-            out[row * width..][..width].copy_from_slice(&source[row * input.padded_width..][..width]);
-        }
-    });
-    y
-}
-
-const WEIGHT_GRAD_PARTS: usize = 8;
-
-/// d loss / d weight [C_out, C_in, 3, 3] from the input x [B, C_in, H, W] and
-/// the output gradient [B, C_out, H, W].
-fn weight_grad(x: &[f32], dims: [usize; 4], output_grad: &[f32], out_channels: usize) -> Vec<f32> {
-    let [batch, in_channels, height, width] = dims;
-    let input = PaddedInput::new(x, dims);
-    let pixels = input.output_pixels;
-    // The output gradient on the padded pixel grid, zero in the padding, so
-    // the padding columns' outputs contribute nothing.
-    let mut extended = vec![0.0f32; out_channels * pixels];
-    extended.par_chunks_mut(pixels).enumerate().for_each(|(channel, out)| {
-        for image in 0..batch {
-            for row in 0..height {
-                let source = &output_grad[((image * out_channels + channel) * height + row) * width..][..width];
-                out[image * input.image_pixels + row * input.padded_width..][..width].copy_from_slice(source);
-            }
-        }
-    });
-    // The products are [C_out, 3 C_in] with all pixels as the inner
-    // dimension, too small to split across threads by rows and columns:
-    // split the pixels instead and add the parts. A fixed number of parts,
-    // added in order, keeps the sums the same for any number of threads.
-    let part_pixels = pixels.div_ceil(WEIGHT_GRAD_PARTS);
-    let kernel_size = out_channels * 9 * in_channels;
-    let partial: Vec<Vec<f32>> = (0..WEIGHT_GRAD_PARTS)
-        .into_par_iter()
-        .map(|part| {
-            let start = part * part_pixels;
-            let count = part_pixels.min(pixels.saturating_sub(start));
-            let mut kernel = vec![0.0f32; kernel_size];
-            if count == 0 {
-                return kernel;
-            }
-            for ky in 0..3 {
-                // SAFETY: the destination is kernel row `ky` of
-                // [C_out, ky, kx, C_in] (row stride 9 C_in); the left factor
-                // is columns start..start+count of [C_out, pixels]; the right
-                // factor is [count, 3 C_in] with pixel stride C_in starting at
-                // pixel `start + ky * padded_width`, inside the padded input
-                // as in `forward`.
-                unsafe {
-                    gemm::gemm(
-                        out_channels,
-                        3 * in_channels,
-                        count,
-                        kernel.as_mut_ptr().add(ky * 3 * in_channels),
-                        1,
-                        (9 * in_channels) as isize,
-                        false,
-                        extended.as_ptr().add(start),
-                        1,
-                        pixels as isize,
-                        input.values.as_ptr().add((start + ky * input.padded_width) * in_channels),
-                        1,
-                        in_channels as isize,
-                        0.0,
-                        1.0,
-                        false,
-                        false,
-                        false,
-                        gemm::Parallelism::None,
-                    );
-                }
-            }
-            kernel
-        })
-        .collect();
-    let mut grad = vec![0.0f32; kernel_size];
-    for o in 0..out_channels {
-        for tap in 0..9 {
-            for i in 0..in_channels {
-                let position = (o * 9 + tap) * in_channels + i;
-                grad[(o * in_channels + i) * 9 + tap] = partial.iter().map(|part| part[position]).sum();
-            }
-        }
-    }
-    grad
 }

@@ -8,28 +8,20 @@
 //! skip of its level and applies two 3x3 convolutions; a linear 3x3
 //! convolution maps level 0 to RGB. Leaky ReLU (0.01) follows every other
 //! convolution.
+//!
+//! Frames come in and go out channels-first ([batch, channels, height,
+//! width]); inside, the activations and the recurrent state are channels-last
+//! ([batch, height, width, channels]), the layout of sppkit's CPU convolution
+//! ([`crate::conv`]).
 
 use burn::module::{Module, Param};
-use burn::tensor::activation::relu;
-use burn::tensor::module::{interpolate, max_pool2d};
-use burn::tensor::ops::{InterpolateMode, InterpolateOptions, MaxPoolOptions};
 use burn::tensor::{Device, FloatDType, Tensor, TensorData};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
-use crate::conv::conv3x3;
-
-const LEAKY_SLOPE: f32 = 0.01;
-
-/// Leaky ReLU written as slope * x + (1 - slope) * relu(x): the same function,
-/// but about twice as fast through flex's backward pass as `leaky_relu`, whose
-/// gradient goes through a masked select (measured with
-/// `cargo bench -p denoise --bench step`).
-fn leaky_relu(x: Tensor<4>, slope: f32) -> Tensor<4> {
-    relu(x.clone()).mul_scalar(1.0 - slope) + x.mul_scalar(slope)
-}
+use crate::conv::{Activation, conv3x3};
 
 /// Which per-pixel buffers the network sees, besides de-modulated colour.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -300,24 +292,24 @@ pub struct Conv3x3 {
 }
 
 impl Conv3x3 {
-    /// In the input's floating-point type (see [`Precision`]).
-    fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+    /// activation(this convolution of x + the convolution `other` of its
+    /// input, if any), channels-last, in the input's floating-point type (see
+    /// [`Precision`]): `other` is the part of a convolution over a
+    /// concatenation that sees the concatenation's other part, without a bias
+    /// of its own.
+    fn forward(&self, x: Tensor<4>, other: Option<(&Conv3x3, Tensor<4>)>, activation: Activation) -> Tensor<4> {
         let dtype = x.dtype();
-        let y = conv3x3(x, self.weight.val().cast(dtype));
-        match &self.bias {
-            Some(bias) => {
-                let channels = bias.dims()[0];
-                y + bias.val().cast(dtype).reshape([1, channels, 1, 1])
-            }
-            None => y,
-        }
+        let bias = self.bias.as_ref().expect("the first part of a convolution holds its bias").val().cast(dtype);
+        let mut parts = vec![(x, self.weight.val().cast(dtype))];
+        parts.extend(other.map(|(conv, input)| (input, conv.weight.val().cast(dtype))));
+        conv3x3(parts, bias, activation)
     }
 }
 
 /// a1 = conv(x); a2 = conv(concat(a1, h)); h' = conv(a2) (Chaitanya et al.,
 /// Figure 3; without the last convolution h' = a2); the output is h'. The
-/// convolution over the concatenation is computed as conv_a(a1) + conv_h(h),
-/// which is the same function and skips the hidden half entirely at a
+/// convolution over the concatenation is computed in two parts, mix_input over
+/// a1 and mix_hidden over h, which skips the hidden half entirely at a
 /// sequence's first frame, where h = 0.
 #[derive(Module, Debug)]
 pub struct RecurrentBlock {
@@ -329,15 +321,10 @@ pub struct RecurrentBlock {
 
 impl RecurrentBlock {
     fn forward(&self, x: Tensor<4>, hidden: Option<Tensor<4>>) -> Tensor<4> {
-        let a1 = leaky_relu(self.input.forward(x), LEAKY_SLOPE);
-        let mixed = self.mix_input.forward(a1);
-        let mixed = match hidden {
-            Some(hidden) => mixed + self.mix_hidden.forward(hidden),
-            None => mixed,
-        };
-        let mixed = leaky_relu(mixed, LEAKY_SLOPE);
+        let a1 = self.input.forward(x, None, Activation::LeakyRelu);
+        let mixed = self.mix_input.forward(a1, hidden.map(|h| (&self.mix_hidden, h)), Activation::LeakyRelu);
         match &self.after_mix {
-            Some(conv) => leaky_relu(conv.forward(mixed), LEAKY_SLOPE),
+            Some(conv) => conv.forward(mixed, None, Activation::LeakyRelu),
             None => mixed,
         }
     }
@@ -349,8 +336,8 @@ pub struct EncoderLevel {
     recurrent: RecurrentBlock,
 }
 
-/// conv(concat(upsampled, skip)) computed as a sum of two convolutions, then a
-/// second convolution.
+/// conv(concat(upsampled, skip)) computed in two parts, then a second
+/// convolution.
 #[derive(Module, Debug)]
 pub struct DecoderLevel {
     mix_upsampled: Conv3x3,
@@ -423,7 +410,29 @@ impl Denoiser {
     }
 }
 
-/// The recurrent blocks' outputs of the previous frame, one per level.
+/// 2x2 max pooling, stride 2, of channels-last images.
+fn max_pool_2x2(x: Tensor<4>) -> Tensor<4> {
+    let [batch, height, width, channels] = x.dims();
+    x.reshape([batch * height / 2, 2, width / 2, 2 * channels])
+        .max_dim(1)
+        .reshape([batch * height / 2 * width / 2, 2, channels])
+        .max_dim(1)
+        .reshape([batch, height / 2, width / 2, channels])
+}
+
+/// Nearest-neighbour upsampling by 2 of channels-last images.
+fn upsample_2x(x: Tensor<4>) -> Tensor<4> {
+    let [batch, height, width, channels] = x.dims();
+    x.reshape([batch * height, 1, width, 1, channels]).expand([batch * height, 2, width, 2, channels]).reshape([
+        batch,
+        2 * height,
+        2 * width,
+        channels,
+    ])
+}
+
+/// The recurrent blocks' outputs of the previous frame, one per level
+/// (channels-last).
 pub type Hidden = Vec<Tensor<4>>;
 
 impl Denoiser {
@@ -440,25 +449,26 @@ impl Denoiser {
     pub fn forward_frame(&self, input: Tensor<4>, hidden: Option<Hidden>) -> (Tensor<4>, Hidden) {
         let mut previous = hidden.map(|h| h.into_iter());
         let mut skips = Vec::with_capacity(self.encoder.len());
-        let mut x = input;
+        let mut x = input.permute([0, 2, 3, 1]);
         for level in &self.encoder {
             for conv in &level.convs {
-                x = leaky_relu(conv.forward(x), LEAKY_SLOPE);
+                x = conv.forward(x, None, Activation::LeakyRelu);
             }
             let state = previous.as_mut().and_then(|h| h.next());
             let skip = level.recurrent.forward(x, state);
-            x = max_pool2d(skip.clone(), MaxPoolOptions::new([2, 2]));
+            x = max_pool_2x2(skip.clone());
             skips.push(skip);
         }
-        x = leaky_relu(self.bottleneck.forward(x), LEAKY_SLOPE);
+        x = self.bottleneck.forward(x, None, Activation::LeakyRelu);
         for (level, skip) in self.decoder.iter().zip(skips.iter().rev()) {
-            let upsampled =
-                interpolate(x, InterpolateOptions::new(InterpolateMode::Nearest).with_scale_factor([2.0, 2.0]));
-            let mixed = level.mix_upsampled.forward(upsampled) + level.mix_skip.forward(skip.clone());
-            x = leaky_relu(mixed, LEAKY_SLOPE);
-            x = leaky_relu(level.conv.forward(x), LEAKY_SLOPE);
+            let mixed = level.mix_upsampled.forward(
+                upsample_2x(x),
+                Some((&level.mix_skip, skip.clone())),
+                Activation::LeakyRelu,
+            );
+            x = level.conv.forward(mixed, None, Activation::LeakyRelu);
         }
-        (self.output.forward(x), skips)
+        (self.output.forward(x, None, Activation::Linear).permute([0, 3, 1, 2]), skips)
     }
 
     /// A sequence of frames from the hidden state `hidden` (zero if `None`);
@@ -493,19 +503,6 @@ mod tests {
         for config in variants {
             let built = config.init(1, &device).num_params() as u64;
             assert_eq!(config.parameter_count(), built, "{config:?}");
-        }
-    }
-
-    #[test]
-    fn leaky_relu_is_burns_leaky_relu() {
-        let device = Device::flex();
-        let values: Vec<f32> = (-50..50).map(|i| i as f32 * 0.37).collect();
-        let x = Tensor::<4>::from_data(TensorData::new(values, [1, 1, 10, 10]), &device);
-        let ours: Vec<f32> = leaky_relu(x.clone(), LEAKY_SLOPE).into_data().try_to_vec().unwrap();
-        let burns: Vec<f32> =
-            burn::tensor::activation::leaky_relu(x, f64::from(LEAKY_SLOPE)).into_data().try_to_vec().unwrap();
-        for (a, b) in ours.iter().zip(&burns) {
-            assert!((a - b).abs() <= 1e-6 * b.abs().max(1.0), "{a} vs {b}");
         }
     }
 }

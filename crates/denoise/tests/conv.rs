@@ -1,8 +1,11 @@
-//! The flex 3x3 convolution against a direct evaluation of the sum that
-//! defines it, forward and both gradients.
+//! The flex 3x3 convolution (channels-last, with its bias and activation, over
+//! one part or the two parts of a concatenation) against a direct evaluation
+//! of the sums that define it, forward and every gradient, and against burn's
+//! own `conv2d` and `leaky_relu`.
 
+use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Device, Tensor, TensorData};
-use denoise::conv::conv3x3;
+use denoise::conv::{Activation, conv3x3};
 
 fn values(count: usize, seed: u64) -> Vec<f32> {
     let mut state = seed;
@@ -27,16 +30,24 @@ impl Case {
         if row < 0 || column < 0 || row >= self.height as isize || column >= self.width as isize {
             return 0.0;
         }
-        x[((b * self.inputs + i) * self.height + row as usize) * self.width + column as usize]
+        x[((b * self.height + row as usize) * self.width + column as usize) * self.inputs + i]
     }
 
-    /// y[b, o, r, c] = sum over i, ky, kx of w[o, i, ky, kx] x[b, i, r + ky - 1, c + kx - 1].
+    fn g(&self, g: &[f32], b: usize, o: usize, row: usize, column: usize) -> f32 {
+        g[((b * self.height + row) * self.width + column) * self.outputs + o]
+    }
+
+    fn dims(&self, channels: usize) -> [usize; 4] {
+        [self.batch, self.height, self.width, channels]
+    }
+
+    /// y[b, r, c, o] = sum over i, ky, kx of w[o, i, ky, kx] x[b, r + ky - 1, c + kx - 1, i].
     fn direct(&self, x: &[f32], w: &[f32]) -> Vec<f32> {
         let mut y = Vec::new();
         for b in 0..self.batch {
-            for o in 0..self.outputs {
-                for r in 0..self.height as isize {
-                    for c in 0..self.width as isize {
+            for r in 0..self.height as isize {
+                for c in 0..self.width as isize {
+                    for o in 0..self.outputs {
                         let mut sum = 0.0f64;
                         for i in 0..self.inputs {
                             for ky in 0..3 {
@@ -65,7 +76,7 @@ impl Case {
                         for b in 0..self.batch {
                             for r in 0..self.height {
                                 for c in 0..self.width {
-                                    let gradient = g[((b * self.outputs + o) * self.height + r) * self.width + c];
+                                    let gradient = self.g(g, b, o, r, c);
                                     sum +=
                                         (gradient * self.x(x, b, i, r as isize + ky - 1, c as isize + kx - 1)) as f64;
                                 }
@@ -79,13 +90,13 @@ impl Case {
         grad
     }
 
-    /// d(sum y g)/dx[b, i, r, c] = sum over o, ky, kx of g[b, o, r - ky + 1, c - kx + 1] w[o, i, ky, kx].
+    /// d(sum y g)/dx[b, r, c, i] = sum over o, ky, kx of g[b, r - ky + 1, c - kx + 1, o] w[o, i, ky, kx].
     fn direct_input_grad(&self, w: &[f32], g: &[f32]) -> Vec<f32> {
         let mut grad = Vec::new();
         for b in 0..self.batch {
-            for i in 0..self.inputs {
-                for r in 0..self.height as isize {
-                    for c in 0..self.width as isize {
+            for r in 0..self.height as isize {
+                for c in 0..self.width as isize {
+                    for i in 0..self.inputs {
                         let mut sum = 0.0f64;
                         for o in 0..self.outputs {
                             for ky in 0..3isize {
@@ -94,8 +105,7 @@ impl Case {
                                     if gr < 0 || gc < 0 || gr >= self.height as isize || gc >= self.width as isize {
                                         continue;
                                     }
-                                    let gradient = g[((b * self.outputs + o) * self.height + gr as usize) * self.width
-                                        + gc as usize];
+                                    let gradient = self.g(g, b, o, gr as usize, gc as usize);
                                     sum += (gradient * w[((o * self.inputs + i) * 3 + ky as usize) * 3 + kx as usize])
                                         as f64;
                                 }
@@ -110,6 +120,20 @@ impl Case {
     }
 }
 
+/// Leaky ReLU (0.01) of `pre`, and its derivative at `pre` times `g`.
+fn leaky(pre: &[f32], g: &[f32]) -> (Vec<f32>, Vec<f32>) {
+    let slope = |v: f32| if v > 0.0 { 1.0 } else { 0.01 };
+    (pre.iter().map(|&v| slope(v) * v).collect(), pre.iter().zip(g).map(|(&v, &g)| slope(v) * g).collect())
+}
+
+fn with_bias(y: Vec<f32>, bias: &[f32]) -> Vec<f32> {
+    y.chunks(bias.len()).flat_map(|pixel| pixel.iter().zip(bias).map(|(v, b)| v + b)).collect()
+}
+
+fn bias_grad(g: &[f32], channels: usize) -> Vec<f32> {
+    (0..channels).map(|o| g.iter().skip(o).step_by(channels).map(|&v| v as f64).sum::<f64>() as f32).collect()
+}
+
 fn assert_close(what: &str, actual: &[f32], expected: &[f32]) {
     assert_eq!(actual.len(), expected.len(), "{what}: length");
     let scale = expected.iter().fold(1.0f32, |m, v| m.max(v.abs()));
@@ -122,46 +146,101 @@ fn tensor_values<const D: usize>(tensor: Tensor<D>) -> Vec<f32> {
     tensor.into_data().try_to_vec().unwrap()
 }
 
+fn tensor<const D: usize>(values: &[f32], shape: [usize; D], device: &Device) -> Tensor<D> {
+    Tensor::from_data(TensorData::new(values.to_vec(), shape), device)
+}
+
+const CASES: [Case; 4] = [
+    Case { batch: 2, inputs: 5, outputs: 7, height: 9, width: 13 },
+    Case { batch: 1, inputs: 3, outputs: 4, height: 1, width: 1 },
+    Case { batch: 3, inputs: 6, outputs: 32, height: 8, width: 2 },
+    Case { batch: 1, inputs: 33, outputs: 37, height: 5, width: 17 },
+];
+
 #[test]
 fn flex_convolution_and_its_gradients_match_the_direct_sums() {
-    let cases = [
-        Case { batch: 2, inputs: 5, outputs: 7, height: 9, width: 13 },
-        Case { batch: 1, inputs: 3, outputs: 4, height: 1, width: 1 },
-        Case { batch: 3, inputs: 6, outputs: 32, height: 8, width: 2 },
-        Case { batch: 1, inputs: 33, outputs: 3, height: 5, width: 17 },
-    ];
     let device = Device::flex().autodiff();
-    for (index, case) in cases.iter().enumerate() {
+    for (index, case) in CASES.iter().enumerate() {
         let seed = 10 * index as u64;
         let x = values(case.batch * case.inputs * case.height * case.width, seed);
         let w = values(case.outputs * case.inputs * 9, seed + 1);
         let g = values(case.batch * case.outputs * case.height * case.width, seed + 2);
-        let xt = Tensor::<4>::from_data(
-            TensorData::new(x.clone(), [case.batch, case.inputs, case.height, case.width]),
-            &device,
-        )
-        .require_grad();
-        let wt = Tensor::<4>::from_data(TensorData::new(w.clone(), [case.outputs, case.inputs, 3, 3]), &device)
-            .require_grad();
-        let gt = Tensor::<4>::from_data(
-            TensorData::new(g.clone(), [case.batch, case.outputs, case.height, case.width]),
-            &device,
-        );
-        let y = conv3x3(xt.clone(), wt.clone());
-        assert_eq!(y.dims(), [case.batch, case.outputs, case.height, case.width]);
-        assert_close(&format!("case {index} output"), &tensor_values(y.clone()), &case.direct(&x, &w));
-        let grads = (y * gt).sum().backward();
-        assert_close(
-            &format!("case {index} input gradient"),
-            &tensor_values(xt.grad(&grads).unwrap()),
-            &case.direct_input_grad(&w, &g),
-        );
-        assert_close(
-            &format!("case {index} weight gradient"),
-            &tensor_values(wt.grad(&grads).unwrap()),
-            &case.direct_weight_grad(&x, &g),
-        );
+        let bias = values(case.outputs, seed + 3);
+        let xt = tensor(&x, case.dims(case.inputs), &device).require_grad();
+        let wt = tensor(&w, [case.outputs, case.inputs, 3, 3], &device).require_grad();
+        let bt = tensor(&bias, [case.outputs], &device).require_grad();
+        for activation in [Activation::LeakyRelu, Activation::Linear] {
+            let y = conv3x3(vec![(xt.clone(), wt.clone())], bt.clone(), activation);
+            assert_eq!(y.dims(), case.dims(case.outputs));
+            let pre = with_bias(case.direct(&x, &w), &bias);
+            let (expected, d) = match activation {
+                Activation::LeakyRelu => leaky(&pre, &g),
+                Activation::Linear => (pre, g.clone()),
+            };
+            let what = format!("case {index}, {activation:?}");
+            assert_close(&format!("{what} output"), &tensor_values(y.clone()), &expected);
+            let grads = (y * tensor(&g, case.dims(case.outputs), &device)).sum().backward();
+            let input_grad = tensor_values(xt.grad(&grads).unwrap());
+            assert_close(&format!("{what} input gradient"), &input_grad, &case.direct_input_grad(&w, &d));
+            let weight_grad = tensor_values(wt.grad(&grads).unwrap());
+            assert_close(&format!("{what} weight gradient"), &weight_grad, &case.direct_weight_grad(&x, &d));
+            let bias_grad_values = tensor_values(bt.grad(&grads).unwrap());
+            assert_close(&format!("{what} bias gradient"), &bias_grad_values, &bias_grad(&d, case.outputs));
+        }
     }
+}
+
+/// Channel `i` of the concatenation of a (channels `first`) and b, pixel by pixel.
+fn concatenated(a: &[f32], first: usize, b: &[f32], second: usize) -> Vec<f32> {
+    a.chunks(first).zip(b.chunks(second)).flat_map(|(a, b)| a.iter().chain(b).copied()).collect()
+}
+
+#[test]
+fn a_convolution_in_two_parts_is_the_convolution_over_their_concatenation() {
+    let device = Device::flex().autodiff();
+    let (first, second) = (5, 3);
+    let case = Case { batch: 2, inputs: first + second, outputs: 19, height: 6, width: 11 };
+    let pixels = case.batch * case.height * case.width;
+    let (a, b) = (values(pixels * first, 1), values(pixels * second, 2));
+    let (wa, wb) = (values(case.outputs * first * 9, 3), values(case.outputs * second * 9, 4));
+    let bias = values(case.outputs, 5);
+    let g = values(pixels * case.outputs, 6);
+    let at = tensor(&a, case.dims(first), &device).require_grad();
+    let bt = tensor(&b, case.dims(second), &device).require_grad();
+    let wat = tensor(&wa, [case.outputs, first, 3, 3], &device).require_grad();
+    let wbt = tensor(&wb, [case.outputs, second, 3, 3], &device).require_grad();
+    let biast = tensor(&bias, [case.outputs], &device).require_grad();
+    let y = conv3x3(vec![(at.clone(), wat.clone()), (bt.clone(), wbt.clone())], biast.clone(), Activation::LeakyRelu);
+    let x = concatenated(&a, first, &b, second);
+    let w = concatenated(&wa, first * 9, &wb, second * 9);
+    let (expected, d) = leaky(&with_bias(case.direct(&x, &w), &bias), &g);
+    assert_close("output", &tensor_values(y.clone()), &expected);
+    let grads = (y * tensor(&g, case.dims(case.outputs), &device)).sum().backward();
+    let input_grad =
+        concatenated(&tensor_values(at.grad(&grads).unwrap()), first, &tensor_values(bt.grad(&grads).unwrap()), second);
+    assert_close("input gradients", &input_grad, &case.direct_input_grad(&w, &d));
+    let weight_grad = concatenated(
+        &tensor_values(wat.grad(&grads).unwrap()),
+        first * 9,
+        &tensor_values(wbt.grad(&grads).unwrap()),
+        second * 9,
+    );
+    assert_close("weight gradients", &weight_grad, &case.direct_weight_grad(&x, &d));
+    assert_close("bias gradient", &tensor_values(biast.grad(&grads).unwrap()), &bias_grad(&d, case.outputs));
+}
+
+#[test]
+fn the_output_is_burns_conv2d_and_leaky_relu() {
+    let device = Device::flex();
+    let case = &CASES[0];
+    let x = tensor(&values(case.batch * case.inputs * case.height * case.width, 7), case.dims(case.inputs), &device);
+    let w = tensor(&values(case.outputs * case.inputs * 9, 8), [case.outputs, case.inputs, 3, 3], &device);
+    let bias = tensor(&values(case.outputs, 9), [case.outputs], &device);
+    let ours = conv3x3(vec![(x.clone(), w.clone())], bias.clone(), Activation::LeakyRelu);
+    let options = ConvOptions::new([1, 1], [1, 1], [1, 1], 1);
+    let burns = burn::tensor::module::conv2d(x.permute([0, 3, 1, 2]), w, Some(bias), options);
+    let burns = burn::tensor::activation::leaky_relu(burns, 0.01).permute([0, 2, 3, 1]);
+    assert_close("output", &tensor_values(ours), &tensor_values(burns));
 }
 
 #[test]
@@ -170,9 +249,11 @@ fn inference_without_autodiff_gives_the_same_output() {
     let x = values(4 * 7 * 5, 3);
     let w = values(6 * 4 * 9, 4);
     let device = Device::flex();
+    let zero = vec![0.0f32; 6];
     let y = conv3x3(
-        Tensor::from_data(TensorData::new(x.clone(), [1, 4, 7, 5]), &device),
-        Tensor::from_data(TensorData::new(w.clone(), [6, 4, 3, 3]), &device),
+        vec![(tensor(&x, case.dims(4), &device), tensor(&w, [6, 4, 3, 3], &device))],
+        tensor(&zero, [6], &device),
+        Activation::Linear,
     );
     assert_close("output", &tensor_values(y), &case.direct(&x, &w));
 }
@@ -183,18 +264,18 @@ fn output_and_gradients_are_the_same_bits_on_one_and_two_threads() {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
         pool.install(|| {
             let device = Device::flex().autodiff();
-            let shape = [2, 16, 40, 40];
-            let x = Tensor::<4>::from_data(TensorData::new(values(2 * 16 * 40 * 40, 5), shape), &device).require_grad();
-            let w =
-                Tensor::<4>::from_data(TensorData::new(values(24 * 16 * 9, 6), [24, 16, 3, 3]), &device).require_grad();
-            let g = Tensor::<4>::from_data(TensorData::new(values(2 * 24 * 40 * 40, 7), [2, 24, 40, 40]), &device);
-            let y = conv3x3(x.clone(), w.clone());
+            let x = tensor(&values(2 * 16 * 40 * 40, 5), [2, 40, 40, 16], &device).require_grad();
+            let w = tensor(&values(24 * 16 * 9, 6), [24, 16, 3, 3], &device).require_grad();
+            let bias = tensor(&values(24, 8), [24], &device).require_grad();
+            let g = tensor(&values(2 * 24 * 40 * 40, 7), [2, 40, 40, 24], &device);
+            let y = conv3x3(vec![(x.clone(), w.clone())], bias.clone(), Activation::LeakyRelu);
             let grads = (y.clone() * g).sum().backward();
             let bits = |v: Vec<f32>| v.into_iter().map(f32::to_bits).collect::<Vec<_>>();
             (
                 bits(tensor_values(y)),
                 bits(tensor_values(x.grad(&grads).unwrap())),
                 bits(tensor_values(w.grad(&grads).unwrap())),
+                bits(tensor_values(bias.grad(&grads).unwrap())),
             )
         })
     };

@@ -25,8 +25,9 @@ fn the_study_network_maps_six_channels_to_rgb_at_full_resolution() {
     let network = config.init(1, &device);
     let (output, hidden) = network.forward_frame(frame(1, 64, &device), None);
     assert_eq!(output.dims(), [1, 3, 64, 64]);
+    // The recurrent state is channels-last, as the activations are.
     let shapes: Vec<_> = hidden.iter().map(|h| h.dims()).collect();
-    assert_eq!(shapes, [[1, 32, 64, 64], [1, 43, 32, 32], [1, 57, 16, 16], [1, 76, 8, 8], [1, 101, 4, 4]]);
+    assert_eq!(shapes, [[1, 64, 64, 32], [1, 32, 32, 43], [1, 16, 16, 57], [1, 8, 8, 76], [1, 4, 4, 101]]);
 }
 
 #[test]
