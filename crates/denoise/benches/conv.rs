@@ -122,7 +122,7 @@ fn fma_peak() -> Option<f64> {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx512f") {
         let threads = rayon::current_num_threads();
-        let iterations = 20_000_000;
+        let iterations = 200_000_000;
         let started = Instant::now();
         rayon::broadcast(|_| {
             // SAFETY: the CPU has AVX-512 (checked above).

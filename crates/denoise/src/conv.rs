@@ -183,27 +183,37 @@ fn before_activation(y: &FlexTensor, output_grad: FlexTensor, slope: f32) -> Fle
     if slope == 1.0 {
         return output_grad;
     }
-    let y = flex_values(y);
-    let mut grad = flex_values(&output_grad).into_owned();
-    grad.par_chunks_mut(1 << 14).zip(y.par_chunks(1 << 14)).for_each(|(grad, y)| {
-        for (g, &v) in grad.iter_mut().zip(y) {
-            if v <= 0.0 {
-                *g *= slope;
-            }
-        }
-    });
-    flex_tensor(grad, output_grad.shape().to_vec())
+    let (y, grad) = (flex_values(y), flex_values(&output_grad));
+    let mut before = Vec::with_capacity(grad.len());
+    before.par_extend(grad.par_iter().zip(y.par_iter()).map(|(&g, &v)| if v > 0.0 { g } else { slope * g }));
+    flex_tensor(before, output_grad.shape().to_vec())
 }
+
+/// Pixels per part of [`bias_grad`]'s sum: a fixed split, so that the sums
+/// are the same for any number of threads.
+const BIAS_GRAD_PIXELS: usize = 4096;
 
 /// d loss / d bias: the gradient before the activation summed over pixels.
 fn bias_grad(grad: &[f32], channels: usize) -> Vec<f32> {
-    let mut sums = vec![0.0f32; channels];
-    for pixel in grad.chunks(channels) {
-        for (sum, value) in sums.iter_mut().zip(pixel) {
+    let parts: Vec<Vec<f32>> = grad
+        .par_chunks(BIAS_GRAD_PIXELS * channels)
+        .map(|part| {
+            let mut sums = vec![0.0f32; channels];
+            for pixel in part.chunks(channels) {
+                for (sum, value) in sums.iter_mut().zip(pixel) {
+                    *sum += value;
+                }
+            }
+            sums
+        })
+        .collect();
+    let mut total = vec![0.0f32; channels];
+    for part in parts {
+        for (sum, value) in total.iter_mut().zip(part) {
             *sum += value;
         }
     }
-    sums
+    total
 }
 
 /// Registers the gradients of one part's input and weights, from the

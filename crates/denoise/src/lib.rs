@@ -11,6 +11,7 @@ pub mod inference;
 pub mod loss;
 pub mod model;
 pub mod model_dir;
+pub mod resample;
 pub mod schedule;
 pub mod training;
 

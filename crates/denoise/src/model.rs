@@ -22,6 +22,7 @@ use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
 use crate::conv::{Activation, conv3x3};
+use crate::resample::{max_pool_2x2, upsample_2x};
 
 /// Which per-pixel buffers the network sees, besides de-modulated colour.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -408,27 +409,6 @@ impl Denoiser {
         tensors.extend(Conv3x3::named("out", &[&self.output]));
         tensors
     }
-}
-
-/// 2x2 max pooling, stride 2, of channels-last images.
-fn max_pool_2x2(x: Tensor<4>) -> Tensor<4> {
-    let [batch, height, width, channels] = x.dims();
-    x.reshape([batch * height / 2, 2, width / 2, 2 * channels])
-        .max_dim(1)
-        .reshape([batch * height / 2 * width / 2, 2, channels])
-        .max_dim(1)
-        .reshape([batch, height / 2, width / 2, channels])
-}
-
-/// Nearest-neighbour upsampling by 2 of channels-last images.
-fn upsample_2x(x: Tensor<4>) -> Tensor<4> {
-    let [batch, height, width, channels] = x.dims();
-    x.reshape([batch * height, 1, width, 1, channels]).expand([batch * height, 2, width, 2, channels]).reshape([
-        batch,
-        2 * height,
-        2 * width,
-        channels,
-    ])
 }
 
 /// The recurrent blocks' outputs of the previous frame, one per level

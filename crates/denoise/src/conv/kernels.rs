@@ -17,6 +17,8 @@
 //! ([`weight_grad`]) accumulates, per tap, input channels against output
 //! channels over the pixels.
 
+use std::mem::MaybeUninit;
+
 use rayon::prelude::*;
 
 /// Output channels per vector block: one AVX-512 register of f32.
@@ -95,6 +97,41 @@ pub struct Part<'a> {
     pub weights: &'a PackedWeights,
 }
 
+/// The rows of an image cut into blocks of `block` pixels, each block with
+/// its neighbour on either side (zero outside the image), stored channel by
+/// channel: [row, block, channel, block + 2 pixels]. A kernel's broadcasts of
+/// one input channel over a block's pixels, under any tap column, then read
+/// consecutive values at fixed offsets, and the image's left and right edges
+/// need no case of their own.
+struct HaloRows {
+    values: Vec<f32>,
+    row_len: usize,
+}
+
+impl HaloRows {
+    fn new(image: &Image, block: usize) -> Self {
+        let (width, channels, span) = (image.width, image.channels, block + 2);
+        let row_len = width.div_ceil(block) * channels * span;
+        let mut values = vec![0.0f32; image.batch * image.height * row_len];
+        values.par_chunks_mut(row_len).enumerate().for_each(|(row, out)| {
+            let source = image.row(row / image.height, row % image.height);
+            for (index, block_values) in out.chunks_mut(channels * span).enumerate() {
+                for q in 0..span {
+                    let Some(x) = (index * block + q).checked_sub(1).filter(|&x| x < width) else { continue };
+                    for (i, &value) in source[x * channels..][..channels].iter().enumerate() {
+                        block_values[i * span + q] = value;
+                    }
+                }
+            }
+        });
+        Self { values, row_len }
+    }
+
+    fn row(&self, row: usize) -> &[f32] {
+        &self.values[row * self.row_len..][..self.row_len]
+    }
+}
+
 /// y [B, H, W, C_out] = f(sum over parts of conv3x3(image, weights) + bias),
 /// f(v) = v for v > 0 and `negative_slope` v otherwise (1 for no activation).
 pub fn forward(parts: &[Part], bias: &[f32], negative_slope: f32) -> Vec<f32> {
@@ -108,24 +145,31 @@ pub fn forward(parts: &[Part], bias: &[f32], negative_slope: f32) -> Vec<f32> {
     }
     assert_eq!(bias.len(), out_channels, "bias length");
     let (height, width) = (first.height, first.width);
-    let mut y = vec![0.0f32; first.batch * height * width * out_channels];
-    if y.is_empty() {
-        return y;
+    let len = first.batch * height * width * out_channels;
+    if len == 0 {
+        return Vec::new();
     }
+    // Every output is written once, so the buffer starts uninitialised
+    // rather than zeroed.
+    let mut y = Vec::with_capacity(len);
     let row_kernel = RowKernel::detect();
-    y.par_chunks_mut(width * out_channels).enumerate().for_each(|(row, out)| {
+    let halos: Vec<HaloRows> = parts.iter().map(|part| HaloRows::new(&part.image, row_kernel.block())).collect();
+    y.spare_capacity_mut()[..len].par_chunks_mut(width * out_channels).enumerate().for_each(|(row, out)| {
         let (image, y) = (row / height, row % height);
-        let rows = parts
+        let rows = halos
             .iter()
-            .map(|part| {
+            .map(|halo| {
                 std::array::from_fn(|ky| {
                     let source = y + ky;
-                    (1..=height).contains(&source).then(|| part.image.row(image, source - 1))
+                    (1..=height).contains(&source).then(|| halo.row(image * height + source - 1))
                 })
             })
             .collect::<Vec<[Option<&[f32]>; 3]>>();
         row_kernel.forward_row(parts, &rows, bias, negative_slope, out);
     });
+    // SAFETY: the rows above cover all `len` values, and `forward_row` writes
+    // every value of its row (every pixel block, every channel).
+    unsafe { y.set_len(len) };
     y
 }
 
@@ -136,42 +180,64 @@ pub fn weight_grad(x: Image, output_grad: &[f32], out_channels: usize) -> Vec<f3
     let rows = x.batch * x.height;
     assert_eq!(output_grad.len(), rows * width * out_channels, "output gradient size");
     let padded_out = out_channels.div_ceil(LANES) * LANES;
-    // The gradient with its channels padded to whole blocks, so each block is
-    // one load.
-    let mut padded = vec![0.0f32; rows * width * padded_out];
-    padded.par_chunks_mut(padded_out).zip(output_grad.par_chunks(out_channels)).for_each(|(out, source)| {
-        out[..out_channels].copy_from_slice(source);
-    });
     let kernel_len = 9 * in_channels * padded_out;
     // A fixed number of parts, each a run of rows, summed in order: the same
     // sums for any number of threads.
     let part_rows = rows.div_ceil(WEIGHT_GRAD_PARTS).max(1);
+    let group_rows = (WEIGHT_GRAD_GROUP_PIXELS / width.max(1)).max(1);
     let row_kernel = RowKernel::detect();
-    let partial: Vec<Vec<f32>> = (0..rows.div_ceil(part_rows))
+    let mut partial: Vec<Vec<f32>> = (0..rows.div_ceil(part_rows))
         .into_par_iter()
         .map(|part| {
             let mut kernel = vec![0.0f32; kernel_len];
-            for row in part * part_rows..((part + 1) * part_rows).min(rows) {
-                let (image, y) = (row / x.height, row % x.height);
-                let grad_row = &padded[row * width * padded_out..][..width * padded_out];
-                for ky in 0..3 {
-                    let source = y + ky;
-                    if !(1..=x.height).contains(&source) {
-                        continue;
+            let whole = padded_out == out_channels;
+            // Rows of the gradient with their channels padded to whole
+            // blocks, so each block is one load, where they are not whole
+            // already.
+            let mut padded = vec![0.0f32; if whole { 0 } else { group_rows * width * padded_out }];
+            let part_end = ((part + 1) * part_rows).min(rows);
+            for group_start in (part * part_rows..part_end).step_by(group_rows) {
+                let group = group_start..(group_start + group_rows).min(part_end);
+                let grad_rows: Vec<&[f32]> = if whole {
+                    group
+                        .clone()
+                        .map(|row| &output_grad[row * width * out_channels..][..width * out_channels])
+                        .collect()
+                } else {
+                    let source = &output_grad[group.start * width * out_channels..group.end * width * out_channels];
+                    for (target, pixel) in padded.chunks_mut(padded_out).zip(source.chunks(out_channels)) {
+                        target[..out_channels].copy_from_slice(pixel);
                     }
-                    let x_row = x.row(image, source - 1);
-                    row_kernel.weight_grad_row(x_row, grad_row, in_channels, ky, &mut kernel);
+                    padded.chunks(width * padded_out).take(group.len()).collect()
+                };
+                for ky in 0..3 {
+                    let pairs: Vec<RowPair> = group
+                        .clone()
+                        .zip(&grad_rows)
+                        .filter_map(|(row, &grad_row)| {
+                            let (image, source) = (row / x.height, row % x.height + ky);
+                            (1..=x.height).contains(&source).then(|| (x.row(image, source - 1), grad_row))
+                        })
+                        .collect();
+                    if !pairs.is_empty() {
+                        row_kernel.weight_grad_rows(&pairs, in_channels, ky, &mut kernel);
+                    }
                 }
             }
             kernel
         })
         .collect();
+    let (total, rest) = partial.split_first_mut().expect("at least one part");
+    for part in rest {
+        for (sum, value) in total.iter_mut().zip(part.iter()) {
+            *sum += value;
+        }
+    }
     let mut weight = vec![0.0f32; out_channels * in_channels * 9];
     for o in 0..out_channels {
         for i in 0..in_channels {
             for tap in 0..9 {
-                let position = (tap * in_channels + i) * padded_out + o;
-                weight[(o * in_channels + i) * 9 + tap] = partial.iter().map(|part| part[position]).sum();
+                weight[(o * in_channels + i) * 9 + tap] = total[(tap * in_channels + i) * padded_out + o];
             }
         }
     }
@@ -179,6 +245,13 @@ pub fn weight_grad(x: Image, output_grad: &[f32], out_channels: usize) -> Vec<f3
 }
 
 const WEIGHT_GRAD_PARTS: usize = 8;
+
+/// Pixels the weight gradient's kernel sums in registers before it adds them
+/// to the gradient in memory: rows of small images are taken a few at once.
+const WEIGHT_GRAD_GROUP_PIXELS: usize = 256;
+
+/// An input row under a tap row, and the gradient row of the outputs there.
+type RowPair<'a> = (&'a [f32], &'a [f32]);
 
 /// Pixels per block in the forward kernel, and input channels per block in
 /// the weight gradient's: with two output blocks, 24 accumulators, which with
@@ -211,7 +284,23 @@ impl RowKernel {
         RowKernel::Portable
     }
 
-    fn forward_row(self, parts: &[Part], rows: &[[Option<&[f32]>; 3]], bias: &[f32], slope: f32, out: &mut [f32]) {
+    /// Pixels per block of the forward kernel.
+    fn block(self) -> usize {
+        match self {
+            #[cfg(target_arch = "x86_64")]
+            RowKernel::Avx512 => BLOCK,
+            _ => BLOCK_AVX2,
+        }
+    }
+
+    fn forward_row(
+        self,
+        parts: &[Part],
+        rows: &[[Option<&[f32]>; 3]],
+        bias: &[f32],
+        slope: f32,
+        out: &mut [MaybeUninit<f32>],
+    ) {
         match self {
             // SAFETY: the CPU has the features the function is compiled for.
             #[cfg(target_arch = "x86_64")]
@@ -222,16 +311,14 @@ impl RowKernel {
         }
     }
 
-    fn weight_grad_row(self, x_row: &[f32], grad_row: &[f32], in_channels: usize, ky: usize, kernel: &mut [f32]) {
+    fn weight_grad_rows(self, rows: &[RowPair], in_channels: usize, ky: usize, kernel: &mut [f32]) {
         match self {
             // SAFETY: the CPU has the features the function is compiled for.
             #[cfg(target_arch = "x86_64")]
-            RowKernel::Avx512 => unsafe { x86::weight_grad_row_avx512(x_row, grad_row, in_channels, ky, kernel) },
+            RowKernel::Avx512 => unsafe { x86::weight_grad_rows_avx512(rows, in_channels, ky, kernel) },
             #[cfg(target_arch = "x86_64")]
-            RowKernel::Avx2 => unsafe { x86::weight_grad_row_avx2(x_row, grad_row, in_channels, ky, kernel) },
-            RowKernel::Portable => {
-                weight_grad_row_body::<Portable, BLOCK_AVX2>(x_row, grad_row, in_channels, ky, kernel)
-            }
+            RowKernel::Avx2 => unsafe { x86::weight_grad_rows_avx2(rows, in_channels, ky, kernel) },
+            RowKernel::Portable => weight_grad_rows_body::<Portable, BLOCK_AVX2>(rows, in_channels, ky, kernel),
         }
     }
 }
@@ -292,7 +379,7 @@ mod x86 {
         rows: &[[Option<&[f32]>; 3]],
         bias: &[f32],
         slope: f32,
-        out: &mut [f32],
+        out: &mut [MaybeUninit<f32>],
     ) {
         forward_row_body::<Avx512, BLOCK>(parts, rows, bias, slope, out)
     }
@@ -303,31 +390,19 @@ mod x86 {
         rows: &[[Option<&[f32]>; 3]],
         bias: &[f32],
         slope: f32,
-        out: &mut [f32],
+        out: &mut [MaybeUninit<f32>],
     ) {
         forward_row_body::<Avx2, BLOCK_AVX2>(parts, rows, bias, slope, out)
     }
 
     #[target_feature(enable = "avx512f,fma")]
-    pub(super) fn weight_grad_row_avx512(
-        x_row: &[f32],
-        grad_row: &[f32],
-        in_channels: usize,
-        ky: usize,
-        kernel: &mut [f32],
-    ) {
-        weight_grad_row_body::<Avx512, BLOCK>(x_row, grad_row, in_channels, ky, kernel)
+    pub(super) fn weight_grad_rows_avx512(rows: &[RowPair], in_channels: usize, ky: usize, kernel: &mut [f32]) {
+        weight_grad_rows_body::<Avx512, BLOCK>(rows, in_channels, ky, kernel)
     }
 
     #[target_feature(enable = "avx2,fma")]
-    pub(super) fn weight_grad_row_avx2(
-        x_row: &[f32],
-        grad_row: &[f32],
-        in_channels: usize,
-        ky: usize,
-        kernel: &mut [f32],
-    ) {
-        weight_grad_row_body::<Avx2, BLOCK_AVX2>(x_row, grad_row, in_channels, ky, kernel)
+    pub(super) fn weight_grad_rows_avx2(rows: &[RowPair], in_channels: usize, ky: usize, kernel: &mut [f32]) {
+        weight_grad_rows_body::<Avx2, BLOCK_AVX2>(rows, in_channels, ky, kernel)
     }
 
     /// One AVX-512 register.
@@ -413,42 +488,22 @@ mod x86 {
     }
 }
 
-/// The pixels of a block, and the tap columns valid for all of them: the
-/// first and last pixel of a row are blocks of their own, without the column
-/// that falls outside the image.
-struct PixelBlock {
-    start: usize,
-    len: usize,
-    columns: std::ops::Range<usize>,
-}
-
-fn pixel_blocks(width: usize, block: usize) -> impl Iterator<Item = PixelBlock> {
-    let first = PixelBlock { start: 0, len: 1, columns: 1..if width == 1 { 2 } else { 3 } };
-    let interior = (1..width.saturating_sub(1)).step_by(block).map(move |start| PixelBlock {
-        start,
-        len: block.min(width - 1 - start),
-        columns: 0..3,
-    });
-    let last = (width > 1).then(|| PixelBlock { start: width - 1, len: 1, columns: 0..2 });
-    std::iter::once(first).chain(interior).chain(last)
-}
-
-/// Calls `$call::<N, ...>` for the run-time length `$len` in 1..=12.
+/// Calls `$call::<..., N, ...>` for the run-time length `$len` in 1..=12.
 macro_rules! with_len {
-    ($len:expr, $call:ident :: <$v:ty, N $(, $rest:tt)*> ($($arg:expr),*)) => {
+    ($len:expr, $call:ident :: <[$($pre:ty),*], N $(, $rest:tt)*> ($($arg:expr),*)) => {
         match $len {
-            1 => $call::<$v, 1 $(, $rest)*>($($arg),*),
-            2 => $call::<$v, 2 $(, $rest)*>($($arg),*),
-            3 => $call::<$v, 3 $(, $rest)*>($($arg),*),
-            4 => $call::<$v, 4 $(, $rest)*>($($arg),*),
-            5 => $call::<$v, 5 $(, $rest)*>($($arg),*),
-            6 => $call::<$v, 6 $(, $rest)*>($($arg),*),
-            7 => $call::<$v, 7 $(, $rest)*>($($arg),*),
-            8 => $call::<$v, 8 $(, $rest)*>($($arg),*),
-            9 => $call::<$v, 9 $(, $rest)*>($($arg),*),
-            10 => $call::<$v, 10 $(, $rest)*>($($arg),*),
-            11 => $call::<$v, 11 $(, $rest)*>($($arg),*),
-            12 => $call::<$v, 12 $(, $rest)*>($($arg),*),
+            1 => $call::<$($pre,)* 1 $(, $rest)*>($($arg),*),
+            2 => $call::<$($pre,)* 2 $(, $rest)*>($($arg),*),
+            3 => $call::<$($pre,)* 3 $(, $rest)*>($($arg),*),
+            4 => $call::<$($pre,)* 4 $(, $rest)*>($($arg),*),
+            5 => $call::<$($pre,)* 5 $(, $rest)*>($($arg),*),
+            6 => $call::<$($pre,)* 6 $(, $rest)*>($($arg),*),
+            7 => $call::<$($pre,)* 7 $(, $rest)*>($($arg),*),
+            8 => $call::<$($pre,)* 8 $(, $rest)*>($($arg),*),
+            9 => $call::<$($pre,)* 9 $(, $rest)*>($($arg),*),
+            10 => $call::<$($pre,)* 10 $(, $rest)*>($($arg),*),
+            11 => $call::<$($pre,)* 11 $(, $rest)*>($($arg),*),
+            12 => $call::<$($pre,)* 12 $(, $rest)*>($($arg),*),
             other => unreachable!("block length {other} outside 1..=12"),
         }
     };
@@ -460,7 +515,7 @@ fn forward_row_body<V: Vector, const BLOCK: usize>(
     rows: &[[Option<&[f32]>; 3]],
     bias: &[f32],
     slope: f32,
-    out: &mut [f32],
+    out: &mut [MaybeUninit<f32>],
 ) {
     let out_channels = bias.len();
     let width = parts[0].image.width;
@@ -471,12 +526,19 @@ fn forward_row_body<V: Vector, const BLOCK: usize>(
         let channel = first_block * LANES;
         let target = OutputBlock { out: &mut *out, out_channels, channel, slope };
         let bias = &padded_bias[channel..];
-        for pixels in pixel_blocks(width, BLOCK) {
+        for (index, start) in (0..width).step_by(BLOCK).enumerate() {
             let target = OutputBlock { out: &mut *target.out, ..target };
+            let pixels = (index, start);
             if blocks - first_block >= 2 {
-                with_len!(pixels.len, forward_block::<V, N, 2>(parts, rows, bias, &pixels, target))
+                with_len!(
+                    BLOCK.min(width - start),
+                    forward_block::<[V], N, 2, BLOCK>(parts, rows, bias, pixels, target)
+                )
             } else {
-                with_len!(pixels.len, forward_block::<V, N, 1>(parts, rows, bias, &pixels, target))
+                with_len!(
+                    BLOCK.min(width - start),
+                    forward_block::<[V], N, 1, BLOCK>(parts, rows, bias, pixels, target)
+                )
             }
         }
     }
@@ -485,18 +547,21 @@ fn forward_row_body<V: Vector, const BLOCK: usize>(
 /// Where a block's outputs go: `out` is one image row [W, C_out], the block's
 /// channels start at `channel`.
 struct OutputBlock<'a> {
-    out: &'a mut [f32],
+    out: &'a mut [MaybeUninit<f32>],
     out_channels: usize,
     channel: usize,
     slope: f32,
 }
 
+/// The outputs of pixels `start..start + PIXELS` (block `index` of the row)
+/// for PAIR blocks of output channels; `rows` are the parts' [`HaloRows`]
+/// under the three tap rows, in blocks of BLOCK pixels.
 #[inline(always)]
-fn forward_block<V: Vector, const PIXELS: usize, const PAIR: usize>(
+fn forward_block<V: Vector, const PIXELS: usize, const PAIR: usize, const BLOCK: usize>(
     parts: &[Part],
     rows: &[[Option<&[f32]>; 3]],
     bias: &[f32],
-    pixels: &PixelBlock,
+    (index, start): (usize, usize),
     target: OutputBlock,
 ) {
     let channel = target.channel;
@@ -504,24 +569,26 @@ fn forward_block<V: Vector, const PIXELS: usize, const PAIR: usize>(
     // PAIR whole blocks at least.
     let initial: [V; PAIR] = std::array::from_fn(|j| unsafe { V::load(bias[j * LANES..][..LANES].as_ptr()) });
     let mut sums: [[V; PAIR]; PIXELS] = [initial; PIXELS];
+    let span = BLOCK + 2;
     for (part, part_rows) in parts.iter().zip(rows) {
         let in_channels = part.image.channels;
         let padded_out = part.weights.padded_out;
         for (ky, row) in part_rows.iter().enumerate() {
             let Some(row) = row else { continue };
-            for kx in pixels.columns.clone() {
+            let block = &row[index * in_channels * span..][..in_channels * span];
+            for kx in 0..3 {
                 let tap = &part.weights.values[(ky * 3 + kx) * in_channels * padded_out..][..in_channels * padded_out];
-                // The input pixels under tap column kx of the block's pixels.
-                let source = &row[(pixels.start + kx - 1) * in_channels..][..PIXELS * in_channels];
                 for i in 0..in_channels {
                     // SAFETY: channel + PAIR blocks lie inside the padded
-                    // output channels of input channel i's weights, and
-                    // pixel p < PIXELS of input channel i inside `source`.
+                    // output channels of input channel i's weights, and the
+                    // block's pixels p + kx < PIXELS + 2 <= span inside input
+                    // channel i of `block`.
                     unsafe {
                         let weights = tap.as_ptr().add(i * padded_out + channel);
                         let w: [V; PAIR] = std::array::from_fn(|j| V::load(weights.add(j * LANES)));
+                        let inputs = block.as_ptr().add(i * span + kx);
                         for (p, sum) in sums.iter_mut().enumerate() {
-                            let value = V::splat(*source.as_ptr().add(p * in_channels + i));
+                            let value = V::splat(*inputs.add(p));
                             for j in 0..PAIR {
                                 sum[j] = value.multiply_add(w[j], sum[j]);
                             }
@@ -534,33 +601,36 @@ fn forward_block<V: Vector, const PIXELS: usize, const PAIR: usize>(
     let OutputBlock { out, out_channels, slope, .. } = target;
     let channels = (out_channels - channel).min(PAIR * LANES);
     for (p, sum) in sums.iter().enumerate() {
-        let pixel = &mut out[(pixels.start + p) * out_channels + channel..][..channels];
+        let pixel = &mut out[(start + p) * out_channels + channel..][..channels];
         for (j, value) in sum.iter().enumerate() {
             let value = value.leaky(slope);
             let lanes = channels.saturating_sub(j * LANES).min(LANES);
             if lanes == LANES {
                 // SAFETY: the block's LANES channels lie inside `pixel`.
-                unsafe { value.store(pixel[j * LANES..].as_mut_ptr()) };
+                unsafe { value.store(pixel[j * LANES..].as_mut_ptr().cast()) };
             } else {
                 let mut spill = [0.0f32; LANES];
                 // SAFETY: `spill` holds LANES values.
                 unsafe { value.store(spill.as_mut_ptr()) };
-                pixel[j * LANES..][..lanes].copy_from_slice(&spill[..lanes]);
+                for (target, &v) in pixel[j * LANES..][..lanes].iter_mut().zip(&spill) {
+                    target.write(v);
+                }
             }
         }
     }
 }
 
+/// Adds to `kernel` ([tap, input channel, padded output channel]) the
+/// products of tap row `ky` summed over the pixels of `rows`.
 #[inline(always)]
-fn weight_grad_row_body<V: Vector, const BLOCK: usize>(
-    x_row: &[f32],
-    grad_row: &[f32],
+fn weight_grad_rows_body<V: Vector, const BLOCK: usize>(
+    rows: &[RowPair],
     in_channels: usize,
     ky: usize,
     kernel: &mut [f32],
 ) {
     let padded_out = kernel.len() / (9 * in_channels);
-    let width = grad_row.len() / padded_out;
+    let width = rows[0].1.len() / padded_out;
     let blocks = padded_out / LANES;
     for kx in 0..3 {
         // Output pixels whose input pixel x + kx - 1 lies in the row.
@@ -578,11 +648,11 @@ fn weight_grad_row_body<V: Vector, const BLOCK: usize>(
                     kx,
                     pixels: pixels.clone(),
                 };
-                let rows = (x_row, grad_row, in_channels, padded_out);
+                let shape = (in_channels, padded_out);
                 if blocks - first_block >= 2 {
-                    with_len!(inputs, weight_grad_block::<V, N, 2>(rows, &at, kernel))
+                    with_len!(inputs, weight_grad_block::<[V], N, 2>(rows, shape, &at, kernel))
                 } else {
-                    with_len!(inputs, weight_grad_block::<V, N, 1>(rows, &at, kernel))
+                    with_len!(inputs, weight_grad_block::<[V], N, 1>(rows, shape, &at, kernel))
                 }
             }
         }
@@ -599,25 +669,29 @@ struct WeightGradBlock {
 
 #[inline(always)]
 fn weight_grad_block<V: Vector, const INPUTS: usize, const PAIR: usize>(
-    (x_row, grad_row, in_channels, padded_out): (&[f32], &[f32], usize, usize),
+    rows: &[RowPair],
+    (in_channels, padded_out): (usize, usize),
     at: &WeightGradBlock,
     kernel: &mut [f32],
 ) {
     let mut sums = [[V::splat(0.0); PAIR]; INPUTS];
     let (first, count) = (at.pixels.start, at.pixels.len());
-    let grad = &grad_row[first * padded_out..][..count * padded_out];
-    let source = &x_row[(first + at.kx - 1) * in_channels..][..(count - 1) * in_channels + at.first_input + INPUTS];
-    for x in 0..count {
-        // SAFETY: the block's PAIR blocks of channels lie inside pixel x of
-        // `grad`, and its INPUTS input channels inside pixel x of `source`.
-        unsafe {
-            let g_pixel = grad.as_ptr().add(x * padded_out + at.channel);
-            let g: [V; PAIR] = std::array::from_fn(|j| V::load(g_pixel.add(j * LANES)));
-            let inputs = source.as_ptr().add(x * in_channels + at.first_input);
-            for (i, sum) in sums.iter_mut().enumerate() {
-                let value = V::splat(*inputs.add(i));
-                for j in 0..PAIR {
-                    sum[j] = value.multiply_add(g[j], sum[j]);
+    for &(x_row, grad_row) in rows {
+        let grad = &grad_row[first * padded_out..][..count * padded_out];
+        let source = &x_row[(first + at.kx - 1) * in_channels..][..(count - 1) * in_channels + at.first_input + INPUTS];
+        for x in 0..count {
+            // SAFETY: the block's PAIR blocks of channels lie inside pixel x
+            // of `grad`, and its INPUTS input channels inside pixel x of
+            // `source`.
+            unsafe {
+                let g_pixel = grad.as_ptr().add(x * padded_out + at.channel);
+                let g: [V; PAIR] = std::array::from_fn(|j| V::load(g_pixel.add(j * LANES)));
+                let inputs = source.as_ptr().add(x * in_channels + at.first_input);
+                for (i, sum) in sums.iter_mut().enumerate() {
+                    let value = V::splat(*inputs.add(i));
+                    for j in 0..PAIR {
+                        sum[j] = value.multiply_add(g[j], sum[j]);
+                    }
                 }
             }
         }
