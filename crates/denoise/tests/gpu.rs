@@ -55,7 +55,7 @@ fn two_training_steps_on_wgpu_match_flex() {
     let (cpu_losses, cpu_outputs) = train_two_steps(&Device::flex().autodiff(), FloatDType::F32);
     eprintln!("losses: wgpu {gpu_losses:?}, flex {cpu_losses:?}");
     // Sums are reduced in other orders on the GPU, and flex's convolution is
-    // sppkit's own (three matrix products) where wgpu runs burn's conv2d.
+    // sppkit's own (direct, channels-last) where wgpu runs burn's conv2d.
     for (gpu, cpu) in gpu_losses.iter().zip(&cpu_losses) {
         assert!(((gpu - cpu) / cpu).abs() < 1e-4, "loss {gpu} on wgpu vs {cpu} on flex");
     }

@@ -135,6 +135,10 @@ impl HaloRows {
 /// y [B, H, W, C_out] = f(sum over parts of conv3x3(image, weights) + bias),
 /// f(v) = v for v > 0 and `negative_slope` v otherwise (1 for no activation).
 pub fn forward(parts: &[Part], bias: &[f32], negative_slope: f32) -> Vec<f32> {
+    forward_with(RowKernel::detect(), parts, bias, negative_slope)
+}
+
+fn forward_with(row_kernel: RowKernel, parts: &[Part], bias: &[f32], negative_slope: f32) -> Vec<f32> {
     let first = &parts[0].image;
     let out_channels = parts[0].weights.out_channels;
     for part in parts {
@@ -152,7 +156,6 @@ pub fn forward(parts: &[Part], bias: &[f32], negative_slope: f32) -> Vec<f32> {
     // Every output is written once, so the buffer starts uninitialised
     // rather than zeroed.
     let mut y = Vec::with_capacity(len);
-    let row_kernel = RowKernel::detect();
     let halos: Vec<HaloRows> = parts.iter().map(|part| HaloRows::new(&part.image, row_kernel.block())).collect();
     y.spare_capacity_mut()[..len].par_chunks_mut(width * out_channels).enumerate().for_each(|(row, out)| {
         let (image, y) = (row / height, row % height);
@@ -176,6 +179,10 @@ pub fn forward(parts: &[Part], bias: &[f32], negative_slope: f32) -> Vec<f32> {
 /// d loss / d weight [C_out, C_in, 3, 3] of `conv3x3(x, weights)`, from its
 /// input x and the gradient of its output [B, H, W, C_out].
 pub fn weight_grad(x: Image, output_grad: &[f32], out_channels: usize) -> Vec<f32> {
+    weight_grad_with(RowKernel::detect(), x, output_grad, out_channels)
+}
+
+fn weight_grad_with(row_kernel: RowKernel, x: Image, output_grad: &[f32], out_channels: usize) -> Vec<f32> {
     let (in_channels, width) = (x.channels, x.width);
     let rows = x.batch * x.height;
     assert_eq!(output_grad.len(), rows * width * out_channels, "output gradient size");
@@ -185,7 +192,6 @@ pub fn weight_grad(x: Image, output_grad: &[f32], out_channels: usize) -> Vec<f3
     // sums for any number of threads.
     let part_rows = rows.div_ceil(WEIGHT_GRAD_PARTS).max(1);
     let group_rows = (WEIGHT_GRAD_GROUP_PIXELS / width.max(1)).max(1);
-    let row_kernel = RowKernel::detect();
     let mut partial: Vec<Vec<f32>> = (0..rows.div_ceil(part_rows))
         .into_par_iter()
         .map(|part| {
@@ -261,7 +267,7 @@ const BLOCK: usize = 12;
 const BLOCK_AVX2: usize = 3;
 
 /// The instruction set the kernels are compiled for, chosen at run time.
-#[derive(Clone, Copy)]
+#[derive(Clone, Copy, Debug)]
 enum RowKernel {
     #[cfg(target_arch = "x86_64")]
     Avx512,
@@ -705,5 +711,65 @@ fn weight_grad_block<V: Vector, const INPUTS: usize, const PAIR: usize>(
                 V::load(target).add(*block).store(target);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn values(count: usize, seed: u64) -> Vec<f32> {
+        let mut state = seed;
+        (0..count)
+            .map(|_| {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                (state >> 40) as f32 / (1u64 << 24) as f32 - 0.5
+            })
+            .collect()
+    }
+
+    /// The output and weight gradient of a convolution whose shape exercises
+    /// every block case (a partial pixel block, a single output block after
+    /// the pairs, a partial input-channel block), on one instruction set.
+    fn convolution(row_kernel: RowKernel) -> (Vec<f32>, Vec<f32>) {
+        let dims = [2, 7, 29, 13];
+        let out_channels = 37;
+        let x = values(dims.iter().product(), 1);
+        let weight = values(out_channels * 13 * 9, 2);
+        let bias = values(out_channels, 3);
+        let grad = values(2 * 7 * 29 * out_channels, 4);
+        let weights = PackedWeights::new(&weight, out_channels, 13);
+        let y = forward_with(row_kernel, &[Part { image: Image::new(&x, dims), weights: &weights }], &bias, 0.01);
+        (y, weight_grad_with(row_kernel, Image::new(&x, dims), &grad, out_channels))
+    }
+
+    #[test]
+    fn every_instruction_set_gives_the_same_sums() {
+        let portable = convolution(RowKernel::Portable);
+        #[cfg(target_arch = "x86_64")]
+        {
+            // AVX2 and AVX-512 both fuse their multiply-adds and sum in the
+            // same order: the same bits.
+            let mut fused = Vec::new();
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                fused.push((RowKernel::Avx512, convolution(RowKernel::Avx512)));
+            }
+            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                fused.push((RowKernel::Avx2, convolution(RowKernel::Avx2)));
+            }
+            if fused.len() < 2 {
+                eprintln!("skipped the AVX2/AVX-512 comparison: this CPU lacks one of them");
+            }
+            for pair in fused.windows(2) {
+                assert!(pair[0].1 == pair[1].1, "{:?} and {:?} differ", pair[0].0, pair[1].0);
+            }
+            // Without fusion each product is rounded once more.
+            for (kernel, (y, weight_grad)) in &fused {
+                for (a, b) in y.iter().chain(weight_grad).zip(portable.0.iter().chain(&portable.1)) {
+                    assert!((a - b).abs() <= 1e-5 * b.abs().max(1.0), "{kernel:?}: {a} against portable {b}");
+                }
+            }
+        }
+        assert_eq!(portable.0.len(), 2 * 7 * 29 * 37);
     }
 }
