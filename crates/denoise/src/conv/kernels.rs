@@ -46,11 +46,17 @@ impl<'a> Image<'a> {
     }
 }
 
+/// [`LANES`] values aligned to a cache line, so that a vector load of them is
+/// never split across two.
+#[derive(Clone, Copy)]
+#[repr(C, align(64))]
+struct AlignedBlock([f32; LANES]);
+
 /// A convolution's weights as the kernels read them: [tap, input channel,
 /// output channel], the output channels padded with zeros to whole blocks of
 /// [`LANES`].
 pub struct PackedWeights {
-    values: Vec<f32>,
+    blocks: Vec<AlignedBlock>,
     in_channels: usize,
     out_channels: usize,
     padded_out: usize,
@@ -73,15 +79,24 @@ impl PackedWeights {
     /// `in_channels` to `out_channels`.
     fn arranged(out_channels: usize, in_channels: usize, weight: impl Fn(usize, usize, usize) -> f32) -> Self {
         let padded_out = out_channels.div_ceil(LANES) * LANES;
-        let mut values = vec![0.0f32; 9 * in_channels * padded_out];
+        let mut blocks = vec![AlignedBlock([0.0; LANES]); 9 * in_channels * padded_out / LANES];
         for tap in 0..9 {
             for i in 0..in_channels {
                 for o in 0..out_channels {
-                    values[(tap * in_channels + i) * padded_out + o] = weight(tap, i, o);
+                    let position = (tap * in_channels + i) * padded_out + o;
+                    blocks[position / LANES].0[position % LANES] = weight(tap, i, o);
                 }
             }
         }
-        Self { values, in_channels, out_channels, padded_out }
+        Self { blocks, in_channels, out_channels, padded_out }
+    }
+
+    /// [tap, input channel, padded output channel], each block of output
+    /// channels on a cache line of its own.
+    fn values(&self) -> &[f32] {
+        // SAFETY: `AlignedBlock` is `LANES` f32 values without padding
+        // (`repr(C)`, size 64 = its alignment).
+        unsafe { std::slice::from_raw_parts(self.blocks.as_ptr().cast::<f32>(), self.blocks.len() * LANES) }
     }
 
     pub fn out_channels(&self) -> usize {
@@ -116,10 +131,13 @@ impl HaloRows {
         values.par_chunks_mut(row_len).enumerate().for_each(|(row, out)| {
             let source = image.row(row / image.height, row % image.height);
             for (index, block_values) in out.chunks_mut(channels * span).enumerate() {
-                for q in 0..span {
-                    let Some(x) = (index * block + q).checked_sub(1).filter(|&x| x < width) else { continue };
-                    for (i, &value) in source[x * channels..][..channels].iter().enumerate() {
-                        block_values[i * span + q] = value;
+                // Pixel index * block + q - 1 of the image, for the q inside it.
+                let first = index * block;
+                let valid = usize::from(first == 0)..span.min(width + 1 - first);
+                let pixels = &source[(first + valid.start - 1) * channels..(first + valid.end - 1) * channels];
+                for (i, column) in block_values.chunks_exact_mut(span).enumerate() {
+                    for (value, pixel) in column[valid.clone()].iter_mut().zip(pixels.chunks_exact(channels)) {
+                        *value = pixel[i];
                     }
                 }
             }
@@ -583,7 +601,8 @@ fn forward_block<V: Vector, const PIXELS: usize, const PAIR: usize, const BLOCK:
             let Some(row) = row else { continue };
             let block = &row[index * in_channels * span..][..in_channels * span];
             for kx in 0..3 {
-                let tap = &part.weights.values[(ky * 3 + kx) * in_channels * padded_out..][..in_channels * padded_out];
+                let tap =
+                    &part.weights.values()[(ky * 3 + kx) * in_channels * padded_out..][..in_channels * padded_out];
                 for i in 0..in_channels {
                     // SAFETY: channel + PAIR blocks lie inside the padded
                     // output channels of input channel i's weights, and the
