@@ -62,6 +62,11 @@ fn values_and_dims(tensor: &FlexTensor) -> (std::borrow::Cow<'_, [f32]>, [usize;
     (values, dims)
 }
 
+/// Pixel `column` of a channels-last image row.
+fn pixel(row: &[f32], column: usize, channels: usize) -> &[f32] {
+    &row[column * channels..][..channels]
+}
+
 fn flex_tensor(values: Vec<f32>, shape: [usize; 4]) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(values, shape))
 }
@@ -79,18 +84,26 @@ fn pool(x: &[f32], [batch, height, width, channels]: [usize; 4]) -> (Vec<f32>, V
             let (image, y) = (row / out_height, row % out_height);
             let top = &x[((image * height + 2 * y) * width) * channels..][..width * channels];
             let bottom = &x[((image * height + 2 * y + 1) * width) * channels..][..width * channels];
-            for (index, (maximum, position)) in maxima.iter_mut().zip(positions.iter_mut()).enumerate() {
-                let (column, channel) = (index / channels, index % channels);
-                let at = |row: &[f32], dx: usize| row[(2 * column + dx) * channels + channel];
-                let window = [at(top, 0), at(top, 1), at(bottom, 0), at(bottom, 1)];
-                let (mut best, mut value) = (0, window[0]);
-                for (candidate, &v) in window.iter().enumerate().skip(1) {
-                    if v > value {
-                        (best, value) = (candidate, v);
+            // Pixel by pixel, channels innermost, so the loops vectorise.
+            let pixels = maxima.chunks_mut(channels).zip(positions.chunks_mut(channels));
+            for (column, (maxima, positions)) in pixels.enumerate() {
+                maxima.copy_from_slice(pixel(top, 2 * column, channels));
+                positions.fill(0);
+                for (candidate, window) in [
+                    pixel(top, 2 * column + 1, channels),
+                    pixel(bottom, 2 * column, channels),
+                    pixel(bottom, 2 * column + 1, channels),
+                ]
+                .into_iter()
+                .enumerate()
+                {
+                    for ((maximum, position), &v) in maxima.iter_mut().zip(positions.iter_mut()).zip(window) {
+                        if v > *maximum {
+                            *maximum = v;
+                            *position = candidate as u8 + 1;
+                        }
                     }
                 }
-                *maximum = value;
-                *position = best as u8;
             }
         },
     );
@@ -146,10 +159,17 @@ impl Backward<Flex, 1> for PoolGrad {
             let start = row * out_width * channels;
             let (grad, positions) =
                 (&grad[start..][..out_width * channels], &positions[start..][..out_width * channels]);
-            for (index, (&g, &position)) in grad.iter().zip(positions).enumerate() {
-                let (column, channel) = (index / channels, index % channels);
-                let (dy, dx) = (usize::from(position / 2), usize::from(position % 2));
-                pair[(dy * width + 2 * column + dx) * channels + channel] = g;
+            let (top, bottom) = pair.split_at_mut(width * channels);
+            for (column, (grad, positions)) in grad.chunks(channels).zip(positions.chunks(channels)).enumerate() {
+                let (top_left, top_right) = top[2 * column * channels..][..2 * channels].split_at_mut(channels);
+                let (bottom_left, bottom_right) =
+                    bottom[2 * column * channels..][..2 * channels].split_at_mut(channels);
+                // The window's positions in the order `pool` numbers them.
+                for (position, target) in [top_left, top_right, bottom_left, bottom_right].into_iter().enumerate() {
+                    for ((value, &g), &at) in target.iter_mut().zip(grad).zip(positions) {
+                        *value = if usize::from(at) == position { g } else { 0.0 };
+                    }
+                }
             }
         });
         grads.register::<Flex>(node.id, flex_tensor(input_grad, [batch, height, width, channels]));
@@ -174,10 +194,15 @@ impl Backward<Flex, 1> for UpsampleGrad {
             let (image, y) = (row / height, row % height);
             let top = &grad[(image * 2 * height + 2 * y) * out_row..][..out_row];
             let bottom = &grad[(image * 2 * height + 2 * y + 1) * out_row..][..out_row];
-            for (index, sum) in sums.iter_mut().enumerate() {
-                let (column, channel) = (index / channels, index % channels);
-                let at = |row: &[f32], dx: usize| row[(2 * column + dx) * channels + channel];
-                *sum = at(top, 0) + at(top, 1) + at(bottom, 0) + at(bottom, 1);
+            for (column, sums) in sums.chunks_mut(channels).enumerate() {
+                let windows = pixel(top, 2 * column, channels)
+                    .iter()
+                    .zip(pixel(top, 2 * column + 1, channels))
+                    .zip(pixel(bottom, 2 * column, channels))
+                    .zip(pixel(bottom, 2 * column + 1, channels));
+                for (sum, (((a, b), c), d)) in sums.iter_mut().zip(windows) {
+                    *sum = a + b + c + d;
+                }
             }
         });
         grads.register::<Flex>(node.id, flex_tensor(input_grad, [batch, height, width, channels]));

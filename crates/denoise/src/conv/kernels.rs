@@ -127,8 +127,11 @@ impl HaloRows {
     fn new(image: &Image, block: usize) -> Self {
         let (width, channels, span) = (image.width, image.channels, block + 2);
         let row_len = width.div_ceil(block) * channels * span;
-        let mut values = vec![0.0f32; image.batch * image.height * row_len];
-        values.par_chunks_mut(row_len).enumerate().for_each(|(row, out)| {
+        let len = image.batch * image.height * row_len;
+        // Every value is written below (the halo's zeros too), so the buffer
+        // starts uninitialised rather than zeroed.
+        let mut values = Vec::with_capacity(len);
+        values.spare_capacity_mut()[..len].par_chunks_mut(row_len.max(1)).enumerate().for_each(|(row, out)| {
             let source = image.row(row / image.height, row % image.height);
             for (index, block_values) in out.chunks_mut(channels * span).enumerate() {
                 // Pixel index * block + q - 1 of the image, for the q inside it.
@@ -136,12 +139,21 @@ impl HaloRows {
                 let valid = usize::from(first == 0)..span.min(width + 1 - first);
                 let pixels = &source[(first + valid.start - 1) * channels..(first + valid.end - 1) * channels];
                 for (i, column) in block_values.chunks_exact_mut(span).enumerate() {
-                    for (value, pixel) in column[valid.clone()].iter_mut().zip(pixels.chunks_exact(channels)) {
-                        *value = pixel[i];
+                    let (before, rest) = column.split_at_mut(valid.start);
+                    let (inside, after) = rest.split_at_mut(valid.len());
+                    for value in before.iter_mut().chain(after) {
+                        value.write(0.0);
+                    }
+                    for (value, pixel) in inside.iter_mut().zip(pixels.chunks_exact(channels)) {
+                        value.write(pixel[i]);
                     }
                 }
             }
         });
+        // SAFETY: each row's blocks cover it, and each block's channels
+        // write all `span` values: the zeros before and after the pixels
+        // inside the image, and those pixels.
+        unsafe { values.set_len(len) };
         Self { values, row_len }
     }
 
