@@ -112,47 +112,38 @@ pub struct Part<'a> {
     pub weights: &'a PackedWeights,
 }
 
-/// The rows of an image cut into blocks of `block` pixels, each block with
-/// its neighbour on either side (zero outside the image), stored channel by
-/// channel: [row, block, channel, block + 2 pixels]. A kernel's broadcasts of
-/// one input channel over a block's pixels, under any tap column, then read
-/// consecutive values at fixed offsets, and the image's left and right edges
-/// need no case of their own.
-struct HaloRows {
+/// The rows of an image with one zero pixel added at either end:
+/// [row, width + 2, channels]. The kernels' blocks of pixels then read the
+/// same way at the image's edges as inside it. One copy of each row, where
+/// rearranging each block channel by channel (so that a broadcast's address
+/// is a fixed offset) cost a tenth of a training step in scalar
+/// transpositions and gained nothing measurable in the kernel.
+struct PaddedRows {
     values: Vec<f32>,
     row_len: usize,
 }
 
-impl HaloRows {
-    fn new(image: &Image, block: usize) -> Self {
-        let (width, channels, span) = (image.width, image.channels, block + 2);
-        let row_len = width.div_ceil(block) * channels * span;
+impl PaddedRows {
+    fn new(image: &Image) -> Self {
+        let channels = image.channels;
+        let row_len = (image.width + 2) * channels;
         let len = image.batch * image.height * row_len;
-        // Every value is written below (the halo's zeros too), so the buffer
-        // starts uninitialised rather than zeroed.
+        // Every value is written below (the padding's zeros too), so the
+        // buffer starts uninitialised rather than zeroed.
         let mut values = Vec::with_capacity(len);
         values.spare_capacity_mut()[..len].par_chunks_mut(row_len.max(1)).enumerate().for_each(|(row, out)| {
             let source = image.row(row / image.height, row % image.height);
-            for (index, block_values) in out.chunks_mut(channels * span).enumerate() {
-                // Pixel index * block + q - 1 of the image, for the q inside it.
-                let first = index * block;
-                let valid = usize::from(first == 0)..span.min(width + 1 - first);
-                let pixels = &source[(first + valid.start - 1) * channels..(first + valid.end - 1) * channels];
-                for (i, column) in block_values.chunks_exact_mut(span).enumerate() {
-                    let (before, rest) = column.split_at_mut(valid.start);
-                    let (inside, after) = rest.split_at_mut(valid.len());
-                    for value in before.iter_mut().chain(after) {
-                        value.write(0.0);
-                    }
-                    for (value, pixel) in inside.iter_mut().zip(pixels.chunks_exact(channels)) {
-                        value.write(pixel[i]);
-                    }
-                }
+            let (left, rest) = out.split_at_mut(channels);
+            let (inside, right) = rest.split_at_mut(source.len());
+            for value in left.iter_mut().chain(right) {
+                value.write(0.0);
+            }
+            for (value, &v) in inside.iter_mut().zip(source) {
+                value.write(v);
             }
         });
-        // SAFETY: each row's blocks cover it, and each block's channels
-        // write all `span` values: the zeros before and after the pixels
-        // inside the image, and those pixels.
+        // SAFETY: the rows cover the buffer, and each row writes its
+        // padding and its pixels: all `row_len` values.
         unsafe { values.set_len(len) };
         Self { values, row_len }
     }
@@ -186,15 +177,15 @@ fn forward_with(row_kernel: RowKernel, parts: &[Part], bias: &[f32], negative_sl
     // Every output is written once, so the buffer starts uninitialised
     // rather than zeroed.
     let mut y = Vec::with_capacity(len);
-    let halos: Vec<HaloRows> = parts.iter().map(|part| HaloRows::new(&part.image, row_kernel.block())).collect();
+    let padded: Vec<PaddedRows> = parts.iter().map(|part| PaddedRows::new(&part.image)).collect();
     y.spare_capacity_mut()[..len].par_chunks_mut(width * out_channels).enumerate().for_each(|(row, out)| {
         let (image, y) = (row / height, row % height);
-        let rows = halos
+        let rows = padded
             .iter()
-            .map(|halo| {
+            .map(|padded| {
                 std::array::from_fn(|ky| {
                     let source = y + ky;
-                    (1..=height).contains(&source).then(|| halo.row(image * height + source - 1))
+                    (1..=height).contains(&source).then(|| padded.row(image * height + source - 1))
                 })
             })
             .collect::<Vec<[Option<&[f32]>; 3]>>();
@@ -318,15 +309,6 @@ impl RowKernel {
             }
         }
         RowKernel::Portable
-    }
-
-    /// Pixels per block of the forward kernel.
-    fn block(self) -> usize {
-        match self {
-            #[cfg(target_arch = "x86_64")]
-            RowKernel::Avx512 => BLOCK,
-            _ => BLOCK_AVX2,
-        }
     }
 
     fn forward_row(
@@ -562,19 +544,13 @@ fn forward_row_body<V: Vector, const BLOCK: usize>(
         let channel = first_block * LANES;
         let target = OutputBlock { out: &mut *out, out_channels, channel, slope };
         let bias = &padded_bias[channel..];
-        for (index, start) in (0..width).step_by(BLOCK).enumerate() {
+        for start in (0..width).step_by(BLOCK) {
             let target = OutputBlock { out: &mut *target.out, ..target };
-            let pixels = (index, start);
+            let len = BLOCK.min(width - start);
             if blocks - first_block >= 2 {
-                with_len!(
-                    BLOCK.min(width - start),
-                    forward_block::<[V], N, 2, BLOCK>(parts, rows, bias, pixels, target)
-                )
+                with_len!(len, forward_block::<[V], N, 2>(parts, rows, bias, start, target))
             } else {
-                with_len!(
-                    BLOCK.min(width - start),
-                    forward_block::<[V], N, 1, BLOCK>(parts, rows, bias, pixels, target)
-                )
+                with_len!(len, forward_block::<[V], N, 1>(parts, rows, bias, start, target))
             }
         }
     }
@@ -589,15 +565,15 @@ struct OutputBlock<'a> {
     slope: f32,
 }
 
-/// The outputs of pixels `start..start + PIXELS` (block `index` of the row)
-/// for PAIR blocks of output channels; `rows` are the parts' [`HaloRows`]
-/// under the three tap rows, in blocks of BLOCK pixels.
+/// The outputs of pixels `start..start + PIXELS` of a row for PAIR blocks of
+/// output channels; `rows` are the parts' [`PaddedRows`] under the three tap
+/// rows.
 #[inline(always)]
-fn forward_block<V: Vector, const PIXELS: usize, const PAIR: usize, const BLOCK: usize>(
+fn forward_block<V: Vector, const PIXELS: usize, const PAIR: usize>(
     parts: &[Part],
     rows: &[[Option<&[f32]>; 3]],
     bias: &[f32],
-    (index, start): (usize, usize),
+    start: usize,
     target: OutputBlock,
 ) {
     let channel = target.channel;
@@ -605,27 +581,27 @@ fn forward_block<V: Vector, const PIXELS: usize, const PAIR: usize, const BLOCK:
     // PAIR whole blocks at least.
     let initial: [V; PAIR] = std::array::from_fn(|j| unsafe { V::load(bias[j * LANES..][..LANES].as_ptr()) });
     let mut sums: [[V; PAIR]; PIXELS] = [initial; PIXELS];
-    let span = BLOCK + 2;
     for (part, part_rows) in parts.iter().zip(rows) {
         let in_channels = part.image.channels;
         let padded_out = part.weights.padded_out;
         for (ky, row) in part_rows.iter().enumerate() {
             let Some(row) = row else { continue };
-            let block = &row[index * in_channels * span..][..in_channels * span];
+            // Padded pixels start..start + PIXELS + 2: the block's pixels and
+            // their neighbours.
+            let pixels = &row[start * in_channels..][..(PIXELS + 2) * in_channels];
             for kx in 0..3 {
                 let tap =
                     &part.weights.values()[(ky * 3 + kx) * in_channels * padded_out..][..in_channels * padded_out];
                 for i in 0..in_channels {
                     // SAFETY: channel + PAIR blocks lie inside the padded
-                    // output channels of input channel i's weights, and the
-                    // block's pixels p + kx < PIXELS + 2 <= span inside input
-                    // channel i of `block`.
+                    // output channels of input channel i's weights, and
+                    // pixel p + kx < PIXELS + 2 of channel i inside `pixels`.
                     unsafe {
                         let weights = tap.as_ptr().add(i * padded_out + channel);
                         let w: [V; PAIR] = std::array::from_fn(|j| V::load(weights.add(j * LANES)));
-                        let inputs = block.as_ptr().add(i * span + kx);
+                        let inputs = pixels.as_ptr().add(kx * in_channels + i);
                         for (p, sum) in sums.iter_mut().enumerate() {
-                            let value = V::splat(*inputs.add(p));
+                            let value = V::splat(*inputs.add(p * in_channels));
                             for j in 0..PAIR {
                                 sum[j] = value.multiply_add(w[j], sum[j]);
                             }
