@@ -612,9 +612,10 @@ fn fine_tuning_config(settings: &Settings, layout: &Layout, base: &denoise::Trai
 fn run_stages(stages: Vec<Stage>, quiet: bool) -> Result<()> {
     let done = crate::pipeline::done_on_disk(stages.iter().map(|s| (s.target.as_path(), s.inputs.as_slice())));
     // Measured on this project's 2 cores: the renderer's paths/s on the shipped
-    // scenes, a fine-tuning step of the batch above with no validation, and
-    // inference at 128x128.
-    let mut rates = Rates { per_path: 1.0 / 2.0e6, per_step: 1.6, per_pixel: 8e-6 };
+    // scenes, a fine-tuning step of the batch above (the study profile's
+    // epochs of 15 steps took 11-18 s with validation after #15's kernels),
+    // and inference at 128x128.
+    let mut rates = Rates { per_path: 1.0 / 2.0e6, per_step: 0.8, per_pixel: 8e-6 };
     let started = Instant::now();
     let count = stages.len();
     let mut left: Vec<Work> = stages.iter().zip(&done).map(|(s, &d)| if d { Work::Nothing } else { s.work }).collect();
