@@ -7,28 +7,17 @@
 //!
 //! cargo bench -p denoise --bench conv [-- --threads N --repeats N]
 
+mod common;
+
 use std::time::Instant;
 
+use common::argument;
 use denoise::NetworkConfig;
 use denoise::conv::kernels::{self, Image, PackedWeights, Part};
 
-fn argument(name: &str, default: usize) -> usize {
-    let args: Vec<String> = std::env::args().collect();
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1))
-        .map(|v| v.parse().unwrap_or_else(|_| panic!("{name} takes a number")))
-        .unwrap_or(default)
-}
-
+/// Values in [-1, 1] that differ from element to element.
 fn values(count: usize, seed: u64) -> Vec<f32> {
-    let mut state = seed;
-    (0..count)
-        .map(|_| {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (state >> 40) as f32 / (1u64 << 24) as f32 - 0.5
-        })
-        .collect()
+    (0..count).map(|i| ((i as u64 * 2654435761 + seed * 97) as f32 * 1e-3).sin()).collect()
 }
 
 /// (input channels, output channels, image size, uses per frame) of every

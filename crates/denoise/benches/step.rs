@@ -7,20 +7,14 @@
 //! cargo bench -p denoise --bench step [-- --steps N --frame SIZE --threads N]
 //! cargo bench -p denoise --features wgpu --bench step -- --device wgpu [--precision f16]
 
+mod common;
+
 use std::time::Instant;
 
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Device, FloatDType, Tensor, TensorData};
+use common::argument;
 use denoise::{Loss, NetworkConfig, Precision};
-
-fn argument(name: &str, default: usize) -> usize {
-    let args: Vec<String> = std::env::args().collect();
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1))
-        .map(|v| v.parse().unwrap_or_else(|_| panic!("{name} takes a number")))
-        .unwrap_or(default)
-}
 
 fn text_argument(name: &str, default: &str) -> String {
     let args: Vec<String> = std::env::args().collect();

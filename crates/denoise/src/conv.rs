@@ -216,30 +216,43 @@ fn bias_grad(grad: &[f32], channels: usize) -> Vec<f32> {
     total
 }
 
-/// Registers the gradients of one part's input and weights, from the
-/// gradient before the activation.
-fn register_part_grads(
+/// One part of a convolution in the backward pass, and the nodes of its
+/// input and weights where they want gradients.
+struct PartNodes<'a> {
+    x: &'a FlexTensor,
+    weight: &'a FlexTensor,
+    x_node: Option<NodeId>,
+    weight_node: Option<NodeId>,
+}
+
+/// Registers the gradients of a convolution's parts and bias from the
+/// gradient of its output y.
+fn register_grads(
     grads: &mut Gradients,
-    (x_node, weight_node): (Option<NodeId>, Option<NodeId>),
-    part: &FlexPart,
-    grad: &[f32],
-    grad_dims: [usize; 4],
+    (y, output_grad, slope): (&FlexTensor, FlexTensor, f32),
+    bias_node: Option<NodeId>,
+    parts: &[PartNodes],
 ) {
-    let [out_channels, in_channels, _, _] = dims4(part.weight);
-    if let Some(node) = weight_node {
-        let x = flex_values(part.x);
-        let weight_grad = kernels::weight_grad(Image::new(&x, dims4(part.x)), grad, out_channels);
-        grads.register::<Flex>(node, flex_tensor(weight_grad, vec![out_channels, in_channels, 3, 3]));
+    let grad = before_activation(y, output_grad, slope);
+    let (grad_dims, grad) = (dims4(&grad), flex_values(&grad));
+    let [batch, height, width, out_channels] = grad_dims;
+    if let Some(node) = bias_node {
+        grads.register::<Flex>(node, flex_tensor(bias_grad(&grad, out_channels), vec![out_channels]));
     }
-    if let Some(node) = x_node {
-        let adjoint = PackedWeights::adjoint(&flex_values(part.weight), out_channels, in_channels);
-        let zero_bias = vec![0.0f32; in_channels];
-        let parts = [Part { image: Image::new(grad, grad_dims), weights: &adjoint }];
-        let [batch, height, width, _] = grad_dims;
-        grads.register::<Flex>(
-            node,
-            flex_tensor(kernels::forward(&parts, &zero_bias, 1.0), vec![batch, height, width, in_channels]),
-        );
+    for part in parts {
+        let in_channels = dims4(part.weight)[1];
+        if let Some(node) = part.weight_node {
+            let x = flex_values(part.x);
+            let weight_grad = kernels::weight_grad(Image::new(&x, dims4(part.x)), &grad, out_channels);
+            grads.register::<Flex>(node, flex_tensor(weight_grad, vec![out_channels, in_channels, 3, 3]));
+        }
+        if let Some(node) = part.x_node {
+            let adjoint = PackedWeights::adjoint(&flex_values(part.weight), out_channels, in_channels);
+            let zero_bias = vec![0.0f32; in_channels];
+            let parts = [Part { image: Image::new(&grad, grad_dims), weights: &adjoint }];
+            let input_grad = kernels::forward(&parts, &zero_bias, 1.0);
+            grads.register::<Flex>(node, flex_tensor(input_grad, vec![batch, height, width, in_channels]));
+        }
     }
 }
 
@@ -253,20 +266,11 @@ impl Backward<Flex, 3> for ConvGrad {
     type State = (FlexTensor, FlexTensor, FlexTensor);
 
     fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
-        let [node_x, node_weight, node_bias] = ops.parents;
+        let [x_node, weight_node, bias_node] = ops.parents.map(|node| node.map(|n| n.id));
         let (x, weight, y) = ops.state;
-        let grad = before_activation(&y, grads.consume::<Flex>(&ops.node), self.slope);
-        let (grad_dims, grad) = (dims4(&grad), flex_values(&grad));
-        if let Some(node) = node_bias {
-            grads.register::<Flex>(node.id, flex_tensor(bias_grad(&grad, grad_dims[3]), vec![grad_dims[3]]));
-        }
-        register_part_grads(
-            grads,
-            (node_x.map(|n| n.id), node_weight.map(|n| n.id)),
-            &FlexPart { x: &x, weight: &weight },
-            &grad,
-            grad_dims,
-        );
+        let output_grad = grads.consume::<Flex>(&ops.node);
+        let parts = [PartNodes { x: &x, weight: &weight, x_node, weight_node }];
+        register_grads(grads, (&y, output_grad, self.slope), bias_node, &parts);
     }
 }
 
@@ -280,28 +284,15 @@ impl Backward<Flex, 5> for ConvSumGrad {
     type State = (FlexTensor, FlexTensor, FlexTensor, FlexTensor, FlexTensor);
 
     fn backward(self, ops: Ops<Self::State, 5>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
-        let [node_x, node_weight, node_second_x, node_second_weight, node_bias] = ops.parents;
+        let [x_node, weight_node, second_x_node, second_weight_node, bias_node] =
+            ops.parents.map(|node| node.map(|n| n.id));
         let (x, weight, second_x, second_weight, y) = ops.state;
-        let grad = before_activation(&y, grads.consume::<Flex>(&ops.node), self.slope);
-        let (grad_dims, grad) = (dims4(&grad), flex_values(&grad));
-        if let Some(node) = node_bias {
-            grads.register::<Flex>(node.id, flex_tensor(bias_grad(&grad, grad_dims[3]), vec![grad_dims[3]]));
-        }
-        register_part_grads(
-            grads,
-            (node_x.map(|n| n.id), node_weight.map(|n| n.id)),
-            &FlexPart { x: &x, weight: &weight },
-            &grad,
-            grad_dims,
-        );
-        let second = FlexPart { x: &second_x, weight: &second_weight };
-        register_part_grads(
-            grads,
-            (node_second_x.map(|n| n.id), node_second_weight.map(|n| n.id)),
-            &second,
-            &grad,
-            grad_dims,
-        );
+        let output_grad = grads.consume::<Flex>(&ops.node);
+        let parts = [
+            PartNodes { x: &x, weight: &weight, x_node, weight_node },
+            PartNodes { x: &second_x, weight: &second_weight, x_node: second_x_node, weight_node: second_weight_node },
+        ];
+        register_grads(grads, (&y, output_grad, self.slope), bias_node, &parts);
     }
 }
 

@@ -3,19 +3,12 @@
 //! of the sums that define it, forward and every gradient, and against burn's
 //! own `conv2d` and `leaky_relu`.
 
+mod common;
+
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Device, Tensor, TensorData};
+use common::signed_values;
 use denoise::conv::{Activation, conv3x3};
-
-fn values(count: usize, seed: u64) -> Vec<f32> {
-    let mut state = seed;
-    (0..count)
-        .map(|_| {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (state >> 40) as f32 / (1u64 << 24) as f32 - 0.5
-        })
-        .collect()
-}
 
 struct Case {
     batch: usize,
@@ -162,10 +155,10 @@ fn flex_convolution_and_its_gradients_match_the_direct_sums() {
     let device = Device::flex().autodiff();
     for (index, case) in CASES.iter().enumerate() {
         let seed = 10 * index as u64;
-        let x = values(case.batch * case.inputs * case.height * case.width, seed);
-        let w = values(case.outputs * case.inputs * 9, seed + 1);
-        let g = values(case.batch * case.outputs * case.height * case.width, seed + 2);
-        let bias = values(case.outputs, seed + 3);
+        let x = signed_values(case.batch * case.inputs * case.height * case.width, seed);
+        let w = signed_values(case.outputs * case.inputs * 9, seed + 1);
+        let g = signed_values(case.batch * case.outputs * case.height * case.width, seed + 2);
+        let bias = signed_values(case.outputs, seed + 3);
         let xt = tensor(&x, case.dims(case.inputs), &device).require_grad();
         let wt = tensor(&w, [case.outputs, case.inputs, 3, 3], &device).require_grad();
         let bt = tensor(&bias, [case.outputs], &device).require_grad();
@@ -201,10 +194,10 @@ fn a_convolution_in_two_parts_is_the_convolution_over_their_concatenation() {
     let (first, second) = (5, 3);
     let case = Case { batch: 2, inputs: first + second, outputs: 19, height: 6, width: 11 };
     let pixels = case.batch * case.height * case.width;
-    let (a, b) = (values(pixels * first, 1), values(pixels * second, 2));
-    let (wa, wb) = (values(case.outputs * first * 9, 3), values(case.outputs * second * 9, 4));
-    let bias = values(case.outputs, 5);
-    let g = values(pixels * case.outputs, 6);
+    let (a, b) = (signed_values(pixels * first, 1), signed_values(pixels * second, 2));
+    let (wa, wb) = (signed_values(case.outputs * first * 9, 3), signed_values(case.outputs * second * 9, 4));
+    let bias = signed_values(case.outputs, 5);
+    let g = signed_values(pixels * case.outputs, 6);
     let at = tensor(&a, case.dims(first), &device).require_grad();
     let bt = tensor(&b, case.dims(second), &device).require_grad();
     let wat = tensor(&wa, [case.outputs, first, 3, 3], &device).require_grad();
@@ -233,9 +226,10 @@ fn a_convolution_in_two_parts_is_the_convolution_over_their_concatenation() {
 fn the_output_is_burns_conv2d_and_leaky_relu() {
     let device = Device::flex();
     let case = &CASES[0];
-    let x = tensor(&values(case.batch * case.inputs * case.height * case.width, 7), case.dims(case.inputs), &device);
-    let w = tensor(&values(case.outputs * case.inputs * 9, 8), [case.outputs, case.inputs, 3, 3], &device);
-    let bias = tensor(&values(case.outputs, 9), [case.outputs], &device);
+    let x =
+        tensor(&signed_values(case.batch * case.inputs * case.height * case.width, 7), case.dims(case.inputs), &device);
+    let w = tensor(&signed_values(case.outputs * case.inputs * 9, 8), [case.outputs, case.inputs, 3, 3], &device);
+    let bias = tensor(&signed_values(case.outputs, 9), [case.outputs], &device);
     let ours = conv3x3(vec![(x.clone(), w.clone())], bias.clone(), Activation::LeakyRelu);
     let options = ConvOptions::new([1, 1], [1, 1], [1, 1], 1);
     let burns = burn::tensor::module::conv2d(x.permute([0, 3, 1, 2]), w, Some(bias), options);
@@ -246,8 +240,8 @@ fn the_output_is_burns_conv2d_and_leaky_relu() {
 #[test]
 fn inference_without_autodiff_gives_the_same_output() {
     let case = Case { batch: 1, inputs: 4, outputs: 6, height: 7, width: 5 };
-    let x = values(4 * 7 * 5, 3);
-    let w = values(6 * 4 * 9, 4);
+    let x = signed_values(4 * 7 * 5, 3);
+    let w = signed_values(6 * 4 * 9, 4);
     let device = Device::flex();
     let zero = vec![0.0f32; 6];
     let y = conv3x3(
@@ -264,10 +258,10 @@ fn output_and_gradients_are_the_same_bits_on_one_and_two_threads() {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
         pool.install(|| {
             let device = Device::flex().autodiff();
-            let x = tensor(&values(2 * 16 * 40 * 40, 5), [2, 40, 40, 16], &device).require_grad();
-            let w = tensor(&values(24 * 16 * 9, 6), [24, 16, 3, 3], &device).require_grad();
-            let bias = tensor(&values(24, 8), [24], &device).require_grad();
-            let g = tensor(&values(2 * 24 * 40 * 40, 7), [2, 40, 40, 24], &device);
+            let x = tensor(&signed_values(2 * 16 * 40 * 40, 5), [2, 40, 40, 16], &device).require_grad();
+            let w = tensor(&signed_values(24 * 16 * 9, 6), [24, 16, 3, 3], &device).require_grad();
+            let bias = tensor(&signed_values(24, 8), [24], &device).require_grad();
+            let g = tensor(&signed_values(2 * 24 * 40 * 40, 7), [2, 40, 40, 24], &device);
             let y = conv3x3(vec![(x.clone(), w.clone())], bias.clone(), Activation::LeakyRelu);
             let grads = (y.clone() * g).sum().backward();
             let bits = |v: Vec<f32>| v.into_iter().map(f32::to_bits).collect::<Vec<_>>();

@@ -1,18 +1,11 @@
 //! The flex pooling and upsampling of channels-last images, and their
 //! gradients, against direct loops over their definitions.
 
-use burn::tensor::{Device, Tensor, TensorData};
-use denoise::resample::{max_pool_2x2, upsample_2x};
+mod common;
 
-fn values(count: usize, seed: u64) -> Vec<f32> {
-    let mut state = seed;
-    (0..count)
-        .map(|_| {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (state >> 40) as f32 / (1u64 << 24) as f32 - 0.5
-        })
-        .collect()
-}
+use burn::tensor::{Device, Tensor, TensorData};
+use common::signed_values;
+use denoise::resample::{max_pool_2x2, upsample_2x};
 
 fn tensor_values(tensor: Tensor<4>) -> Vec<f32> {
     tensor.into_data().try_to_vec().unwrap()
@@ -28,8 +21,8 @@ fn index([_, height, width, channels]: [usize; 4], b: usize, y: usize, x: usize,
 fn max_pooling_takes_each_windows_maximum_and_routes_its_gradient_there() {
     let [batch, height, width, channels] = DIMS;
     let out = [batch, height / 2, width / 2, channels];
-    let x = values(DIMS.iter().product(), 1);
-    let g = values(out.iter().product(), 2);
+    let x = signed_values(DIMS.iter().product(), 1);
+    let g = signed_values(out.iter().product(), 2);
     let device = Device::flex().autodiff();
     let xt = Tensor::<4>::from_data(TensorData::new(x.clone(), DIMS), &device).require_grad();
     let y = max_pool_2x2(xt.clone());
@@ -57,8 +50,8 @@ fn max_pooling_takes_each_windows_maximum_and_routes_its_gradient_there() {
 fn upsampling_repeats_each_pixel_and_sums_its_four_gradients() {
     let [batch, height, width, channels] = DIMS;
     let out = [batch, 2 * height, 2 * width, channels];
-    let x = values(DIMS.iter().product(), 3);
-    let g = values(out.iter().product(), 4);
+    let x = signed_values(DIMS.iter().product(), 3);
+    let g = signed_values(out.iter().product(), 4);
     let device = Device::flex().autodiff();
     let xt = Tensor::<4>::from_data(TensorData::new(x.clone(), DIMS), &device).require_grad();
     let y = upsample_2x(xt.clone());

@@ -725,14 +725,9 @@ fn weight_grad_block<V: Vector, const INPUTS: usize, const PAIR: usize>(
 mod tests {
     use super::*;
 
+    /// Values in [-1, 1] that differ from element to element.
     fn values(count: usize, seed: u64) -> Vec<f32> {
-        let mut state = seed;
-        (0..count)
-            .map(|_| {
-                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                (state >> 40) as f32 / (1u64 << 24) as f32 - 0.5
-            })
-            .collect()
+        (0..count).map(|i| ((i * 7919 + seed as usize * 104729) as f32 * 0.37).sin()).collect()
     }
 
     /// The output and weight gradient of a convolution whose shape exercises

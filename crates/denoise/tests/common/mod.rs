@@ -77,3 +77,14 @@ pub fn hash01(a: usize, b: usize, c: usize, seed: u64) -> f32 {
     h ^= h >> 29;
     (h >> 40) as f32 / (1u64 << 24) as f32
 }
+
+/// `count` values in [-0.5, 0.5) from a linear congruential generator.
+pub fn signed_values(count: usize, seed: u64) -> Vec<f32> {
+    let mut state = seed;
+    (0..count)
+        .map(|_| {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 40) as f32 / (1u64 << 24) as f32 - 0.5
+        })
+        .collect()
+}
