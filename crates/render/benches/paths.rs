@@ -1,0 +1,116 @@
+//! Paths per second of the render core alone: one frame of a scene from its
+//! own camera, rendered `--repeats` times after an untimed one, without the
+//! CLI, the frame files or the rest of the workspace (so that a change to the
+//! renderer rebuilds and profiles in seconds).
+//!
+//!     cargo bench -p render --bench paths -- scenes/cornell-box [--size 256] [--spp 64]
+//!         [--bounces 1] [--threads 2] [--repeats 3] [--materials full|diffuse]
+//!
+//! `bench/paths_per_second.py` is the comparison with Mitsuba; this is its
+//! sppkit half, for profiling (`--profile profiling` keeps the symbols). It
+//! prints a digest of the frame's bits, so that a change that must keep the
+//! pixels can be checked to keep them.
+
+use std::hash::{Hash, Hasher};
+use std::path::PathBuf;
+use std::sync::atomic::AtomicU64;
+use std::time::Instant;
+
+use frames::Materials;
+use render::camera::Camera;
+use render::{RenderSettings, Renderer};
+
+struct Options {
+    scene: PathBuf,
+    size: u32,
+    spp: u32,
+    bounces: u32,
+    threads: usize,
+    repeats: usize,
+    materials: Materials,
+}
+
+fn options() -> Options {
+    let mut options = Options {
+        scene: PathBuf::new(),
+        size: 256,
+        spp: 64,
+        bounces: 1,
+        threads: 2,
+        repeats: 3,
+        materials: Materials::Full,
+    };
+    let mut args = std::env::args().skip(1).filter(|arg| arg != "--bench");
+    while let Some(arg) = args.next() {
+        let mut value = || args.next().unwrap_or_else(|| panic!("{arg} needs a value"));
+        match arg.as_str() {
+            "--size" => options.size = value().parse().expect("--size: a number"),
+            "--spp" => options.spp = value().parse().expect("--spp: a number"),
+            "--bounces" => options.bounces = value().parse().expect("--bounces: a number"),
+            "--threads" => options.threads = value().parse().expect("--threads: a number"),
+            "--repeats" => options.repeats = value().parse().expect("--repeats: a number"),
+            "--materials" => {
+                options.materials = match value().as_str() {
+                    "full" => Materials::Full,
+                    "diffuse" => Materials::Diffuse,
+                    other => panic!("--materials: full or diffuse, got {other}"),
+                }
+            }
+            scene if !scene.starts_with("--") => options.scene = PathBuf::from(scene),
+            other => panic!("unknown option {other}"),
+        }
+    }
+    assert!(!options.scene.as_os_str().is_empty(), "give a scene (a folder, OBJ or glTF)");
+    options
+}
+
+/// A hash of every bit of the frame's buffers: equal digests, equal frames
+/// (to compare a change of the renderer that must not change its pixels).
+fn frame_digest(frame: &frames::Frame) -> u64 {
+    let mut hasher = std::hash::DefaultHasher::new();
+    let buffers = [&frame.color, &frame.albedo, &frame.normal];
+    for value in buffers.into_iter().flatten().flatten().chain(&frame.depth) {
+        value.to_bits().hash(&mut hasher);
+    }
+    hasher.finish()
+}
+
+fn main() {
+    let options = options();
+    rayon::ThreadPoolBuilder::new().num_threads(options.threads).build_global().expect("a thread pool");
+    let scene = scene::Scene::load(&options.scene).unwrap_or_else(|err| panic!("{}: {err}", options.scene.display()));
+    let start = Instant::now();
+    let renderer = Renderer::new(&scene);
+    let build = start.elapsed().as_secs_f64();
+    let camera = Camera::new(scene.camera_path().at(0), options.size, options.size);
+    let settings = RenderSettings {
+        width: options.size,
+        height: options.size,
+        spp: options.spp,
+        seed: 1,
+        max_bounces: options.bounces,
+        aovs_only: false,
+        materials: options.materials,
+        masking: Default::default(),
+    };
+    let paths = f64::from(options.size) * f64::from(options.size) * f64::from(options.spp);
+    let frame = renderer.render_frame(&camera, 0, &settings, &AtomicU64::new(0)).frame;
+    let mut rates: Vec<f64> = (0..options.repeats)
+        .map(|_| {
+            let start = Instant::now();
+            renderer.render_frame(&camera, 0, &settings, &AtomicU64::new(0));
+            paths / start.elapsed().as_secs_f64()
+        })
+        .collect();
+    rates.sort_by(f64::total_cmp);
+    let listed: Vec<String> = rates.iter().map(|rate| format!("{:.3}", rate / 1e6)).collect();
+    println!(
+        "{}: {} triangles, BVH and lights {build:.3} s; {} threads: {} M paths/s (median {:.3}); frame bits {:016x}",
+        options.scene.display(),
+        scene.triangles.len(),
+        options.threads,
+        listed.join(", "),
+        rates[rates.len() / 2] / 1e6,
+        frame_digest(&frame)
+    );
+}
