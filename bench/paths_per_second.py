@@ -16,6 +16,14 @@ colour (`--materials diffuse`), so that the cost of the materials shows beside
 the comparison. The sppkit figure excludes scene
 loading and BVH building (reported apart with peak memory); the Mitsuba figure
 is a warm render (kernels already compiled), excluding scene loading.
+
+Each repeat renders with sppkit (full, then diffuse) and then with Mitsuba,
+so that the two renderers alternate and a change in the machine's speed
+touches both. It ends by saying whether #17's floor holds: sppkit's paths/s
+(with its materials) at least Mitsuba's on every scene, medians of the
+repeats, and on the Cornell box sppkit's whole process (load, BVH, render,
+EXR write: the wall time of `sppkit render`) no slower than Mitsuba's warm
+render alone.
 """
 
 import argparse
@@ -37,27 +45,35 @@ def sppkit_run(binary, scene, args, out, extra=()):
     command = [binary, "render", "--scene", scene, *extra, "--width", str(args.size), "--height", str(args.size),
                "--spp", str(args.spp), "--seed", "1", "--frames", "0..1", "--out", out, "--threads",
                str(args.threads), "--force", "--quiet"]
+    start = time.perf_counter()
     stderr = subprocess.run(command, check=True, capture_output=True, text=True).stderr
+    wall = time.perf_counter() - start
     match = re.search(r"\(([\d.]+) M paths/s; BVH built in ([\d.]+) s; peak memory (\d+) MiB\)", stderr)
     if not match:
         raise SystemExit(f"unexpected sppkit output: {stderr}")
-    return float(match[1]) * 1e6, float(match[2]), int(match[3])
+    return {"rate": float(match[1]) * 1e6, "bvh": float(match[2]), "memory": int(match[3]), "wall": wall}
 
 
-def mitsuba_run(mi, dr, scene_path, work, args):
-    start = time.perf_counter()
-    scene = mi.load_dict(scene_dict(scene_path, work, args.size, args.size, args.spp, diffuse=True))
-    load = time.perf_counter() - start
-    image = mi.render(scene, seed=0)
-    dr.eval(image)
-    rates = []
-    for seed in range(1, args.repeats + 1):
+class Mitsuba:
+    """A scene loaded and rendered once, so that the kernels are compiled:
+    what `render` times is a warm render."""
+
+    def __init__(self, mi, dr, scene_path, work, args):
+        self.mi, self.dr, self.paths = mi, dr, args.size * args.size * args.spp
         start = time.perf_counter()
-        image = mi.render(scene, seed=seed)
-        dr.eval(image)
-        dr.sync_thread()
-        rates.append(args.size * args.size * args.spp / (time.perf_counter() - start))
-    return statistics.median(rates), load
+        self.scene = mi.load_dict(scene_dict(scene_path, work, args.size, args.size, args.spp, diffuse=True))
+        self.load = time.perf_counter() - start
+        self.seed = 0
+        self.render()
+
+    def render(self):
+        """Seconds for one render."""
+        self.seed += 1
+        start = time.perf_counter()
+        image = self.mi.render(self.scene, seed=self.seed)
+        self.dr.eval(image)
+        self.dr.sync_thread()
+        return time.perf_counter() - start
 
 
 def main():
@@ -91,23 +107,45 @@ def main():
             scenes.append(("sponza (262,087 triangles)", args.sponza, exported,
                            ("--environment", sky, "--camera-name", "CameraMain")))
         for name, path, mitsuba_path, extra in scenes:
-            runs, diffuse_runs = [], []
+            mitsuba = Mitsuba(mi, dr, mitsuba_path or path, work, args)
+            runs, diffuse_runs, mitsuba_seconds = [], [], []
             for _ in range(args.repeats):
                 runs.append(sppkit_run(args.sppkit, path, args, os.path.join(work, "out"), extra))
                 diffuse_runs.append(sppkit_run(args.sppkit, path, args, os.path.join(work, "out"),
                                                (*extra, "--materials", "diffuse")))
-            ours = statistics.median(r[0] for r in runs)
-            ours_diffuse = statistics.median(r[0] for r in diffuse_runs)
-            theirs, mitsuba_load = mitsuba_run(mi, dr, mitsuba_path or path, work, args)
-            rows.append((name, ours, ours_diffuse, theirs, runs[0][1], runs[0][2], mitsuba_load))
+                mitsuba_seconds.append(mitsuba.render())
+            rows.append({
+                "name": name,
+                "ours": statistics.median(r["rate"] for r in runs),
+                "ours_diffuse": statistics.median(r["rate"] for r in diffuse_runs),
+                "theirs": mitsuba.paths / statistics.median(mitsuba_seconds),
+                "ours_wall": statistics.median(r["wall"] for r in runs),
+                "theirs_seconds": statistics.median(mitsuba_seconds),
+                "bvh": runs[0]["bvh"],
+                "memory": runs[0]["memory"],
+                "load": mitsuba.load,
+            })
 
-    print(f"{args.size}x{args.size}, {args.spp} spp, one bounce, {args.threads} threads, median of {args.repeats}\n")
-    print("| scene | sppkit M paths/s | sppkit diffuse M paths/s | Mitsuba llvm M paths/s | ratio | sppkit BVH build "
-          "| sppkit peak memory | Mitsuba scene load |")
-    print("|---|---|---|---|---|---|---|---|")
-    for name, ours, ours_diffuse, theirs, bvh, memory, load in rows:
-        print(f"| {name} | {ours / 1e6:.2f} | {ours_diffuse / 1e6:.2f} | {theirs / 1e6:.2f} | {ours / theirs:.2f}x "
-              f"| {bvh:.3f} s | {memory} MiB | {load:.2f} s |")
+    print(f"{args.size}x{args.size}, {args.spp} spp, one bounce, {args.threads} threads, median of {args.repeats}, "
+          "sppkit and Mitsuba alternating\n")
+    print("| scene | sppkit M paths/s | sppkit diffuse M paths/s | Mitsuba llvm M paths/s | ratio "
+          "| sppkit whole process | Mitsuba warm render | sppkit BVH build | sppkit peak memory | Mitsuba scene load |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for row in rows:
+        print(f"| {row['name']} | {row['ours'] / 1e6:.2f} | {row['ours_diffuse'] / 1e6:.2f} | {row['theirs'] / 1e6:.2f} "
+              f"| {row['ours'] / row['theirs']:.2f}x | {row['ours_wall']:.2f} s | {row['theirs_seconds']:.2f} s "
+              f"| {row['bvh']:.3f} s | {row['memory']} MiB | {row['load']:.2f} s |")
+    print()
+    verdicts = [(f"paths/s on {row['name']}: {row['ours'] / row['theirs']:.2f}x", row["ours"] >= row["theirs"])
+                for row in rows]
+    cornell = rows[0]
+    verdicts.append((f"Cornell box, sppkit's whole process {cornell['ours_wall']:.2f} s against Mitsuba's warm render "
+                     f"{cornell['theirs_seconds']:.2f} s", cornell["ours_wall"] <= cornell["theirs_seconds"]))
+    if not args.sponza:
+        verdicts.append(("Sponza not measured (--sponza PATH)", False))
+    for text, holds in verdicts:
+        print(f"- {'holds' if holds else 'does not hold'}: {text}")
+    print(f"\nThe floor of #17 (at least 1.0x Mitsuba llvm warm): {'holds' if all(h for _, h in verdicts) else 'does not hold'}")
 
 
 if __name__ == "__main__":
