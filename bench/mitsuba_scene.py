@@ -12,6 +12,7 @@ their microfacet models do. Emissive materials (MTL `Ke`) become area emitters,
 """
 
 import os
+import sys
 import tomllib
 from collections import defaultdict
 
@@ -24,10 +25,15 @@ LLVM_CANDIDATES = [
 def import_mitsuba(variant):
     """Mitsuba's llvm variants need LLVM 19 on Debian 12 (its LLVM 15 aborts)."""
     if variant.startswith("llvm") and "DRJIT_LIBLLVM_PATH" not in os.environ:
-        for candidate in LLVM_CANDIDATES:
-            if os.path.exists(candidate):
-                os.environ["DRJIT_LIBLLVM_PATH"] = candidate
-                break
+        found = next((c for c in LLVM_CANDIDATES if os.path.exists(c)), None)
+        if found:
+            os.environ["DRJIT_LIBLLVM_PATH"] = found
+        else:
+            # Dr.Jit then loads the system's default libLLVM, which on Debian
+            # 12 (LLVM 14 or 15) aborts mid-render with a dump of LLVM's IR.
+            print(f"warning: Mitsuba's {variant} variant wants LLVM 19, not found at "
+                  f"{' or '.join(LLVM_CANDIDATES)}; on Debian, `apt-get install libllvm19`, "
+                  "or set DRJIT_LIBLLVM_PATH to a libLLVM.so", file=sys.stderr)
     import mitsuba as mi
 
     mi.set_variant(variant)
