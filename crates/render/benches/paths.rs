@@ -30,7 +30,7 @@ struct Options {
     materials: Materials,
 }
 
-fn options() -> Options {
+fn options() -> Result<Options, String> {
     let mut options = Options {
         scene: PathBuf::new(),
         size: 256,
@@ -42,26 +42,35 @@ fn options() -> Options {
     };
     let mut args = std::env::args().skip(1).filter(|arg| arg != "--bench");
     while let Some(arg) = args.next() {
-        let mut value = || args.next().unwrap_or_else(|| panic!("{arg} needs a value"));
+        let mut value = || args.next().ok_or(format!("{arg} needs a value"));
+        let mut number = |least: u32| -> Result<u32, String> {
+            let text = value()?;
+            text.parse()
+                .ok()
+                .filter(|&n| n >= least)
+                .ok_or(format!("{arg} must be a whole number of at least {least}, got {text}"))
+        };
         match arg.as_str() {
-            "--size" => options.size = value().parse().expect("--size: a number"),
-            "--spp" => options.spp = value().parse().expect("--spp: a number"),
-            "--bounces" => options.bounces = value().parse().expect("--bounces: a number"),
-            "--threads" => options.threads = value().parse().expect("--threads: a number"),
-            "--repeats" => options.repeats = value().parse().expect("--repeats: a number"),
+            "--size" => options.size = number(1)?,
+            "--spp" => options.spp = number(1)?,
+            "--bounces" => options.bounces = number(0)?,
+            "--threads" => options.threads = number(1)? as usize,
+            "--repeats" => options.repeats = number(1)? as usize,
             "--materials" => {
-                options.materials = match value().as_str() {
+                options.materials = match value()?.as_str() {
                     "full" => Materials::Full,
                     "diffuse" => Materials::Diffuse,
-                    other => panic!("--materials: full or diffuse, got {other}"),
+                    other => return Err(format!("--materials must be full or diffuse, got {other}")),
                 }
             }
             scene if !scene.starts_with("--") => options.scene = PathBuf::from(scene),
-            other => panic!("unknown option {other}"),
+            other => return Err(format!("unknown option {other}")),
         }
     }
-    assert!(!options.scene.as_os_str().is_empty(), "give a scene (a folder, OBJ or glTF)");
-    options
+    if options.scene.as_os_str().is_empty() {
+        return Err("give a scene (a folder, OBJ or glTF)".into());
+    }
+    Ok(options)
 }
 
 /// A hash of every bit of the frame's buffers: equal digests, equal frames
@@ -76,9 +85,16 @@ fn frame_digest(frame: &frames::Frame) -> u64 {
 }
 
 fn main() {
-    let options = options();
-    rayon::ThreadPoolBuilder::new().num_threads(options.threads).build_global().expect("a thread pool");
-    let scene = scene::Scene::load(&options.scene).unwrap_or_else(|err| panic!("{}: {err}", options.scene.display()));
+    if let Err(problem) = run() {
+        eprintln!("error: {problem}");
+        std::process::exit(2);
+    }
+}
+
+fn run() -> Result<(), String> {
+    let options = options()?;
+    rayon::ThreadPoolBuilder::new().num_threads(options.threads).build_global().map_err(|err| err.to_string())?;
+    let scene = scene::Scene::load(&options.scene).map_err(|err| err.to_string())?;
     let start = Instant::now();
     let renderer = Renderer::new(&scene);
     let build = start.elapsed().as_secs_f64();
@@ -113,4 +129,5 @@ fn main() {
         rates[rates.len() / 2] / 1e6,
         frame_digest(&frame)
     );
+    Ok(())
 }
