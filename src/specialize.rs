@@ -47,6 +47,11 @@ pub struct SpecializeArgs {
     /// 64x64), rounded up to whole epochs of 15.
     #[arg(long, default_value_t = 450, value_parser = clap::value_parser!(u32).range(1..))]
     steps: u32,
+    /// Ramp the learning rate up over the first epoch of fine-tuning, as the
+    /// study's training from scratch does, instead of the study's fine-tuning
+    /// at the peak rate from the first step (README, "Denoise your own scene").
+    #[arg(long)]
+    ramp_up: bool,
     /// A separate camera path to score on; by default the last frames of
     /// --frames are held out of training and scored.
     #[arg(long)]
@@ -108,6 +113,9 @@ struct Settings {
     guides_spp: u32,
     reference_spp: Option<u32>,
     steps: u32,
+    /// Absent from folders specialised before the flag existed: the study's reading.
+    #[serde(default)]
+    ramp_up: bool,
     base: PathBuf,
     seeds: Seeds,
 }
@@ -180,6 +188,7 @@ impl Settings {
             guides_spp: args.guides_spp,
             reference_spp: args.reference_spp,
             steps: args.steps,
+            ramp_up: args.ramp_up,
             base: args.base.clone(),
             seeds: Seeds::from_first(args.seed),
         };
@@ -552,7 +561,11 @@ fn record_settings(layout: &Layout, settings: &Settings) -> Result<()> {
     let path = layout.settings();
     let text = toml::to_string(settings).context("serialising the settings")?;
     if let Some(saved) = files::read_text_if_exists(&path)? {
-        if saved != text {
+        // Compared as settings, not text, so that a folder made before a
+        // setting was added (and so recorded without it) still continues.
+        let recorded: Settings =
+            toml::from_str(&saved).with_context(|| format!("{}: not a specialize.toml", path.display()))?;
+        if &recorded != settings {
             bail!(
                 "{}: this folder was specialised with other settings; use another --out, or delete it \
                  to start over.\nSaved:\n{saved}\nGiven:\n{text}",
@@ -575,8 +588,9 @@ fn record_settings(layout: &Layout, settings: &Settings) -> Result<()> {
 }
 
 /// The study's fine-tuning of its "LHDR 4000 spp + 1 spp target" model:
-/// L_HDR, the peak rate from the first step (no ramp-up) then its decay on
-/// the study's clock compressed to this run's epochs, noisy targets.
+/// L_HDR, the peak rate from the first step (no ramp-up, unless --ramp-up)
+/// then its decay on the study's clock compressed to this run's epochs,
+/// noisy targets.
 fn fine_tuning_config(settings: &Settings, layout: &Layout, base: &denoise::TrainConfig) -> denoise::TrainConfig {
     let batches_per_epoch = STEPS_PER_EPOCH.min(settings.steps);
     let epochs = settings.steps.div_ceil(batches_per_epoch);
@@ -588,7 +602,7 @@ fn fine_tuning_config(settings: &Settings, layout: &Layout, base: &denoise::Trai
         init_from: Some(settings.base.clone()),
         schedule: denoise::schedule::Schedule {
             learning_rate: LEARNING_RATE,
-            ramp_up: false,
+            ramp_up: settings.ramp_up,
             ramp_up_epochs: denoise::schedule::STUDY_RAMP_UP_EPOCHS * f64::from(epochs) / 300.0,
         },
         network: base.network.clone(),
@@ -707,4 +721,66 @@ fn summary(settings: &Settings, layout: &Layout) -> Result<String> {
         layout.model().display()
     )?;
     Ok(text)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn settings(ramp_up: bool) -> Settings {
+        Settings {
+            scene: "scene".into(),
+            camera: None,
+            environment: None,
+            frames: FrameRange(0..100),
+            validation_camera: None,
+            validation_frames: FrameRange(80..100),
+            width: 128,
+            height: 128,
+            spp: 1,
+            guides_spp: 16,
+            reference_spp: None,
+            steps: 450,
+            ramp_up,
+            base: "base".into(),
+            seeds: Seeds::from_first(1),
+        }
+    }
+
+    fn base_config() -> denoise::TrainConfig {
+        denoise::TrainConfig {
+            seed: 1,
+            loss: denoise::Loss::Hdr,
+            epochs: 300,
+            batches_per_epoch: 15,
+            init_from: None,
+            schedule: denoise::schedule::Schedule::study(1e-3, true),
+            network: Default::default(),
+            batch: Default::default(),
+            validation: None,
+            pairs: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn fine_tuning_starts_at_the_peak_rate_unless_asked_to_ramp_up() {
+        let layout = Layout { root: "out".into() };
+        let study = fine_tuning_config(&settings(false), &layout, &base_config()).schedule;
+        let ramped = fine_tuning_config(&settings(true), &layout, &base_config()).schedule;
+        assert_eq!(study.learning_rate(0.0), LEARNING_RATE);
+        // The ramp-up lasts the first of the 30 epochs (the study's 10 of 300),
+        // from a tenth of the peak, and both then decay alike.
+        assert!((ramped.learning_rate(0.0) - LEARNING_RATE / 10.0).abs() < 1e-12);
+        assert!((ramped.learning_rate(1.0) - LEARNING_RATE).abs() < 1e-12);
+        assert_eq!(ramped.learning_rate(5.0), study.learning_rate(4.0));
+    }
+
+    #[test]
+    fn settings_recorded_before_the_ramp_up_flag_read_as_the_studys_fine_tuning() {
+        let text = toml::to_string(&settings(false)).unwrap();
+        let without_flag: String =
+            text.lines().filter(|line| !line.starts_with("ramp_up")).map(|line| format!("{line}\n")).collect();
+        assert_ne!(text, without_flag);
+        assert_eq!(toml::from_str::<Settings>(&without_flag).unwrap(), settings(false));
+    }
 }

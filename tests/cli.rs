@@ -1329,6 +1329,9 @@ fn specialize_fine_tunes_on_noisy_copies_resumes_and_scores_without_a_reference(
     assert_eq!(String::from_utf8_lossy(&second.stdout), summary);
     // Other settings into the same folder are refused, naming the settings file.
     assert_failure_mentioning(&run(&args("3")), "specialize.toml");
+    let mut ramped = args("2");
+    ramped.push("--ramp-up".into());
+    assert_failure_mentioning(&run(&ramped), "ramp_up = true");
     assert!(checkpoint.exists());
     // A folder of the user's is never written into.
     let users = dir.path().join("users");
