@@ -1,11 +1,13 @@
-//! Ray queries over the scene's triangles through a 4-wide BVH traversed with
-//! SIMD, with cut-out surfaces skipped where their opacity is below the cutoff.
+//! Ray queries over the scene's triangles through an 8-wide BVH traversed
+//! with SIMD, with cut-out surfaces skipped where their opacity is below the
+//! cutoff.
 //!
 //! obvhs builds the tree (PLOC, reinsertion, SAH leaf collapse to at most four
-//! triangles per leaf) as a binary BVH; it is collapsed here to nodes of four
+//! triangles per leaf) as a binary BVH; it is collapsed here to nodes of eight
 //! children whose boxes are stored lane by lane, so that one ray meets all
-//! four boxes, and a leaf's four triangles, in a few 4-wide operations (SSE on
-//! x86-64, NEON on aarch64, through the `wide` crate). Against obvhs's own
+//! eight boxes in a few 8-wide operations, and a leaf's four triangles in
+//! 4-wide ones (through the `wide` crate: AVX where the build targets it,
+//! two SSE or NEON halves otherwise). Against obvhs's own
 //! compressed wide BVH, whose traversal tests a leaf's triangles one at a
 //! time, one-bounce paths render 23% faster on the Cornell box and 15% faster
 //! in Sponza (bench/README.md).
@@ -15,12 +17,17 @@ use std::time::{Duration, Instant};
 use glam::{Vec2, Vec3, Vec3A};
 use obvhs::{BvhBuildParams, bvh2::Bvh2, bvh2::builder::build_bvh2_from_tris};
 use scene::Scene;
-use wide::{CmpGe, CmpGt, CmpLe, CmpLt, f32x4};
+use wide::{CmpGe, CmpGt, CmpLe, CmpLt, f32x4, f32x8};
 
 use crate::material;
 use crate::sampler::hash_unit;
 
-const LANES: usize = 4;
+/// Children per node, one per lane of a node's box test.
+type NodeLanes = f32x8;
+const NODE_LANES: usize = 8;
+/// Triangles per leaf, one per lane of a leaf's triangle test.
+type LeafLanes = f32x4;
+const LEAF_LANES: usize = 4;
 
 /// The closest surface along a ray.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -38,13 +45,13 @@ type Child = u32;
 const LEAF: Child = 1 << 31;
 const EMPTY: Child = u32::MAX;
 
-/// Four children's boxes, lane i for child i; two cache lines.
+/// Eight children's boxes, lane i for child i; four cache lines.
 #[derive(Clone, Copy)]
 #[repr(C, align(64))]
 struct Node {
-    min: [f32x4; 3],
-    max: [f32x4; 3],
-    children: [Child; LANES],
+    min: [[f32; NODE_LANES]; 3],
+    max: [[f32; NODE_LANES]; 3],
+    children: [Child; NODE_LANES],
     /// Bit i set where lane i holds a child.
     used_lanes: i32,
 }
@@ -54,9 +61,9 @@ struct Node {
 #[derive(Clone, Copy)]
 #[repr(C, align(64))]
 struct Leaf {
-    v0: [f32x4; 3],
-    edge1: [f32x4; 3],
-    edge2: [f32x4; 3],
+    v0: [LeafLanes; 3],
+    edge1: [LeafLanes; 3],
+    edge2: [LeafLanes; 3],
 }
 
 /// Per leaf lane: the scene triangle, and whether its material is a cut-out
@@ -70,74 +77,126 @@ struct LeafTriangle {
 pub struct Bvh {
     nodes: Vec<Node>,
     leaves: Vec<Leaf>,
-    leaf_triangles: Vec<[LeafTriangle; LANES]>,
+    leaf_triangles: Vec<[LeafTriangle; LEAF_LANES]>,
     /// The root: a node, a leaf, or `EMPTY` for a scene without triangles.
     root: Child,
+    /// Whether this CPU runs the AVX2 traversal.
+    #[cfg(target_arch = "x86_64")]
+    has_avx2: bool,
     pub build_time: Duration,
 }
 
 /// One ray, splatted across lanes for the box and triangle tests.
-struct Ray4 {
+struct SplatRay {
     origin: Vec3,
     direction: Vec3,
-    origin4: [f32x4; 3],
-    direction4: [f32x4; 3],
-    inverse_direction4: [f32x4; 3],
+    origin_leaf: [LeafLanes; 3],
+    direction_leaf: [LeafLanes; 3],
+    inverse_direction: [f32; 3],
 }
 
-impl Ray4 {
+impl SplatRay {
     fn new(origin: Vec3, direction: Vec3) -> Self {
         // A zero component would make 0 * inf = NaN in the slab test; a tiny
         // one gives the same boxes hit and finite products.
         let safe = |d: f32| if d.abs() < 1e-30 { 1e-30f32.copysign(d) } else { d };
-        let inverse = [direction.x, direction.y, direction.z].map(|d| f32x4::splat(1.0 / safe(d)));
+        let inverse_direction = [direction.x, direction.y, direction.z].map(|d| 1.0 / safe(d));
         Self {
             origin,
             direction,
-            origin4: origin.to_array().map(f32x4::splat),
-            direction4: direction.to_array().map(f32x4::splat),
-            inverse_direction4: inverse,
+            origin_leaf: origin.to_array().map(LeafLanes::splat),
+            direction_leaf: direction.to_array().map(LeafLanes::splat),
+            inverse_direction,
         }
-    }
-
-    /// Entry distance into each of a node's four boxes, and the lanes whose
-    /// box the ray meets within (0, max_distance).
-    #[inline(always)]
-    fn boxes(&self, node: &Node, max_distance: f32) -> (f32x4, i32) {
-        let mut enter = f32x4::splat(0.0);
-        let mut exit = f32x4::splat(max_distance);
-        for axis in 0..3 {
-            let near = (node.min[axis] - self.origin4[axis]) * self.inverse_direction4[axis];
-            let far = (node.max[axis] - self.origin4[axis]) * self.inverse_direction4[axis];
-            enter = enter.fast_max(near.fast_min(far));
-            exit = exit.fast_min(near.fast_max(far));
-        }
-        (enter, enter.cmp_le(exit).move_mask() & node.used_lanes)
     }
 
     /// Möller-Trumbore against a leaf's four triangles: distances,
     /// barycentrics and the lanes hit within (0, max_distance).
     #[inline(always)]
-    fn triangles(&self, leaf: &Leaf, max_distance: f32) -> (f32x4, f32x4, f32x4, i32) {
-        let [dx, dy, dz] = self.direction4;
+    fn triangles(&self, leaf: &Leaf, max_distance: f32) -> (LeafLanes, LeafLanes, LeafLanes, i32) {
+        let [dx, dy, dz] = self.direction_leaf;
         let [e1x, e1y, e1z] = leaf.edge1;
         let [e2x, e2y, e2z] = leaf.edge2;
         let (px, py, pz) = (dy * e2z - dz * e2y, dz * e2x - dx * e2z, dx * e2y - dy * e2x);
         let determinant = e1x * px + e1y * py + e1z * pz;
-        let inverse = f32x4::splat(1.0) / determinant;
-        let (sx, sy, sz) = (self.origin4[0] - leaf.v0[0], self.origin4[1] - leaf.v0[1], self.origin4[2] - leaf.v0[2]);
+        let inverse = LeafLanes::splat(1.0) / determinant;
+        let (sx, sy, sz) =
+            (self.origin_leaf[0] - leaf.v0[0], self.origin_leaf[1] - leaf.v0[1], self.origin_leaf[2] - leaf.v0[2]);
         let b1 = (sx * px + sy * py + sz * pz) * inverse;
         let (qx, qy, qz) = (sy * e1z - sz * e1y, sz * e1x - sx * e1z, sx * e1y - sy * e1x);
         let b2 = (dx * qx + dy * qy + dz * qz) * inverse;
         let t = (e2x * qx + e2y * qy + e2z * qz) * inverse;
-        let zero = f32x4::splat(0.0);
-        let hit = determinant.abs().cmp_ge(f32x4::splat(f32::MIN_POSITIVE))
+        let zero = LeafLanes::splat(0.0);
+        let hit = determinant.abs().cmp_ge(LeafLanes::splat(f32::MIN_POSITIVE))
             & b1.cmp_ge(zero)
             & b2.cmp_ge(zero)
-            & (b1 + b2).cmp_le(f32x4::splat(1.0))
+            & (b1 + b2).cmp_le(LeafLanes::splat(1.0))
             & t.cmp_gt(zero)
-            & t.cmp_lt(f32x4::splat(max_distance));
+            & t.cmp_lt(LeafLanes::splat(max_distance));
         (t, b1, b2, hit.move_mask())
+    }
+}
+
+/// Entry distances into a node's boxes, lane by lane.
+type NodeDistances = [f32; NODE_LANES];
+
+/// The slab test of one ray against a node's eight boxes: the entry distance
+/// into each, and the lanes whose box the ray meets within (0, max_distance).
+/// Both forms compute the same bits (the same operations in the same order).
+trait BoxTest {
+    fn boxes(ray: &SplatRay, node: &Node, max_distance: f32) -> (NodeDistances, i32);
+}
+
+/// Through `wide`: two SSE or NEON halves, or AVX where the build targets it.
+struct PortableBoxes;
+
+impl BoxTest for PortableBoxes {
+    #[inline(always)]
+    fn boxes(ray: &SplatRay, node: &Node, max_distance: f32) -> (NodeDistances, i32) {
+        let mut enter = NodeLanes::splat(0.0);
+        let mut exit = NodeLanes::splat(max_distance);
+        for axis in 0..3 {
+            let origin = NodeLanes::splat(ray.origin[axis]);
+            let inverse = NodeLanes::splat(ray.inverse_direction[axis]);
+            let near = (NodeLanes::from(node.min[axis]) - origin) * inverse;
+            let far = (NodeLanes::from(node.max[axis]) - origin) * inverse;
+            enter = enter.fast_max(near.fast_min(far));
+            exit = exit.fast_min(near.fast_max(far));
+        }
+        (enter.to_array(), enter.cmp_le(exit).move_mask() & node.used_lanes)
+    }
+}
+
+/// AVX's 8-wide registers, for a build that targets baseline x86-64 running
+/// on a CPU that has them: only inside [`Bvh::closest_hit_avx2`] and
+/// [`Bvh::occluded_avx2`], which the CPU check guards.
+#[cfg(target_arch = "x86_64")]
+struct AvxBoxes;
+
+#[cfg(target_arch = "x86_64")]
+impl BoxTest for AvxBoxes {
+    #[inline(always)]
+    fn boxes(ray: &SplatRay, node: &Node, max_distance: f32) -> (NodeDistances, i32) {
+        use std::arch::x86_64::*;
+        // SAFETY: reached only from functions compiled for AVX2 and called
+        // after the CPU was found to have it; the loads read 32-byte-aligned
+        // rows of a 64-byte-aligned node.
+        unsafe {
+            let mut enter = _mm256_setzero_ps();
+            let mut exit = _mm256_set1_ps(max_distance);
+            for axis in 0..3 {
+                let origin = _mm256_set1_ps(ray.origin[axis]);
+                let inverse = _mm256_set1_ps(ray.inverse_direction[axis]);
+                let near = _mm256_mul_ps(_mm256_sub_ps(_mm256_load_ps(node.min[axis].as_ptr()), origin), inverse);
+                let far = _mm256_mul_ps(_mm256_sub_ps(_mm256_load_ps(node.max[axis].as_ptr()), origin), inverse);
+                enter = _mm256_max_ps(enter, _mm256_min_ps(near, far));
+                exit = _mm256_min_ps(exit, _mm256_max_ps(near, far));
+            }
+            let mut distances = [0.0; NODE_LANES];
+            _mm256_storeu_ps(distances.as_mut_ptr(), enter);
+            let hit = _mm256_cmp_ps::<_CMP_LE_OQ>(enter, exit);
+            (distances, _mm256_movemask_ps(hit) & node.used_lanes)
+        }
     }
 }
 
@@ -189,7 +248,7 @@ impl Bvh {
                 obvhs::triangle::Triangle { v0, v1, v2 }
             })
             .collect();
-        let params = BvhBuildParams { max_prims_per_leaf: LANES as u32, ..BvhBuildParams::medium_build() };
+        let params = BvhBuildParams { max_prims_per_leaf: LEAF_LANES as u32, ..BvhBuildParams::medium_build() };
         let mut builder =
             Builder { scene, triangles: &triangles, nodes: Vec::new(), leaves: Vec::new(), leaf_triangles: Vec::new() };
         let root = if triangles.is_empty() {
@@ -199,14 +258,80 @@ impl Bvh {
             builder.child(&bvh2, 0)
         };
         let Builder { nodes, leaves, leaf_triangles, .. } = builder;
-        Self { nodes, leaves, leaf_triangles, root, build_time: start.elapsed() }
+        Self {
+            nodes,
+            leaves,
+            leaf_triangles,
+            root,
+            #[cfg(target_arch = "x86_64")]
+            has_avx2: std::arch::is_x86_feature_detected!("avx2"),
+            build_time: start.elapsed(),
+        }
+    }
+
+    /// The same tree traversed with the portable box test even where the CPU
+    /// has AVX2: for comparing the two, which must give the same bits.
+    pub fn with_portable_traversal(self) -> Self {
+        Self {
+            #[cfg(target_arch = "x86_64")]
+            has_avx2: false,
+            ..self
+        }
+    }
+
+    /// Whether queries take the AVX2 traversal.
+    pub fn uses_avx2(&self) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        return self.has_avx2;
+        #[cfg(not(target_arch = "x86_64"))]
+        false
     }
 
     /// The nearest opaque surface in (0, max_distance).
     pub fn closest_hit(&self, scene: &Scene, origin: Vec3, direction: Vec3, max_distance: f32) -> Option<Hit> {
-        let ray = Ray4::new(origin, direction);
+        #[cfg(target_arch = "x86_64")]
+        if self.has_avx2 {
+            // SAFETY: the CPU was found to have AVX2 when the tree was built.
+            return unsafe { self.closest_hit_avx2(scene, origin, direction, max_distance) };
+        }
+        self.closest_hit_with::<PortableBoxes>(scene, origin, direction, max_distance)
+    }
+
+    /// Whether any opaque surface lies in (0, max_distance).
+    pub fn occluded(&self, scene: &Scene, origin: Vec3, direction: Vec3, max_distance: f32) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        if self.has_avx2 {
+            // SAFETY: as in `closest_hit`.
+            return unsafe { self.occluded_avx2(scene, origin, direction, max_distance) };
+        }
+        self.occluded_with::<PortableBoxes>(scene, origin, direction, max_distance)
+    }
+
+    /// The traversal compiled for AVX2, the leaf tests and cut-outs inlined
+    /// into it.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn closest_hit_avx2(&self, scene: &Scene, origin: Vec3, direction: Vec3, max_distance: f32) -> Option<Hit> {
+        self.closest_hit_with::<AvxBoxes>(scene, origin, direction, max_distance)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn occluded_avx2(&self, scene: &Scene, origin: Vec3, direction: Vec3, max_distance: f32) -> bool {
+        self.occluded_with::<AvxBoxes>(scene, origin, direction, max_distance)
+    }
+
+    #[inline(always)]
+    fn closest_hit_with<Boxes: BoxTest>(
+        &self,
+        scene: &Scene,
+        origin: Vec3,
+        direction: Vec3,
+        max_distance: f32,
+    ) -> Option<Hit> {
+        let ray = SplatRay::new(origin, direction);
         let mut hit = None;
-        self.traverse(&ray, max_distance, |leaf, closest| {
+        self.traverse::<Boxes>(&ray, max_distance, |leaf, closest| {
             let (t, b1, b2, mut mask) = ray.triangles(&self.leaves[leaf], *closest);
             let (t, b1, b2) = (t.to_array(), b1.to_array(), b2.to_array());
             while mask != 0 {
@@ -224,11 +349,11 @@ impl Bvh {
         hit
     }
 
-    /// Whether any opaque surface lies in (0, max_distance).
-    pub fn occluded(&self, scene: &Scene, origin: Vec3, direction: Vec3, max_distance: f32) -> bool {
-        let ray = Ray4::new(origin, direction);
+    #[inline(always)]
+    fn occluded_with<Boxes: BoxTest>(&self, scene: &Scene, origin: Vec3, direction: Vec3, max_distance: f32) -> bool {
+        let ray = SplatRay::new(origin, direction);
         let mut occluded = false;
-        self.traverse(&ray, max_distance, |leaf, max_distance| {
+        self.traverse::<Boxes>(&ray, max_distance, |leaf, max_distance| {
             let (_, b1, b2, mut mask) = ray.triangles(&self.leaves[leaf], *max_distance);
             let (b1, b2) = (b1.to_array(), b2.to_array());
             while mask != 0 {
@@ -248,7 +373,12 @@ impl Bvh {
     /// enters before `max_distance`, nearest box first; `visit` may shorten
     /// `max_distance` (a closer hit) and returns true to stop.
     #[inline(always)]
-    fn traverse(&self, ray: &Ray4, max_distance: f32, mut visit: impl FnMut(usize, &mut f32) -> bool) {
+    fn traverse<Boxes: BoxTest>(
+        &self,
+        ray: &SplatRay,
+        max_distance: f32,
+        mut visit: impl FnMut(usize, &mut f32) -> bool,
+    ) {
         let mut max_distance = max_distance;
         let mut stack = Stack::new();
         let mut current = self.root;
@@ -262,7 +392,7 @@ impl Bvh {
                 }
             } else {
                 let node = &self.nodes[current as usize];
-                let (enter, mask) = ray.boxes(node, max_distance);
+                let (enter, mask) = Boxes::boxes(ray, node, max_distance);
                 if mask != 0 {
                     current = self.descend(&mut stack, node, enter, mask);
                     continue;
@@ -281,12 +411,11 @@ impl Bvh {
     /// The nearest of a node's hit children, to visit next; the others are
     /// pushed farthest first, and their loads started.
     #[inline(always)]
-    fn descend(&self, stack: &mut Stack, node: &Node, enter: f32x4, mut mask: i32) -> Child {
+    fn descend(&self, stack: &mut Stack, node: &Node, distances: NodeDistances, mut mask: i32) -> Child {
         if mask & (mask - 1) == 0 {
             return node.children[mask.trailing_zeros() as usize];
         }
-        let distances = enter.to_array();
-        let mut hits = [(EMPTY, 0.0f32); LANES];
+        let mut hits = [(EMPTY, 0.0f32); NODE_LANES];
         let mut count = 0;
         while mask != 0 {
             let lane = mask.trailing_zeros() as usize;
@@ -332,7 +461,7 @@ impl Bvh {
 
     /// The cut-out test for masked materials; other surfaces are opaque.
     #[inline(always)]
-    fn opaque_at(&self, scene: &Scene, ray: &Ray4, leaf_triangle: LeafTriangle, barycentric: Vec2) -> bool {
+    fn opaque_at(&self, scene: &Scene, ray: &SplatRay, leaf_triangle: LeafTriangle, barycentric: Vec2) -> bool {
         if !leaf_triangle.cut_out {
             return true;
         }
@@ -351,13 +480,13 @@ impl Bvh {
     }
 }
 
-/// Collapses obvhs's binary tree into 4-wide nodes and leaves.
+/// Collapses obvhs's binary tree into 8-wide nodes and 4-wide leaves.
 struct Builder<'a> {
     scene: &'a Scene,
     triangles: &'a [obvhs::triangle::Triangle],
     nodes: Vec<Node>,
     leaves: Vec<Leaf>,
-    leaf_triangles: Vec<[LeafTriangle; LANES]>,
+    leaf_triangles: Vec<[LeafTriangle; LEAF_LANES]>,
 }
 
 impl Builder<'_> {
@@ -369,9 +498,9 @@ impl Builder<'_> {
             let primitives = &bvh2.primitive_indices[first..first + node.prim_count as usize];
             return self.leaf(primitives);
         }
-        // Open the largest inner child until there are four.
+        // Open the largest inner child until there are eight.
         let mut children = vec![node.first_index as usize, node.first_index as usize + 1];
-        while children.len() < LANES {
+        while children.len() < NODE_LANES {
             let widest = children
                 .iter()
                 .enumerate()
@@ -386,14 +515,14 @@ impl Builder<'_> {
         let slot = self.nodes.len();
         // A placeholder, so that children get the later slots.
         self.nodes.push(Node {
-            min: [f32x4::splat(0.0); 3],
-            max: [f32x4::splat(0.0); 3],
-            children: [EMPTY; LANES],
+            min: [[0.0; NODE_LANES]; 3],
+            max: [[0.0; NODE_LANES]; 3],
+            children: [EMPTY; NODE_LANES],
             used_lanes: 0,
         });
-        let mut min = [[f32::INFINITY; LANES]; 3];
-        let mut max = [[f32::INFINITY; LANES]; 3];
-        let mut references = [EMPTY; LANES];
+        let mut min = [[f32::INFINITY; NODE_LANES]; 3];
+        let mut max = [[f32::INFINITY; NODE_LANES]; 3];
+        let mut references = [EMPTY; NODE_LANES];
         for (lane, &c) in children.iter().enumerate() {
             let aabb = bvh2.nodes[c].aabb;
             for axis in 0..3 {
@@ -402,21 +531,20 @@ impl Builder<'_> {
             }
             references[lane] = self.child(bvh2, c);
         }
-        self.nodes[slot] = Node {
-            min: min.map(f32x4::new),
-            max: max.map(f32x4::new),
-            children: references,
-            used_lanes: (1 << children.len()) - 1,
-        };
+        self.nodes[slot] = Node { min, max, children: references, used_lanes: (1 << children.len()) - 1 };
         slot as Child
     }
 
     fn leaf(&mut self, primitives: &[u32]) -> Child {
         // obvhs's collapse honours max_prims_per_leaf; a larger leaf would
         // lose triangles here, so it is a broken invariant, not a case.
-        assert!(primitives.len() <= LANES, "obvhs made a leaf of {} triangles, above {LANES}", primitives.len());
-        let mut lanes = [[[0.0f32; LANES]; 3]; 3];
-        let mut leaf_triangles = [LeafTriangle { scene_index: u32::MAX, cut_out: false }; LANES];
+        assert!(
+            primitives.len() <= LEAF_LANES,
+            "obvhs made a leaf of {} triangles, above {LEAF_LANES}",
+            primitives.len()
+        );
+        let mut lanes = [[[0.0f32; LEAF_LANES]; 3]; 3];
+        let mut leaf_triangles = [LeafTriangle { scene_index: u32::MAX, cut_out: false }; LEAF_LANES];
         for (lane, &primitive) in primitives.iter().enumerate() {
             let t = self.triangles[primitive as usize];
             let corners = [t.v0, t.v1 - t.v0, t.v2 - t.v0];
@@ -431,7 +559,7 @@ impl Builder<'_> {
                 cut_out: self.scene.materials[triangle.material as usize].is_cut_out(),
             };
         }
-        let [v0, edge1, edge2] = lanes.map(|part| part.map(f32x4::new));
+        let [v0, edge1, edge2] = lanes.map(|part| part.map(LeafLanes::new));
         self.leaves.push(Leaf { v0, edge1, edge2 });
         self.leaf_triangles.push(leaf_triangles);
         LEAF | (self.leaves.len() - 1) as Child

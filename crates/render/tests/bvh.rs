@@ -100,13 +100,45 @@ fn queries_match_testing_every_triangle() {
             .collect();
         let scene = scene(triangles);
         let bvh = Bvh::build(&scene);
+        let portable = Bvh::build(&scene).with_portable_traversal();
         for _ in 0..2000 {
             let origin = random.point(14.0);
             let direction = random.point(1.0).normalize();
             let max_distance = if random.next() < 0.5 { f32::INFINITY } else { 20.0 * random.next() };
             check(&scene, &bvh, origin, direction, max_distance);
+            check(&scene, &portable, origin, direction, max_distance);
         }
     }
+}
+
+#[test]
+fn the_avx2_and_portable_traversals_give_the_same_bits() {
+    let mut random = Random(11);
+    let triangles = (0..5000)
+        .map(|_| {
+            let centre = random.point(10.0);
+            triangle([centre + random.point(0.8), centre + random.point(0.8), centre + random.point(0.8)])
+        })
+        .collect();
+    let scene = scene(triangles);
+    let fastest = Bvh::build(&scene);
+    if !fastest.uses_avx2() {
+        eprintln!("skipped: this CPU has no AVX2, so only the portable traversal runs here");
+        return;
+    }
+    let portable = Bvh::build(&scene).with_portable_traversal();
+    let mut hits = 0;
+    for _ in 0..20_000 {
+        let origin = random.point(14.0);
+        let direction = random.point(1.0).normalize();
+        let max_distance = if random.next() < 0.5 { f32::INFINITY } else { 20.0 * random.next() };
+        let hit = fastest.closest_hit(&scene, origin, direction, max_distance);
+        assert_eq!(hit, portable.closest_hit(&scene, origin, direction, max_distance), "{origin} {direction}");
+        let occluded = fastest.occluded(&scene, origin, direction, max_distance);
+        assert_eq!(occluded, portable.occluded(&scene, origin, direction, max_distance));
+        hits += usize::from(hit.is_some());
+    }
+    assert!(hits > 2000, "only {hits} of the rays hit: the test would not test");
 }
 
 #[test]
