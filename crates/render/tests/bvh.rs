@@ -19,6 +19,26 @@ impl Random {
     fn point(&mut self, scale: f32) -> Vec3 {
         Vec3::new(self.next() - 0.5, self.next() - 0.5, self.next() - 0.5) * scale
     }
+
+    /// A soup of `count` triangles of corners within `size` of centres
+    /// spread over a box of side 10.
+    fn triangles(&mut self, count: usize, size: f32) -> Vec<Triangle> {
+        (0..count)
+            .map(|_| {
+                let centre = self.point(10.0);
+                triangle([centre + self.point(size), centre + self.point(size), centre + self.point(size)])
+            })
+            .collect()
+    }
+
+    /// A ray from within a box of side 14 around the soup: origin,
+    /// direction, and a bound on its length (infinite half the time).
+    fn ray(&mut self) -> (Vec3, Vec3, f32) {
+        let origin = self.point(14.0);
+        let direction = self.point(1.0).normalize();
+        let max_distance = if self.next() < 0.5 { f32::INFINITY } else { 20.0 * self.next() };
+        (origin, direction, max_distance)
+    }
 }
 
 fn scene(triangles: Vec<Triangle>) -> Scene {
@@ -92,19 +112,11 @@ fn scene_with_only(scene: &Scene, triangle: u32) -> Scene {
 fn queries_match_testing_every_triangle() {
     let mut random = Random(3);
     for count in [1, 3, 4, 5, 17, 200, 3000] {
-        let triangles = (0..count)
-            .map(|_| {
-                let centre = random.point(10.0);
-                triangle([centre + random.point(1.5), centre + random.point(1.5), centre + random.point(1.5)])
-            })
-            .collect();
-        let scene = scene(triangles);
+        let scene = scene(random.triangles(count, 1.5));
         let bvh = Bvh::build(&scene);
         let portable = Bvh::build(&scene).with_portable_traversal();
         for _ in 0..2000 {
-            let origin = random.point(14.0);
-            let direction = random.point(1.0).normalize();
-            let max_distance = if random.next() < 0.5 { f32::INFINITY } else { 20.0 * random.next() };
+            let (origin, direction, max_distance) = random.ray();
             check(&scene, &bvh, origin, direction, max_distance);
             check(&scene, &portable, origin, direction, max_distance);
         }
@@ -114,13 +126,7 @@ fn queries_match_testing_every_triangle() {
 #[test]
 fn the_avx2_and_portable_traversals_give_the_same_bits() {
     let mut random = Random(11);
-    let triangles = (0..5000)
-        .map(|_| {
-            let centre = random.point(10.0);
-            triangle([centre + random.point(0.8), centre + random.point(0.8), centre + random.point(0.8)])
-        })
-        .collect();
-    let scene = scene(triangles);
+    let scene = scene(random.triangles(5000, 0.8));
     let fastest = Bvh::build(&scene);
     if !fastest.uses_avx2() {
         eprintln!("skipped: this CPU has no AVX2, so only the portable traversal runs here");
@@ -129,9 +135,7 @@ fn the_avx2_and_portable_traversals_give_the_same_bits() {
     let portable = Bvh::build(&scene).with_portable_traversal();
     let mut hits = 0;
     for _ in 0..20_000 {
-        let origin = random.point(14.0);
-        let direction = random.point(1.0).normalize();
-        let max_distance = if random.next() < 0.5 { f32::INFINITY } else { 20.0 * random.next() };
+        let (origin, direction, max_distance) = random.ray();
         let hit = fastest.closest_hit(&scene, origin, direction, max_distance);
         assert_eq!(hit, portable.closest_hit(&scene, origin, direction, max_distance), "{origin} {direction}");
         let occluded = fastest.occluded(&scene, origin, direction, max_distance);
