@@ -5,9 +5,9 @@ paths (sppkit --max-bounces 1, Mitsuba path max_depth 3), 256x256, 64 spp.
     cargo build --release && python3 bench/paths_per_second.py [--threads 2] [--repeats 3]
 
 Scenes: the shipped Cornell box, the Cornell box with 295,000 sphere triangles
-from bench/make_heavy_scene.py, and with `--sponza PATH` the Sponza glTF (its
-CameraMain, under a uniform sky): sppkit renders the glTF with its textures and
-alpha-masked plants; Mitsuba renders the same triangles exported to OBJ by
+from bench/make_heavy_scene.py, and the Sponza glTF of ../shared (or
+`--sponza PATH`; its CameraMain, under a uniform sky): sppkit renders the glTF
+with its textures and alpha-masked plants; Mitsuba renders the same triangles exported to OBJ by
 `cargo run --release -p scene --example export_obj` (base colours only, no
 cut-outs, and every material Lambertian), which favours Mitsuba. sppkit renders
 each scene twice, interleaved: with its materials (`--materials full`, the
@@ -39,6 +39,8 @@ sys.path.insert(0, os.path.dirname(__file__))
 from mitsuba_scene import import_mitsuba, scene_dict  # noqa: E402
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SHARED_SPONZA = os.path.normpath(os.path.join(REPO, "..", "shared", "scenes-ext", "sponza-amd-capsaicin",
+                                              "Sponza.gltf"))
 
 
 def sppkit_run(binary, scene, args, out, extra=()):
@@ -83,8 +85,12 @@ def main():
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--sppkit", default=os.path.join(REPO, "target", "release", "sppkit"))
-    parser.add_argument("--sponza", help="Sponza.gltf (e.g. ../shared/scenes-ext/sponza-amd-capsaicin/Sponza.gltf)")
+    parser.add_argument("--sponza", default=SHARED_SPONZA if os.path.exists(SHARED_SPONZA) else None,
+                        help="Sponza.gltf (default ../shared/scenes-ext/sponza-amd-capsaicin/Sponza.gltf where "
+                             "it exists)")
     args = parser.parse_args()
+    if not args.sponza:
+        print(f"Sponza not measured: {SHARED_SPONZA} is absent (../shared is not here); pass --sponza PATH")
 
     mi = import_mitsuba("llvm_ad_rgb")
     import drjit as dr
