@@ -2,32 +2,32 @@
 //! with SIMD, with cut-out surfaces skipped where their opacity is below the
 //! cutoff.
 //!
-//! obvhs builds the tree (PLOC, reinsertion, SAH leaf collapse to at most four
-//! triangles per leaf) as a binary BVH; it is collapsed here to nodes of eight
-//! children whose boxes are stored lane by lane, so that one ray meets all
-//! eight boxes in a few 8-wide operations, and a leaf's four triangles in
-//! 4-wide ones (through the `wide` crate: AVX where the build targets it,
-//! two SSE or NEON halves otherwise). Against obvhs's own
-//! compressed wide BVH, whose traversal tests a leaf's triangles one at a
-//! time, one-bounce paths render 23% faster on the Cornell box and 15% faster
-//! in Sponza (bench/README.md).
+//! obvhs builds the tree (PLOC, reinsertion, SAH leaf collapse to at most
+//! eight triangles per leaf) as a binary BVH; it is collapsed here to nodes of
+//! eight children whose boxes are stored lane by lane, so that one ray meets
+//! all eight boxes, or a leaf's eight triangles, in a few 8-wide operations:
+//! AVX where the CPU has AVX2 (checked at run time), two SSE or NEON halves
+//! through the `wide` crate elsewhere, the same bits either way. Against
+//! obvhs's own compressed wide BVH, whose traversal tests a leaf's triangles
+//! one at a time, the first 4-wide form of this traversal rendered one-bounce
+//! paths 23% faster on the Cornell box and 15% faster in Sponza, and the
+//! 8-wide one is 11-17% faster again on large scenes (bench/README.md).
 
 use std::time::{Duration, Instant};
 
 use glam::{Vec2, Vec3, Vec3A};
 use obvhs::{BvhBuildParams, bvh2::Bvh2, bvh2::builder::build_bvh2_from_tris};
 use scene::Scene;
-use wide::{CmpGe, CmpGt, CmpLe, CmpLt, f32x4, f32x8};
+use std::ops::{Add, Div, Mul, Sub};
+
+use wide::{CmpGe, CmpGt, CmpLe, CmpLt, f32x8};
 
 use crate::material;
 use crate::sampler::hash_unit;
 
-/// Children per node, one per lane of a node's box test.
-type NodeLanes = f32x8;
-const NODE_LANES: usize = 8;
-/// Triangles per leaf, one per lane of a leaf's triangle test.
-type LeafLanes = f32x4;
-const LEAF_LANES: usize = 4;
+/// Children per node and triangles per leaf: one per lane of a box or
+/// triangle test.
+const LANES: usize = 8;
 
 /// The closest surface along a ray.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -49,21 +49,21 @@ const EMPTY: Child = u32::MAX;
 #[derive(Clone, Copy)]
 #[repr(C, align(64))]
 struct Node {
-    min: [[f32; NODE_LANES]; 3],
-    max: [[f32; NODE_LANES]; 3],
-    children: [Child; NODE_LANES],
+    min: [[f32; LANES]; 3],
+    max: [[f32; LANES]; 3],
+    children: [Child; LANES],
     /// Bit i set where lane i holds a child.
     used_lanes: i32,
 }
 
-/// Up to four triangles as Möller-Trumbore wants them, lane by lane. Unused
+/// Up to eight triangles as Möller-Trumbore wants them, lane by lane. Unused
 /// lanes hold a triangle with zero edges, which no ray hits.
 #[derive(Clone, Copy)]
 #[repr(C, align(64))]
 struct Leaf {
-    v0: [LeafLanes; 3],
-    edge1: [LeafLanes; 3],
-    edge2: [LeafLanes; 3],
+    v0: [[f32; LANES]; 3],
+    edge1: [[f32; LANES]; 3],
+    edge2: [[f32; LANES]; 3],
 }
 
 /// Per leaf lane: the scene triangle, and whether its material is a cut-out
@@ -77,7 +77,7 @@ struct LeafTriangle {
 pub struct Bvh {
     nodes: Vec<Node>,
     leaves: Vec<Leaf>,
-    leaf_triangles: Vec<[LeafTriangle; LEAF_LANES]>,
+    leaf_triangles: Vec<[LeafTriangle; LANES]>,
     /// The root: a node, a leaf, or `EMPTY` for a scene without triangles.
     root: Child,
     /// Whether this CPU runs the AVX2 traversal.
@@ -86,118 +86,225 @@ pub struct Bvh {
     pub build_time: Duration,
 }
 
-/// One ray, splatted across lanes for the box and triangle tests.
-struct SplatRay {
+/// One ray as the box and triangle tests read it.
+struct Ray {
     origin: Vec3,
     direction: Vec3,
-    origin_leaf: [LeafLanes; 3],
-    direction_leaf: [LeafLanes; 3],
-    inverse_direction: [f32; 3],
+    inverse_direction: Vec3,
 }
 
-impl SplatRay {
+impl Ray {
     fn new(origin: Vec3, direction: Vec3) -> Self {
         // A zero component would make 0 * inf = NaN in the slab test; a tiny
         // one gives the same boxes hit and finite products.
         let safe = |d: f32| if d.abs() < 1e-30 { 1e-30f32.copysign(d) } else { d };
-        let inverse_direction = [direction.x, direction.y, direction.z].map(|d| 1.0 / safe(d));
-        Self {
-            origin,
-            direction,
-            origin_leaf: origin.to_array().map(LeafLanes::splat),
-            direction_leaf: direction.to_array().map(LeafLanes::splat),
-            inverse_direction,
-        }
-    }
-
-    /// Möller-Trumbore against a leaf's four triangles: distances,
-    /// barycentrics and the lanes hit within (0, max_distance).
-    #[inline(always)]
-    fn triangles(&self, leaf: &Leaf, max_distance: f32) -> (LeafLanes, LeafLanes, LeafLanes, i32) {
-        let [dx, dy, dz] = self.direction_leaf;
-        let [e1x, e1y, e1z] = leaf.edge1;
-        let [e2x, e2y, e2z] = leaf.edge2;
-        let (px, py, pz) = (dy * e2z - dz * e2y, dz * e2x - dx * e2z, dx * e2y - dy * e2x);
-        let determinant = e1x * px + e1y * py + e1z * pz;
-        let inverse = LeafLanes::splat(1.0) / determinant;
-        let (sx, sy, sz) =
-            (self.origin_leaf[0] - leaf.v0[0], self.origin_leaf[1] - leaf.v0[1], self.origin_leaf[2] - leaf.v0[2]);
-        let b1 = (sx * px + sy * py + sz * pz) * inverse;
-        let (qx, qy, qz) = (sy * e1z - sz * e1y, sz * e1x - sx * e1z, sx * e1y - sy * e1x);
-        let b2 = (dx * qx + dy * qy + dz * qz) * inverse;
-        let t = (e2x * qx + e2y * qy + e2z * qz) * inverse;
-        let zero = LeafLanes::splat(0.0);
-        let hit = determinant.abs().cmp_ge(LeafLanes::splat(f32::MIN_POSITIVE))
-            & b1.cmp_ge(zero)
-            & b2.cmp_ge(zero)
-            & (b1 + b2).cmp_le(LeafLanes::splat(1.0))
-            & t.cmp_gt(zero)
-            & t.cmp_lt(LeafLanes::splat(max_distance));
-        (t, b1, b2, hit.move_mask())
+        Self { origin, direction, inverse_direction: direction.map(|d| 1.0 / safe(d)) }
     }
 }
 
-/// Entry distances into a node's boxes, lane by lane.
-type NodeDistances = [f32; NODE_LANES];
-
-/// The slab test of one ray against a node's eight boxes: the entry distance
-/// into each, and the lanes whose box the ray meets within (0, max_distance).
-/// Both forms compute the same bits (the same operations in the same order).
-trait BoxTest {
-    fn boxes(ray: &SplatRay, node: &Node, max_distance: f32) -> (NodeDistances, i32);
+/// Eight f32 lanes: what the box and triangle tests need of a SIMD type.
+/// Both kinds do each operation as the same instruction on every lane (no
+/// fused multiply-adds), so they give the same bits.
+trait Lanes: Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> + Div<Output = Self> {
+    fn splat(value: f32) -> Self;
+    fn load(values: &[f32; LANES]) -> Self;
+    fn to_array(self) -> [f32; LANES];
+    /// `_mm_min_ps`'s rule: `other` where either is NaN.
+    fn min(self, other: Self) -> Self;
+    fn max(self, other: Self) -> Self;
+    fn abs(self) -> Self;
+    /// Lanes where both conditions hold, as a mask.
+    fn and(self, other: Self) -> Self;
+    fn ge(self, other: Self) -> Self;
+    fn gt(self, other: Self) -> Self;
+    fn le(self, other: Self) -> Self;
+    fn lt(self, other: Self) -> Self;
+    /// Bit i set where lane i of a mask is.
+    fn bits(self) -> i32;
 }
 
 /// Through `wide`: two SSE or NEON halves, or AVX where the build targets it.
-struct PortableBoxes;
-
-impl BoxTest for PortableBoxes {
+impl Lanes for f32x8 {
     #[inline(always)]
-    fn boxes(ray: &SplatRay, node: &Node, max_distance: f32) -> (NodeDistances, i32) {
-        let mut enter = NodeLanes::splat(0.0);
-        let mut exit = NodeLanes::splat(max_distance);
-        for axis in 0..3 {
-            let origin = NodeLanes::splat(ray.origin[axis]);
-            let inverse = NodeLanes::splat(ray.inverse_direction[axis]);
-            let near = (NodeLanes::from(node.min[axis]) - origin) * inverse;
-            let far = (NodeLanes::from(node.max[axis]) - origin) * inverse;
-            enter = enter.fast_max(near.fast_min(far));
-            exit = exit.fast_min(near.fast_max(far));
-        }
-        (enter.to_array(), enter.cmp_le(exit).move_mask() & node.used_lanes)
+    fn splat(value: f32) -> Self {
+        f32x8::splat(value)
+    }
+    #[inline(always)]
+    fn load(values: &[f32; LANES]) -> Self {
+        f32x8::from(*values)
+    }
+    #[inline(always)]
+    fn to_array(self) -> [f32; LANES] {
+        f32x8::to_array(self)
+    }
+    #[inline(always)]
+    fn min(self, other: Self) -> Self {
+        self.fast_min(other)
+    }
+    #[inline(always)]
+    fn max(self, other: Self) -> Self {
+        self.fast_max(other)
+    }
+    #[inline(always)]
+    fn abs(self) -> Self {
+        f32x8::abs(self)
+    }
+    #[inline(always)]
+    fn and(self, other: Self) -> Self {
+        self & other
+    }
+    #[inline(always)]
+    fn ge(self, other: Self) -> Self {
+        self.cmp_ge(other)
+    }
+    #[inline(always)]
+    fn gt(self, other: Self) -> Self {
+        self.cmp_gt(other)
+    }
+    #[inline(always)]
+    fn le(self, other: Self) -> Self {
+        self.cmp_le(other)
+    }
+    #[inline(always)]
+    fn lt(self, other: Self) -> Self {
+        self.cmp_lt(other)
+    }
+    #[inline(always)]
+    fn bits(self) -> i32 {
+        self.move_mask()
     }
 }
 
 /// AVX's 8-wide registers, for a build that targets baseline x86-64 running
-/// on a CPU that has them: only inside [`Bvh::closest_hit_avx2`] and
-/// [`Bvh::occluded_avx2`], which the CPU check guards.
+/// on a CPU that has them: used only inside [`Bvh::closest_hit_avx2`] and
+/// [`Bvh::occluded_avx2`], which the CPU check guards, and inlined there.
 #[cfg(target_arch = "x86_64")]
-struct AvxBoxes;
+#[derive(Clone, Copy)]
+struct Avx(std::arch::x86_64::__m256);
 
+/// SAFETY of every `unsafe` block below: an `Avx` is only made inside the
+/// AVX2 traversal, which runs only on a CPU found to have AVX2.
 #[cfg(target_arch = "x86_64")]
-impl BoxTest for AvxBoxes {
-    #[inline(always)]
-    fn boxes(ray: &SplatRay, node: &Node, max_distance: f32) -> (NodeDistances, i32) {
-        use std::arch::x86_64::*;
-        // SAFETY: reached only from functions compiled for AVX2 and called
-        // after the CPU was found to have it; the loads read 32-byte-aligned
-        // rows of a 64-byte-aligned node.
-        unsafe {
-            let mut enter = _mm256_setzero_ps();
-            let mut exit = _mm256_set1_ps(max_distance);
-            for axis in 0..3 {
-                let origin = _mm256_set1_ps(ray.origin[axis]);
-                let inverse = _mm256_set1_ps(ray.inverse_direction[axis]);
-                let near = _mm256_mul_ps(_mm256_sub_ps(_mm256_load_ps(node.min[axis].as_ptr()), origin), inverse);
-                let far = _mm256_mul_ps(_mm256_sub_ps(_mm256_load_ps(node.max[axis].as_ptr()), origin), inverse);
-                enter = _mm256_max_ps(enter, _mm256_min_ps(near, far));
-                exit = _mm256_min_ps(exit, _mm256_max_ps(near, far));
+mod avx {
+    use std::arch::x86_64::*;
+    use std::ops::{Add, Div, Mul, Sub};
+
+    use super::{Avx, LANES, Lanes};
+
+    macro_rules! arithmetic {
+        ($trait:ident, $method:ident, $intrinsic:ident) => {
+            impl $trait for Avx {
+                type Output = Avx;
+                #[inline(always)]
+                fn $method(self, other: Avx) -> Avx {
+                    Avx(unsafe { $intrinsic(self.0, other.0) })
+                }
             }
-            let mut distances = [0.0; NODE_LANES];
-            _mm256_storeu_ps(distances.as_mut_ptr(), enter);
-            let hit = _mm256_cmp_ps::<_CMP_LE_OQ>(enter, exit);
-            (distances, _mm256_movemask_ps(hit) & node.used_lanes)
+        };
+    }
+    arithmetic!(Add, add, _mm256_add_ps);
+    arithmetic!(Sub, sub, _mm256_sub_ps);
+    arithmetic!(Mul, mul, _mm256_mul_ps);
+    arithmetic!(Div, div, _mm256_div_ps);
+
+    impl Lanes for Avx {
+        #[inline(always)]
+        fn splat(value: f32) -> Self {
+            Avx(unsafe { _mm256_set1_ps(value) })
+        }
+        #[inline(always)]
+        fn load(values: &[f32; LANES]) -> Self {
+            Avx(unsafe { _mm256_loadu_ps(values.as_ptr()) })
+        }
+        #[inline(always)]
+        fn to_array(self) -> [f32; LANES] {
+            let mut values = [0.0; LANES];
+            unsafe { _mm256_storeu_ps(values.as_mut_ptr(), self.0) };
+            values
+        }
+        #[inline(always)]
+        fn min(self, other: Self) -> Self {
+            Avx(unsafe { _mm256_min_ps(self.0, other.0) })
+        }
+        #[inline(always)]
+        fn max(self, other: Self) -> Self {
+            Avx(unsafe { _mm256_max_ps(self.0, other.0) })
+        }
+        #[inline(always)]
+        fn abs(self) -> Self {
+            Avx(unsafe { _mm256_and_ps(self.0, _mm256_castsi256_ps(_mm256_set1_epi32(i32::MAX))) })
+        }
+        #[inline(always)]
+        fn and(self, other: Self) -> Self {
+            Avx(unsafe { _mm256_and_ps(self.0, other.0) })
+        }
+        #[inline(always)]
+        fn ge(self, other: Self) -> Self {
+            Avx(unsafe { _mm256_cmp_ps::<_CMP_GE_OQ>(self.0, other.0) })
+        }
+        #[inline(always)]
+        fn gt(self, other: Self) -> Self {
+            Avx(unsafe { _mm256_cmp_ps::<_CMP_GT_OQ>(self.0, other.0) })
+        }
+        #[inline(always)]
+        fn le(self, other: Self) -> Self {
+            Avx(unsafe { _mm256_cmp_ps::<_CMP_LE_OQ>(self.0, other.0) })
+        }
+        #[inline(always)]
+        fn lt(self, other: Self) -> Self {
+            Avx(unsafe { _mm256_cmp_ps::<_CMP_LT_OQ>(self.0, other.0) })
+        }
+        #[inline(always)]
+        fn bits(self) -> i32 {
+            unsafe { _mm256_movemask_ps(self.0) }
         }
     }
+}
+
+/// The slab test of a ray against a node's eight boxes: the entry distance
+/// into each, and the lanes whose box the ray meets within (0, max_distance).
+#[inline(always)]
+fn boxes<L: Lanes>(ray: &Ray, node: &Node, max_distance: f32) -> ([f32; LANES], i32) {
+    let mut enter = L::splat(0.0);
+    let mut exit = L::splat(max_distance);
+    for axis in 0..3 {
+        let origin = L::splat(ray.origin[axis]);
+        let inverse = L::splat(ray.inverse_direction[axis]);
+        let near = (L::load(&node.min[axis]) - origin) * inverse;
+        let far = (L::load(&node.max[axis]) - origin) * inverse;
+        enter = enter.max(near.min(far));
+        exit = exit.min(near.max(far));
+    }
+    (enter.to_array(), enter.le(exit).bits() & node.used_lanes)
+}
+
+/// Möller-Trumbore against a leaf's triangles: distances, barycentrics and
+/// the lanes hit within (0, max_distance).
+#[inline(always)]
+fn triangles<L: Lanes>(ray: &Ray, leaf: &Leaf, max_distance: f32) -> ([f32; LANES], [f32; LANES], [f32; LANES], i32) {
+    let [dx, dy, dz] = ray.direction.to_array().map(L::splat);
+    let [ox, oy, oz] = ray.origin.to_array().map(L::splat);
+    let [e1x, e1y, e1z] = leaf.edge1.each_ref().map(L::load);
+    let [e2x, e2y, e2z] = leaf.edge2.each_ref().map(L::load);
+    let [v0x, v0y, v0z] = leaf.v0.each_ref().map(L::load);
+    let (px, py, pz) = (dy * e2z - dz * e2y, dz * e2x - dx * e2z, dx * e2y - dy * e2x);
+    let determinant = e1x * px + e1y * py + e1z * pz;
+    let inverse = L::splat(1.0) / determinant;
+    let (sx, sy, sz) = (ox - v0x, oy - v0y, oz - v0z);
+    let b1 = (sx * px + sy * py + sz * pz) * inverse;
+    let (qx, qy, qz) = (sy * e1z - sz * e1y, sz * e1x - sx * e1z, sx * e1y - sy * e1x);
+    let b2 = (dx * qx + dy * qy + dz * qz) * inverse;
+    let t = (e2x * qx + e2y * qy + e2z * qz) * inverse;
+    let zero = L::splat(0.0);
+    let hit = determinant
+        .abs()
+        .ge(L::splat(f32::MIN_POSITIVE))
+        .and(b1.ge(zero))
+        .and(b2.ge(zero))
+        .and((b1 + b2).le(L::splat(1.0)))
+        .and(t.gt(zero))
+        .and(t.lt(L::splat(max_distance)));
+    (t.to_array(), b1.to_array(), b2.to_array(), hit.bits())
 }
 
 /// A traversal stack that lives on the machine stack, spilling to the heap
@@ -248,7 +355,7 @@ impl Bvh {
                 obvhs::triangle::Triangle { v0, v1, v2 }
             })
             .collect();
-        let params = BvhBuildParams { max_prims_per_leaf: LEAF_LANES as u32, ..BvhBuildParams::medium_build() };
+        let params = BvhBuildParams { max_prims_per_leaf: LANES as u32, ..BvhBuildParams::medium_build() };
         let mut builder =
             Builder { scene, triangles: &triangles, nodes: Vec::new(), leaves: Vec::new(), leaf_triangles: Vec::new() };
         let root = if triangles.is_empty() {
@@ -294,7 +401,7 @@ impl Bvh {
             // SAFETY: the CPU was found to have AVX2 when the tree was built.
             return unsafe { self.closest_hit_avx2(scene, origin, direction, max_distance) };
         }
-        self.closest_hit_with::<PortableBoxes>(scene, origin, direction, max_distance)
+        self.closest_hit_with::<f32x8>(scene, origin, direction, max_distance)
     }
 
     /// Whether any opaque surface lies in (0, max_distance).
@@ -304,7 +411,7 @@ impl Bvh {
             // SAFETY: as in `closest_hit`.
             return unsafe { self.occluded_avx2(scene, origin, direction, max_distance) };
         }
-        self.occluded_with::<PortableBoxes>(scene, origin, direction, max_distance)
+        self.occluded_with::<f32x8>(scene, origin, direction, max_distance)
     }
 
     /// The traversal compiled for AVX2, the leaf tests and cut-outs inlined
@@ -312,28 +419,27 @@ impl Bvh {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn closest_hit_avx2(&self, scene: &Scene, origin: Vec3, direction: Vec3, max_distance: f32) -> Option<Hit> {
-        self.closest_hit_with::<AvxBoxes>(scene, origin, direction, max_distance)
+        self.closest_hit_with::<Avx>(scene, origin, direction, max_distance)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn occluded_avx2(&self, scene: &Scene, origin: Vec3, direction: Vec3, max_distance: f32) -> bool {
-        self.occluded_with::<AvxBoxes>(scene, origin, direction, max_distance)
+        self.occluded_with::<Avx>(scene, origin, direction, max_distance)
     }
 
     #[inline(always)]
-    fn closest_hit_with<Boxes: BoxTest>(
+    fn closest_hit_with<L: Lanes>(
         &self,
         scene: &Scene,
         origin: Vec3,
         direction: Vec3,
         max_distance: f32,
     ) -> Option<Hit> {
-        let ray = SplatRay::new(origin, direction);
+        let ray = Ray::new(origin, direction);
         let mut hit = None;
-        self.traverse::<Boxes>(&ray, max_distance, |leaf, closest| {
-            let (t, b1, b2, mut mask) = ray.triangles(&self.leaves[leaf], *closest);
-            let (t, b1, b2) = (t.to_array(), b1.to_array(), b2.to_array());
+        self.traverse::<L>(&ray, max_distance, |leaf, closest| {
+            let (t, b1, b2, mut mask) = triangles::<L>(&ray, &self.leaves[leaf], *closest);
             while mask != 0 {
                 let lane = mask.trailing_zeros() as usize;
                 mask &= mask - 1;
@@ -350,12 +456,11 @@ impl Bvh {
     }
 
     #[inline(always)]
-    fn occluded_with<Boxes: BoxTest>(&self, scene: &Scene, origin: Vec3, direction: Vec3, max_distance: f32) -> bool {
-        let ray = SplatRay::new(origin, direction);
+    fn occluded_with<L: Lanes>(&self, scene: &Scene, origin: Vec3, direction: Vec3, max_distance: f32) -> bool {
+        let ray = Ray::new(origin, direction);
         let mut occluded = false;
-        self.traverse::<Boxes>(&ray, max_distance, |leaf, max_distance| {
-            let (_, b1, b2, mut mask) = ray.triangles(&self.leaves[leaf], *max_distance);
-            let (b1, b2) = (b1.to_array(), b2.to_array());
+        self.traverse::<L>(&ray, max_distance, |leaf, max_distance| {
+            let (_, b1, b2, mut mask) = triangles::<L>(&ray, &self.leaves[leaf], *max_distance);
             while mask != 0 {
                 let lane = mask.trailing_zeros() as usize;
                 mask &= mask - 1;
@@ -373,12 +478,7 @@ impl Bvh {
     /// enters before `max_distance`, nearest box first; `visit` may shorten
     /// `max_distance` (a closer hit) and returns true to stop.
     #[inline(always)]
-    fn traverse<Boxes: BoxTest>(
-        &self,
-        ray: &SplatRay,
-        max_distance: f32,
-        mut visit: impl FnMut(usize, &mut f32) -> bool,
-    ) {
+    fn traverse<L: Lanes>(&self, ray: &Ray, max_distance: f32, mut visit: impl FnMut(usize, &mut f32) -> bool) {
         let mut max_distance = max_distance;
         let mut stack = Stack::new();
         let mut current = self.root;
@@ -392,7 +492,7 @@ impl Bvh {
                 }
             } else {
                 let node = &self.nodes[current as usize];
-                let (enter, mask) = Boxes::boxes(ray, node, max_distance);
+                let (enter, mask) = boxes::<L>(ray, node, max_distance);
                 if mask != 0 {
                     current = self.descend(&mut stack, node, enter, mask);
                     continue;
@@ -411,11 +511,11 @@ impl Bvh {
     /// The nearest of a node's hit children, to visit next; the others are
     /// pushed farthest first, and their loads started.
     #[inline(always)]
-    fn descend(&self, stack: &mut Stack, node: &Node, distances: NodeDistances, mut mask: i32) -> Child {
+    fn descend(&self, stack: &mut Stack, node: &Node, distances: [f32; LANES], mut mask: i32) -> Child {
         if mask & (mask - 1) == 0 {
             return node.children[mask.trailing_zeros() as usize];
         }
-        let mut hits = [(EMPTY, 0.0f32); NODE_LANES];
+        let mut hits = [(EMPTY, 0.0f32); LANES];
         let mut count = 0;
         while mask != 0 {
             let lane = mask.trailing_zeros() as usize;
@@ -461,7 +561,7 @@ impl Bvh {
 
     /// The cut-out test for masked materials; other surfaces are opaque.
     #[inline(always)]
-    fn opaque_at(&self, scene: &Scene, ray: &SplatRay, leaf_triangle: LeafTriangle, barycentric: Vec2) -> bool {
+    fn opaque_at(&self, scene: &Scene, ray: &Ray, leaf_triangle: LeafTriangle, barycentric: Vec2) -> bool {
         if !leaf_triangle.cut_out {
             return true;
         }
@@ -486,7 +586,7 @@ struct Builder<'a> {
     triangles: &'a [obvhs::triangle::Triangle],
     nodes: Vec<Node>,
     leaves: Vec<Leaf>,
-    leaf_triangles: Vec<[LeafTriangle; LEAF_LANES]>,
+    leaf_triangles: Vec<[LeafTriangle; LANES]>,
 }
 
 impl Builder<'_> {
@@ -500,7 +600,7 @@ impl Builder<'_> {
         }
         // Open the largest inner child until there are eight.
         let mut children = vec![node.first_index as usize, node.first_index as usize + 1];
-        while children.len() < NODE_LANES {
+        while children.len() < LANES {
             let widest = children
                 .iter()
                 .enumerate()
@@ -515,14 +615,14 @@ impl Builder<'_> {
         let slot = self.nodes.len();
         // A placeholder, so that children get the later slots.
         self.nodes.push(Node {
-            min: [[0.0; NODE_LANES]; 3],
-            max: [[0.0; NODE_LANES]; 3],
-            children: [EMPTY; NODE_LANES],
+            min: [[0.0; LANES]; 3],
+            max: [[0.0; LANES]; 3],
+            children: [EMPTY; LANES],
             used_lanes: 0,
         });
-        let mut min = [[f32::INFINITY; NODE_LANES]; 3];
-        let mut max = [[f32::INFINITY; NODE_LANES]; 3];
-        let mut references = [EMPTY; NODE_LANES];
+        let mut min = [[f32::INFINITY; LANES]; 3];
+        let mut max = [[f32::INFINITY; LANES]; 3];
+        let mut references = [EMPTY; LANES];
         for (lane, &c) in children.iter().enumerate() {
             let aabb = bvh2.nodes[c].aabb;
             for axis in 0..3 {
@@ -538,13 +638,9 @@ impl Builder<'_> {
     fn leaf(&mut self, primitives: &[u32]) -> Child {
         // obvhs's collapse honours max_prims_per_leaf; a larger leaf would
         // lose triangles here, so it is a broken invariant, not a case.
-        assert!(
-            primitives.len() <= LEAF_LANES,
-            "obvhs made a leaf of {} triangles, above {LEAF_LANES}",
-            primitives.len()
-        );
-        let mut lanes = [[[0.0f32; LEAF_LANES]; 3]; 3];
-        let mut leaf_triangles = [LeafTriangle { scene_index: u32::MAX, cut_out: false }; LEAF_LANES];
+        assert!(primitives.len() <= LANES, "obvhs made a leaf of {} triangles, above {LANES}", primitives.len());
+        let mut lanes = [[[0.0f32; LANES]; 3]; 3];
+        let mut leaf_triangles = [LeafTriangle { scene_index: u32::MAX, cut_out: false }; LANES];
         for (lane, &primitive) in primitives.iter().enumerate() {
             let t = self.triangles[primitive as usize];
             let corners = [t.v0, t.v1 - t.v0, t.v2 - t.v0];
@@ -559,7 +655,7 @@ impl Builder<'_> {
                 cut_out: self.scene.materials[triangle.material as usize].is_cut_out(),
             };
         }
-        let [v0, edge1, edge2] = lanes.map(|part| part.map(LeafLanes::new));
+        let [v0, edge1, edge2] = lanes;
         self.leaves.push(Leaf { v0, edge1, edge2 });
         self.leaf_triangles.push(leaf_triangles);
         LEAF | (self.leaves.len() - 1) as Child
