@@ -120,19 +120,23 @@ pub fn render_sequence(job: &SequenceJob) -> Result<SequenceReport, RenderError>
     let rendering = AtomicBool::new(true);
     let result = std::thread::scope(|scope| {
         // The bar follows paths as tiles finish, so a long frame shows progress and an ETA.
-        scope.spawn(|| {
+        let ticker = scope.spawn(|| {
             while rendering.load(Ordering::Relaxed) {
                 progress.bar.set_position(progress.paths_done.load(Ordering::Relaxed));
-                std::thread::sleep(Duration::from_millis(200));
+                std::thread::park_timeout(Duration::from_millis(200));
             }
         });
         let result = render_pending(job, &renderer, &pending, &info_for, &progress, &mut report);
+        // Timed before the ticker is joined, and the ticker woken rather
+        // than left to sleep out its 200 ms: either would add up to 0.2 s to
+        // every render and quantise its paths/s.
+        report.render_time = progress.start.elapsed();
         rendering.store(false, Ordering::Relaxed);
+        ticker.thread().unpark();
         result
     });
     result?;
     progress.bar.finish();
-    report.render_time = progress.start.elapsed();
     report.paths = progress.paths_done.into_inner();
     Ok(report)
 }
