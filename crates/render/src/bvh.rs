@@ -123,6 +123,18 @@ trait Lanes: Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self>
     fn bits(self) -> i32;
 }
 
+/// The `Lanes` methods of two operands, each as the function given.
+macro_rules! binary_lanes {
+    ($($name:ident => $function:expr),* $(,)?) => {
+        $(
+            #[inline(always)]
+            fn $name(self, other: Self) -> Self {
+                ($function)(self, other)
+            }
+        )*
+    };
+}
+
 /// Through `wide`: two SSE or NEON halves, or AVX where the build targets it.
 impl Lanes for f32x8 {
     #[inline(always)]
@@ -137,37 +149,18 @@ impl Lanes for f32x8 {
     fn to_array(self) -> [f32; LANES] {
         f32x8::to_array(self)
     }
-    #[inline(always)]
-    fn min(self, other: Self) -> Self {
-        self.fast_min(other)
-    }
-    #[inline(always)]
-    fn max(self, other: Self) -> Self {
-        self.fast_max(other)
+    binary_lanes! {
+        min => Self::fast_min,
+        max => Self::fast_max,
+        and => std::ops::BitAnd::bitand,
+        ge => Self::cmp_ge,
+        gt => Self::cmp_gt,
+        le => Self::cmp_le,
+        lt => Self::cmp_lt,
     }
     #[inline(always)]
     fn abs(self) -> Self {
         f32x8::abs(self)
-    }
-    #[inline(always)]
-    fn and(self, other: Self) -> Self {
-        self & other
-    }
-    #[inline(always)]
-    fn ge(self, other: Self) -> Self {
-        self.cmp_ge(other)
-    }
-    #[inline(always)]
-    fn gt(self, other: Self) -> Self {
-        self.cmp_gt(other)
-    }
-    #[inline(always)]
-    fn le(self, other: Self) -> Self {
-        self.cmp_le(other)
-    }
-    #[inline(always)]
-    fn lt(self, other: Self) -> Self {
-        self.cmp_lt(other)
     }
     #[inline(always)]
     fn bits(self) -> i32 {
@@ -222,37 +215,18 @@ mod avx {
             unsafe { _mm256_storeu_ps(values.as_mut_ptr(), self.0) };
             values
         }
-        #[inline(always)]
-        fn min(self, other: Self) -> Self {
-            Avx(unsafe { _mm256_min_ps(self.0, other.0) })
-        }
-        #[inline(always)]
-        fn max(self, other: Self) -> Self {
-            Avx(unsafe { _mm256_max_ps(self.0, other.0) })
+        binary_lanes! {
+            min => |a: Avx, b: Avx| Avx(unsafe { _mm256_min_ps(a.0, b.0) }),
+            max => |a: Avx, b: Avx| Avx(unsafe { _mm256_max_ps(a.0, b.0) }),
+            and => |a: Avx, b: Avx| Avx(unsafe { _mm256_and_ps(a.0, b.0) }),
+            ge => |a: Avx, b: Avx| Avx(unsafe { _mm256_cmp_ps::<_CMP_GE_OQ>(a.0, b.0) }),
+            gt => |a: Avx, b: Avx| Avx(unsafe { _mm256_cmp_ps::<_CMP_GT_OQ>(a.0, b.0) }),
+            le => |a: Avx, b: Avx| Avx(unsafe { _mm256_cmp_ps::<_CMP_LE_OQ>(a.0, b.0) }),
+            lt => |a: Avx, b: Avx| Avx(unsafe { _mm256_cmp_ps::<_CMP_LT_OQ>(a.0, b.0) }),
         }
         #[inline(always)]
         fn abs(self) -> Self {
             Avx(unsafe { _mm256_and_ps(self.0, _mm256_castsi256_ps(_mm256_set1_epi32(i32::MAX))) })
-        }
-        #[inline(always)]
-        fn and(self, other: Self) -> Self {
-            Avx(unsafe { _mm256_and_ps(self.0, other.0) })
-        }
-        #[inline(always)]
-        fn ge(self, other: Self) -> Self {
-            Avx(unsafe { _mm256_cmp_ps::<_CMP_GE_OQ>(self.0, other.0) })
-        }
-        #[inline(always)]
-        fn gt(self, other: Self) -> Self {
-            Avx(unsafe { _mm256_cmp_ps::<_CMP_GT_OQ>(self.0, other.0) })
-        }
-        #[inline(always)]
-        fn le(self, other: Self) -> Self {
-            Avx(unsafe { _mm256_cmp_ps::<_CMP_LE_OQ>(self.0, other.0) })
-        }
-        #[inline(always)]
-        fn lt(self, other: Self) -> Self {
-            Avx(unsafe { _mm256_cmp_ps::<_CMP_LT_OQ>(self.0, other.0) })
         }
         #[inline(always)]
         fn bits(self) -> i32 {
