@@ -80,8 +80,7 @@ pub struct Bvh {
     leaf_triangles: Vec<[LeafTriangle; LANES]>,
     /// The root: a node, a leaf, or `EMPTY` for a scene without triangles.
     root: Child,
-    /// Whether this CPU runs the AVX2 traversal.
-    #[cfg(target_arch = "x86_64")]
+    /// Whether queries take the AVX2 traversal (never off x86-64).
     has_avx2: bool,
     pub build_time: Duration,
 }
@@ -339,33 +338,18 @@ impl Bvh {
             builder.child(&bvh2, 0)
         };
         let Builder { nodes, leaves, leaf_triangles, .. } = builder;
-        Self {
-            nodes,
-            leaves,
-            leaf_triangles,
-            root,
-            #[cfg(target_arch = "x86_64")]
-            has_avx2: std::arch::is_x86_feature_detected!("avx2"),
-            build_time: start.elapsed(),
-        }
+        Self { nodes, leaves, leaf_triangles, root, has_avx2: cpu_has_avx2(), build_time: start.elapsed() }
     }
 
     /// The same tree traversed with the portable box test even where the CPU
     /// has AVX2: for comparing the two, which must give the same bits.
     pub fn with_portable_traversal(self) -> Self {
-        Self {
-            #[cfg(target_arch = "x86_64")]
-            has_avx2: false,
-            ..self
-        }
+        Self { has_avx2: false, ..self }
     }
 
     /// Whether queries take the AVX2 traversal.
     pub fn uses_avx2(&self) -> bool {
-        #[cfg(target_arch = "x86_64")]
-        return self.has_avx2;
-        #[cfg(not(target_arch = "x86_64"))]
-        false
+        self.has_avx2
     }
 
     /// The nearest opaque surface in (0, max_distance).
@@ -552,6 +536,13 @@ impl Bvh {
         };
         material::is_opaque(material, &scene.textures, uv, threshold)
     }
+}
+
+fn cpu_has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return std::arch::is_x86_feature_detected!("avx2");
+    #[cfg(not(target_arch = "x86_64"))]
+    false
 }
 
 /// Collapses obvhs's binary tree into 8-wide nodes and 4-wide leaves.
