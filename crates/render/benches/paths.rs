@@ -12,7 +12,7 @@
 //! pixels can be checked to keep them.
 
 use std::hash::{Hash, Hasher};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicU64;
 use std::time::Instant;
 
@@ -63,7 +63,11 @@ fn options() -> Result<Options, String> {
                     other => return Err(format!("--materials must be full or diffuse, got {other}")),
                 }
             }
-            scene if !scene.starts_with("--") => options.scene = PathBuf::from(scene),
+            // `cargo bench` runs this in crates/render; a relative path is
+            // meant from the workspace root, where the commands are typed.
+            scene if !scene.starts_with("--") => {
+                options.scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(scene)
+            }
             other => return Err(format!("unknown option {other}")),
         }
     }
