@@ -56,12 +56,12 @@ impl Reflectance {
     }
 }
 
-/// The BSDF at one surface point, about its shading normal.
+/// The BSDF at one surface point, about its shading normal. The tangent
+/// frame is built only where a glossy lobe needs it, which keeps the
+/// integrator's surface record small enough to move without `memcpy`.
 #[derive(Clone, Copy, Debug)]
 pub struct Bsdf {
     normal: Vec3,
-    tangent: Vec3,
-    bitangent: Vec3,
     reflectance: Reflectance,
     masking: Masking,
     lambertian: bool,
@@ -79,12 +79,16 @@ pub struct BsdfSample {
 
 impl Bsdf {
     pub fn new(normal: Vec3, reflectance: Reflectance, masking: Masking) -> Self {
-        let (tangent, bitangent) = basis(normal);
-        Self { normal, tangent, bitangent, reflectance, masking, lambertian: reflectance.is_lambertian() }
+        Self { normal, reflectance, masking, lambertian: reflectance.is_lambertian() }
     }
 
     pub fn normal(&self) -> Vec3 {
         self.normal
+    }
+
+    /// The base colour: diffuse reflectance, or a metal's f0.
+    pub fn base_color(&self) -> Vec3 {
+        self.reflectance.base_color
     }
 
     /// Whether the BSDF ignores `wo`: a purely diffuse surface.
@@ -102,7 +106,8 @@ impl Bsdf {
         if self.lambertian {
             return (self.reflectance.base_color * FRAC_1_PI, cos_i * FRAC_1_PI);
         }
-        let (wo, wi) = (self.local_of(wo), self.local_of(wi));
+        let frame = Frame::about(self.normal);
+        let (wo, wi) = (frame.local_of(wo), frame.local_of(wi));
         let glossy = Glossy::new(&self.reflectance, self.masking, wo);
         (glossy.eval(wo, wi), glossy.pdf(wo, wi))
     }
@@ -120,24 +125,39 @@ impl Bsdf {
                 pdf: cosine * FRAC_1_PI,
             });
         }
-        let wo_local = self.local_of(wo);
+        let frame = Frame::about(self.normal);
+        let wo_local = frame.local_of(wo);
         let glossy = Glossy::new(&self.reflectance, self.masking, wo_local);
         let p_specular = glossy.specular_probability;
         let direction = if u[0] < p_specular {
             let u0 = (u[0] / p_specular).min(ONE_MINUS_EPSILON);
             let microfacet = sample_visible_normal(wo_local, glossy.alpha, [u0, u[1]]);
-            self.world_of(reflect(wo_local, microfacet))
+            frame.world_of(reflect(wo_local, microfacet))
         } else {
             let u0 = ((u[0] - p_specular) / (1.0 - p_specular)).min(ONE_MINUS_EPSILON);
             sample_cosine_hemisphere(self.normal, [u0, u[1]])
         };
-        let wi_local = self.local_of(direction);
+        let wi_local = frame.local_of(direction);
         if wi_local.z <= 0.0 {
             return None;
         }
         let pdf = glossy.pdf(wo_local, wi_local);
         let f = glossy.eval(wo_local, wi_local);
         (pdf > 0.0).then(|| BsdfSample { direction, weight: f * (wi_local.z / pdf), pdf })
+    }
+}
+
+/// An orthonormal frame with z along a shading normal.
+struct Frame {
+    tangent: Vec3,
+    bitangent: Vec3,
+    normal: Vec3,
+}
+
+impl Frame {
+    fn about(normal: Vec3) -> Self {
+        let (tangent, bitangent) = basis(normal);
+        Self { tangent, bitangent, normal }
     }
 
     fn local_of(&self, v: Vec3) -> Vec3 {

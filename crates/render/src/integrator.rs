@@ -46,8 +46,6 @@ struct Surface<'a> {
     /// positive when the front (emitting) side was hit.
     front_cosine: f32,
     material: &'a Material,
-    /// The base colour: what the albedo feature records.
-    albedo: Vec3,
     bsdf: Bsdf,
     /// Texture coordinates of both UV sets at the point.
     uvs: [Vec2; 2],
@@ -142,7 +140,7 @@ impl<'a> Integrator<'a> {
         let emitted = self.emitted(&surface);
         let first = PathSample {
             radiance: Vec3::ZERO,
-            albedo: if emitted.max_element() > 0.0 { Vec3::ONE } else { surface.albedo },
+            albedo: if emitted.max_element() > 0.0 { Vec3::ONE } else { surface.bsdf.base_color() },
             normal: surface.shading_normal,
             depth: Some(hit.distance),
         };
@@ -228,7 +226,6 @@ impl<'a> Integrator<'a> {
             outgoing,
             front_cosine,
             material,
-            albedo: reflectance.base_color,
             bsdf: Bsdf::new(bsdf_normal, reflectance, self.masking),
             uvs: uv,
         }

@@ -8,6 +8,11 @@ use crate::bsdf::{MIN_ALPHA, Reflectance};
 
 /// Texel index for coordinate `i` on an axis of `n` texels.
 fn wrap(i: i64, n: i64, mode: Wrap) -> u32 {
+    // Most lookups land inside the image, where every mode is the identity
+    // and the 64-bit remainder below is the lookup's dearest instruction.
+    if (0..n).contains(&i) {
+        return i as u32;
+    }
     (match mode {
         Wrap::Repeat => i.rem_euclid(n),
         Wrap::ClampToEdge => i.clamp(0, n - 1),
@@ -37,17 +42,19 @@ where
     // Texel centres sit at half-integer coordinates.
     let x = uv.x * w as f32 - 0.5;
     let y = uv.y * h as f32 - 0.5;
-    let texel = |tx: i64, ty: i64| fetch(wrap(tx, w, modes[0]), wrap(ty, h, modes[1]));
+    let column = |tx: i64| wrap(tx, w, modes[0]);
+    let row = |ty: i64| wrap(ty, h, modes[1]);
     if nearest {
-        return texel(x.round() as i64, y.round() as i64);
+        return fetch(column(x.round() as i64), row(y.round() as i64));
     }
     let (x0, y0) = (x.floor(), y.floor());
     let (fx, fy) = (x - x0, y - y0);
-    let (x0, y0) = (x0 as i64, y0 as i64);
+    let (left, right) = (column(x0 as i64), column(x0 as i64 + 1));
+    let (top, bottom) = (row(y0 as i64), row(y0 as i64 + 1));
     let lerp = |a: T, b: T, t: f32| a * (1.0 - t) + b * t;
-    let top = lerp(texel(x0, y0), texel(x0 + 1, y0), fx);
-    let bottom = lerp(texel(x0, y0 + 1), texel(x0 + 1, y0 + 1), fx);
-    lerp(top, bottom, fy)
+    let upper = lerp(fetch(left, top), fetch(right, top), fx);
+    let lower = lerp(fetch(left, bottom), fetch(right, bottom), fx);
+    lerp(upper, lower, fy)
 }
 
 /// The texel a material's reference selects, for a point with UV sets `uvs`.
