@@ -13,7 +13,11 @@ cut-outs, and every material Lambertian), which favours Mitsuba. sppkit renders
 each scene twice, interleaved: with its materials (`--materials full`, the
 default: glTF metallic-roughness and normal maps) and Lambertian in the base
 colour (`--materials diffuse`), so that the cost of the materials shows beside
-the comparison. The sppkit figure excludes scene
+the comparison. Rays/s counts camera, shadow and bounce rays; Mitsuba counts
+none, so its rays/s is its paths/s times sppkit's rays a path, a lower bound
+(its path integrator traces the same camera and bounce rays and a shadow ray
+for every light sample, where sppkit skips those aimed below the surface).
+The sppkit figure excludes scene
 loading and BVH building (reported apart with peak memory); the Mitsuba figure
 is a warm render (kernels already compiled), excluding scene loading.
 
@@ -50,10 +54,12 @@ def sppkit_run(binary, scene, args, out, extra=()):
     start = time.perf_counter()
     stderr = subprocess.run(command, check=True, capture_output=True, text=True).stderr
     wall = time.perf_counter() - start
-    match = re.search(r"\(([\d.]+) M paths/s; BVH built in ([\d.]+) s; peak memory (\d+) MiB\)", stderr)
+    match = re.search(r"\(([\d.]+) M paths/s, ([\d.]+) M rays/s; BVH built in ([\d.]+) s; peak memory (\d+) MiB\)",
+                      stderr)
     if not match:
         raise SystemExit(f"unexpected sppkit output: {stderr}")
-    return {"rate": float(match[1]) * 1e6, "bvh": float(match[2]), "memory": int(match[3]), "wall": wall}
+    return {"rate": float(match[1]) * 1e6, "rays": float(match[2]) * 1e6, "bvh": float(match[3]),
+            "memory": int(match[4]), "wall": wall}
 
 
 class Mitsuba:
@@ -123,6 +129,8 @@ def main():
             rows.append({
                 "name": name,
                 "ours": statistics.median(r["rate"] for r in runs),
+                "ours_rays": statistics.median(r["rays"] for r in runs),
+                "rays_per_path": statistics.median(r["rays"] / r["rate"] for r in runs),
                 "ours_diffuse": statistics.median(r["rate"] for r in diffuse_runs),
                 "theirs": mitsuba.paths / statistics.median(mitsuba_seconds),
                 "ours_wall": statistics.median(r["wall"] for r in runs),
@@ -135,13 +143,18 @@ def main():
     print(f"{args.size}x{args.size}, {args.spp} spp, one bounce, {args.threads} threads, median of {args.repeats}, "
           "sppkit and Mitsuba alternating\n")
     print("| scene | sppkit M paths/s | sppkit diffuse M paths/s | Mitsuba llvm M paths/s | ratio "
-          "| sppkit whole process | Mitsuba warm render | sppkit BVH build | sppkit peak memory | Mitsuba scene load |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "| sppkit M rays/s (rays a path) | Mitsuba M rays/s, at least | sppkit whole process | Mitsuba warm render "
+          "| sppkit BVH build | sppkit peak memory | Mitsuba scene load |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for row in rows:
         print(f"| {row['name']} | {row['ours'] / 1e6:.2f} | {row['ours_diffuse'] / 1e6:.2f} | {row['theirs'] / 1e6:.2f} "
-              f"| {row['ours'] / row['theirs']:.2f}x | {row['ours_wall']:.2f} s | {row['theirs_seconds']:.2f} s "
+              f"| {row['ours'] / row['theirs']:.2f}x | {row['ours_rays'] / 1e6:.2f} ({row['rays_per_path']:.2f}) "
+              f"| {row['theirs'] * row['rays_per_path'] / 1e6:.2f} "
+              f"| {row['ours_wall']:.2f} s | {row['theirs_seconds']:.2f} s "
               f"| {row['bvh']:.3f} s | {row['memory']} MiB | {row['load']:.2f} s |")
-    print()
+    print("\nsppkit counts its rays (camera, shadow and bounce rays). Mitsuba does not; its figure is its paths/s "
+          "times sppkit's rays a path, a lower bound: its path integrator traces the same camera and bounce rays, "
+          "and a shadow ray for every light sample, where sppkit skips those below the surface.\n")
     verdicts = [(f"paths/s on {row['name']}: {row['ours'] / row['theirs']:.2f}x", row["ours"] >= row["theirs"])
                 for row in rows]
     cornell = rows[0]

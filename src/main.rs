@@ -398,9 +398,10 @@ fn render(args: RenderArgs, quiet: bool) -> Result<()> {
     if !report.rendered.is_empty() {
         let seconds = report.render_time.as_secs_f64();
         eprintln!(
-            "rendered {} frames in {seconds:.2} s ({:.2} M paths/s; BVH built in {:.3} s{})",
+            "rendered {} frames in {seconds:.2} s ({:.2} M paths/s, {:.2} M rays/s; BVH built in {:.3} s{})",
             report.rendered.len(),
             report.paths as f64 / seconds / 1e6,
+            report.rays as f64 / seconds / 1e6,
             report.bvh_build_time.as_secs_f64(),
             peak_memory_mib().map(|mib| format!("; peak memory {mib:.0} MiB")).unwrap_or_default()
         );

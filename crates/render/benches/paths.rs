@@ -114,7 +114,7 @@ fn run() -> Result<(), String> {
         masking: Default::default(),
     };
     let paths = f64::from(options.size) * f64::from(options.size) * f64::from(options.spp);
-    let frame = renderer.render_frame(&camera, 0, &settings, &AtomicU64::new(0)).frame;
+    let untimed = renderer.render_frame(&camera, 0, &settings, &AtomicU64::new(0));
     let mut rates: Vec<f64> = (0..options.repeats)
         .map(|_| {
             let start = Instant::now();
@@ -125,13 +125,15 @@ fn run() -> Result<(), String> {
     rates.sort_by(f64::total_cmp);
     let listed: Vec<String> = rates.iter().map(|rate| format!("{:.3}", rate / 1e6)).collect();
     println!(
-        "{}: {} triangles, BVH and lights {build:.3} s; {} threads: {} M paths/s (median {:.3}); frame bits {:016x}",
+        "{}: {} triangles, BVH and lights {build:.3} s; {} threads: {} M paths/s (median {:.3}), {:.3} rays a path; \
+         frame bits {:016x}",
         options.scene.display(),
         scene.triangles.len(),
         options.threads,
         listed.join(", "),
         rates[rates.len() / 2] / 1e6,
-        frame_digest(&frame)
+        untimed.rays as f64 / paths,
+        frame_digest(&untimed.frame)
     );
     Ok(())
 }

@@ -31,6 +31,9 @@ pub struct PathSample {
     pub normal: Vec3,
     /// Distance to the first hit; `None` where the ray escapes.
     pub depth: Option<f32>,
+    /// Rays traced for the sample, the camera ray included: closest-hit and
+    /// shadow queries alike, for rays/s figures.
+    pub rays: u32,
 }
 
 /// A point on a surface as the integrator needs it.
@@ -72,11 +75,12 @@ impl<'a> Integrator<'a> {
         // Emitters seen by the camera count fully.
         let mut radiance = emitted;
         let mut throughput = Vec3::ONE;
+        let mut rays = first.rays;
 
         for bounce in 0..=self.max_bounces {
             debug_assert!(throughput.is_finite(), "throughput {throughput} at bounce {bounce}");
             // Next-event estimation: one emitter sample, shadow ray, MIS against the BSDF.
-            radiance += throughput * self.direct_light(&surface, sampler);
+            radiance += throughput * self.direct_light(&surface, sampler, &mut rays);
 
             let Some(bsdf_sample) = surface.bsdf.sample(surface.outgoing, sampler.next_2d()) else {
                 break;
@@ -91,6 +95,7 @@ impl<'a> Integrator<'a> {
                 break;
             }
             let origin = offset(surface.point, surface.geometric_normal);
+            rays += 1;
             // The last vertex's BSDF ray only looks for light: without emissive
             // surfaces, only light from the sky or sun can arrive, which needs an
             // occlusion test, not the closest hit.
@@ -121,7 +126,7 @@ impl<'a> Integrator<'a> {
             }
             surface = next;
         }
-        PathSample { radiance, ..first }
+        PathSample { radiance, rays, ..first }
     }
 
     /// The first-hit features of the ray from `origin` along `direction`, with
@@ -134,7 +139,9 @@ impl<'a> Integrator<'a> {
     /// with the light it emits towards `origin`; `None` where the ray escapes.
     fn first_vertex(&self, origin: Vec3, direction: Vec3) -> (PathSample, Option<(Surface<'a>, Vec3)>) {
         let Some(hit) = self.bvh.closest_hit(self.scene, origin, direction, f32::INFINITY) else {
-            return (PathSample { radiance: Vec3::ZERO, albedo: Vec3::ONE, normal: -direction, depth: None }, None);
+            let escaped =
+                PathSample { radiance: Vec3::ZERO, albedo: Vec3::ONE, normal: -direction, depth: None, rays: 1 };
+            return (escaped, None);
         };
         let surface = self.surface(origin, direction, hit);
         let emitted = self.emitted(&surface);
@@ -143,12 +150,14 @@ impl<'a> Integrator<'a> {
             albedo: if emitted.max_element() > 0.0 { Vec3::ONE } else { surface.bsdf.base_color() },
             normal: surface.shading_normal,
             depth: Some(hit.distance),
+            rays: 1,
         };
         (first, Some((surface, emitted)))
     }
 
-    /// One light sample at `surface`, MIS-weighted against BSDF sampling.
-    fn direct_light(&self, surface: &Surface, sampler: &mut Sampler) -> Vec3 {
+    /// One light sample at `surface`, MIS-weighted against BSDF sampling;
+    /// `rays` counts its shadow ray.
+    fn direct_light(&self, surface: &Surface, sampler: &mut Sampler, rays: &mut u32) -> Vec3 {
         let choice = sampler.next_1d();
         let u = sampler.next_2d();
         let normal = surface.bsdf.normal();
@@ -174,6 +183,7 @@ impl<'a> Integrator<'a> {
         } else {
             (light.direction, f32::INFINITY)
         };
+        *rays += 1;
         if self.bvh.occluded(self.scene, origin, shadow_direction, max_distance) {
             return Vec3::ZERO;
         }

@@ -69,10 +69,12 @@ impl RenderSettings {
 /// bound on the peak memory `sppkit render` reports (docs/DESIGN.md).
 pub const FRAME_BYTES_PER_PIXEL: u64 = 160;
 
-/// A frame with the count of samples that were NaN or infinite and left out.
+/// A frame with the count of samples that were NaN or infinite and left
+/// out, and of the rays traced for it.
 pub struct RenderedFrame {
     pub frame: Frame,
     pub nonfinite_samples: u64,
+    pub rays: u64,
 }
 
 const TILE: u32 = 16;
@@ -130,12 +132,14 @@ impl<'a> Renderer<'a> {
             depth: vec![0.0; n],
         };
         let mut nonfinite_samples = 0;
+        let mut rays = 0;
         for (pixels, (x0, y0)) in rendered {
             let tile_width = (x0 + TILE).min(width) - x0;
             for (i, sums) in pixels.into_iter().enumerate() {
                 let (x, y) = (x0 + i as u32 % tile_width, y0 + i as u32 / tile_width);
                 let index = y as usize * width as usize + x as usize;
                 nonfinite_samples += sums.nonfinite as u64;
+                rays += sums.rays;
                 let finite = (settings.spp - sums.nonfinite).max(1) as f32;
                 let samples = settings.spp as f32;
                 frame.color[index] = (sums.radiance / finite as f64).as_vec3().to_array();
@@ -144,7 +148,7 @@ impl<'a> Renderer<'a> {
                 frame.depth[index] = if sums.hits > 0 { sums.depth / sums.hits as f32 } else { 0.0 };
             }
         }
-        RenderedFrame { frame, nonfinite_samples }
+        RenderedFrame { frame, nonfinite_samples, rays }
     }
 }
 
@@ -157,6 +161,7 @@ struct PixelSums {
     depth: f32,
     hits: u32,
     nonfinite: u32,
+    rays: u64,
 }
 
 fn render_pixel(
@@ -168,8 +173,15 @@ fn render_pixel(
     y: u32,
 ) -> PixelSums {
     let pixel = y as u64 * settings.width as u64 + x as u64;
-    let mut sums =
-        PixelSums { radiance: DVec3::ZERO, albedo: Vec3::ZERO, normal: Vec3::ZERO, depth: 0.0, hits: 0, nonfinite: 0 };
+    let mut sums = PixelSums {
+        radiance: DVec3::ZERO,
+        albedo: Vec3::ZERO,
+        normal: Vec3::ZERO,
+        depth: 0.0,
+        hits: 0,
+        nonfinite: 0,
+        rays: 0,
+    };
     for sample_index in 0..settings.spp {
         let mut sampler = Sampler::new(settings.seed, frame, pixel, sample_index);
         // Box filter: a uniform position inside the pixel.
@@ -186,6 +198,7 @@ fn render_pixel(
             sums.nonfinite += 1;
         }
         sums.albedo += sample.albedo;
+        sums.rays += u64::from(sample.rays);
         sums.normal += sample.normal;
         if let Some(depth) = sample.depth {
             sums.depth += depth;

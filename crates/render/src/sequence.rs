@@ -48,6 +48,7 @@ pub struct SequenceReport {
     pub bvh_build_time: Duration,
     pub render_time: Duration,
     pub paths: u64,
+    pub rays: u64,
 }
 
 pub const RENDERER_NAME: &str = concat!("sppkit ", env!("CARGO_PKG_VERSION"));
@@ -173,6 +174,7 @@ fn render_pending(
             ));
         }
         report.nonfinite_samples += rendered.nonfinite_samples;
+        report.rays += rendered.rays;
         report.rendered.push(frame);
         progress.bar.set_position(progress.paths_done.load(Ordering::Relaxed));
     }

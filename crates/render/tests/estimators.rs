@@ -133,6 +133,44 @@ fn plane_under_a_uniform_sky_reflects_albedo_times_sky() {
     }
 }
 
+/// Under a sky alone, every path that meets the plane traces its camera ray,
+/// one shadow ray towards the sky and one BSDF ray that escapes to it, at any
+/// bounce count (the bounce leaves the scene); a path that misses traces only
+/// its camera ray, and so does a guides-only render.
+#[test]
+fn rays_per_path_follow_the_estimator() {
+    let ground = ground_plane();
+    let material = Material { base_color: Vec3::splat(0.5), ..Material::fallback("ground") };
+    let scene = scene(ground, vec![material], Environment { sky: Some(Vec3::ONE), ..Environment::default() });
+    let down = CameraPose {
+        position: Vec3::new(0.0, 1.0, 0.0),
+        look_at: Vec3::new(0.0, 0.0, 0.01),
+        up: Vec3::Z,
+        fov_y_deg: 30.0,
+    };
+    let up = CameraPose { look_at: Vec3::new(0.0, 2.0, 0.01), ..down };
+    let renderer = Renderer::new(&scene);
+    let rays_per_path = |pose: CameraPose, max_bounces: u32, aovs_only: bool| {
+        let settings = RenderSettings {
+            width: 8,
+            height: 8,
+            spp: 4,
+            seed: 1,
+            max_bounces,
+            aovs_only,
+            materials: Default::default(),
+            masking: Default::default(),
+        };
+        let camera = Camera::new(pose, settings.width, settings.height);
+        let rendered = renderer.render_frame(&camera, 0, &settings, &AtomicU64::new(0));
+        rendered.rays as f64 / f64::from(settings.width * settings.height * settings.spp)
+    };
+    assert_eq!(rays_per_path(down, 0, false), 3.0);
+    assert_eq!(rays_per_path(down, 1, false), 3.0);
+    assert_eq!(rays_per_path(down, 1, true), 1.0);
+    assert_eq!(rays_per_path(up, 1, false), 1.0);
+}
+
 /// A point on a large floor just below a square emitter facing it: the floor's
 /// radiance is albedo x Le x the view factor of the square, which has a closed
 /// form. The emitter is 1% of its size away, where a shadow ray that stops
