@@ -9,7 +9,9 @@ from bench/make_heavy_scene.py, and the Sponza glTF of ../shared (or
 `--sponza PATH`; its CameraMain, under a uniform sky): sppkit renders the glTF
 with its textures and alpha-masked plants; Mitsuba renders the same triangles exported to OBJ by
 `cargo run --release -p scene --example export_obj` (base colours only, no
-cut-outs, and every material Lambertian), which favours Mitsuba. sppkit renders
+cut-outs, and every material Lambertian), which favours Mitsuba; a last row
+renders that OBJ cut to Kd and Ke with both, the same Lambertian surfaces (like for like; not part of #17's floor, which names the
+glTF). sppkit renders
 each scene twice, interleaved: with its materials (`--materials full`, the
 default: glTF metallic-roughness and normal maps) and Lambertian in the base
 colour (`--materials diffuse`), so that the cost of the materials shows beside
@@ -62,6 +64,23 @@ def sppkit_run(binary, scene, args, out, extra=()):
             "memory": int(match[4]), "wall": wall}
 
 
+def untextured_copy(folder, copy):
+    """`folder`'s OBJ scene with its MTL cut to names, Kd and Ke: Lambertian
+    surfaces without textures, cut-outs, normal maps or glossy lobes, the
+    scene Mitsuba renders of it, for sppkit to render like for like."""
+    os.makedirs(copy)
+    for name in os.listdir(folder):
+        source, target = os.path.join(folder, name), os.path.join(copy, name)
+        if name.endswith(".mtl"):
+            with open(source) as f:
+                lines = [line for line in f if line.split()[:1] in (["newmtl"], ["Kd"], ["Ke"])]
+            with open(target, "w") as f:
+                f.writelines(lines)
+        else:
+            os.symlink(source, target)
+    return copy
+
+
 class Mitsuba:
     """A scene loaded and rendered once, so that the kernels are compiled:
     what `render` times is a warm render."""
@@ -107,8 +126,9 @@ def main():
         heavy = os.path.join(work, "heavy")
         subprocess.run([sys.executable, os.path.join(REPO, "bench", "make_heavy_scene.py"), heavy], check=True,
                        capture_output=True)
-        scenes = [("cornell-box (36 triangles)", os.path.join(REPO, "scenes", "cornell-box"), None, ()),
-                  ("heavy (295,036 triangles)", heavy, None, ())]
+        # (name, sppkit's scene, Mitsuba's where it differs, sppkit's flags, whether #17's floor counts it)
+        scenes = [("cornell-box (36 triangles)", os.path.join(REPO, "scenes", "cornell-box"), None, (), True),
+                  ("heavy (295,036 triangles)", heavy, None, (), True)]
         if args.sponza:
             exported = os.path.join(work, "sponza-obj")
             subprocess.run(["cargo", "run", "--release", "--quiet", "-p", "scene", "--example", "export_obj", "--",
@@ -117,8 +137,11 @@ def main():
             with open(sky, "w") as f:
                 f.write("[sky]\nradiance = [1.0, 1.0, 1.0]\n")
             scenes.append(("sponza (262,087 triangles)", args.sponza, exported,
-                           ("--environment", sky, "--camera-name", "CameraMain")))
-        for name, path, mitsuba_path, extra in scenes:
+                           ("--environment", sky, "--camera-name", "CameraMain"), True))
+            plain = untextured_copy(exported, os.path.join(work, "sponza-plain"))
+            scenes.append(("sponza, the OBJ untextured, both renderers", plain, None,
+                           ("--environment", os.path.join(plain, "scene.toml")), False))
+        for name, path, mitsuba_path, extra, floor in scenes:
             mitsuba = Mitsuba(mi, dr, mitsuba_path or path, work, args)
             runs, diffuse_runs, mitsuba_seconds = [], [], []
             for _ in range(args.repeats):
@@ -128,6 +151,7 @@ def main():
                 mitsuba_seconds.append(mitsuba.render())
             rows.append({
                 "name": name,
+                "floor": floor,
                 "ours": statistics.median(r["rate"] for r in runs),
                 "ours_rays": statistics.median(r["rays"] for r in runs),
                 "rays_per_path": statistics.median(r["rays"] / r["rate"] for r in runs),
@@ -156,7 +180,7 @@ def main():
           "times sppkit's rays a path, a lower bound: its path integrator traces the same camera and bounce rays, "
           "and a shadow ray for every light sample, where sppkit skips those below the surface.\n")
     verdicts = [(f"paths/s on {row['name']}: {row['ours'] / row['theirs']:.2f}x", row["ours"] >= row["theirs"])
-                for row in rows]
+                for row in rows if row["floor"]]
     cornell = rows[0]
     verdicts.append((f"Cornell box, sppkit's whole process {cornell['ours_wall']:.2f} s against Mitsuba's warm render "
                      f"{cornell['theirs_seconds']:.2f} s", cornell["ours_wall"] <= cornell["theirs_seconds"]))

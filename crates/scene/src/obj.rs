@@ -234,8 +234,9 @@ impl TextureCache {
         if let Some(&index) = self.by_path.get(&path) {
             return Some(TextureRef::plain(index, channel));
         }
-        if reading::leaves_folder(Path::new(&texture_file_name(name))) {
-            warnings.push(reading::outside_warning(folder, name, &path));
+        let file_name = texture_file_name(name);
+        if reading::leaves_folder(Path::new(&file_name)) {
+            warnings.push(reading::outside_warning(folder, &file_name, &path));
         }
         match Texture::load(&path) {
             Ok(texture) => {
