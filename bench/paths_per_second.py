@@ -7,12 +7,12 @@ paths (sppkit --max-bounces 1, Mitsuba path max_depth 3), 256x256, 64 spp.
 Scenes: the shipped Cornell box, the Cornell box with 295,000 sphere triangles
 from bench/make_heavy_scene.py, and the Sponza glTF of ../shared (or
 `--sponza PATH`; its CameraMain, under a uniform sky): sppkit renders the glTF
-with its textures and alpha-masked plants; Mitsuba renders the same triangles exported to OBJ by
-`cargo run --release -p scene --example export_obj` (base colours only, no
-cut-outs, and every material Lambertian), which favours Mitsuba; a last row
-renders that OBJ cut to Kd and Ke with both, the same Lambertian surfaces (like for like; not part of #17's floor, which names the
-glTF). sppkit renders
-each scene twice, interleaved: with its materials (`--materials full`, the
+with its textures and alpha-masked plants; Mitsuba renders the same triangles
+exported to OBJ by `cargo run --release -p scene --example export_obj` (base
+colours only, no cut-outs, and every material Lambertian), which favours
+Mitsuba; a last row renders that OBJ cut to Kd and Ke with both, the same
+Lambertian surfaces (like for like; not part of #17's floor, which names the
+glTF). sppkit renders each scene twice, interleaved: with its materials (`--materials full`, the
 default: glTF metallic-roughness and normal maps) and Lambertian in the base
 colour (`--materials diffuse`), so that the cost of the materials shows beside
 the comparison. Rays/s counts camera, shadow and bounce rays; Mitsuba counts
@@ -62,6 +62,14 @@ def sppkit_run(binary, scene, args, out, extra=()):
         raise SystemExit(f"unexpected sppkit output: {stderr}")
     return {"rate": float(match[1]) * 1e6, "rays": float(match[2]) * 1e6, "bvh": float(match[3]),
             "memory": int(match[4]), "wall": wall}
+
+
+def export_obj(gltf, folder):
+    """`gltf` written as an sppkit OBJ folder with its CameraMain, by the
+    scene crate's exporter."""
+    subprocess.run(["cargo", "run", "--release", "--quiet", "-p", "scene", "--example", "export_obj", "--",
+                    gltf, folder, "CameraMain"], check=True, cwd=REPO, capture_output=True)
+    return folder
 
 
 def untextured_copy(folder, copy):
@@ -130,9 +138,7 @@ def main():
         scenes = [("cornell-box (36 triangles)", os.path.join(REPO, "scenes", "cornell-box"), None, (), True),
                   ("heavy (295,036 triangles)", heavy, None, (), True)]
         if args.sponza:
-            exported = os.path.join(work, "sponza-obj")
-            subprocess.run(["cargo", "run", "--release", "--quiet", "-p", "scene", "--example", "export_obj", "--",
-                            args.sponza, exported, "CameraMain"], check=True, cwd=REPO)
+            exported = export_obj(args.sponza, os.path.join(work, "sponza-obj"))
             sky = os.path.join(exported, "scene.toml")
             with open(sky, "w") as f:
                 f.write("[sky]\nradiance = [1.0, 1.0, 1.0]\n")

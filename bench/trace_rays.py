@@ -4,6 +4,8 @@ rays each finds hitting (they should agree but for rays grazing an edge).
 
     python3 bench/trace_rays.py [SCENE_FOLDER ...] [--count 4194304] [--threads 2] [--repeats 3]
 
+(`--count` is rounded down to a square, the camera rays' grid.)
+
 Two sets of rays per scene (an sppkit OBJ folder; default the Cornell box,
 the heavy scene of bench/make_heavy_scene.py and, where ../shared has it,
 Sponza exported to OBJ and cut to Kd and Ke as bench/paths_per_second.py's
@@ -31,7 +33,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(__file__))
 from mitsuba_scene import import_mitsuba, scene_dict  # noqa: E402
-from paths_per_second import SHARED_SPONZA, untextured_copy  # noqa: E402
+from paths_per_second import SHARED_SPONZA, export_obj, untextured_copy  # noqa: E402
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -99,6 +101,7 @@ def main():
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
+    args.count = int(np.sqrt(args.count)) ** 2
 
     mi = import_mitsuba("llvm_ad_rgb")
     import drjit as dr
@@ -113,9 +116,7 @@ def main():
                            capture_output=True)
             scenes = [os.path.join(REPO, "scenes", "cornell-box"), heavy]
             if os.path.exists(SHARED_SPONZA):
-                exported = os.path.join(work, "sponza-obj")
-                subprocess.run(["cargo", "run", "--release", "--quiet", "-p", "scene", "--example", "export_obj", "--",
-                                SHARED_SPONZA, exported, "CameraMain"], check=True, cwd=REPO, capture_output=True)
+                exported = export_obj(SHARED_SPONZA, os.path.join(work, "sponza-obj"))
                 scenes.append(untextured_copy(exported, os.path.join(work, "sponza")))
             else:
                 print(f"Sponza not traced: {SHARED_SPONZA} is absent (../shared is not here)\n")

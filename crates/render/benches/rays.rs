@@ -51,7 +51,14 @@ fn options() -> Result<Options, String> {
     Ok(Options { scene, rays, threads, repeats })
 }
 
+/// The largest rays file read: 4 GiB, 179 M rays.
+const MAX_RAYS_BYTES: u64 = 1 << 32;
+
 fn read_rays(path: &Path) -> Result<Vec<(Vec3, Vec3)>, String> {
+    let size = std::fs::metadata(path).map_err(|err| format!("{}: {err}", path.display()))?.len();
+    if size > MAX_RAYS_BYTES {
+        return Err(format!("{}: {size} bytes, above the {MAX_RAYS_BYTES} read here", path.display()));
+    }
     let bytes = std::fs::read(path).map_err(|err| format!("{}: {err}", path.display()))?;
     const RAY_BYTES: usize = 6 * 4;
     if bytes.is_empty() || bytes.len() % RAY_BYTES != 0 {

@@ -545,7 +545,8 @@ fn cpu_has_avx2() -> bool {
     false
 }
 
-/// Collapses obvhs's binary tree into 8-wide nodes and 4-wide leaves.
+/// Collapses obvhs's binary tree into 8-wide nodes and leaves of up to eight
+/// triangles.
 struct Builder<'a> {
     scene: &'a Scene,
     triangles: &'a [obvhs::triangle::Triangle],

@@ -230,11 +230,11 @@ impl TextureCache {
         fallback: &str,
         warnings: &mut Vec<String>,
     ) -> Option<TextureRef> {
-        let path = folder.join(texture_file_name(name));
+        let file_name = texture_file_name(name);
+        let path = folder.join(&file_name);
         if let Some(&index) = self.by_path.get(&path) {
             return Some(TextureRef::plain(index, channel));
         }
-        let file_name = texture_file_name(name);
         if reading::leaves_folder(Path::new(&file_name)) {
             warnings.push(reading::outside_warning(folder, &file_name, &path));
         }
