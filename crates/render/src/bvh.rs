@@ -56,28 +56,30 @@ struct Node {
     used_lanes: i32,
 }
 
-/// Up to eight triangles as Möller-Trumbore wants them, lane by lane. Unused
-/// lanes hold a triangle with zero edges, which no ray hits.
+/// Up to eight triangles as Möller-Trumbore wants them, lane by lane, and
+/// which scene triangles they are: five cache lines, the references in what
+/// would otherwise be the last line's padding, so that a hit needs no load
+/// beyond the leaf's own (a separate array of them cost a cache miss a hit).
+/// Unused lanes hold a triangle with zero edges, which no ray hits.
 #[derive(Clone, Copy)]
 #[repr(C, align(64))]
 struct Leaf {
     v0: [[f32; LANES]; 3],
     edge1: [[f32; LANES]; 3],
     edge2: [[f32; LANES]; 3],
+    triangles: [LeafTriangle; LANES],
 }
 
-/// Per leaf lane: the scene triangle, and whether its material is a cut-out
-/// that rays must test.
-#[derive(Clone, Copy)]
-struct LeafTriangle {
-    scene_index: u32,
-    cut_out: bool,
-}
+const _: () = assert!(size_of::<Leaf>() == 5 * 64);
+
+/// A scene triangle's index, with [`CUT_OUT`] set where its material is a
+/// cut-out that rays must test.
+type LeafTriangle = u32;
+const CUT_OUT: LeafTriangle = 1 << 31;
 
 pub struct Bvh {
     nodes: Vec<Node>,
     leaves: Vec<Leaf>,
-    leaf_triangles: Vec<[LeafTriangle; LANES]>,
     /// The root: a node, a leaf, or `EMPTY` for a scene without triangles.
     root: Child,
     /// Whether queries take the AVX2 traversal (never off x86-64).
@@ -319,6 +321,13 @@ impl Stack {
 impl Bvh {
     /// Builds in parallel on rayon's pool.
     pub fn build(scene: &Scene) -> Self {
+        // Loading that many triangles (over 300 GB of them) fails first, so
+        // this is a broken invariant, not an input to report.
+        assert!(
+            scene.triangles.len() < CUT_OUT as usize,
+            "{} triangles: the BVH indexes at most 2^31",
+            scene.triangles.len()
+        );
         let start = Instant::now();
         let triangles: Vec<obvhs::triangle::Triangle> = scene
             .triangles
@@ -329,16 +338,15 @@ impl Bvh {
             })
             .collect();
         let params = BvhBuildParams { max_prims_per_leaf: LANES as u32, ..BvhBuildParams::medium_build() };
-        let mut builder =
-            Builder { scene, triangles: &triangles, nodes: Vec::new(), leaves: Vec::new(), leaf_triangles: Vec::new() };
+        let mut builder = Builder { scene, triangles: &triangles, nodes: Vec::new(), leaves: Vec::new() };
         let root = if triangles.is_empty() {
             EMPTY
         } else {
             let bvh2 = build_bvh2_from_tris(&triangles, params, &mut Duration::default());
             builder.child(&bvh2, 0)
         };
-        let Builder { nodes, leaves, leaf_triangles, .. } = builder;
-        Self { nodes, leaves, leaf_triangles, root, has_avx2: cpu_has_avx2(), build_time: start.elapsed() }
+        let Builder { nodes, leaves, .. } = builder;
+        Self { nodes, leaves, root, has_avx2: cpu_has_avx2(), build_time: start.elapsed() }
     }
 
     /// The same tree traversed with the portable box test even where the CPU
@@ -397,15 +405,16 @@ impl Bvh {
         let ray = Ray::new(origin, direction);
         let mut hit = None;
         self.traverse::<L>(&ray, max_distance, |leaf, closest| {
-            let (t, b1, b2, mut mask) = triangles::<L>(&ray, &self.leaves[leaf], *closest);
+            let leaf = &self.leaves[leaf];
+            let (t, b1, b2, mut mask) = triangles::<L>(&ray, leaf, *closest);
             while mask != 0 {
                 let lane = mask.trailing_zeros() as usize;
                 mask &= mask - 1;
-                let triangle = self.leaf_triangles[leaf][lane];
+                let triangle = leaf.triangles[lane];
                 let barycentric = Vec2::new(b1[lane], b2[lane]);
                 if t[lane] < *closest && self.opaque_at(scene, &ray, triangle, barycentric) {
                     *closest = t[lane];
-                    hit = Some(Hit { triangle: triangle.scene_index, distance: t[lane], barycentric });
+                    hit = Some(Hit { triangle: triangle & !CUT_OUT, distance: t[lane], barycentric });
                 }
             }
             false
@@ -418,11 +427,12 @@ impl Bvh {
         let ray = Ray::new(origin, direction);
         let mut occluded = false;
         self.traverse::<L>(&ray, max_distance, |leaf, max_distance| {
-            let (_, b1, b2, mut mask) = triangles::<L>(&ray, &self.leaves[leaf], *max_distance);
+            let leaf = &self.leaves[leaf];
+            let (_, b1, b2, mut mask) = triangles::<L>(&ray, leaf, *max_distance);
             while mask != 0 {
                 let lane = mask.trailing_zeros() as usize;
                 mask &= mask - 1;
-                if self.opaque_at(scene, &ray, self.leaf_triangles[leaf][lane], Vec2::new(b1[lane], b2[lane])) {
+                if self.opaque_at(scene, &ray, leaf.triangles[lane], Vec2::new(b1[lane], b2[lane])) {
                     occluded = true;
                     return true;
                 }
@@ -520,10 +530,10 @@ impl Bvh {
     /// The cut-out test for masked materials; other surfaces are opaque.
     #[inline(always)]
     fn opaque_at(&self, scene: &Scene, ray: &Ray, leaf_triangle: LeafTriangle, barycentric: Vec2) -> bool {
-        if !leaf_triangle.cut_out {
+        if leaf_triangle & CUT_OUT == 0 {
             return true;
         }
-        let triangle_index = leaf_triangle.scene_index;
+        let triangle_index = leaf_triangle & !CUT_OUT;
         let triangle = &scene.triangles[triangle_index as usize];
         let uv = triangle.uvs.map(|set| interpolate(set, barycentric));
         let material = &scene.materials[triangle.material as usize];
@@ -552,7 +562,6 @@ struct Builder<'a> {
     triangles: &'a [obvhs::triangle::Triangle],
     nodes: Vec<Node>,
     leaves: Vec<Leaf>,
-    leaf_triangles: Vec<[LeafTriangle; LANES]>,
 }
 
 impl Builder<'_> {
@@ -606,7 +615,7 @@ impl Builder<'_> {
         // lose triangles here, so it is a broken invariant, not a case.
         assert!(primitives.len() <= LANES, "obvhs made a leaf of {} triangles, above {LANES}", primitives.len());
         let mut lanes = [[[0.0f32; LANES]; 3]; 3];
-        let mut leaf_triangles = [LeafTriangle { scene_index: u32::MAX, cut_out: false }; LANES];
+        let mut references: [LeafTriangle; LANES] = [!CUT_OUT; LANES];
         for (lane, &primitive) in primitives.iter().enumerate() {
             let t = self.triangles[primitive as usize];
             let corners = [t.v0, t.v1 - t.v0, t.v2 - t.v0];
@@ -616,14 +625,11 @@ impl Builder<'_> {
                 }
             }
             let triangle = &self.scene.triangles[primitive as usize];
-            leaf_triangles[lane] = LeafTriangle {
-                scene_index: primitive,
-                cut_out: self.scene.materials[triangle.material as usize].is_cut_out(),
-            };
+            let cut_out = self.scene.materials[triangle.material as usize].is_cut_out();
+            references[lane] = if cut_out { primitive | CUT_OUT } else { primitive };
         }
         let [v0, edge1, edge2] = lanes;
-        self.leaves.push(Leaf { v0, edge1, edge2 });
-        self.leaf_triangles.push(leaf_triangles);
+        self.leaves.push(Leaf { v0, edge1, edge2, triangles: references });
         LEAF | (self.leaves.len() - 1) as Child
     }
 }
