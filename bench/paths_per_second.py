@@ -1,6 +1,9 @@
 """Rendering speed of sppkit against Mitsuba 3 (llvm_ad_rgb) on the same scenes
 and settings, in the same run: paths per second with 2 threads, one-bounce
 paths (sppkit --max-bounces 1, Mitsuba path max_depth 3), 256x256, 64 spp.
+Mitsuba's scalar_rgb variant renders the same scenes beside it: the same
+integrator and Embree, one path at a time as sppkit traces them, so that
+the table separates what the vectorised design is worth from the rest.
 
     cargo build --release && python3 bench/paths_per_second.py [--threads 2] [--repeats 3]
 
@@ -90,11 +93,12 @@ def untextured_copy(folder, copy):
 
 
 class Mitsuba:
-    """A scene loaded and rendered once, so that the kernels are compiled:
-    what `render` times is a warm render."""
+    """A scene loaded in one of Mitsuba's variants and rendered once, so that
+    the kernels are compiled: what `render` times is a warm render."""
 
-    def __init__(self, mi, dr, scene_path, work, args):
-        self.mi, self.dr, self.paths = mi, dr, args.size * args.size * args.spp
+    def __init__(self, mi, dr, variant, scene_path, work, args):
+        self.mi, self.dr, self.variant, self.paths = mi, dr, variant, args.size * args.size * args.spp
+        mi.set_variant(variant)
         start = time.perf_counter()
         self.scene = mi.load_dict(scene_dict(scene_path, work, args.size, args.size, args.spp, diffuse=True))
         self.load = time.perf_counter() - start
@@ -104,6 +108,7 @@ class Mitsuba:
     def render(self):
         """Seconds for one render."""
         self.seed += 1
+        self.mi.set_variant(self.variant)
         start = time.perf_counter()
         image = self.mi.render(self.scene, seed=self.seed)
         self.dr.eval(image)
@@ -148,13 +153,15 @@ def main():
             scenes.append(("sponza, the OBJ untextured, both renderers", plain, None,
                            ("--environment", os.path.join(plain, "scene.toml")), False))
         for name, path, mitsuba_path, extra, floor in scenes:
-            mitsuba = Mitsuba(mi, dr, mitsuba_path or path, work, args)
-            runs, diffuse_runs, mitsuba_seconds = [], [], []
+            mitsuba = Mitsuba(mi, dr, "llvm_ad_rgb", mitsuba_path or path, work, args)
+            mitsuba_scalar = Mitsuba(mi, dr, "scalar_rgb", mitsuba_path or path, work, args)
+            runs, diffuse_runs, mitsuba_seconds, scalar_seconds = [], [], [], []
             for _ in range(args.repeats):
                 runs.append(sppkit_run(args.sppkit, path, args, os.path.join(work, "out"), extra))
                 diffuse_runs.append(sppkit_run(args.sppkit, path, args, os.path.join(work, "out"),
                                                (*extra, "--materials", "diffuse")))
                 mitsuba_seconds.append(mitsuba.render())
+                scalar_seconds.append(mitsuba_scalar.render())
             rows.append({
                 "name": name,
                 "floor": floor,
@@ -163,6 +170,7 @@ def main():
                 "rays_per_path": statistics.median(r["rays"] / r["rate"] for r in runs),
                 "ours_diffuse": statistics.median(r["rate"] for r in diffuse_runs),
                 "theirs": mitsuba.paths / statistics.median(mitsuba_seconds),
+                "theirs_scalar": mitsuba.paths / statistics.median(scalar_seconds),
                 "ours_wall": statistics.median(r["wall"] for r in runs),
                 "theirs_seconds": statistics.median(mitsuba_seconds),
                 "bvh": runs[0]["bvh"],
@@ -173,12 +181,14 @@ def main():
     print(f"{args.size}x{args.size}, {args.spp} spp, one bounce, {args.threads} threads, median of {args.repeats}, "
           "sppkit and Mitsuba alternating\n")
     print("| scene | sppkit M paths/s | sppkit diffuse M paths/s | Mitsuba llvm M paths/s | ratio "
+          "| Mitsuba scalar M paths/s | ratio to scalar "
           "| sppkit M rays/s (rays a path) | Mitsuba M rays/s, at least | sppkit whole process | Mitsuba warm render "
           "| sppkit BVH build | sppkit peak memory | Mitsuba scene load |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for row in rows:
         print(f"| {row['name']} | {row['ours'] / 1e6:.2f} | {row['ours_diffuse'] / 1e6:.2f} | {row['theirs'] / 1e6:.2f} "
-              f"| {row['ours'] / row['theirs']:.2f}x | {row['ours_rays'] / 1e6:.2f} ({row['rays_per_path']:.2f}) "
+              f"| {row['ours'] / row['theirs']:.2f}x | {row['theirs_scalar'] / 1e6:.2f} "
+              f"| {row['ours'] / row['theirs_scalar']:.2f}x | {row['ours_rays'] / 1e6:.2f} ({row['rays_per_path']:.2f}) "
               f"| {row['theirs'] * row['rays_per_path'] / 1e6:.2f} "
               f"| {row['ours_wall']:.2f} s | {row['theirs_seconds']:.2f} s "
               f"| {row['bvh']:.3f} s | {row['memory']} MiB | {row['load']:.2f} s |")
