@@ -49,8 +49,8 @@ const EMPTY: Child = u32::MAX;
 #[derive(Clone, Copy)]
 #[repr(C, align(64))]
 struct Node {
-    min: [[f32; LANES]; 3],
-    max: [[f32; LANES]; 3],
+    /// The boxes' lower bounds (`[0]`) and upper bounds (`[1]`), per axis.
+    bounds: [[[f32; LANES]; 3]; 2],
     children: [Child; LANES],
     /// Bit i set where lane i holds a child.
     used_lanes: i32,
@@ -92,6 +92,9 @@ struct Ray {
     origin: Vec3,
     direction: Vec3,
     inverse_direction: Vec3,
+    /// Per axis, which of a box's bounds the ray meets first: 0 (the lower)
+    /// where it runs towards +axis, 1 where it runs towards -axis.
+    near_bound: [usize; 3],
 }
 
 impl Ray {
@@ -99,7 +102,9 @@ impl Ray {
         // A zero component would make 0 * inf = NaN in the slab test; a tiny
         // one gives the same boxes hit and finite products.
         let safe = |d: f32| if d.abs() < 1e-30 { 1e-30f32.copysign(d) } else { d };
-        Self { origin, direction, inverse_direction: direction.map(|d| 1.0 / safe(d)) }
+        let inverse_direction = direction.map(|d| 1.0 / safe(d));
+        let near_bound = inverse_direction.to_array().map(|inverse| usize::from(inverse < 0.0));
+        Self { origin, direction, inverse_direction, near_bound }
     }
 }
 
@@ -238,6 +243,10 @@ mod avx {
 
 /// The slab test of a ray against a node's eight boxes: the entry distance
 /// into each, and the lanes whose box the ray meets within (0, max_distance).
+/// Each axis reads the bound the ray meets first as the near one, which is
+/// what the smaller of the two distances would be (the inverse direction is
+/// never zero, so the order of the bounds decides the order of the
+/// distances), without the minimum and maximum that would find it.
 #[inline(always)]
 fn boxes<L: Lanes>(ray: &Ray, node: &Node, max_distance: f32) -> ([f32; LANES], i32) {
     let mut enter = L::splat(0.0);
@@ -245,10 +254,12 @@ fn boxes<L: Lanes>(ray: &Ray, node: &Node, max_distance: f32) -> ([f32; LANES], 
     for axis in 0..3 {
         let origin = L::splat(ray.origin[axis]);
         let inverse = L::splat(ray.inverse_direction[axis]);
-        let near = (L::load(&node.min[axis]) - origin) * inverse;
-        let far = (L::load(&node.max[axis]) - origin) * inverse;
-        enter = enter.max(near.min(far));
-        exit = exit.min(near.max(far));
+        // `& 1` shows the compiler the index in range.
+        let near_bound = ray.near_bound[axis] & 1;
+        let near = (L::load(&node.bounds[near_bound][axis]) - origin) * inverse;
+        let far = (L::load(&node.bounds[near_bound ^ 1][axis]) - origin) * inverse;
+        enter = enter.max(near);
+        exit = exit.min(far);
     }
     (enter.to_array(), enter.le(exit).bits() & node.used_lanes)
 }
@@ -589,24 +600,18 @@ impl Builder<'_> {
         }
         let slot = self.nodes.len();
         // A placeholder, so that children get the later slots.
-        self.nodes.push(Node {
-            min: [[0.0; LANES]; 3],
-            max: [[0.0; LANES]; 3],
-            children: [EMPTY; LANES],
-            used_lanes: 0,
-        });
-        let mut min = [[f32::INFINITY; LANES]; 3];
-        let mut max = [[f32::INFINITY; LANES]; 3];
+        self.nodes.push(Node { bounds: [[[0.0; LANES]; 3]; 2], children: [EMPTY; LANES], used_lanes: 0 });
+        let mut bounds = [[[f32::INFINITY; LANES]; 3]; 2];
         let mut references = [EMPTY; LANES];
         for (lane, &c) in children.iter().enumerate() {
             let aabb = bvh2.nodes[c].aabb;
             for axis in 0..3 {
-                min[axis][lane] = aabb.min[axis];
-                max[axis][lane] = aabb.max[axis];
+                bounds[0][axis][lane] = aabb.min[axis];
+                bounds[1][axis][lane] = aabb.max[axis];
             }
             references[lane] = self.child(bvh2, c);
         }
-        self.nodes[slot] = Node { min, max, children: references, used_lanes: (1 << children.len()) - 1 };
+        self.nodes[slot] = Node { bounds, children: references, used_lanes: (1 << children.len()) - 1 };
         slot as Child
     }
 
