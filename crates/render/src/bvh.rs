@@ -579,10 +579,16 @@ impl Bvh {
     /// The cut-out test for masked materials; other surfaces are opaque.
     #[inline(always)]
     fn opaque_at(&self, scene: &Scene, ray: &Ray, leaf_triangle: LeafTriangle, barycentric: Vec2) -> bool {
-        if leaf_triangle & CUT_OUT == 0 {
-            return true;
-        }
-        let triangle_index = leaf_triangle & !CUT_OUT;
+        leaf_triangle & CUT_OUT == 0 || Self::cut_out_is_opaque(scene, ray, leaf_triangle & !CUT_OUT, barycentric)
+    }
+
+    /// Kept out of line: inlined, the compiler hoisted the ray's part of the
+    /// stochastic threshold's hash (a dozen 64-bit multiplies) out of the
+    /// traversal loop, so that every ray paid for it, cut-outs met or not:
+    /// 15% of the Cornell box's closest hits.
+    #[cold]
+    #[inline(never)]
+    fn cut_out_is_opaque(scene: &Scene, ray: &Ray, triangle_index: u32, barycentric: Vec2) -> bool {
         let triangle = &scene.triangles[triangle_index as usize];
         let uv = triangle.uvs.map(|set| interpolate(set, barycentric));
         let material = &scene.materials[triangle.material as usize];
