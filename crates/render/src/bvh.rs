@@ -651,9 +651,10 @@ impl Builder<'_> {
         children.sort_by(|&a, &b| bvh2.nodes[b].aabb.half_area().total_cmp(&bvh2.nodes[a].aabb.half_area()));
         for (lane, &c) in children.iter().enumerate() {
             let aabb = bvh2.nodes[c].aabb;
-            for axis in 0..3 {
-                bounds[0][axis][lane] = aabb.min[axis];
-                bounds[1][axis][lane] = aabb.max[axis];
+            for (side, corner) in [aabb.min, aabb.max].into_iter().enumerate() {
+                for (axis, value) in corner.to_array().into_iter().enumerate() {
+                    bounds[side][axis][lane] = value;
+                }
             }
             references[lane] = self.child(bvh2, c);
         }
