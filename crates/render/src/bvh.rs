@@ -54,6 +54,14 @@ struct Node {
     children: [Child; LANES],
     /// Bit i set where lane i holds a child.
     used_lanes: i32,
+    /// The lanes by decreasing box area, the used ones first: the order of
+    /// [`Order::LargestFirst`]. Kept beside the lanes rather than sorting
+    /// them, since reordering them would change which of two equally near
+    /// boxes a closest-hit query visits first, and with it which of two
+    /// triangles at the same distance it returns (the atrium has such rays).
+    largest_first: [u8; LANES],
+    /// Each lane's place in `largest_first`.
+    area_rank: [u8; LANES],
 }
 
 /// Up to eight triangles as Möller-Trumbore wants them, lane by lane, and
@@ -299,11 +307,11 @@ enum Order {
     /// Nearest box first: a closest-hit query's first hits are then near
     /// ones, which cull the farther boxes.
     NearestFirst,
-    /// Lane order, which the builder makes largest box first: any hit ends
-    /// an occlusion query, and a ray meets a larger box's surfaces more often
-    /// (its chance to meet a box grows with the box's area). Against nearest
-    /// first, 1.4-1.8x the occlusion queries a second on Sponza's scattered
-    /// rays, with the same answers, since any hit gives the same one.
+    /// Largest box first: any hit ends an occlusion query, and a ray meets a
+    /// larger box's surfaces more often (its chance to meet a box grows with
+    /// the box's area). Against nearest first, 1.76x the occlusion queries a
+    /// second on Sponza's scattered rays, with the same answers, since any
+    /// hit gives the same one.
     LargestFirst,
 }
 
@@ -495,7 +503,7 @@ impl Bvh {
                 if mask != 0 {
                     current = match order {
                         Order::NearestFirst => self.descend_nearest_first(&mut stack, node, enter, mask),
-                        Order::LargestFirst => self.descend_in_lane_order(&mut stack, node, enter, mask),
+                        Order::LargestFirst => self.descend_largest_first(&mut stack, node, enter, mask),
                     };
                     continue;
                 }
@@ -510,15 +518,23 @@ impl Bvh {
         }
     }
 
-    /// The first of a node's hit children, to visit next; the others are
-    /// pushed so that they pop in lane order, and their loads started.
+    /// The largest of a node's hit children, to visit next; the others are
+    /// pushed so that they pop largest first, and their loads started.
     #[inline(always)]
-    fn descend_in_lane_order(&self, stack: &mut Stack, node: &Node, distances: [f32; LANES], mut mask: i32) -> Child {
-        let first = mask.trailing_zeros() as usize;
-        mask &= mask - 1;
-        while mask != 0 {
-            let lane = (i32::BITS - 1 - mask.leading_zeros()) as usize;
-            mask &= !(1 << lane);
+    fn descend_largest_first(&self, stack: &mut Stack, node: &Node, distances: [f32; LANES], mask: i32) -> Child {
+        // The hit lanes as a mask of their places in `largest_first`.
+        let mut ranks = 0u32;
+        let mut lanes = mask;
+        while lanes != 0 {
+            ranks |= 1 << node.area_rank[lanes.trailing_zeros() as usize];
+            lanes &= lanes - 1;
+        }
+        let first = node.largest_first[ranks.trailing_zeros() as usize] as usize;
+        ranks &= ranks - 1;
+        while ranks != 0 {
+            let rank = (u32::BITS - 1 - ranks.leading_zeros()) as usize;
+            ranks &= !(1 << rank);
+            let lane = node.largest_first[rank] as usize;
             self.prefetch(node.children[lane]);
             stack.push(node.children[lane], distances[lane]);
         }
@@ -644,12 +660,26 @@ impl Builder<'_> {
         }
         let slot = self.nodes.len();
         // A placeholder, so that children get the later slots.
-        self.nodes.push(Node { bounds: [[[0.0; LANES]; 3]; 2], children: [EMPTY; LANES], used_lanes: 0 });
+        self.nodes.push(Node {
+            bounds: [[[0.0; LANES]; 3]; 2],
+            children: [EMPTY; LANES],
+            used_lanes: 0,
+            largest_first: [0; LANES],
+            area_rank: [0; LANES],
+        });
         let mut bounds = [[[f32::INFINITY; LANES]; 3]; 2];
         let mut references = [EMPTY; LANES];
-        // Largest box first, for occlusion queries (`Order::LargestFirst`).
-        children.sort_by(|&a, &b| bvh2.nodes[b].aabb.half_area().total_cmp(&bvh2.nodes[a].aabb.half_area()));
-        for (lane, &c) in children.iter().enumerate() {
+        let mut largest_first: [u8; LANES] = std::array::from_fn(|lane| lane as u8);
+        let area = |lane: u8| bvh2.nodes[children[lane as usize]].aabb.half_area();
+        largest_first[..children.len()].sort_by(|&a, &b| area(b).total_cmp(&area(a)));
+        let mut area_rank = [0; LANES];
+        for (rank, &lane) in largest_first.iter().enumerate() {
+            area_rank[lane as usize] = rank as u8;
+        }
+        // Built largest first, so that the subtree an occlusion query
+        // visits first lies next in memory.
+        for lane in largest_first[..children.len()].iter().map(|&lane| usize::from(lane)) {
+            let c = children[lane];
             let aabb = bvh2.nodes[c].aabb;
             for (side, corner) in [aabb.min, aabb.max].into_iter().enumerate() {
                 for (axis, value) in corner.to_array().into_iter().enumerate() {
@@ -658,7 +688,8 @@ impl Builder<'_> {
             }
             references[lane] = self.child(bvh2, c);
         }
-        self.nodes[slot] = Node { bounds, children: references, used_lanes: (1 << children.len()) - 1 };
+        self.nodes[slot] =
+            Node { bounds, children: references, used_lanes: (1 << children.len()) - 1, largest_first, area_rank };
         slot as Child
     }
 
