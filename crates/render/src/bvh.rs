@@ -522,6 +522,9 @@ impl Bvh {
     /// pushed so that they pop largest first, and their loads started.
     #[inline(always)]
     fn descend_largest_first(&self, stack: &mut Stack, node: &Node, distances: [f32; LANES], mask: i32) -> Child {
+        if mask & (mask - 1) == 0 {
+            return node.children[mask.trailing_zeros() as usize];
+        }
         // The hit lanes as a mask of their places in `largest_first`.
         let mut ranks = 0u32;
         let mut lanes = mask;
