@@ -55,11 +55,7 @@ fn options() -> Result<Options, String> {
 const MAX_RAYS_BYTES: u64 = 1 << 32;
 
 fn read_rays(path: &Path) -> Result<Vec<(Vec3, Vec3)>, String> {
-    let size = std::fs::metadata(path).map_err(|err| format!("{}: {err}", path.display()))?.len();
-    if size > MAX_RAYS_BYTES {
-        return Err(format!("{}: {size} bytes, above the {MAX_RAYS_BYTES} read here", path.display()));
-    }
-    let bytes = std::fs::read(path).map_err(|err| format!("{}: {err}", path.display()))?;
+    let bytes = files::read(path, MAX_RAYS_BYTES).map_err(|err| err.to_string())?;
     const RAY_BYTES: usize = 6 * 4;
     if bytes.is_empty() || bytes.len() % RAY_BYTES != 0 {
         return Err(format!("{}: {} bytes, not a whole number of 24-byte rays", path.display(), bytes.len()));

@@ -64,6 +64,8 @@ struct Node {
     area_rank: [u8; LANES],
 }
 
+const _: () = assert!(size_of::<Node>() == 4 * 64);
+
 /// Up to eight triangles as Möller-Trumbore wants them, lane by lane, and
 /// which scene triangles they are: five cache lines, the references in what
 /// would otherwise be the last line's padding, so that a hit needs no load
@@ -309,9 +311,9 @@ enum Order {
     NearestFirst,
     /// Largest box first: any hit ends an occlusion query, and a ray meets a
     /// larger box's surfaces more often (its chance to meet a box grows with
-    /// the box's area). Against nearest first, 1.76x the occlusion queries a
-    /// second on Sponza's scattered rays, with the same answers, since any
-    /// hit gives the same one.
+    /// the box's area). Against nearest first, about 1.6x the occlusion
+    /// queries a second on Sponza's scattered rays, with the same answers,
+    /// since any hit gives the same one.
     LargestFirst,
 }
 

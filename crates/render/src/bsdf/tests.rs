@@ -37,6 +37,16 @@ fn bsdf_with(reflectance: Reflectance, masking: Masking) -> Bsdf {
     Bsdf::new(Vec3::new(0.2, -0.3, 0.9).normalize(), reflectance, masking)
 }
 
+/// `local`, given in the frame about `bsdf`'s normal, in world space.
+fn world_of(bsdf: &Bsdf, local: Vec3) -> Vec3 {
+    Frame::about(bsdf.normal()).world_of(local)
+}
+
+/// `v` in the frame about `bsdf`'s normal.
+fn local_of(bsdf: &Bsdf, v: Vec3) -> Vec3 {
+    Frame::about(bsdf.normal()).local_of(v)
+}
+
 fn bsdf(reflectance: Reflectance) -> Bsdf {
     bsdf_with(reflectance, Masking::HeightCorrelated)
 }
@@ -45,13 +55,7 @@ fn bsdf(reflectance: Reflectance) -> Bsdf {
 fn outgoing_directions(bsdf: &Bsdf) -> Vec<Vec3> {
     [0.95f32, 0.6, 0.15]
         .iter()
-        .map(|&cos| {
-            Frame::about(bsdf.normal()).world_of(Vec3::new(
-                (1.0 - cos * cos).sqrt() * 0.8,
-                (1.0 - cos * cos).sqrt() * 0.6,
-                cos,
-            ))
-        })
+        .map(|&cos| world_of(bsdf, Vec3::new((1.0 - cos * cos).sqrt() * 0.8, (1.0 - cos * cos).sqrt() * 0.6, cos)))
         .collect()
 }
 
@@ -100,7 +104,7 @@ fn chi_square_p_value(bsdf: &Bsdf, wo: Vec3, count: usize, seed: u64) -> f64 {
                 assert!((pdf - sample.pdf).abs() <= 1e-4 * pdf, "pdf {pdf} vs {}", sample.pdf);
                 let weight = f * sample.direction.dot(bsdf.normal()) / pdf;
                 assert!((weight - sample.weight).abs().max_element() <= 1e-4 * weight.max_element().max(1e-3));
-                observed[cell_of(Frame::about(bsdf.normal()).local_of(sample.direction))] += 1.0;
+                observed[cell_of(local_of(bsdf, sample.direction))] += 1.0;
             }
             None => observed[THETA_CELLS * PHI_CELLS] += 1.0,
         }
@@ -110,7 +114,7 @@ fn chi_square_p_value(bsdf: &Bsdf, wo: Vec3, count: usize, seed: u64) -> f64 {
         for p in 0..PHI_CELLS {
             let theta = [t as f32, t as f32 + 1.0].map(|x| x * FRAC_PI_2 / THETA_CELLS as f32);
             let phi = [p as f32, p as f32 + 1.0].map(|x| x * TAU / PHI_CELLS as f32);
-            let density = |local: Vec3| f64::from(bsdf.eval(wo, Frame::about(bsdf.normal()).world_of(local)).1);
+            let density = |local: Vec3| f64::from(bsdf.eval(wo, world_of(bsdf, local)).1);
             expected[t * PHI_CELLS + p] = count as f64 * integrate(theta, phi, 48, density);
         }
     }
@@ -251,7 +255,7 @@ fn the_diffuse_density_integrates_to_one_and_the_mixture_to_at_most_one() {
         let bsdf = bsdf(reflectance);
         for wo in outgoing_directions(&bsdf) {
             let total = integrate([0.0, FRAC_PI_2], [0.0, TAU], 1000, |local| {
-                f64::from(bsdf.eval(wo, Frame::about(bsdf.normal()).world_of(local)).1)
+                f64::from(bsdf.eval(wo, world_of(&bsdf, local)).1)
             });
             if name == "lambertian" {
                 assert!((total - 1.0).abs() < 1e-3, "{name}: {total}");
@@ -287,7 +291,7 @@ fn a_white_conductor_reflects_its_directional_albedo_and_never_more_than_arrives
         let bsdf = bsdf_with(conductor(Vec3::ONE, alpha), masking);
         for wo in outgoing_directions(&bsdf) {
             let albedo = integrate([0.0, FRAC_PI_2], [0.0, TAU], 1000, |local| {
-                f64::from(bsdf.eval(wo, Frame::about(bsdf.normal()).world_of(local)).0.x * local.z)
+                f64::from(bsdf.eval(wo, world_of(&bsdf, local)).0.x * local.z)
             });
             let mut sampler = Sampler::new(11, 0, 0, 0);
             let count = 200_000;
@@ -315,9 +319,9 @@ fn the_masking_forms_agree_at_normal_incidence_and_height_correlation_masks_less
     // 1 / (1 + a + b) >= 1 / ((1 + a)(1 + b)), with equality where Lambda(wo) = 0.
     let albedo = |masking, cos_o: f32| {
         let bsdf = bsdf_with(conductor(Vec3::ONE, 0.5), masking);
-        let wo = Frame::about(bsdf.normal()).world_of(Vec3::new((1.0 - cos_o * cos_o).sqrt(), 0.0, cos_o));
+        let wo = world_of(&bsdf, Vec3::new((1.0 - cos_o * cos_o).sqrt(), 0.0, cos_o));
         integrate([0.0, FRAC_PI_2], [0.0, TAU], 600, |local| {
-            f64::from(bsdf.eval(wo, Frame::about(bsdf.normal()).world_of(local)).0.x * local.z)
+            f64::from(bsdf.eval(wo, world_of(&bsdf, local)).0.x * local.z)
         })
     };
     let (correlated, separable) = (albedo(Masking::HeightCorrelated, 1.0), albedo(Masking::Separable, 1.0));
@@ -339,9 +343,9 @@ fn no_white_surface_reflects_more_than_arrives_and_a_white_dielectric_all_of_it(
     {
         let bsdf = bsdf_with(Reflectance { metallic, ..dielectric(Vec3::ONE, alpha) }, masking);
         for cos_o in [1.0f32, 0.6, 0.2, 0.05] {
-            let wo = Frame::about(bsdf.normal()).world_of(Vec3::new((1.0 - cos_o * cos_o).sqrt(), 0.0, cos_o));
+            let wo = world_of(&bsdf, Vec3::new((1.0 - cos_o * cos_o).sqrt(), 0.0, cos_o));
             let albedo = integrate([0.0, FRAC_PI_2], [0.0, TAU], if alpha < 0.1 { 2000 } else { 600 }, |local| {
-                f64::from(bsdf.eval(wo, Frame::about(bsdf.normal()).world_of(local)).0.max_element() * local.z)
+                f64::from(bsdf.eval(wo, world_of(&bsdf, local)).0.max_element() * local.z)
             });
             let case = format!("alpha {alpha}, metallic {metallic}, {masking:?}, cos {cos_o}: {albedo}");
             assert!(albedo <= 1.0 + 5e-3, "{case}");
@@ -359,7 +363,7 @@ fn a_black_dielectric_keeps_only_its_specular_layer() {
     let bsdf = bsdf(dielectric(Vec3::ZERO, 0.2));
     let wo = bsdf.normal();
     let albedo = integrate([0.0, FRAC_PI_2], [0.0, TAU], 1000, |local| {
-        f64::from(bsdf.eval(wo, Frame::about(bsdf.normal()).world_of(local)).0.x * local.z)
+        f64::from(bsdf.eval(wo, world_of(&bsdf, local)).0.x * local.z)
     });
     assert!(albedo > 0.035 && albedo < 0.045, "{albedo}");
 }
