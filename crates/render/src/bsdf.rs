@@ -96,38 +96,69 @@ impl Bsdf {
         self.lambertian
     }
 
+    /// The BSDF for light leaving towards `wo`: what evaluating and sampling
+    /// it need of `wo`, worked out once for both.
+    pub fn towards(&self, wo: Vec3) -> Lobes<'_> {
+        let glossy = (!self.lambertian).then(|| {
+            let frame = Frame::about(self.normal);
+            let wo_local = frame.local_of(wo);
+            (frame, wo_local, Glossy::new(&self.reflectance, self.masking, wo_local))
+        });
+        Lobes { bsdf: self, glossy }
+    }
+
     /// The BSDF value f(wo, wi) and the density [`Self::sample`] gives `wi`;
     /// zero for directions below the shading hemisphere.
     pub fn eval(&self, wo: Vec3, wi: Vec3) -> (Vec3, f32) {
-        let cos_i = wi.dot(self.normal);
-        if cos_i <= 0.0 {
-            return (Vec3::ZERO, 0.0);
-        }
-        if self.lambertian {
-            return (self.reflectance.base_color * FRAC_1_PI, cos_i * FRAC_1_PI);
-        }
-        let frame = Frame::about(self.normal);
-        let (wo, wi) = (frame.local_of(wo), frame.local_of(wi));
-        let glossy = Glossy::new(&self.reflectance, self.masking, wo);
-        (glossy.eval(wo, wi), glossy.pdf(wo, wi))
+        self.towards(wo).eval(wi)
     }
 
     /// Draws `wi` for `wo` from two uniform numbers; `None` where the draw
     /// falls below the surface or the surface reflects nothing towards `wo`.
     pub fn sample(&self, wo: Vec3, u: [f32; 2]) -> Option<BsdfSample> {
-        if self.lambertian {
-            let direction = sample_cosine_hemisphere(self.normal, u);
-            let cosine = direction.dot(self.normal);
+        self.towards(wo).sample(u)
+    }
+}
+
+/// A [`Bsdf`] for one outgoing direction ([`Bsdf::towards`]).
+pub struct Lobes<'a> {
+    bsdf: &'a Bsdf,
+    /// The local frame, the outgoing direction in it, and the lobes' state;
+    /// `None` for a Lambertian surface, which needs none of them.
+    glossy: Option<(Frame, Vec3, Glossy<'a>)>,
+}
+
+impl Lobes<'_> {
+    /// f(wo, wi) and the density [`Self::sample`] gives `wi`; zero for
+    /// directions below the shading hemisphere.
+    pub fn eval(&self, wi: Vec3) -> (Vec3, f32) {
+        let bsdf = self.bsdf;
+        let cos_i = wi.dot(bsdf.normal);
+        if cos_i <= 0.0 {
+            return (Vec3::ZERO, 0.0);
+        }
+        let Some((frame, wo, glossy)) = &self.glossy else {
+            return (bsdf.reflectance.base_color * FRAC_1_PI, cos_i * FRAC_1_PI);
+        };
+        let wi = frame.local_of(wi);
+        (glossy.eval(*wo, wi), glossy.pdf(*wo, wi))
+    }
+
+    /// Draws `wi` from two uniform numbers; `None` where the draw falls below
+    /// the surface or the surface reflects nothing towards `wo`.
+    pub fn sample(&self, u: [f32; 2]) -> Option<BsdfSample> {
+        let bsdf = self.bsdf;
+        let Some((frame, wo_local, glossy)) = &self.glossy else {
+            let direction = sample_cosine_hemisphere(bsdf.normal, u);
+            let cosine = direction.dot(bsdf.normal);
             // Lambertian: f cos / pdf is the reflectance.
             return (cosine > 0.0).then_some(BsdfSample {
                 direction,
-                weight: self.reflectance.base_color,
+                weight: bsdf.reflectance.base_color,
                 pdf: cosine * FRAC_1_PI,
             });
-        }
-        let frame = Frame::about(self.normal);
-        let wo_local = frame.local_of(wo);
-        let glossy = Glossy::new(&self.reflectance, self.masking, wo_local);
+        };
+        let wo_local = *wo_local;
         let p_specular = glossy.specular_probability;
         let direction = if u[0] < p_specular {
             let u0 = (u[0] / p_specular).min(ONE_MINUS_EPSILON);
@@ -135,7 +166,7 @@ impl Bsdf {
             frame.world_of(reflect(wo_local, microfacet))
         } else {
             let u0 = ((u[0] - p_specular) / (1.0 - p_specular)).min(ONE_MINUS_EPSILON);
-            sample_cosine_hemisphere(self.normal, [u0, u[1]])
+            sample_cosine_hemisphere(bsdf.normal, [u0, u[1]])
         };
         let wi_local = frame.local_of(direction);
         if wi_local.z <= 0.0 {
@@ -297,6 +328,7 @@ impl LayerAlbedo {
 const TABLE_COSINES: usize = 64;
 const TABLE_ROUGHNESSES: usize = 32;
 /// Visible normals per table entry (a stratified grid of this side squared).
+#[cfg(test)]
 const TABLE_STRATA: usize = 48;
 
 /// A and B (see [`LayerAlbedo`]) at cosines i / (N - 1) (the first at
@@ -308,22 +340,51 @@ struct AlbedoTable {
     mean_b: Vec<f32>,
 }
 
+/// Both masking forms' tables as [`AlbedoTable::compute`] gives them, little-endian
+/// f32 in the order of [`AlbedoTable::to_bytes`]: computing them takes 0.2 s a
+/// form, which every process that rendered a glossy surface paid before its
+/// first path. A test checks them against the computation.
+const EMBEDDED_ALBEDO_TABLES: &[u8] = include_bytes!("bsdf/albedo_tables.bin");
+const ALBEDO_TABLE_FLOATS: usize = 2 * TABLE_COSINES * TABLE_ROUGHNESSES + 2 * TABLE_ROUGHNESSES;
+const _: () = assert!(EMBEDDED_ALBEDO_TABLES.len() == 2 * ALBEDO_TABLE_FLOATS * 4);
+
 impl AlbedoTable {
     fn get(masking: Masking) -> &'static Self {
         static TABLES: [std::sync::OnceLock<AlbedoTable>; 2] = [std::sync::OnceLock::new(), std::sync::OnceLock::new()];
-        let index = match masking {
-            Masking::HeightCorrelated => 0,
-            Masking::Separable => 1,
-        };
-        TABLES[index].get_or_init(|| Self::compute(masking))
+        let index = Self::form_index(masking);
+        TABLES[index].get_or_init(|| Self::embedded(masking))
     }
 
+    fn form_index(masking: Masking) -> usize {
+        match masking {
+            Masking::HeightCorrelated => 0,
+            Masking::Separable => 1,
+        }
+    }
+
+    fn embedded(masking: Masking) -> Self {
+        let start = Self::form_index(masking) * ALBEDO_TABLE_FLOATS * 4;
+        let bytes = &EMBEDDED_ALBEDO_TABLES[start..start + ALBEDO_TABLE_FLOATS * 4];
+        let mut values = bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]));
+        let mut take = |n: usize| values.by_ref().take(n).collect::<Vec<f32>>();
+        let (a, b) = (take(TABLE_COSINES * TABLE_ROUGHNESSES), take(TABLE_COSINES * TABLE_ROUGHNESSES));
+        Self { a, b, mean_a: take(TABLE_ROUGHNESSES), mean_b: take(TABLE_ROUGHNESSES) }
+    }
+
+    #[cfg(test)]
+    fn to_bytes(&self) -> Vec<u8> {
+        [&self.a, &self.b, &self.mean_a, &self.mean_b].into_iter().flatten().flat_map(|v| v.to_le_bytes()).collect()
+    }
+
+    #[cfg(test)]
     fn cosine(i: usize) -> f32 {
         (i as f32 / (TABLE_COSINES - 1) as f32).max(1e-3)
     }
 
     /// Each entry by stratified visible-normal sampling, which resolves the
-    /// narrowest lobes that a quadrature over directions would miss.
+    /// narrowest lobes that a quadrature over directions would miss: how
+    /// [`EMBEDDED_ALBEDO_TABLES`] was made.
+    #[cfg(test)]
     fn compute(masking: Masking) -> Self {
         let mut a = vec![0.0; TABLE_COSINES * TABLE_ROUGHNESSES];
         let mut b = vec![0.0; TABLE_COSINES * TABLE_ROUGHNESSES];

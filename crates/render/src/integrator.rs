@@ -11,7 +11,7 @@ use frames::{Masking, Materials};
 use glam::{Vec2, Vec3};
 use scene::{Material, Scene, Triangle};
 
-use crate::bsdf::{Bsdf, Reflectance};
+use crate::bsdf::{Bsdf, Lobes, Reflectance};
 use crate::bvh::{Bvh, Hit, interpolate};
 use crate::light::Lights;
 use crate::material;
@@ -79,10 +79,11 @@ impl<'a> Integrator<'a> {
 
         for bounce in 0..=self.max_bounces {
             debug_assert!(throughput.is_finite(), "throughput {throughput} at bounce {bounce}");
+            let lobes = surface.bsdf.towards(surface.outgoing);
             // Next-event estimation: one emitter sample, shadow ray, MIS against the BSDF.
-            radiance += throughput * self.direct_light(&surface, sampler, &mut rays);
+            radiance += throughput * self.direct_light(&surface, &lobes, sampler, &mut rays);
 
-            let Some(bsdf_sample) = surface.bsdf.sample(surface.outgoing, sampler.next_2d()) else {
+            let Some(bsdf_sample) = lobes.sample(sampler.next_2d()) else {
                 break;
             };
             let to_next = bsdf_sample.direction;
@@ -155,9 +156,10 @@ impl<'a> Integrator<'a> {
         (first, Some((surface, emitted)))
     }
 
-    /// One light sample at `surface`, MIS-weighted against BSDF sampling;
-    /// `rays` counts its shadow ray.
-    fn direct_light(&self, surface: &Surface, sampler: &mut Sampler, rays: &mut u32) -> Vec3 {
+    /// One light sample at `surface`, whose BSDF towards the ray that found
+    /// it is `lobes`, MIS-weighted against BSDF sampling; `rays` counts its
+    /// shadow ray.
+    fn direct_light(&self, surface: &Surface, lobes: &Lobes, sampler: &mut Sampler, rays: &mut u32) -> Vec3 {
         let choice = sampler.next_1d();
         let u = sampler.next_2d();
         let normal = surface.bsdf.normal();
@@ -168,7 +170,7 @@ impl<'a> Integrator<'a> {
         if light.direction.dot(surface.geometric_normal) <= 0.0 || cosine <= 0.0 || luminance(light.radiance) <= 0.0 {
             return Vec3::ZERO;
         }
-        let (f, bsdf_pdf) = surface.bsdf.eval(surface.outgoing, light.direction);
+        let (f, bsdf_pdf) = lobes.eval(light.direction);
         if f == Vec3::ZERO {
             return Vec3::ZERO;
         }

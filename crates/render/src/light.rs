@@ -40,17 +40,42 @@ struct EmissiveTriangle {
     emission: Vec3,
 }
 
+/// The sun with its disk's trigonometry done once: every light sample and
+/// escaped ray needs it, and `sin` and `cos` cost more than the rest of them.
+#[derive(Clone, Copy, Debug)]
+struct SunDisk {
+    direction: Vec3,
+    radiance: Vec3,
+    cos_half_angle: f32,
+    one_minus_cos_half_angle: f32,
+    solid_angle: f32,
+}
+
+impl SunDisk {
+    fn new(sun: Sun) -> Self {
+        Self {
+            direction: sun.direction,
+            radiance: sun.radiance,
+            cos_half_angle: sun.half_angle.cos(),
+            one_minus_cos_half_angle: sun.one_minus_cos_half_angle(),
+            solid_angle: sun.solid_angle(),
+        }
+    }
+}
+
 pub struct Lights {
     triangles: Vec<EmissiveTriangle>,
     /// Scene triangle index to its entry in `triangles`, or `NOT_EMISSIVE`.
     emitter_of_triangle: Vec<u32>,
-    sun: Option<Sun>,
+    sun: Option<SunDisk>,
     sky: Option<Vec3>,
     punctual: Vec<PunctualLight>,
     /// Choice probabilities: the emissive triangles, the sun, the sky, then
     /// the punctual lights.
     selection: Vec<f32>,
     cumulative: Vec<f32>,
+    /// No emitter can be chosen: every choice probability is zero.
+    empty: bool,
 }
 
 const NOT_EMISSIVE: u32 = u32::MAX;
@@ -95,7 +120,8 @@ impl Lights {
                 Some(*sum)
             })
             .collect();
-        Self { triangles, emitter_of_triangle, sun, sky, punctual, selection, cumulative }
+        let empty = selection.iter().all(|&p| p == 0.0);
+        Self { triangles, emitter_of_triangle, sun: sun.map(SunDisk::new), sky, punctual, selection, cumulative, empty }
     }
 
     pub fn has_emissive_triangles(&self) -> bool {
@@ -103,7 +129,7 @@ impl Lights {
     }
 
     pub fn is_empty(&self) -> bool {
-        self.selection.iter().all(|&p| p == 0.0)
+        self.empty
     }
 
     fn sun_index(&self) -> usize {
@@ -127,12 +153,12 @@ impl Lights {
         }
         if index == self.sun_index() {
             let sun = self.sun?;
-            let direction = sample_cone(sun.direction, sun.one_minus_cos_half_angle(), u);
+            let direction = sample_cone(sun.direction, sun.one_minus_cos_half_angle, u);
             return Some(LightSample {
                 direction,
                 distance: f32::INFINITY,
                 radiance: sun.radiance,
-                pdf: probability / sun.solid_angle(),
+                pdf: probability / sun.solid_angle,
                 emitter_normal: Vec3::ZERO,
                 is_delta: false,
             });
@@ -227,8 +253,8 @@ impl Lights {
     pub fn escaped(&self, direction: Vec3, normal: Vec3) -> [(Vec3, f32); 2] {
         let sun = self
             .sun
-            .filter(|sun| direction.dot(sun.direction) >= sun.half_angle.cos())
-            .map_or((Vec3::ZERO, 0.0), |sun| (sun.radiance, self.selection[self.sun_index()] / sun.solid_angle()));
+            .filter(|sun| direction.dot(sun.direction) >= sun.cos_half_angle)
+            .map_or((Vec3::ZERO, 0.0), |sun| (sun.radiance, self.selection[self.sun_index()] / sun.solid_angle));
         let sky = self.sky.map_or((Vec3::ZERO, 0.0), |sky| {
             (sky, self.selection[self.sky_index()] * direction.dot(normal).max(0.0) * FRAC_1_PI)
         });

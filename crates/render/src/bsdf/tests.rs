@@ -367,3 +367,29 @@ fn a_black_dielectric_keeps_only_its_specular_layer() {
     });
     assert!(albedo > 0.035 && albedo < 0.045, "{albedo}");
 }
+
+/// The tables the renderer embeds against their computation. With
+/// `SPPKIT_WRITE_ALBEDO_TABLES` set it writes them first, for a change to the
+/// computation. libm's sine and cosine may round differently elsewhere, hence
+/// a tolerance; on the machine that wrote them they agree bit for bit.
+#[test]
+fn the_embedded_albedo_tables_are_their_computation() {
+    let computed = MASKINGS.map(AlbedoTable::compute);
+    if std::env::var_os("SPPKIT_WRITE_ALBEDO_TABLES").is_some() {
+        let bytes: Vec<u8> = computed.iter().flat_map(AlbedoTable::to_bytes).collect();
+        std::fs::write(concat!(env!("CARGO_MANIFEST_DIR"), "/src/bsdf/albedo_tables.bin"), bytes).unwrap();
+        return;
+    }
+    for (masking, computed) in MASKINGS.into_iter().zip(&computed) {
+        let embedded = AlbedoTable::embedded(masking);
+        let pairs = [(&embedded.a, &computed.a), (&embedded.b, &computed.b)]
+            .into_iter()
+            .chain([(&embedded.mean_a, &computed.mean_a), (&embedded.mean_b, &computed.mean_b)]);
+        let largest = pairs
+            .flat_map(|(embedded, computed)| embedded.iter().zip(computed.iter()))
+            .map(|(e, c)| (e - c).abs())
+            .fold(0.0f32, f32::max);
+        println!("{masking:?}: largest difference {largest:e}");
+        assert!(largest <= 1e-6, "{masking:?}: the embedded tables differ from their computation by {largest}");
+    }
+}
