@@ -36,8 +36,20 @@ pub struct PathSample {
     pub rays: u32,
 }
 
+/// The triangle a ray hit, as far as finding the light it emits needs.
+struct Face<'a> {
+    triangle: &'a Triangle,
+    material: &'a Material,
+    /// Unit geometric normal of the front (counter-clockwise) side.
+    front: Vec3,
+    /// Cosine between the ray and `front`, positive when the front was hit.
+    front_cosine: f32,
+    /// Texture coordinates of both UV sets at the point.
+    uvs: [Vec2; 2],
+}
+
 /// A point on a surface as the integrator needs it.
-struct Surface<'a> {
+struct Surface {
     point: Vec3,
     /// Unit geometric normal on the side the ray came from.
     geometric_normal: Vec3,
@@ -45,13 +57,7 @@ struct Surface<'a> {
     shading_normal: Vec3,
     /// Unit direction back along the ray that found the point.
     outgoing: Vec3,
-    /// Cosine between the ray and the geometric normal of the front face;
-    /// positive when the front (emitting) side was hit.
-    front_cosine: f32,
-    material: &'a Material,
     bsdf: Bsdf,
-    /// Texture coordinates of both UV sets at the point.
-    uvs: [Vec2; 2],
 }
 
 pub struct Integrator<'a> {
@@ -115,17 +121,19 @@ impl<'a> Integrator<'a> {
                 }
                 break;
             };
-            let next = self.surface(origin, to_next, hit);
+            // The last vertex only gathers the light its BSDF ray finds, so it
+            // needs the face it hit, not the surface record's normals and
+            // texture lookups.
+            let face = self.face(to_next, hit);
             // An emitter found by the BSDF sample, MIS-weighted against light sampling.
-            if next.material.emits_towards(next.front_cosine) {
-                let light_pdf = self.lights.triangle_pdf(hit.triangle, hit.distance, next.front_cosine.abs());
-                radiance += throughput * self.emitted(&next) * power_heuristic(bsdf_pdf, light_pdf);
+            if face.material.emits_towards(face.front_cosine) {
+                let light_pdf = self.lights.triangle_pdf(hit.triangle, hit.distance, face.front_cosine.abs());
+                radiance += throughput * self.emitted(&face) * power_heuristic(bsdf_pdf, light_pdf);
             }
-            // The last vertex only gathers direct light through its BSDF ray above.
             if bounce == self.max_bounces {
                 break;
             }
-            surface = next;
+            surface = self.surface(origin, to_next, hit, face);
         }
         PathSample { radiance, rays, ..first }
     }
@@ -138,14 +146,15 @@ impl<'a> Integrator<'a> {
 
     /// The features of the first hit (radiance zero), and the surface hit
     /// with the light it emits towards `origin`; `None` where the ray escapes.
-    fn first_vertex(&self, origin: Vec3, direction: Vec3) -> (PathSample, Option<(Surface<'a>, Vec3)>) {
+    fn first_vertex(&self, origin: Vec3, direction: Vec3) -> (PathSample, Option<(Surface, Vec3)>) {
         let Some(hit) = self.bvh.closest_hit(self.scene, origin, direction, f32::INFINITY) else {
             let escaped =
                 PathSample { radiance: Vec3::ZERO, albedo: Vec3::ONE, normal: -direction, depth: None, rays: 1 };
             return (escaped, None);
         };
-        let surface = self.surface(origin, direction, hit);
-        let emitted = self.emitted(&surface);
+        let face = self.face(direction, hit);
+        let emitted = self.emitted(&face);
+        let surface = self.surface(origin, direction, hit, face);
         let first = PathSample {
             radiance: Vec3::ZERO,
             albedo: if emitted.max_element() > 0.0 { Vec3::ONE } else { surface.bsdf.base_color() },
@@ -193,21 +202,32 @@ impl<'a> Integrator<'a> {
         f * cosine * light.radiance * (weight / light.pdf)
     }
 
-    fn emitted(&self, surface: &Surface) -> Vec3 {
-        if surface.material.emits_towards(surface.front_cosine) {
-            material::emission(surface.material, &self.scene.textures, surface.uvs)
+    /// The light `face` emits towards the ray that hit it.
+    fn emitted(&self, face: &Face) -> Vec3 {
+        if face.material.emits_towards(face.front_cosine) {
+            material::emission(face.material, &self.scene.textures, face.uvs)
         } else {
             Vec3::ZERO
         }
     }
 
-    fn surface(&self, origin: Vec3, direction: Vec3, hit: Hit) -> Surface<'a> {
+    /// The face a ray along `direction` hit.
+    fn face(&self, direction: Vec3, hit: Hit) -> Face<'a> {
         let triangle = &self.scene.triangles[hit.triangle as usize];
-        let material = &self.scene.materials[triangle.material as usize];
         let front = triangle.edge_cross().normalize();
-        let front_cosine = -direction.dot(front);
+        Face {
+            triangle,
+            material: &self.scene.materials[triangle.material as usize],
+            front,
+            front_cosine: -direction.dot(front),
+            uvs: triangle.uvs.map(|set| interpolate(set, hit.barycentric)),
+        }
+    }
+
+    /// The surface record at `face`, hit by the ray from `origin` along `direction`.
+    fn surface(&self, origin: Vec3, direction: Vec3, hit: Hit, face: Face<'a>) -> Surface {
+        let Face { triangle, material, front, front_cosine, uvs: uv } = face;
         let geometric_normal = if front_cosine > 0.0 { front } else { -front };
-        let uv = triangle.uvs.map(|set| interpolate(set, hit.barycentric));
         let mut shading_normal = interpolate(triangle.normals, hit.barycentric).normalize_or(front);
         let full = self.materials == Materials::Full;
         let normal_map = material.normal_texture.filter(|_| full);
@@ -236,10 +256,7 @@ impl<'a> Integrator<'a> {
             geometric_normal,
             shading_normal,
             outgoing,
-            front_cosine,
-            material,
             bsdf: Bsdf::new(bsdf_normal, reflectance, self.masking),
-            uvs: uv,
         }
     }
 }
