@@ -67,6 +67,18 @@ def sppkit_run(binary, scene, args, out, extra=()):
             "memory": int(match[4]), "wall": wall}
 
 
+def cpu_model():
+    """The processor as Linux names it, with its logical CPUs: the ratio to
+    Mitsuba's vectorised variant moves with it (0.40-0.45x on the Cornell box
+    on one machine, 0.78x on an AMD EPYC of the same size, bench/README.md)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            names = [line.split(":", 1)[1].strip() for line in f if line.startswith("model name")]
+    except OSError:
+        names = []
+    return f"{names[0] if names else 'an unnamed processor'}, {os.cpu_count()} logical CPUs"
+
+
 def export_obj(gltf, folder):
     """`gltf` written as an sppkit OBJ folder with its CameraMain, by the
     scene crate's exporter."""
@@ -179,7 +191,7 @@ def main():
             })
 
     print(f"{args.size}x{args.size}, {args.spp} spp, one bounce, {args.threads} threads, median of {args.repeats}, "
-          "sppkit and Mitsuba alternating\n")
+          f"sppkit and Mitsuba alternating, on {cpu_model()}\n")
     print("| scene | sppkit M paths/s | sppkit diffuse M paths/s | Mitsuba llvm M paths/s | ratio "
           "| Mitsuba scalar M paths/s | ratio to scalar "
           "| sppkit M rays/s (rays a path) | Mitsuba M rays/s, at least | sppkit whole process | Mitsuba warm render "

@@ -49,6 +49,7 @@ pub struct Triangle {
 impl Triangle {
     /// Cross product of the edges: its direction is the geometric normal
     /// (counter-clockwise winding is the front), its length twice the area.
+    #[inline]
     pub fn edge_cross(&self) -> Vec3 {
         let [p0, p1, p2] = self.positions;
         (p1 - p0).cross(p2 - p0)
@@ -141,10 +142,12 @@ impl Material {
 
     /// Whether the material reflects only diffusely: no metal and no specular
     /// layer, so that its BSDF needs neither the outgoing direction nor a lobe choice.
+    #[inline]
     pub fn is_lambertian(&self) -> bool {
         self.metallic == 0.0 && self.specular_weight == 0.0
     }
 
+    #[inline]
     pub fn is_emissive(&self) -> bool {
         self.emission.max_element() > 0.0
     }
@@ -157,6 +160,7 @@ impl Material {
     }
 
     /// Whether a face hit with cosine `front_cosine` against its front normal emits.
+    #[inline]
     pub fn emits_towards(&self, front_cosine: f32) -> bool {
         self.is_emissive() && (front_cosine > 0.0 || (self.double_sided && front_cosine < 0.0))
     }

@@ -82,6 +82,7 @@ impl Texture {
     }
 
     /// Opacity of one texel: alpha, or the first channel of images without alpha.
+    #[inline]
     pub fn opacity(&self, x: u32, y: u32) -> f32 {
         let [r, _, _, a] = self.texels[(y * self.width + x) as usize];
         (if self.has_alpha { a } else { r }) as f32 / 255.0
@@ -94,11 +95,13 @@ impl Texture {
     }
 
     /// One texel's channels as stored, scaled to [0, 1], for data textures.
+    #[inline]
     pub fn raw(&self, x: u32, y: u32) -> Vec4 {
         Vec4::from(self.texels[(y * self.width + x) as usize].map(f32::from)) / 255.0
     }
 
     /// Linear RGB and opacity of one texel.
+    #[inline]
     pub fn texel(&self, x: u32, y: u32) -> Vec4 {
         let [r, g, b, _] = self.texels[(y * self.width + x) as usize];
         let table = srgb_table();
@@ -106,6 +109,7 @@ impl Texture {
     }
 }
 
+#[inline]
 fn srgb_table() -> &'static [f32; 256] {
     static TABLE: std::sync::OnceLock<[f32; 256]> = std::sync::OnceLock::new();
     TABLE.get_or_init(|| std::array::from_fn(|i| srgb_to_linear(i as u8)))
