@@ -5,7 +5,18 @@
 CARGO ?= cargo
 PYTHON ?= python3
 TARGET_DIR ?= $(or $(CARGO_TARGET_DIR),target)
-SPPKIT := $(TARGET_DIR)/release/sppkit
+# `make`'s binary: Cargo.toml's dist profile (link-time optimised), built for
+# the processor generation CPU: x86-64-v3 (AVX2, FMA, BMI2; x86 processors
+# since 2013-2015) where the building machine has every feature of it, rustc's
+# default otherwise. `make CPU=x86-64` builds for any x86-64 machine (delete
+# the binary after changing CPU); `make BUILD=release` uses the tests' release
+# build instead, so that `make` and `make test` build burn once. Every choice
+# renders the same bits (bench/README.md).
+BUILD ?= dist
+CPU ?= $(shell rustc --print cfg | grep -qx 'target_arch="x86_64"' && \
+	! rustc --print cfg -C target-cpu=x86-64-v3 | grep '^target_feature=' | \
+	grep -qvxF "$$(rustc --print cfg -C target-cpu=native)" && echo x86-64-v3)
+SPPKIT := $(TARGET_DIR)/$(BUILD)/sppkit
 OUT ?= out
 
 RUST_SOURCES := $(shell find src crates -name '*.rs') Cargo.toml Cargo.lock $(wildcard crates/*/Cargo.toml)
@@ -24,7 +35,8 @@ demo:
 	$(MAKE) PROFILE=demo reproduce
 
 $(SPPKIT): $(RUST_SOURCES)
-	$(CARGO) build --release --locked
+	$(if $(filter dist,$(BUILD)),RUSTFLAGS="$(strip $(RUSTFLAGS) $(if $(CPU),-C target-cpu=$(CPU)))") \
+	$(CARGO) build --profile $(BUILD) --locked
 	@touch $@
 
 # The pipeline's rules (one per render, data set, model, evaluation and the

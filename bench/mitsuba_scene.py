@@ -8,7 +8,9 @@ alpha = `Pr` squared, visible-normal sampling and no Fresnel term (`material
 none`): sppkit's Schlick term with f0 = 1 is 1 as well, so the two agree where
 their microfacet models do. Emissive materials (MTL `Ke`) become area emitters,
 `scene.toml`'s sky a constant emitter. The camera is the first key of
-`camera.toml`, with the field of view over the image height.
+`camera.toml`, with the field of view over the image height. With `textures`,
+a material's `map_Kd` becomes its diffuse reflectance (a bilinear `bitmap`,
+the texture coordinates kept), for speed comparisons on textured scenes.
 """
 
 import os
@@ -49,6 +51,8 @@ def read_mtl(path):
                 continue
             if words[0] == "newmtl":
                 current = materials.setdefault(words[1], {"Kd": [0.8, 0.8, 0.8], "Ke": None})
+            elif words[0] == "map_Kd" and current is not None:
+                current["map_Kd"] = os.path.join(os.path.dirname(path), " ".join(words[1:]))
             elif words[0] in ("Kd", "Ke") and current is not None:
                 current[words[0]] = [float(x) for x in words[1:4]]
             elif words[0] in ("Pm", "Pr") and current is not None:
@@ -58,11 +62,15 @@ def read_mtl(path):
     return materials
 
 
-def bsdf_of(name, material, diffuse):
+def bsdf_of(name, material, diffuse, textures):
     """Mitsuba's BSDF for an MTL material as sppkit reads it (its base colour
-    alone where `diffuse`)."""
+    alone where `diffuse`, its `map_Kd` in place of `Kd` where `textures`)."""
     if diffuse:
+        if textures and "map_Kd" in material:
+            return {"type": "diffuse", "reflectance": {"type": "bitmap", "filename": material["map_Kd"]}}
         return {"type": "diffuse", "reflectance": {"type": "rgb", "value": material["Kd"]}}
+    if textures:
+        raise SystemExit("textures are read for diffuse materials only")
     if material.get("unsupported"):
         raise SystemExit(f"material {name}: {', '.join(material['unsupported'])} has no Mitsuba counterpart here")
     if "Pm" not in material and "Pr" not in material:
@@ -79,9 +87,10 @@ def bsdf_of(name, material, diffuse):
     }
 
 
-def split_obj_by_material(obj_path, out_dir):
-    """Writes one OBJ per material; returns {material: path}."""
-    positions, faces, material = [], defaultdict(list), None
+def split_obj_by_material(obj_path, out_dir, textures=False):
+    """Writes one OBJ per material, with its faces' texture coordinates where
+    `textures`; returns {material: path}."""
+    positions, uvs, faces, material = [], [], defaultdict(list), None
     mtllib = None
     with open(obj_path) as f:
         for line in f:
@@ -90,6 +99,8 @@ def split_obj_by_material(obj_path, out_dir):
                 continue
             if words[0] == "v":
                 positions.append(words[1:4])
+            elif words[0] == "vt":
+                uvs.append(words[1:3])
             elif words[0] == "usemtl":
                 material = words[1]
             elif words[0] == "mtllib":
@@ -97,28 +108,40 @@ def split_obj_by_material(obj_path, out_dir):
             elif words[0] == "f":
                 indices = [int(w.split("/")[0]) for w in words[1:]]
                 indices = [i if i > 0 else len(positions) + 1 + i for i in indices]
-                faces[material].append(indices)
+                uv_indices = None
+                if textures and all(len(w.split("/")) > 1 and w.split("/")[1] for w in words[1:]):
+                    uv_indices = [int(w.split("/")[1]) for w in words[1:]]
+                    uv_indices = [i if i > 0 else len(uvs) + 1 + i for i in uv_indices]
+                faces[material].append((indices, uv_indices))
     paths = {}
     for name, face_list in faces.items():
-        used = sorted({i for face in face_list for i in face})
+        used = sorted({i for face, _ in face_list for i in face})
         remap = {old: new + 1 for new, old in enumerate(used)}
+        used_uvs = sorted({i for _, face_uvs in face_list for i in face_uvs or ()})
+        remap_uv = {old: new + 1 for new, old in enumerate(used_uvs)}
         path = os.path.join(out_dir, f"m-{name}.obj")
         with open(path, "w") as f:
             for old in used:
                 f.write("v %s %s %s\n" % tuple(positions[old - 1]))
-            for face in face_list:
-                f.write("f " + " ".join(str(remap[i]) for i in face) + "\n")
+            for old in used_uvs:
+                f.write("vt %s %s\n" % tuple(uvs[old - 1]))
+            for face, face_uvs in face_list:
+                if face_uvs:
+                    f.write("f " + " ".join(f"{remap[i]}/{remap_uv[t]}" for i, t in zip(face, face_uvs)) + "\n")
+                else:
+                    f.write("f " + " ".join(str(remap[i]) for i in face) + "\n")
         paths[name] = path
     mtl = read_mtl(os.path.join(os.path.dirname(obj_path), mtllib)) if mtllib else {}
     return paths, mtl
 
 
-def scene_dict(scene_dir, work_dir, width, height, spp, max_depth=3, diffuse=False):
+def scene_dict(scene_dir, work_dir, width, height, spp, max_depth=3, diffuse=False, textures=False):
     """Mitsuba's scene for an sppkit OBJ folder; `diffuse` renders every
-    material Lambertian in its Kd (sppkit's `--materials diffuse`)."""
+    material Lambertian in its Kd (sppkit's `--materials diffuse`), or in its
+    `map_Kd` where it has one and `textures`."""
     obj = sorted(f for f in os.listdir(scene_dir) if f.endswith(".obj") and not f.startswith("m-"))
     assert len(obj) == 1, f"{scene_dir}: expected one .obj, found {obj}"
-    shapes, materials = split_obj_by_material(os.path.join(scene_dir, obj[0]), work_dir)
+    shapes, materials = split_obj_by_material(os.path.join(scene_dir, obj[0]), work_dir, textures)
     with open(os.path.join(scene_dir, "camera.toml"), "rb") as f:
         camera = tomllib.load(f)
     key = min(camera["key"], key=lambda k: k["frame"])
@@ -151,7 +174,7 @@ def scene_dict(scene_dir, work_dir, width, height, spp, max_depth=3, diffuse=Fal
             "type": "obj",
             "filename": path,
             "face_normals": True,
-            "bsdf": bsdf_of(name, material, diffuse),
+            "bsdf": bsdf_of(name, material, diffuse, textures),
         }
         if material["Ke"] and max(material["Ke"]) > 0:
             shape["emitter"] = {"type": "area", "radiance": {"type": "rgb", "value": material["Ke"]}}

@@ -5,7 +5,8 @@ Mitsuba's scalar_rgb variant renders the same scenes beside it: the same
 integrator and Embree, one path at a time as sppkit traces them, so that
 the table separates what the vectorised design is worth from the rest.
 
-    cargo build --release && python3 bench/paths_per_second.py [--threads 2] [--repeats 3]
+    make bench    # the binary `make` builds (Cargo.toml's dist profile), then:
+    python3 bench/paths_per_second.py --sppkit target/dist/sppkit [--threads 2] [--repeats 3]
 
 Scenes: the shipped Cornell box, the Cornell box with 295,000 sphere triangles
 from bench/make_heavy_scene.py, and the Sponza glTF of ../shared (or
@@ -13,9 +14,12 @@ from bench/make_heavy_scene.py, and the Sponza glTF of ../shared (or
 with its textures and alpha-masked plants; Mitsuba renders the same triangles
 exported to OBJ by `cargo run --release -p scene --example export_obj` (base
 colours only, no cut-outs, and every material Lambertian), which favours
-Mitsuba; a last row renders that OBJ cut to Kd and Ke with both, the same
-Lambertian surfaces (like for like; not part of #17's floor, which names the
-glTF). sppkit renders each scene twice, interleaved: with its materials (`--materials full`, the
+Mitsuba; two more rows render that OBJ with both renderers, like for like
+(not part of #17's floor, which names the glTF): cut to Kd and Ke (the same
+Lambertian surfaces), and cut to Kd, Ke and `map_Kd` (the same textured
+Lambertian surfaces, Mitsuba's `bitmap` bilinear as sppkit's lookups; no
+cut-outs), which says what the textures cost each renderer.
+sppkit renders each scene twice, interleaved: with its materials (`--materials full`, the
 default: glTF metallic-roughness and normal maps) and Lambertian in the base
 colour (`--materials diffuse`), so that the cost of the materials shows beside
 the comparison. Rays/s counts camera, shadow and bounce rays; Mitsuba counts
@@ -87,16 +91,18 @@ def export_obj(gltf, folder):
     return folder
 
 
-def untextured_copy(folder, copy):
-    """`folder`'s OBJ scene with its MTL cut to names, Kd and Ke: Lambertian
-    surfaces without textures, cut-outs, normal maps or glossy lobes, the
-    scene Mitsuba renders of it, for sppkit to render like for like."""
+def lambertian_copy(folder, copy, textures):
+    """`folder`'s OBJ scene with its MTL cut to names, Kd and Ke (and
+    `map_Kd` where `textures`): Lambertian surfaces without cut-outs, normal
+    maps or glossy lobes, the scene Mitsuba renders of it, for sppkit to
+    render like for like."""
+    keep = [["newmtl"], ["Kd"], ["Ke"]] + ([["map_Kd"]] if textures else [])
     os.makedirs(copy)
     for name in os.listdir(folder):
         source, target = os.path.join(folder, name), os.path.join(copy, name)
         if name.endswith(".mtl"):
             with open(source) as f:
-                lines = [line for line in f if line.split()[:1] in (["newmtl"], ["Kd"], ["Ke"])]
+                lines = [line for line in f if line.split()[:1] in keep]
             with open(target, "w") as f:
                 f.writelines(lines)
         else:
@@ -108,11 +114,12 @@ class Mitsuba:
     """A scene loaded in one of Mitsuba's variants and rendered once, so that
     the kernels are compiled: what `render` times is a warm render."""
 
-    def __init__(self, mi, dr, variant, scene_path, work, args):
+    def __init__(self, mi, dr, variant, scene_path, work, args, textures):
         self.mi, self.dr, self.variant, self.paths = mi, dr, variant, args.size * args.size * args.spp
         mi.set_variant(variant)
         start = time.perf_counter()
-        self.scene = mi.load_dict(scene_dict(scene_path, work, args.size, args.size, args.spp, diffuse=True))
+        self.scene = mi.load_dict(scene_dict(scene_path, work, args.size, args.size, args.spp, diffuse=True,
+                                             textures=textures))
         self.load = time.perf_counter() - start
         self.seed = 0
         self.render()
@@ -151,22 +158,24 @@ def main():
         heavy = os.path.join(work, "heavy")
         subprocess.run([sys.executable, os.path.join(REPO, "bench", "make_heavy_scene.py"), heavy], check=True,
                        capture_output=True)
-        # (name, sppkit's scene, Mitsuba's where it differs, sppkit's flags, whether #17's floor counts it)
-        scenes = [("cornell-box (36 triangles)", os.path.join(REPO, "scenes", "cornell-box"), None, (), True),
-                  ("heavy (295,036 triangles)", heavy, None, (), True)]
+        # (name, sppkit's scene, Mitsuba's where it differs, sppkit's flags, whether #17's floor counts it,
+        # whether Mitsuba reads the base-colour textures)
+        scenes = [("cornell-box (36 triangles)", os.path.join(REPO, "scenes", "cornell-box"), None, (), True, False),
+                  ("heavy (295,036 triangles)", heavy, None, (), True, False)]
         if args.sponza:
             exported = export_obj(args.sponza, os.path.join(work, "sponza-obj"))
             sky = os.path.join(exported, "scene.toml")
             with open(sky, "w") as f:
                 f.write("[sky]\nradiance = [1.0, 1.0, 1.0]\n")
             scenes.append(("sponza (262,087 triangles)", args.sponza, exported,
-                           ("--environment", sky, "--camera-name", "CameraMain"), True))
-            plain = untextured_copy(exported, os.path.join(work, "sponza-plain"))
-            scenes.append(("sponza, the OBJ untextured, both renderers", plain, None,
-                           ("--environment", os.path.join(plain, "scene.toml")), False))
-        for name, path, mitsuba_path, extra, floor in scenes:
-            mitsuba = Mitsuba(mi, dr, "llvm_ad_rgb", mitsuba_path or path, work, args)
-            mitsuba_scalar = Mitsuba(mi, dr, "scalar_rgb", mitsuba_path or path, work, args)
+                           ("--environment", sky, "--camera-name", "CameraMain"), True, False))
+            for textures, label in [(False, "untextured"), (True, "with its base-colour textures")]:
+                copy = lambertian_copy(exported, os.path.join(work, f"sponza-lambertian-{textures}"), textures)
+                scenes.append((f"sponza, the OBJ {label}, both renderers", copy, None,
+                               ("--environment", os.path.join(copy, "scene.toml")), False, textures))
+        for name, path, mitsuba_path, extra, floor, textures in scenes:
+            mitsuba = Mitsuba(mi, dr, "llvm_ad_rgb", mitsuba_path or path, work, args, textures)
+            mitsuba_scalar = Mitsuba(mi, dr, "scalar_rgb", mitsuba_path or path, work, args, textures)
             runs, diffuse_runs, mitsuba_seconds, scalar_seconds = [], [], [], []
             for _ in range(args.repeats):
                 runs.append(sppkit_run(args.sppkit, path, args, os.path.join(work, "out"), extra))
@@ -191,7 +200,7 @@ def main():
             })
 
     print(f"{args.size}x{args.size}, {args.spp} spp, one bounce, {args.threads} threads, median of {args.repeats}, "
-          f"sppkit and Mitsuba alternating, on {cpu_model()}\n")
+          f"sppkit ({args.sppkit}) and Mitsuba alternating, on {cpu_model()}\n")
     print("| scene | sppkit M paths/s | sppkit diffuse M paths/s | Mitsuba llvm M paths/s | ratio "
           "| Mitsuba scalar M paths/s | ratio to scalar "
           "| sppkit M rays/s (rays a path) | Mitsuba M rays/s, at least | sppkit whole process | Mitsuba warm render "
