@@ -87,6 +87,12 @@ def bsdf_of(name, material, diffuse, textures):
     }
 
 
+def one_based(index, count):
+    """An OBJ index as a 1-based one, where negative indices count back from
+    the `count` elements read so far."""
+    return index if index > 0 else count + 1 + index
+
+
 def split_obj_by_material(obj_path, out_dir, textures=False):
     """Writes one OBJ per material, with its faces' texture coordinates where
     `textures`; returns {material: path}."""
@@ -106,12 +112,11 @@ def split_obj_by_material(obj_path, out_dir, textures=False):
             elif words[0] == "mtllib":
                 mtllib = words[1]
             elif words[0] == "f":
-                indices = [int(w.split("/")[0]) for w in words[1:]]
-                indices = [i if i > 0 else len(positions) + 1 + i for i in indices]
+                corners = [w.split("/") for w in words[1:]]
+                indices = [one_based(int(c[0]), len(positions)) for c in corners]
                 uv_indices = None
-                if textures and all(len(w.split("/")) > 1 and w.split("/")[1] for w in words[1:]):
-                    uv_indices = [int(w.split("/")[1]) for w in words[1:]]
-                    uv_indices = [i if i > 0 else len(uvs) + 1 + i for i in uv_indices]
+                if textures and all(len(c) > 1 and c[1] for c in corners):
+                    uv_indices = [one_based(int(c[1]), len(uvs)) for c in corners]
                 faces[material].append((indices, uv_indices))
     paths = {}
     for name, face_list in faces.items():
