@@ -22,6 +22,7 @@ use std::ops::{Add, Div, Mul, Sub};
 
 use wide::{CmpGe, CmpGt, CmpLe, CmpLt, f32x8};
 
+use crate::huge_pages::prefer_huge_pages;
 use crate::material;
 use crate::sampler::hash_unit;
 
@@ -381,6 +382,8 @@ impl Bvh {
             builder.child(&bvh2, 0)
         };
         let Builder { nodes, leaves, .. } = builder;
+        prefer_huge_pages(&nodes);
+        prefer_huge_pages(&leaves);
         Self { nodes, leaves, root, has_avx2: cpu_has_avx2(), build_time: start.elapsed() }
     }
 

@@ -8,6 +8,7 @@ pub mod bsdf;
 pub mod bvh;
 pub mod camera;
 mod error;
+mod huge_pages;
 pub mod integrator;
 pub mod light;
 pub mod material;

@@ -12,6 +12,7 @@ use scene::Scene;
 use crate::RenderError;
 use crate::bvh::Bvh;
 use crate::camera::Camera;
+use crate::huge_pages::prefer_huge_pages;
 use crate::integrator::Integrator;
 use crate::light::Lights;
 use crate::sampler::Sampler;
@@ -87,6 +88,10 @@ pub struct Renderer<'a> {
 
 impl<'a> Renderer<'a> {
     pub fn new(scene: &'a Scene) -> Self {
+        prefer_huge_pages(&scene.triangles);
+        for texture in &scene.textures {
+            prefer_huge_pages(&texture.texels);
+        }
         Self { scene, bvh: Bvh::build(scene), lights: Lights::new(scene) }
     }
 

@@ -1,0 +1,91 @@
+//! Transparent huge pages for the data that rays read at random.
+//!
+//! A ray's loads (BVH nodes and leaves, the triangle it hit, texels) land
+//! anywhere in hundreds of megabytes, so with 4 KiB pages most of them miss
+//! the TLB as well as the cache: on Sponza, backing them with 2 MiB pages
+//! renders 11-13% more paths a second (bench/README.md). Linux gives a
+//! process huge pages only where it asks for them (`madvise` mode, the
+//! common default), and only for memory not yet touched, while these buffers
+//! are advised after they are filled; so the advice is followed by
+//! `MADV_COLLAPSE`, which swaps the buffer's pages for huge ones at once.
+
+/// The size of a transparent huge page on x86-64, and of the common aarch64
+/// kernels' (4 KiB base pages).
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+const HUGE_PAGE_BYTES: usize = 2 << 20;
+
+/// Asks the kernel to back `items` with huge pages: every huge page the
+/// slice overlaps, where it is at least one huge page long. Large buffers
+/// sit wherever the allocator put them (often in its heap, between others),
+/// and a 4 MiB texture at no 2 MiB boundary holds only one whole huge page;
+/// so the pages at its ends are taken in as well, with the neighbours'
+/// bytes in them: at most 2 MiB a side, no more than the slice itself. The
+/// advice changes no memory's contents, whoever owns it, and parts of the
+/// range that are not mapped are skipped. Where the kernel has no huge pages
+/// for the process or cannot collapse (THP off, Linux before 6.1, another
+/// system), nothing happens. Returns whether the pages were collapsed.
+pub fn prefer_huge_pages<T>(items: &[T]) -> bool {
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    return false;
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        let bytes = size_of_val(items);
+        if bytes < HUGE_PAGE_BYTES {
+            return false;
+        }
+        let start = items.as_ptr() as usize;
+        let first = start - start % HUGE_PAGE_BYTES;
+        let last = (start + bytes).next_multiple_of(HUGE_PAGE_BYTES);
+        let address = first as *mut libc::c_void;
+        // SAFETY: madvise reads and writes no memory of the process, and
+        // neither advice changes what any page holds: the kernel copies pages
+        // into huge ones under its own locks, which concurrent readers and
+        // writers wait on. Both calls may fail (no huge pages to be had, parts
+        // of the range unmapped); the memory is then as it was, which is
+        // correct, only slower.
+        unsafe {
+            libc::madvise(address, last - first, libc::MADV_HUGEPAGE);
+            libc::madvise(address, last - first, libc::MADV_COLLAPSE) == 0
+        }
+    }
+}
+
+#[cfg(all(test, target_os = "linux", target_env = "gnu"))]
+mod tests {
+    use super::*;
+
+    /// Kilobytes of huge pages in the mappings that overlap `[start, end)`,
+    /// from the kernel's own account of the process's memory.
+    fn huge_kib_between(start: usize, end: usize) -> u64 {
+        let smaps = std::fs::read_to_string("/proc/self/smaps").unwrap();
+        let mut overlapping = false;
+        let mut kib = 0;
+        for line in smaps.lines() {
+            let range = line.split_whitespace().next().and_then(|field| field.split_once('-'));
+            if let Some((Ok(low), Ok(high))) =
+                range.map(|(low, high)| (usize::from_str_radix(low, 16), usize::from_str_radix(high, 16)))
+            {
+                overlapping = low < end && start < high;
+            } else if let Some(value) = line.strip_prefix("AnonHugePages:").filter(|_| overlapping) {
+                kib += value.trim().trim_end_matches("kB").trim().parse::<u64>().unwrap();
+            }
+        }
+        kib
+    }
+
+    #[test]
+    fn a_collapsed_buffer_is_on_huge_pages_and_holds_what_it_held() {
+        let values: Vec<u64> = (0..3 << 20).map(|i: u64| i.wrapping_mul(0x9E37_79B9_7F4A_7C15)).collect();
+        let copy = values.clone();
+        let (start, end) = (values.as_ptr() as usize, values.as_ptr() as usize + size_of_val(&values[..]));
+        if !prefer_huge_pages(&values) {
+            let mode = std::fs::read_to_string("/sys/kernel/mm/transparent_hugepage/enabled").unwrap_or_default();
+            eprintln!("skipped: the kernel collapsed no huge pages (transparent_hugepage: {})", mode.trim());
+            return;
+        }
+        assert_eq!(values, copy);
+        // 24 MiB holds at least eleven whole aligned huge pages.
+        let kib = huge_kib_between(start, end);
+        assert!(kib >= 11 * 2048, "{kib} KiB of huge pages under the buffer");
+    }
+}
