@@ -3,7 +3,7 @@
 //! A ray's loads (BVH nodes and leaves, the triangle it hit, texels) land
 //! anywhere in hundreds of megabytes, so with 4 KiB pages most of them miss
 //! the TLB as well as the cache: on Sponza, backing them with 2 MiB pages
-//! renders 11-13% more paths a second (bench/README.md). Linux gives a
+//! renders 5-8% more paths a second (bench/README.md). Linux gives a
 //! process huge pages only where it asks for them (`madvise` mode, the
 //! common default), and only for memory not yet touched, while these buffers
 //! are advised after they are filled; so the advice is followed by
