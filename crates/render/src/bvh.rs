@@ -22,8 +22,8 @@ use std::ops::{Add, Div, Mul, Sub};
 
 use wide::{CmpGe, CmpGt, CmpLe, CmpLt, f32x8};
 
-use crate::huge_pages::prefer_huge_pages;
 use crate::material;
+use crate::memory::{prefer_huge_pages, prefetch_lines};
 use crate::sampler::hash_unit;
 
 /// Children per node and triangles per leaf: one per lane of a box or
@@ -582,22 +582,11 @@ impl Bvh {
     /// all of a node's hit children overlap instead of each waiting in turn.
     #[inline(always)]
     fn prefetch(&self, child: Child) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
-            let (start, size) = if child & LEAF == 0 {
-                (std::ptr::from_ref(&self.nodes[child as usize]).cast::<i8>(), size_of::<Node>())
-            } else {
-                (std::ptr::from_ref(&self.leaves[(child & !LEAF) as usize]).cast::<i8>(), size_of::<Leaf>())
-            };
-            for offset in (0..size).step_by(64) {
-                // SAFETY: a prefetch is a hint that never faults, and the
-                // address lies inside the node or leaf.
-                unsafe { _mm_prefetch::<_MM_HINT_T0>(start.wrapping_add(offset)) };
-            }
+        if child & LEAF == 0 {
+            prefetch_lines(&self.nodes[child as usize]);
+        } else {
+            prefetch_lines(&self.leaves[(child & !LEAF) as usize]);
         }
-        #[cfg(not(target_arch = "x86_64"))]
-        let _ = child;
     }
 
     /// The cut-out test for masked materials; other surfaces are opaque.

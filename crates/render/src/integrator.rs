@@ -227,6 +227,7 @@ impl<'a> Integrator<'a> {
     /// The surface record at `face`, hit by the ray from `origin` along `direction`.
     fn surface(&self, origin: Vec3, direction: Vec3, hit: Hit, face: Face<'a>) -> Surface {
         let Face { triangle, material, front, front_cosine, uvs: uv } = face;
+        material::prefetch_surface_texels(material, self.materials, &self.scene.textures, uv);
         let geometric_normal = if front_cosine > 0.0 { front } else { -front };
         let mut shading_normal = interpolate(triangle.normals, hit.barycentric).normalize_or(front);
         let full = self.materials == Materials::Full;

@@ -1,10 +1,12 @@
 //! Materials at a surface point: texture lookups for the BSDF's parameters,
 //! emission, normal maps and cut-out opacity.
 
+use frames::Materials;
 use glam::{Vec2, Vec3, Vec4};
 use scene::{Material, NormalMap, Texture, TextureChannel, TextureRef, Wrap};
 
 use crate::bsdf::{MIN_ALPHA, Reflectance};
+use crate::memory::prefetch_lines;
 
 /// Texel index for coordinate `i` on an axis of `n` texels.
 fn wrap(i: i64, n: i64, mode: Wrap) -> u32 {
@@ -32,12 +34,23 @@ pub fn sample(texture: &Texture, uv: Vec2, modes: [Wrap; 2], nearest: bool, chan
     }
 }
 
-/// Filters whatever `fetch` reads of a texel, so that opacity tests need not
-/// decode colour.
-fn filtered<T>(texture: &Texture, uv: Vec2, modes: [Wrap; 2], nearest: bool, fetch: impl Fn(u32, u32) -> T) -> T
-where
-    T: Copy + std::ops::Mul<f32, Output = T> + std::ops::Add<Output = T>,
-{
+/// The texels a lookup reads, and how it weighs them.
+enum Footprint {
+    Nearest {
+        column: u32,
+        row: u32,
+    },
+    /// The left and right columns, the top and bottom rows, and the weights
+    /// of the right column and the bottom row.
+    Bilinear {
+        columns: [u32; 2],
+        rows: [u32; 2],
+        weights: [f32; 2],
+    },
+}
+
+/// The footprint of a lookup at `uv` (image convention: v = 0 is row 0).
+fn footprint(texture: &Texture, uv: Vec2, modes: [Wrap; 2], nearest: bool) -> Footprint {
     let (w, h) = (texture.width as i64, texture.height as i64);
     // Texel centres sit at half-integer coordinates.
     let x = uv.x * w as f32 - 0.5;
@@ -45,16 +58,59 @@ where
     let column = |tx: i64| wrap(tx, w, modes[0]);
     let row = |ty: i64| wrap(ty, h, modes[1]);
     if nearest {
-        return fetch(column(x.round() as i64), row(y.round() as i64));
+        return Footprint::Nearest { column: column(x.round() as i64), row: row(y.round() as i64) };
     }
     let (x0, y0) = (x.floor(), y.floor());
-    let (fx, fy) = (x - x0, y - y0);
-    let (left, right) = (column(x0 as i64), column(x0 as i64 + 1));
-    let (top, bottom) = (row(y0 as i64), row(y0 as i64 + 1));
-    let lerp = |a: T, b: T, t: f32| a * (1.0 - t) + b * t;
-    let upper = lerp(fetch(left, top), fetch(right, top), fx);
-    let lower = lerp(fetch(left, bottom), fetch(right, bottom), fx);
-    lerp(upper, lower, fy)
+    Footprint::Bilinear {
+        columns: [column(x0 as i64), column(x0 as i64 + 1)],
+        rows: [row(y0 as i64), row(y0 as i64 + 1)],
+        weights: [x - x0, y - y0],
+    }
+}
+
+/// Filters whatever `fetch` reads of a texel, so that opacity tests need not
+/// decode colour.
+fn filtered<T>(texture: &Texture, uv: Vec2, modes: [Wrap; 2], nearest: bool, fetch: impl Fn(u32, u32) -> T) -> T
+where
+    T: Copy + std::ops::Mul<f32, Output = T> + std::ops::Add<Output = T>,
+{
+    match footprint(texture, uv, modes, nearest) {
+        Footprint::Nearest { column, row } => fetch(column, row),
+        Footprint::Bilinear { columns: [left, right], rows: [top, bottom], weights: [fx, fy] } => {
+            let lerp = |a: T, b: T, t: f32| a * (1.0 - t) + b * t;
+            let upper = lerp(fetch(left, top), fetch(right, top), fx);
+            let lower = lerp(fetch(left, bottom), fetch(right, bottom), fx);
+            lerp(upper, lower, fy)
+        }
+    }
+}
+
+/// Starts loading the texels that the surface record's lookups at the point
+/// will read (the base colour, and with the files' materials the
+/// metallic-roughness, specular colour and normal map), so that their cache
+/// misses overlap instead of each waiting for the last: in Sponza most of a
+/// lookup's time is the wait for its texels.
+pub fn prefetch_surface_texels(material: &Material, materials: Materials, textures: &[Texture], uvs: [Vec2; 2]) {
+    let full = materials == Materials::Full;
+    let references = [
+        material.base_color_texture,
+        material.metallic_roughness_texture.filter(|_| full),
+        material.specular_color_texture.filter(|_| full),
+        material.normal_texture.map(|map| map.texture).filter(|_| full),
+    ];
+    for reference in references.into_iter().flatten() {
+        let texture = &textures[reference.index as usize];
+        match footprint(texture, transformed_uv(reference, uvs), reference.wrap, reference.nearest) {
+            Footprint::Nearest { column, row } => prefetch_lines(texture.stored(column, row)),
+            Footprint::Bilinear { columns, rows, .. } => {
+                for row in rows {
+                    for column in columns {
+                        prefetch_lines(texture.stored(column, row));
+                    }
+                }
+            }
+        }
+    }
 }
 
 /// The texel a material's reference selects, for a point with UV sets `uvs`.

@@ -12,9 +12,9 @@ use scene::Scene;
 use crate::RenderError;
 use crate::bvh::Bvh;
 use crate::camera::Camera;
-use crate::huge_pages::prefer_huge_pages;
 use crate::integrator::Integrator;
 use crate::light::Lights;
+use crate::memory::prefer_huge_pages;
 use crate::sampler::Sampler;
 
 /// What to render, apart from the scene and camera.

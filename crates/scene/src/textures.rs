@@ -81,10 +81,16 @@ impl Texture {
         Self { path, width, height, texels, has_alpha }
     }
 
+    /// One texel as stored.
+    #[inline]
+    pub fn stored(&self, x: u32, y: u32) -> &[u8; 4] {
+        &self.texels[(y * self.width + x) as usize]
+    }
+
     /// Opacity of one texel: alpha, or the first channel of images without alpha.
     #[inline]
     pub fn opacity(&self, x: u32, y: u32) -> f32 {
-        let [r, _, _, a] = self.texels[(y * self.width + x) as usize];
+        let [r, _, _, a] = *self.stored(x, y);
         (if self.has_alpha { a } else { r }) as f32 / 255.0
     }
 
@@ -97,13 +103,13 @@ impl Texture {
     /// One texel's channels as stored, scaled to [0, 1], for data textures.
     #[inline]
     pub fn raw(&self, x: u32, y: u32) -> Vec4 {
-        Vec4::from(self.texels[(y * self.width + x) as usize].map(f32::from)) / 255.0
+        Vec4::from(self.stored(x, y).map(f32::from)) / 255.0
     }
 
     /// Linear RGB and opacity of one texel.
     #[inline]
     pub fn texel(&self, x: u32, y: u32) -> Vec4 {
-        let [r, g, b, _] = self.texels[(y * self.width + x) as usize];
+        let [r, g, b, _] = *self.stored(x, y);
         let table = srgb_table();
         Vec4::new(table[r as usize], table[g as usize], table[b as usize], self.opacity(x, y))
     }

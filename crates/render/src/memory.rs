@@ -1,4 +1,6 @@
-//! Transparent huge pages for the data that rays read at random.
+//! How the data that rays read at random meets the memory system: on
+//! transparent huge pages, and loaded ahead where the address is known
+//! before the value is needed.
 //!
 //! A ray's loads (BVH nodes and leaves, the triangle it hit, texels) land
 //! anywhere in hundreds of megabytes, so with 4 KiB pages most of them miss
@@ -48,6 +50,24 @@ pub fn prefer_huge_pages<T>(items: &[T]) -> bool {
             libc::madvise(address, last - first, libc::MADV_COLLAPSE) == 0
         }
     }
+}
+
+/// Starts loading every cache line of `item` into the caches, so that the
+/// loads of several items overlap instead of each waiting in turn.
+#[inline(always)]
+pub fn prefetch_lines<T>(item: &T) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        let start = std::ptr::from_ref(item).cast::<i8>();
+        for offset in (0..size_of::<T>()).step_by(64) {
+            // SAFETY: a prefetch is a hint that never faults, and the address
+            // lies inside `item`.
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(start.wrapping_add(offset)) };
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = item;
 }
 
 #[cfg(all(test, target_os = "linux", target_env = "gnu"))]
