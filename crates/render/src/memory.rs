@@ -28,7 +28,10 @@ const HUGE_PAGE_BYTES: usize = 2 << 20;
 /// system), nothing happens. Returns whether the pages were collapsed.
 pub fn prefer_huge_pages<T>(items: &[T]) -> bool {
     #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
-    return false;
+    {
+        let _ = items;
+        return false;
+    }
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {
         let bytes = size_of_val(items);
