@@ -10,6 +10,9 @@
 //! common default), and only for memory not yet touched, while these buffers
 //! are advised after they are filled; so the advice is followed by
 //! `MADV_COLLAPSE`, which swaps the buffer's pages for huge ones at once.
+//! The collapse would go ahead even where the system's policy is `never`,
+//! which a site sets on purpose (latency, memory), so sppkit then asks for
+//! nothing.
 
 /// The size of a transparent huge page on x86-64, and of the common aarch64
 /// kernels' (4 KiB base pages).
@@ -23,9 +26,10 @@ const HUGE_PAGE_BYTES: usize = 2 << 20;
 /// so the pages at its ends are taken in as well, with the neighbours'
 /// bytes in them: at most 2 MiB a side, no more than the slice itself. The
 /// advice changes no memory's contents, whoever owns it, and parts of the
-/// range that are not mapped are skipped. Where the kernel has no huge pages
-/// for the process or cannot collapse (THP off, Linux before 6.1, another
-/// system), nothing happens. Returns whether the pages were collapsed.
+/// range that are not mapped are skipped. Where the system's policy is
+/// `never`, or the kernel cannot collapse (Linux before 6.1, no huge page
+/// free, THP disabled for the process, another system), nothing happens.
+/// Returns whether the pages were collapsed.
 pub fn prefer_huge_pages<T>(items: &[T]) -> bool {
     #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
     {
@@ -35,7 +39,7 @@ pub fn prefer_huge_pages<T>(items: &[T]) -> bool {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {
         let bytes = size_of_val(items);
-        if bytes < HUGE_PAGE_BYTES {
+        if bytes < HUGE_PAGE_BYTES || !system_allows_huge_pages() {
             return false;
         }
         let start = items.as_ptr() as usize;
@@ -71,6 +75,17 @@ pub fn prefetch_lines<T>(item: &T) {
     }
     #[cfg(not(target_arch = "x86_64"))]
     let _ = item;
+}
+
+/// Whether the system's transparent-huge-page policy is other than `never`
+/// (the selected one is in brackets: `always [madvise] never`); read once.
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+fn system_allows_huge_pages() -> bool {
+    static ALLOWS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ALLOWS.get_or_init(|| {
+        std::fs::read_to_string("/sys/kernel/mm/transparent_hugepage/enabled")
+            .is_ok_and(|policy| !policy.contains("[never]"))
+    })
 }
 
 #[cfg(all(test, target_os = "linux", target_env = "gnu"))]
