@@ -59,8 +59,10 @@ pub fn prefer_huge_pages<T>(items: &[T]) -> bool {
     }
 }
 
-/// Starts loading every cache line of `item` into the caches, so that the
-/// loads of several items overlap instead of each waiting in turn.
+/// Starts loading `item` into the caches a line at a time from its first
+/// byte, so that the loads of several items overlap instead of each waiting
+/// in turn: all of it for items aligned to a line (nodes, leaves) or lying
+/// within one (texels).
 #[inline(always)]
 pub fn prefetch_lines<T>(item: &T) {
     #[cfg(target_arch = "x86_64")]
