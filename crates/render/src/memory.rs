@@ -79,15 +79,16 @@ pub fn prefetch_lines<T>(item: &T) {
     let _ = item;
 }
 
-/// Whether the system's transparent-huge-page policy is other than `never`
-/// (the selected one is in brackets: `always [madvise] never`); read once.
+/// The system's transparent-huge-page policy, the selected one in brackets:
+/// `always [madvise] never`.
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+const THP_POLICY: &str = "/sys/kernel/mm/transparent_hugepage/enabled";
+
+/// Whether the system's policy is other than `never`; read once.
 #[cfg(all(target_os = "linux", target_env = "gnu"))]
 fn system_allows_huge_pages() -> bool {
     static ALLOWS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *ALLOWS.get_or_init(|| {
-        std::fs::read_to_string("/sys/kernel/mm/transparent_hugepage/enabled")
-            .is_ok_and(|policy| !policy.contains("[never]"))
-    })
+    *ALLOWS.get_or_init(|| std::fs::read_to_string(THP_POLICY).is_ok_and(|policy| !policy.contains("[never]")))
 }
 
 #[cfg(all(test, target_os = "linux", target_env = "gnu"))]
@@ -119,7 +120,7 @@ mod tests {
         let copy = values.clone();
         let (start, end) = (values.as_ptr() as usize, values.as_ptr() as usize + size_of_val(&values[..]));
         if !prefer_huge_pages(&values) {
-            let mode = std::fs::read_to_string("/sys/kernel/mm/transparent_hugepage/enabled").unwrap_or_default();
+            let mode = std::fs::read_to_string(THP_POLICY).unwrap_or_default();
             eprintln!("skipped: the kernel collapsed no huge pages (transparent_hugepage: {})", mode.trim());
             return;
         }
