@@ -18,6 +18,9 @@ use crate::material;
 use crate::sampler::Sampler;
 use crate::sampling::{luminance, power_heuristic};
 
+mod lockstep;
+pub use lockstep::LANES;
+
 /// What one camera sample returns: radiance and the first-hit features.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PathSample {
@@ -60,6 +63,7 @@ struct Surface {
     bsdf: Bsdf,
 }
 
+#[derive(Clone, Copy)]
 pub struct Integrator<'a> {
     pub scene: &'a Scene,
     pub bvh: &'a Bvh,
@@ -74,9 +78,7 @@ impl<'a> Integrator<'a> {
     pub fn sample(&self, origin: Vec3, direction: Vec3, sampler: &mut Sampler) -> PathSample {
         let (first, vertex) = self.first_vertex(origin, direction);
         let Some((mut surface, emitted)) = vertex else {
-            // The camera sees the environment directly: no other strategy finds it.
-            let radiance = self.lights.escaped(direction, -direction).iter().map(|(l, _)| *l).sum();
-            return PathSample { radiance, ..first };
+            return PathSample { radiance: self.seen_environment(direction), ..first };
         };
         // Emitters seen by the camera count fully.
         let mut radiance = emitted;
@@ -136,6 +138,11 @@ impl<'a> Integrator<'a> {
             surface = self.surface(origin, to_next, hit, face);
         }
         PathSample { radiance, rays, ..first }
+    }
+
+    /// What a camera ray that escapes the scene sees: no other strategy finds it.
+    fn seen_environment(&self, direction: Vec3) -> Vec3 {
+        self.lights.escaped(direction, -direction).iter().map(|(l, _)| *l).sum()
     }
 
     /// The first-hit features of the ray from `origin` along `direction`, with

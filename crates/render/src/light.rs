@@ -30,11 +30,11 @@ pub struct LightSample {
     pub is_delta: bool,
 }
 
-struct EmissiveTriangle {
-    triangle: u32,
-    area: f32,
+pub struct EmissiveTriangle {
+    pub triangle: u32,
+    pub area: f32,
     /// Unit geometric normal of the emitting (front) side.
-    normal: Vec3,
+    pub normal: Vec3,
     /// The material's emission factor: what light selection weighs by (the
     /// emission texture, if any, modulates each sample's radiance).
     emission: Vec3,
@@ -128,6 +128,11 @@ impl Lights {
         !self.triangles.is_empty()
     }
 
+    /// Whether every emitter is a triangle: no sun, sky or punctual light.
+    pub fn has_only_triangles(&self) -> bool {
+        self.sun.is_none() && self.sky.is_none() && self.punctual.is_empty()
+    }
+
     pub fn is_empty(&self) -> bool {
         self.empty
     }
@@ -143,14 +148,7 @@ impl Lights {
     /// Samples a direction towards an emitter as seen from `point`, whose
     /// surface has the unit shading normal `normal`.
     pub fn sample(&self, scene: &Scene, point: Vec3, normal: Vec3, choice: f32, u: [f32; 2]) -> Option<LightSample> {
-        if self.is_empty() {
-            return None;
-        }
-        let index = self.cumulative.partition_point(|&c| c <= choice).min(self.selection.len() - 1);
-        let probability = self.selection[index];
-        if probability == 0.0 {
-            return None;
-        }
+        let (index, probability) = self.choose(choice)?;
         if index == self.sun_index() {
             let sun = self.sun?;
             let direction = sample_cone(sun.direction, sun.one_minus_cos_half_angle, u);
@@ -205,6 +203,23 @@ impl Lights {
             emitter_normal: emitter.normal * front_cosine.signum(),
             is_delta: false,
         })
+    }
+
+    /// The emitter that [`Self::sample`] samples for `choice`, and the
+    /// probability of choosing it; `None` where it samples none.
+    fn choose(&self, choice: f32) -> Option<(usize, f32)> {
+        if self.is_empty() {
+            return None;
+        }
+        let index = self.cumulative.partition_point(|&c| c <= choice).min(self.selection.len() - 1);
+        let probability = self.selection[index];
+        (probability != 0.0).then_some((index, probability))
+    }
+
+    /// The emissive triangle that [`Self::sample`] samples for `choice`, and
+    /// the probability of choosing it; `None` where it samples no triangle.
+    pub fn chosen_triangle(&self, choice: f32) -> Option<(&EmissiveTriangle, f32)> {
+        self.choose(choice).and_then(|(index, probability)| Some((self.triangles.get(index)?, probability)))
     }
 
     fn sample_punctual(&self, light: &PunctualLight, point: Vec3, probability: f32) -> Option<LightSample> {

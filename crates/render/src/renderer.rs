@@ -12,7 +12,7 @@ use scene::Scene;
 use crate::RenderError;
 use crate::bvh::Bvh;
 use crate::camera::Camera;
-use crate::integrator::Integrator;
+use crate::integrator::{Integrator, LANES, PathSample};
 use crate::light::Lights;
 use crate::memory::prefer_huge_pages;
 use crate::sampler::Sampler;
@@ -116,12 +116,8 @@ impl<'a> Renderer<'a> {
         let rendered: Vec<(Vec<PixelSums>, (u32, u32))> = tiles
             .par_iter()
             .map(|&(x0, y0)| {
-                let mut pixels = Vec::with_capacity((TILE * TILE) as usize);
-                for y in y0..(y0 + TILE).min(height) {
-                    for x in x0..(x0 + TILE).min(width) {
-                        pixels.push(render_pixel(&integrator, camera, frame_number, settings, x, y));
-                    }
-                }
+                let tile = Tile { x0, y0, x1: (x0 + TILE).min(width), y1: (y0 + TILE).min(height) };
+                let pixels = render_tile(&integrator, camera, frame_number, settings, tile);
                 paths_done.fetch_add(pixels.len() as u64 * settings.spp as u64, Ordering::Relaxed);
                 (pixels, (x0, y0))
             })
@@ -158,6 +154,7 @@ impl<'a> Renderer<'a> {
 }
 
 /// Sums over one pixel's samples.
+#[derive(Default)]
 struct PixelSums {
     /// In f64: thousands of samples of high dynamic range would lose digits in f32.
     radiance: DVec3,
@@ -169,46 +166,112 @@ struct PixelSums {
     rays: u64,
 }
 
-fn render_pixel(
+impl PixelSums {
+    fn add(&mut self, sample: &PathSample) {
+        if sample.radiance.is_finite() {
+            self.radiance += sample.radiance.as_dvec3();
+        } else {
+            self.nonfinite += 1;
+        }
+        self.albedo += sample.albedo;
+        self.rays += u64::from(sample.rays);
+        self.normal += sample.normal;
+        if let Some(depth) = sample.depth {
+            self.depth += depth;
+            self.hits += 1;
+        }
+    }
+}
+
+/// The pixels from (x0, y0) up to, not including, (x1, y1).
+#[derive(Clone, Copy)]
+struct Tile {
+    x0: u32,
+    y0: u32,
+    x1: u32,
+    y1: u32,
+}
+
+/// The sums of a tile's pixels, row by row. The tile's samples are traced
+/// [`LANES`] at a time in pixel and sample order, so that each pixel's sums
+/// add its samples in the order of their index.
+fn render_tile(
     integrator: &Integrator,
     camera: &Camera,
     frame: u32,
     settings: &RenderSettings,
-    x: u32,
-    y: u32,
-) -> PixelSums {
-    let pixel = y as u64 * settings.width as u64 + x as u64;
-    let mut sums = PixelSums {
-        radiance: DVec3::ZERO,
-        albedo: Vec3::ZERO,
-        normal: Vec3::ZERO,
-        depth: 0.0,
-        hits: 0,
-        nonfinite: 0,
-        rays: 0,
+    tile: Tile,
+) -> Vec<PixelSums> {
+    let mut pixels: Vec<PixelSums> =
+        (0..(tile.x1 - tile.x0) * (tile.y1 - tile.y0)).map(|_| PixelSums::default()).collect();
+    let mut batch = Batch {
+        slots: Vec::with_capacity(LANES),
+        directions: Vec::with_capacity(LANES),
+        samplers: Vec::with_capacity(LANES),
     };
-    for sample_index in 0..settings.spp {
-        let mut sampler = Sampler::new(settings.seed, frame, pixel, sample_index);
-        // Box filter: a uniform position inside the pixel.
-        let [jx, jy] = sampler.next_2d();
-        let direction = camera.direction(x as f32 + jx, y as f32 + jy);
-        let sample = if settings.aovs_only {
-            integrator.first_hit(camera.position, direction)
-        } else {
-            integrator.sample(camera.position, direction, &mut sampler)
-        };
-        if sample.radiance.is_finite() {
-            sums.radiance += sample.radiance.as_dvec3();
-        } else {
-            sums.nonfinite += 1;
-        }
-        sums.albedo += sample.albedo;
-        sums.rays += u64::from(sample.rays);
-        sums.normal += sample.normal;
-        if let Some(depth) = sample.depth {
-            sums.depth += depth;
-            sums.hits += 1;
+    let mode = if settings.aovs_only {
+        Tracing::FirstHits
+    } else if integrator.traces_in_lockstep() {
+        Tracing::Lockstep
+    } else {
+        Tracing::OnePath
+    };
+    let coordinates = (tile.y0..tile.y1).flat_map(|y| (tile.x0..tile.x1).map(move |x| (x, y)));
+    for (slot, (x, y)) in coordinates.enumerate() {
+        let pixel = y as u64 * settings.width as u64 + x as u64;
+        for sample_index in 0..settings.spp {
+            let mut sampler = Sampler::new(settings.seed, frame, pixel, sample_index);
+            // Box filter: a uniform position inside the pixel.
+            let [jx, jy] = sampler.next_2d();
+            batch.slots.push(slot);
+            batch.directions.push(camera.direction(x as f32 + jx, y as f32 + jy));
+            batch.samplers.push(sampler);
+            if batch.slots.len() == LANES {
+                batch.trace(integrator, camera.position, mode, &mut pixels);
+            }
         }
     }
-    sums
+    batch.trace(integrator, camera.position, mode, &mut pixels);
+    pixels
+}
+
+/// How a batch's camera samples are traced.
+#[derive(Clone, Copy)]
+enum Tracing {
+    /// Only to their first hits, for the feature buffers.
+    FirstHits,
+    /// Eight paths at a time ([`Integrator::sample_lanes`]).
+    Lockstep,
+    OnePath,
+}
+
+/// Camera samples waiting to be traced together, with the pixel slot each belongs to.
+struct Batch {
+    slots: Vec<usize>,
+    directions: Vec<Vec3>,
+    samplers: Vec<Sampler>,
+}
+
+impl Batch {
+    /// Traces the waiting samples into their pixels' sums and empties the batch.
+    fn trace(&mut self, integrator: &Integrator, origin: Vec3, mode: Tracing, pixels: &mut [PixelSums]) {
+        let samples = match mode {
+            Tracing::FirstHits => {
+                self.directions.iter().map(|&direction| integrator.first_hit(origin, direction)).collect()
+            }
+            Tracing::Lockstep => integrator.sample_lanes(origin, &self.directions, &mut self.samplers),
+            Tracing::OnePath => self
+                .directions
+                .iter()
+                .zip(&mut self.samplers)
+                .map(|(&direction, sampler)| integrator.sample(origin, direction, sampler))
+                .collect(),
+        };
+        for (slot, sample) in self.slots.iter().zip(&samples) {
+            pixels[*slot].add(sample);
+        }
+        self.slots.clear();
+        self.directions.clear();
+        self.samplers.clear();
+    }
 }

@@ -1,0 +1,557 @@
+//! Eight paths at a time, for scenes of Lambertian surfaces lit by emissive
+//! triangles: each stage of a path (surface records, the light sample and
+//! its shadow ray's ends, the BSDF sample, MIS) computed for eight samples at
+//! once on SIMD lanes, in structure-of-arrays form; traversal, the sampler's
+//! hashes and texture lookups lane by lane. Every 8-wide function does the
+//! operations of its one-path counterpart in [`Integrator::sample`] in the
+//! same order, with no fused multiply-adds, so each lane gets the bits that
+//! function gives its sample (a test compares them). Other scenes take
+//! [`Integrator::sample`] one path at a time: a lane that needs a branch the
+//! others do not (a glossy lobe, the sun) would run the one-path code on
+//! its own, and per-lane calls into it cost more than the lanes gain
+//! (docs/DESIGN.md).
+
+use std::f32::consts::{FRAC_1_PI, TAU};
+use std::ops::{Add, Mul, Sub};
+
+use frames::Materials;
+use glam::{Vec2, Vec3};
+use wide::{CmpEq, CmpGt, CmpLt, f32x8};
+
+use super::{Integrator, PathSample};
+use crate::bvh::{Hit, interpolate};
+use crate::material;
+use crate::sampler::Sampler;
+use crate::sampling::{luminance, power_heuristic};
+
+/// Paths traced side by side.
+pub const LANES: usize = 8;
+
+impl Integrator<'_> {
+    /// Whether [`Self::sample_lanes`] traces this scene: every surface
+    /// Lambertian with no normal map, and every light an emissive triangle.
+    pub fn traces_in_lockstep(&self) -> bool {
+        let diffuse = self.materials == Materials::Diffuse;
+        self.lights.has_emissive_triangles()
+            && self.lights.has_only_triangles()
+            && self.scene.materials.iter().all(|m| diffuse || (m.is_lambertian() && m.normal_texture.is_none()))
+    }
+
+    /// [`Self::sample`] for up to [`LANES`] rays from `origin`, each with its
+    /// own sampler, in a scene that [`Self::traces_in_lockstep`]: the same
+    /// samples, bit for bit.
+    pub fn sample_lanes(&self, origin: Vec3, directions: &[Vec3], samplers: &mut [Sampler]) -> Vec<PathSample> {
+        debug_assert!(self.traces_in_lockstep());
+        assert!(directions.len() <= LANES && directions.len() == samplers.len());
+        let mut rays = [1u32; LANES];
+        let ray_directions = Vec3x8::gather(|lane| directions.get(lane).copied().unwrap_or(Vec3::Z));
+        let hits: [Option<Hit>; LANES] = std::array::from_fn(|lane| {
+            let &direction = directions.get(lane)?;
+            self.bvh.closest_hit(self.scene, origin, direction, f32::INFINITY)
+        });
+        let origins = Vec3x8::splat(origin);
+        let faces = self.faces(ray_directions, &hits);
+        let mut surfaces = self.surfaces(origins, ray_directions, &hits, &faces);
+        let mut live = lanes_where(|lane| hits[lane].is_some());
+        let emitted = Vec3x8::gather(|lane| faces.emitted(self, lane, &hits));
+        let mut samples: Vec<PathSample> = (0..directions.len())
+            .map(|lane| match hits[lane] {
+                None => PathSample {
+                    radiance: self.seen_environment(directions[lane]),
+                    albedo: Vec3::ONE,
+                    normal: -directions[lane],
+                    depth: None,
+                    rays: 1,
+                },
+                Some(hit) => PathSample {
+                    radiance: Vec3::ZERO,
+                    albedo: if emitted.lane(lane).max_element() > 0.0 {
+                        Vec3::ONE
+                    } else {
+                        surfaces.base_color.lane(lane)
+                    },
+                    normal: surfaces.normal.lane(lane),
+                    depth: Some(hit.distance),
+                    rays: 1,
+                },
+            })
+            .collect();
+        // Emitters seen by the camera count fully.
+        let mut radiance = emitted;
+        let mut throughput = Vec3x8::splat(Vec3::ONE);
+
+        for bounce in 0..=self.max_bounces {
+            if live == 0 {
+                break;
+            }
+            let draws: [[f32; 3]; LANES] = std::array::from_fn(|lane| {
+                if live & 1 << lane == 0 {
+                    return [0.0; 3];
+                }
+                let sampler = &mut samplers[lane];
+                [sampler.next_1d(), sampler.next_1d(), sampler.next_1d()]
+            });
+            let direct = self.direct_light_lanes(&surfaces, draws, live, &mut rays);
+            radiance = radiance + throughput * direct;
+
+            let bsdf_draws: [[f32; 2]; LANES] =
+                std::array::from_fn(|lane| if live & 1 << lane == 0 { [0.0; 2] } else { samplers[lane].next_2d() });
+            let bsdf = cosine_hemisphere_samples(surfaces.normal, bsdf_draws);
+            live &= bsdf.cosine.cmp_gt(f32x8::ZERO).move_mask() as u32;
+            live &= bsdf.direction.dot(surfaces.geometric_normal).cmp_gt(f32x8::ZERO).move_mask() as u32;
+            let bsdf_pdf = bsdf.cosine * FRAC_1_PI;
+            throughput = throughput.select(live, throughput * surfaces.base_color);
+            live &= !throughput.all_zero();
+            let origins = offset_lanes(surfaces.point, surfaces.geometric_normal);
+            let hits: [Option<Hit>; LANES] = std::array::from_fn(|lane| {
+                if live & 1 << lane == 0 {
+                    return None;
+                }
+                rays[lane] += 1;
+                self.bvh.closest_hit(self.scene, origins.lane(lane), bsdf.direction.lane(lane), f32::INFINITY)
+            });
+            // Rays that leave the scene see nothing: it has no sun or sky.
+            live &= lanes_where(|lane| hits[lane].is_some());
+            let faces = self.faces(bsdf.direction, &hits);
+            for lane in (0..LANES).filter(|&lane| live & 1 << lane != 0) {
+                let Some(hit) = hits[lane] else { continue };
+                if faces.emits(self, lane, &hits) {
+                    let emitted = faces.emitted(self, lane, &hits);
+                    let front_cosine = faces.front_cosine.lane(lane);
+                    let light_pdf = self.lights.triangle_pdf(hit.triangle, hit.distance, front_cosine.abs());
+                    let weight = power_heuristic(bsdf_pdf.lane(lane), light_pdf);
+                    let gathered = radiance.lane(lane) + throughput.lane(lane) * emitted * weight;
+                    radiance.set_lane(lane, gathered);
+                }
+            }
+            if bounce == self.max_bounces {
+                break;
+            }
+            surfaces = self.surfaces(origins, bsdf.direction, &hits, &faces);
+        }
+        for (lane, sample) in samples.iter_mut().enumerate() {
+            if sample.depth.is_some() {
+                sample.radiance = radiance.lane(lane);
+            }
+            sample.rays = rays[lane];
+        }
+        samples
+    }
+
+    /// The faces the rays along `directions` hit, where they hit one.
+    fn faces(&self, directions: Vec3x8, hits: &[Option<Hit>; LANES]) -> FaceLanes {
+        let corner = |index: usize| {
+            Vec3x8::gather(|lane| {
+                hits[lane].map_or(Vec3::ZERO, |hit| self.scene.triangles[hit.triangle as usize].positions[index])
+            })
+        };
+        let (p0, p1, p2) = (corner(0), corner(1), corner(2));
+        let front = (p1 - p0).cross(p2 - p0).normalize();
+        FaceLanes { front_cosine: negate(directions.dot(front)), front }
+    }
+
+    /// The surface records of the faces that rays from `origins` along
+    /// `directions` hit: [`Integrator::surface`] for a Lambertian surface.
+    fn surfaces(
+        &self,
+        origins: Vec3x8,
+        directions: Vec3x8,
+        hits: &[Option<Hit>; LANES],
+        faces: &FaceLanes,
+    ) -> SurfaceLanes {
+        let triangle = |lane: usize| hits[lane].map(|hit| &self.scene.triangles[hit.triangle as usize]);
+        let b1 = f32x8::from(std::array::from_fn(|lane| hits[lane].map_or(0.0, |hit| hit.barycentric.x)));
+        let b2 = f32x8::from(std::array::from_fn(|lane| hits[lane].map_or(0.0, |hit| hit.barycentric.y)));
+        let distance = f32x8::from(std::array::from_fn(|lane| hits[lane].map_or(0.0, |hit| hit.distance)));
+        let normal = |index: usize| Vec3x8::gather(|lane| triangle(lane).map_or(Vec3::Z, |t| t.normals[index]));
+        let front = faces.front;
+        let geometric_normal =
+            front.select(faces.front_cosine.cmp_gt(f32x8::ZERO).move_mask() as u32 ^ 0xff, front.negate());
+        let interpolated = normal(0) * (f32x8::ONE - b1 - b2) + normal(1) * b1 + normal(2) * b2;
+        let shading_normal = interpolated.normalize_or(front);
+        let below = shading_normal.dot(geometric_normal).cmp_lt(f32x8::ZERO).move_mask() as u32;
+        let shading_normal = shading_normal.select(below, shading_normal.negate());
+        let textured = |lane: usize| {
+            let hit = hits[lane]?;
+            let triangle = &self.scene.triangles[hit.triangle as usize];
+            let material = &self.scene.materials[triangle.material as usize];
+            Some((material, triangle.uvs.map(|set| interpolate(set, hit.barycentric))))
+        };
+        // Every lane's texel loads start before the first lookup waits for its own.
+        for (material, uvs) in (0..LANES).filter_map(textured) {
+            material::prefetch_surface_texels(material, self.materials, &self.scene.textures, uvs);
+        }
+        let base_color = Vec3x8::gather(|lane| {
+            textured(lane)
+                .map_or(Vec3::ZERO, |(material, uvs)| material::base_color(material, &self.scene.textures, uvs))
+        });
+        SurfaceLanes { point: origins + directions * distance, geometric_normal, normal: shading_normal, base_color }
+    }
+
+    /// One light sample at each live lane's surface from its three uniform
+    /// numbers: [`Integrator::direct_light`](super::Integrator) at a Lambertian surface lit by
+    /// emissive triangles. `rays` counts each lane's shadow ray.
+    fn direct_light_lanes(
+        &self,
+        surfaces: &SurfaceLanes,
+        draws: [[f32; 3]; LANES],
+        live: u32,
+        rays: &mut [u32; LANES],
+    ) -> Vec3x8 {
+        let chosen: [Option<_>; LANES] = std::array::from_fn(|lane| {
+            (live & 1 << lane != 0).then(|| self.lights.chosen_triangle(draws[lane][0])).flatten()
+        });
+        let triangle = |lane: usize| chosen[lane].map(|(emitter, _)| &self.scene.triangles[emitter.triangle as usize]);
+        let vertex = |corner: usize| Vec3x8::gather(|lane| triangle(lane).map_or(Vec3::ZERO, |t| t.positions[corner]));
+        let scalar =
+            |value: &dyn Fn(usize) -> Option<f32>| f32x8::from(std::array::from_fn(|lane| value(lane).unwrap_or(1.0)));
+        let g = TriangleLightGeometry::new(TriangleLightInputs {
+            point: surfaces.point,
+            geometric_normal: surfaces.geometric_normal,
+            bsdf_normal: surfaces.normal,
+            base_color: surfaces.base_color,
+            corners: [vertex(0), vertex(1), vertex(2)],
+            emitter_normal: Vec3x8::gather(|lane| chosen[lane].map_or(Vec3::Z, |(emitter, _)| emitter.normal)),
+            area: scalar(&|lane| chosen[lane].map(|(emitter, _)| emitter.area)),
+            probability: scalar(&|lane| chosen[lane].map(|(_, probability)| probability)),
+            u: [scalar(&|lane| Some(draws[lane][1])), scalar(&|lane| Some(draws[lane][2]))],
+        });
+        Vec3x8::gather(|lane| {
+            let Some(triangle) = triangle(lane) else { return Vec3::ZERO };
+            let scene = self.scene;
+            let material = &scene.materials[triangle.material as usize];
+            if g.distance.lane(lane) == 0.0 || !material.emits_towards(g.front_cosine.lane(lane)) {
+                return Vec3::ZERO;
+            }
+            let barycentric = Vec2::new(g.b1.lane(lane), g.b2.lane(lane));
+            let uvs = triangle.uvs.map(|set| interpolate(set, barycentric));
+            let radiance = material::emission(material, &scene.textures, uvs);
+            if g.geometric_cosine.lane(lane) <= 0.0 || g.cosine.lane(lane) <= 0.0 || luminance(radiance) <= 0.0 {
+                return Vec3::ZERO;
+            }
+            if g.f.lane(lane) == Vec3::ZERO {
+                return Vec3::ZERO;
+            }
+            rays[lane] += 1;
+            let (origin, direction) = (g.shadow_origin.lane(lane), g.shadow_direction.lane(lane));
+            if self.bvh.occluded(scene, origin, direction, g.shadow_length.lane(lane)) {
+                return Vec3::ZERO;
+            }
+            g.f_cosine.lane(lane) * radiance * g.weight_over_pdf.lane(lane)
+        })
+    }
+}
+
+/// The set bits of lanes where `condition` holds.
+fn lanes_where(condition: impl Fn(usize) -> bool) -> u32 {
+    (0..LANES).filter(|&lane| condition(lane)).fold(0, |bits, lane| bits | 1 << lane)
+}
+
+/// The faces rays hit, 8-wide.
+struct FaceLanes {
+    /// Unit geometric normal of the front (counter-clockwise) side.
+    front: Vec3x8,
+    /// Cosine between the ray and `front`, positive when the front was hit.
+    front_cosine: f32x8,
+}
+
+impl FaceLanes {
+    /// Whether `lane`'s face emits towards its ray.
+    fn emits(&self, integrator: &Integrator, lane: usize, hits: &[Option<Hit>; LANES]) -> bool {
+        hits[lane].is_some_and(|hit| {
+            let triangle = &integrator.scene.triangles[hit.triangle as usize];
+            integrator.scene.materials[triangle.material as usize].emits_towards(self.front_cosine.lane(lane))
+        })
+    }
+
+    /// The light `lane`'s face emits towards its ray: [`Integrator::emitted`].
+    fn emitted(&self, integrator: &Integrator, lane: usize, hits: &[Option<Hit>; LANES]) -> Vec3 {
+        if !self.emits(integrator, lane, hits) {
+            return Vec3::ZERO;
+        }
+        let hit = hits[lane].expect("a face that emits was hit");
+        let triangle = &integrator.scene.triangles[hit.triangle as usize];
+        let material = &integrator.scene.materials[triangle.material as usize];
+        let uvs = triangle.uvs.map(|set| interpolate(set, hit.barycentric));
+        material::emission(material, &integrator.scene.textures, uvs)
+    }
+}
+
+/// Lambertian surface records, 8-wide.
+struct SurfaceLanes {
+    point: Vec3x8,
+    /// Unit geometric normal on the side the ray came from.
+    geometric_normal: Vec3x8,
+    /// Unit shading normal, the BSDF's, in the same hemisphere.
+    normal: Vec3x8,
+    base_color: Vec3x8,
+}
+
+/// What the 8-wide part of a triangle light sample reads, lane by lane.
+struct TriangleLightInputs {
+    point: Vec3x8,
+    geometric_normal: Vec3x8,
+    bsdf_normal: Vec3x8,
+    base_color: Vec3x8,
+    corners: [Vec3x8; 3],
+    /// The emitting side's unit normal.
+    emitter_normal: Vec3x8,
+    area: f32x8,
+    /// The probability of choosing the triangle.
+    probability: f32x8,
+    u: [f32x8; 2],
+}
+
+/// [`crate::light::Lights::sample`]'s triangle branch and
+/// [`Integrator::direct_light`]'s arithmetic for a Lambertian surface, 8-wide.
+struct TriangleLightGeometry {
+    b1: f32x8,
+    b2: f32x8,
+    distance: f32x8,
+    front_cosine: f32x8,
+    /// Cosine of the light's direction with the BSDF's normal, and with the
+    /// geometric normal.
+    cosine: f32x8,
+    geometric_cosine: f32x8,
+    f: Vec3x8,
+    f_cosine: Vec3x8,
+    /// The power heuristic's weight over the light sample's density.
+    weight_over_pdf: f32x8,
+    shadow_origin: Vec3x8,
+    shadow_direction: Vec3x8,
+    shadow_length: f32x8,
+}
+
+impl TriangleLightGeometry {
+    fn new(inputs: TriangleLightInputs) -> Self {
+        let TriangleLightInputs {
+            point,
+            geometric_normal,
+            bsdf_normal,
+            base_color,
+            corners: [p0, p1, p2],
+            emitter_normal,
+            area,
+            probability,
+            u,
+        } = inputs;
+        let one = f32x8::ONE;
+        let root = u[0].sqrt();
+        let (b1, b2) = (one - root, u[1] * root);
+        let target = p0 * (one - b1 - b2) + p1 * b1 + p2 * b2;
+        let to_target = target - point;
+        let distance = to_target.length();
+        let direction = to_target / distance;
+        let front_cosine = negate(direction.dot(emitter_normal));
+        let cos_light = front_cosine.abs();
+        let pdf = probability * distance * distance / (area * cos_light);
+        let facing_emitter_normal = emitter_normal * f32x8::ONE.copysign(front_cosine);
+        let cosine = direction.dot(bsdf_normal);
+        let f = base_color * f32x8::splat(FRAC_1_PI);
+        let bsdf_pdf = cosine * FRAC_1_PI;
+        let shadow_origin = offset_lanes(point, geometric_normal);
+        let shadow_target = offset_lanes(point + direction * distance, facing_emitter_normal);
+        let shadow = shadow_target - shadow_origin;
+        let shadow_length = shadow.length();
+        Self {
+            b1,
+            b2,
+            distance,
+            front_cosine,
+            cosine,
+            geometric_cosine: direction.dot(geometric_normal),
+            f,
+            f_cosine: f * cosine,
+            weight_over_pdf: power_heuristic_lanes(pdf, bsdf_pdf) / pdf,
+            shadow_origin,
+            shadow_direction: shadow / shadow_length,
+            shadow_length: shadow_length * (1.0 - 1e-4),
+        }
+    }
+}
+
+/// Lambertian BSDF samples, 8-wide: [`crate::sampling::sample_cosine_hemisphere`]
+/// about each lane's normal, with its cosine.
+struct CosineSamples {
+    direction: Vec3x8,
+    cosine: f32x8,
+}
+
+fn cosine_hemisphere_samples(normal: Vec3x8, u: [[f32; 2]; LANES]) -> CosineSamples {
+    let u0 = f32x8::from(u.map(|u| u[0]));
+    let u1 = f32x8::from(u.map(|u| u[1]));
+    let radius = u0.sqrt();
+    let phi = (f32x8::splat(TAU) * u1).to_array();
+    // sin and cos lane by lane: libm's, as the scalar sample takes them.
+    let cos = f32x8::from(phi.map(f32::cos));
+    let sin = f32x8::from(phi.map(f32::sin));
+    let (t, b) = basis_lanes(normal);
+    let z = (f32x8::ONE - u0).max(f32x8::ZERO).sqrt();
+    let direction = (t * (radius * cos) + b * (radius * sin) + normal * z).normalize();
+    CosineSamples { direction, cosine: direction.dot(normal) }
+}
+
+/// [`crate::sampling::basis`], 8-wide.
+fn basis_lanes(n: Vec3x8) -> (Vec3x8, Vec3x8) {
+    let one = f32x8::ONE;
+    let sign = one.copysign(n.z);
+    let a = f32x8::splat(-1.0) / (sign + n.z);
+    let b = n.x * n.y * a;
+    (
+        Vec3x8 { x: one + sign * n.x * n.x * a, y: sign * b, z: negate(sign) * n.x },
+        Vec3x8 { x: b, y: sign + n.y * n.y * a, z: negate(n.y) },
+    )
+}
+
+/// [`crate::sampling::power_heuristic`], 8-wide.
+fn power_heuristic_lanes(pdf: f32x8, other_pdf: f32x8) -> f32x8 {
+    let (a, b) = (pdf * pdf, other_pdf * other_pdf);
+    let sum = a + b;
+    sum.cmp_gt(f32x8::ZERO).blend(a / sum, f32x8::ZERO)
+}
+
+/// [`super::offset`], 8-wide.
+fn offset_lanes(point: Vec3x8, normal: Vec3x8) -> Vec3x8 {
+    let largest = point.x.abs().max(point.y.abs().max(point.z.abs()));
+    point + normal * (f32x8::splat(2e-5) * (f32x8::ONE + largest))
+}
+
+/// `-value`: flips the sign bit, as scalar negation does (0 - value would
+/// give +0 for +0).
+fn negate(value: f32x8) -> f32x8 {
+    value ^ f32x8::splat(-0.0)
+}
+
+/// Eight 3-vectors, one a lane, each coordinate in a SIMD register.
+#[derive(Clone, Copy, Debug)]
+struct Vec3x8 {
+    x: f32x8,
+    y: f32x8,
+    z: f32x8,
+}
+
+impl Vec3x8 {
+    fn gather(value: impl FnMut(usize) -> Vec3) -> Self {
+        let values: [Vec3; LANES] = std::array::from_fn(value);
+        Self {
+            x: f32x8::from(values.map(|v| v.x)),
+            y: f32x8::from(values.map(|v| v.y)),
+            z: f32x8::from(values.map(|v| v.z)),
+        }
+    }
+
+    fn splat(value: Vec3) -> Self {
+        Self { x: f32x8::splat(value.x), y: f32x8::splat(value.y), z: f32x8::splat(value.z) }
+    }
+
+    fn lane(&self, lane: usize) -> Vec3 {
+        Vec3::new(self.x.lane(lane), self.y.lane(lane), self.z.lane(lane))
+    }
+
+    fn set_lane(&mut self, lane: usize, value: Vec3) {
+        self.x.as_array_mut()[lane] = value.x;
+        self.y.as_array_mut()[lane] = value.y;
+        self.z.as_array_mut()[lane] = value.z;
+    }
+
+    /// `other` in the lanes whose bit is set in `lanes`, `self` elsewhere.
+    fn select(self, lanes: u32, other: Self) -> Self {
+        let mask =
+            f32x8::from(std::array::from_fn(
+                |lane| if lanes & 1 << lane != 0 { f32::from_bits(u32::MAX) } else { 0.0 },
+            ));
+        Self { x: mask.blend(other.x, self.x), y: mask.blend(other.y, self.y), z: mask.blend(other.z, self.z) }
+    }
+
+    /// The bits of the lanes whose three coordinates are all zero.
+    fn all_zero(self) -> u32 {
+        let zero = f32x8::ZERO;
+        (self.x.cmp_eq(zero) & self.y.cmp_eq(zero) & self.z.cmp_eq(zero)).move_mask() as u32
+    }
+
+    fn negate(self) -> Self {
+        Self { x: negate(self.x), y: negate(self.y), z: negate(self.z) }
+    }
+
+    /// glam's `Vec3::cross`.
+    fn cross(self, other: Self) -> Self {
+        Self {
+            x: self.y * other.z - other.y * self.z,
+            y: self.z * other.x - other.z * self.x,
+            z: self.x * other.y - other.x * self.y,
+        }
+    }
+
+    /// glam's `Vec3::dot`: the products summed in the same order.
+    fn dot(self, other: Self) -> f32x8 {
+        self.x * other.x + self.y * other.y + self.z * other.z
+    }
+
+    fn length(self) -> f32x8 {
+        self.dot(self).sqrt()
+    }
+
+    /// glam's `Vec3::normalize`: times the reciprocal of the length.
+    fn normalize(self) -> Self {
+        self * (f32x8::ONE / self.length())
+    }
+
+    /// glam's `Vec3::normalize_or`: `fallback` where the reciprocal of the
+    /// length is not finite and positive.
+    fn normalize_or(self, fallback: Self) -> Self {
+        let reciprocal = f32x8::ONE / self.length();
+        let usable = reciprocal.is_finite() & reciprocal.cmp_gt(f32x8::ZERO);
+        let normalized = self * reciprocal;
+        Self {
+            x: usable.blend(normalized.x, fallback.x),
+            y: usable.blend(normalized.y, fallback.y),
+            z: usable.blend(normalized.z, fallback.z),
+        }
+    }
+}
+
+impl Add for Vec3x8 {
+    type Output = Self;
+    fn add(self, other: Self) -> Self {
+        Self { x: self.x + other.x, y: self.y + other.y, z: self.z + other.z }
+    }
+}
+
+impl Sub for Vec3x8 {
+    type Output = Self;
+    fn sub(self, other: Self) -> Self {
+        Self { x: self.x - other.x, y: self.y - other.y, z: self.z - other.z }
+    }
+}
+
+impl Mul for Vec3x8 {
+    type Output = Self;
+    fn mul(self, other: Self) -> Self {
+        Self { x: self.x * other.x, y: self.y * other.y, z: self.z * other.z }
+    }
+}
+
+impl Mul<f32x8> for Vec3x8 {
+    type Output = Self;
+    fn mul(self, scale: f32x8) -> Self {
+        Self { x: self.x * scale, y: self.y * scale, z: self.z * scale }
+    }
+}
+
+impl std::ops::Div<f32x8> for Vec3x8 {
+    type Output = Self;
+    fn div(self, divisor: f32x8) -> Self {
+        Self { x: self.x / divisor, y: self.y / divisor, z: self.z / divisor }
+    }
+}
+
+/// One lane of an `f32x8`.
+trait Lane {
+    fn lane(&self, lane: usize) -> f32;
+}
+
+impl Lane for f32x8 {
+    fn lane(&self, lane: usize) -> f32 {
+        self.as_array_ref()[lane]
+    }
+}

@@ -1,0 +1,151 @@
+//! Eight paths at a time give each sample the bits of one path at a time:
+//! radiance, features and ray counts, for full and part-filled batches.
+
+use std::path::{Path, PathBuf};
+
+use frames::Materials;
+use glam::{Vec2, Vec3};
+use render::Renderer;
+use render::camera::Camera;
+use render::integrator::{Integrator, LANES, PathSample};
+use render::sampler::Sampler;
+use scene::{Environment, Material, Scene, Triangle};
+
+/// Every bit of a sample, so that -0 and NaN count as themselves.
+fn bits(sample: &PathSample) -> Vec<u32> {
+    let vectors = [sample.radiance, sample.albedo, sample.normal];
+    let mut bits: Vec<u32> = vectors.iter().flat_map(|v| v.to_array()).map(f32::to_bits).collect();
+    bits.push(sample.depth.map_or(u32::MAX, f32::to_bits));
+    bits.push(sample.rays);
+    bits
+}
+
+/// Traces `rays` camera samples through `integrator` both ways, in batches
+/// of `batch` lanes, and compares every sample's bits; returns how many
+/// samples saw light, so that a test can check it compared paths that did.
+fn compare(integrator: &Integrator, camera: &Camera, size: u32, rays: u32, batch: usize) -> usize {
+    let mut lit = 0;
+    let jobs: Vec<(Vec3, Sampler)> = (0..rays)
+        .map(|index| {
+            let pixel = u64::from(index % (size * size));
+            let mut sampler = Sampler::new(9, 0, pixel, index);
+            let [jx, jy] = sampler.next_2d();
+            let (x, y) = ((pixel % u64::from(size)) as f32, (pixel / u64::from(size)) as f32);
+            (camera.direction(x + jx, y + jy), sampler)
+        })
+        .collect();
+    for chunk in jobs.chunks(batch) {
+        let directions: Vec<Vec3> = chunk.iter().map(|(direction, _)| *direction).collect();
+        let mut samplers: Vec<Sampler> = chunk.iter().map(|(_, sampler)| sampler.clone()).collect();
+        let together = integrator.sample_lanes(camera.position, &directions, &mut samplers);
+        assert_eq!(together.len(), chunk.len());
+        for ((direction, sampler), lane) in chunk.iter().zip(&together) {
+            let alone = integrator.sample(camera.position, *direction, &mut sampler.clone());
+            assert_eq!(bits(lane), bits(&alone), "{lane:?} against {alone:?}");
+            lit += usize::from(alone.radiance.max_element() > 0.0);
+        }
+    }
+    lit
+}
+
+fn cornell_box() -> Scene {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenes/cornell-box");
+    Scene::load(&path).unwrap_or_else(|err| panic!("{}: {err}", path.display()))
+}
+
+#[test]
+fn the_cornell_box_traced_eight_at_a_time_gives_each_sample_its_own_bits() {
+    let scene = cornell_box();
+    let renderer = Renderer::new(&scene);
+    let size = 24;
+    let camera = Camera::new(scene.camera_path().at(0), size, size);
+    for materials in [Materials::Full, Materials::Diffuse] {
+        for max_bounces in [0, 1, 3] {
+            let integrator = renderer.integrator(max_bounces, materials, Default::default());
+            assert!(integrator.traces_in_lockstep());
+            for batch in [LANES, 5, 1] {
+                let lit = compare(&integrator, &camera, size, 2000, batch);
+                assert!(lit > 1000, "{lit} of 2000 samples lit");
+            }
+        }
+    }
+}
+
+fn quad(corners: [Vec3; 4], material: u32) -> [Triangle; 2] {
+    let triangle = |a: usize, b: usize, c: usize| {
+        let positions = [corners[a], corners[b], corners[c]];
+        let normal = (positions[1] - positions[0]).cross(positions[2] - positions[0]).normalize();
+        Triangle { positions, normals: [normal; 3], uvs: [[Vec2::ZERO; 3]; 2], tangents: None, material }
+    };
+    [triangle(0, 1, 2), triangle(0, 2, 3)]
+}
+
+/// A floor under a tilted lamp that emits from both sides, open to an empty
+/// environment: rays that escape, lamps seen from the back, emitters hit by
+/// the BSDF sample.
+fn open_scene(environment: Environment) -> Scene {
+    let floor = quad(
+        [Vec3::new(-4.0, 0.0, -4.0), Vec3::new(-4.0, 0.0, 4.0), Vec3::new(4.0, 0.0, 4.0), Vec3::new(4.0, 0.0, -4.0)],
+        0,
+    );
+    let lamp = quad(
+        [Vec3::new(-1.0, 0.5, -1.0), Vec3::new(1.0, 1.5, -1.0), Vec3::new(1.0, 1.5, 1.0), Vec3::new(-1.0, 0.5, 1.0)],
+        1,
+    );
+    let materials = vec![
+        Material { base_color: Vec3::new(0.7, 0.5, 0.3), ..Material::fallback("floor") },
+        Material {
+            base_color: Vec3::splat(0.4),
+            emission: Vec3::new(4.0, 3.0, 2.0),
+            double_sided: true,
+            ..Material::fallback("lamp")
+        },
+    ];
+    Scene {
+        source: PathBuf::from("open"),
+        triangles: floor.into_iter().chain(lamp).collect(),
+        materials,
+        textures: Vec::new(),
+        environment,
+        camera: None,
+        camera_source: String::new(),
+        warnings: Vec::new(),
+        files: Vec::new(),
+    }
+}
+
+#[test]
+fn an_open_scene_with_a_double_sided_lamp_traced_eight_at_a_time_gives_each_sample_its_own_bits() {
+    let scene = open_scene(Environment::default());
+    let renderer = Renderer::new(&scene);
+    let size = 20;
+    let pose = scene::CameraPose {
+        position: Vec3::new(0.0, 3.0, 5.0),
+        look_at: Vec3::new(0.0, 0.5, 0.0),
+        up: Vec3::Y,
+        fov_y_deg: 70.0,
+    };
+    let camera = Camera::new(pose, size, size);
+    for max_bounces in [0, 1, 2] {
+        let integrator = renderer.integrator(max_bounces, Materials::Full, Default::default());
+        assert!(integrator.traces_in_lockstep());
+        for batch in [LANES, 3] {
+            let lit = compare(&integrator, &camera, size, 1600, batch);
+            assert!(lit > 400, "{lit} of 1600 samples lit");
+        }
+    }
+}
+
+#[test]
+fn scenes_with_a_sky_or_a_glossy_surface_are_traced_one_path_at_a_time() {
+    let sky = open_scene(Environment { sky: Some(Vec3::ONE), ..Environment::default() });
+    let renderer = Renderer::new(&sky);
+    assert!(!renderer.integrator(1, Materials::Full, Default::default()).traces_in_lockstep());
+
+    let mut glossy = open_scene(Environment::default());
+    glossy.materials[0].metallic = 1.0;
+    let renderer = Renderer::new(&glossy);
+    assert!(!renderer.integrator(1, Materials::Full, Default::default()).traces_in_lockstep());
+    // Read as Lambertian, the same surface is traced eight at a time.
+    assert!(renderer.integrator(1, Materials::Diffuse, Default::default()).traces_in_lockstep());
+}
