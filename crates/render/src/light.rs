@@ -43,12 +43,21 @@ pub struct EmissiveTriangle {
 /// The sun with its disk's trigonometry done once: every light sample and
 /// escaped ray needs it, and `sin` and `cos` cost more than the rest of them.
 #[derive(Clone, Copy, Debug)]
-struct SunDisk {
-    direction: Vec3,
-    radiance: Vec3,
+pub(crate) struct SunDisk {
+    pub direction: Vec3,
+    pub radiance: Vec3,
     cos_half_angle: f32,
-    one_minus_cos_half_angle: f32,
-    solid_angle: f32,
+    pub one_minus_cos_half_angle: f32,
+    pub solid_angle: f32,
+}
+
+/// An emitter that [`Lights::choose`] picks.
+pub(crate) enum Emitter<'a> {
+    Triangle(&'a EmissiveTriangle),
+    Sun(&'a SunDisk),
+    /// The sky, with its radiance.
+    Sky(Vec3),
+    Punctual(&'a PunctualLight),
 }
 
 impl SunDisk {
@@ -128,9 +137,8 @@ impl Lights {
         !self.triangles.is_empty()
     }
 
-    /// Whether every emitter is a triangle: no sun, sky or punctual light.
-    pub fn has_only_triangles(&self) -> bool {
-        self.sun.is_none() && self.sky.is_none() && self.punctual.is_empty()
+    pub fn has_punctual_lights(&self) -> bool {
+        !self.punctual.is_empty()
     }
 
     pub fn is_empty(&self) -> bool {
@@ -148,35 +156,34 @@ impl Lights {
     /// Samples a direction towards an emitter as seen from `point`, whose
     /// surface has the unit shading normal `normal`.
     pub fn sample(&self, scene: &Scene, point: Vec3, normal: Vec3, choice: f32, u: [f32; 2]) -> Option<LightSample> {
-        let (index, probability) = self.choose(choice)?;
-        if index == self.sun_index() {
-            let sun = self.sun?;
-            let direction = sample_cone(sun.direction, sun.one_minus_cos_half_angle, u);
-            return Some(LightSample {
-                direction,
-                distance: f32::INFINITY,
-                radiance: sun.radiance,
-                pdf: probability / sun.solid_angle,
-                emitter_normal: Vec3::ZERO,
-                is_delta: false,
-            });
-        }
-        if index == self.sky_index() {
-            let direction = sample_cosine_hemisphere(normal, u);
-            let pdf = probability * direction.dot(normal).max(0.0) * FRAC_1_PI;
-            return (pdf > 0.0).then(|| LightSample {
-                direction,
-                distance: f32::INFINITY,
-                radiance: self.sky.unwrap_or(Vec3::ZERO),
-                pdf,
-                emitter_normal: Vec3::ZERO,
-                is_delta: false,
-            });
-        }
-        if index > self.sky_index() {
-            return self.sample_punctual(&self.punctual[index - self.sky_index() - 1], point, probability);
-        }
-        let emitter = &self.triangles[index];
+        let (emitter, probability) = self.choose(choice)?;
+        let emitter = match emitter {
+            Emitter::Triangle(emitter) => emitter,
+            Emitter::Sun(sun) => {
+                let direction = sample_cone(sun.direction, sun.one_minus_cos_half_angle, u);
+                return Some(LightSample {
+                    direction,
+                    distance: f32::INFINITY,
+                    radiance: sun.radiance,
+                    pdf: probability / sun.solid_angle,
+                    emitter_normal: Vec3::ZERO,
+                    is_delta: false,
+                });
+            }
+            Emitter::Sky(radiance) => {
+                let direction = sample_cosine_hemisphere(normal, u);
+                let pdf = probability * direction.dot(normal).max(0.0) * FRAC_1_PI;
+                return (pdf > 0.0).then_some(LightSample {
+                    direction,
+                    distance: f32::INFINITY,
+                    radiance,
+                    pdf,
+                    emitter_normal: Vec3::ZERO,
+                    is_delta: false,
+                });
+            }
+            Emitter::Punctual(light) => return self.sample_punctual(light, point, probability),
+        };
         let triangle = &scene.triangles[emitter.triangle as usize];
         let [p0, p1, p2] = triangle.positions;
         let root = u[0].sqrt();
@@ -207,19 +214,25 @@ impl Lights {
 
     /// The emitter that [`Self::sample`] samples for `choice`, and the
     /// probability of choosing it; `None` where it samples none.
-    fn choose(&self, choice: f32) -> Option<(usize, f32)> {
+    pub(crate) fn choose(&self, choice: f32) -> Option<(Emitter<'_>, f32)> {
         if self.is_empty() {
             return None;
         }
         let index = self.cumulative.partition_point(|&c| c <= choice).min(self.selection.len() - 1);
         let probability = self.selection[index];
-        (probability != 0.0).then_some((index, probability))
-    }
-
-    /// The emissive triangle that [`Self::sample`] samples for `choice`, and
-    /// the probability of choosing it; `None` where it samples no triangle.
-    pub fn chosen_triangle(&self, choice: f32) -> Option<(&EmissiveTriangle, f32)> {
-        self.choose(choice).and_then(|(index, probability)| Some((self.triangles.get(index)?, probability)))
+        if probability == 0.0 {
+            return None;
+        }
+        let emitter = if let Some(triangle) = self.triangles.get(index) {
+            Emitter::Triangle(triangle)
+        } else if index == self.sun_index() {
+            Emitter::Sun(self.sun.as_ref()?)
+        } else if index == self.sky_index() {
+            Emitter::Sky(self.sky.unwrap_or(Vec3::ZERO))
+        } else {
+            Emitter::Punctual(&self.punctual[index - self.sky_index() - 1])
+        };
+        Some((emitter, probability))
     }
 
     fn sample_punctual(&self, light: &PunctualLight, point: Vec3, probability: f32) -> Option<LightSample> {

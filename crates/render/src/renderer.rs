@@ -192,9 +192,10 @@ struct Tile {
     y1: u32,
 }
 
-/// The sums of a tile's pixels, row by row. The tile's samples are traced
-/// [`LANES`] at a time in pixel and sample order, so that each pixel's sums
-/// add its samples in the order of their index.
+/// The sums of a tile's pixels, row by row. Where the scene allows, the
+/// tile's samples are traced [`LANES`] at a time in pixel and sample order,
+/// so that each pixel's sums still add its samples in the order of their
+/// index; elsewhere one at a time, as they are drawn.
 fn render_tile(
     integrator: &Integrator,
     camera: &Camera,
@@ -204,18 +205,8 @@ fn render_tile(
 ) -> Vec<PixelSums> {
     let mut pixels: Vec<PixelSums> =
         (0..(tile.x1 - tile.x0) * (tile.y1 - tile.y0)).map(|_| PixelSums::default()).collect();
-    let mut batch = Batch {
-        slots: Vec::with_capacity(LANES),
-        directions: Vec::with_capacity(LANES),
-        samplers: Vec::with_capacity(LANES),
-    };
-    let mode = if settings.aovs_only {
-        Tracing::FirstHits
-    } else if integrator.traces_in_lockstep() {
-        Tracing::Lockstep
-    } else {
-        Tracing::OnePath
-    };
+    let lockstep = !settings.aovs_only && integrator.traces_in_lockstep();
+    let mut batch = Batch::default();
     let coordinates = (tile.y0..tile.y1).flat_map(|y| (tile.x0..tile.x1).map(move |x| (x, y)));
     for (slot, (x, y)) in coordinates.enumerate() {
         let pixel = y as u64 * settings.width as u64 + x as u64;
@@ -223,29 +214,27 @@ fn render_tile(
             let mut sampler = Sampler::new(settings.seed, frame, pixel, sample_index);
             // Box filter: a uniform position inside the pixel.
             let [jx, jy] = sampler.next_2d();
-            batch.slots.push(slot);
-            batch.directions.push(camera.direction(x as f32 + jx, y as f32 + jy));
-            batch.samplers.push(sampler);
-            if batch.slots.len() == LANES {
-                batch.trace(integrator, camera.position, mode, &mut pixels);
+            let direction = camera.direction(x as f32 + jx, y as f32 + jy);
+            if lockstep {
+                batch.slots.push(slot);
+                batch.directions.push(direction);
+                batch.samplers.push(sampler);
+                if batch.slots.len() == LANES {
+                    batch.trace(integrator, camera.position, &mut pixels);
+                }
+            } else if settings.aovs_only {
+                pixels[slot].add(&integrator.first_hit(camera.position, direction));
+            } else {
+                pixels[slot].add(&integrator.sample(camera.position, direction, &mut sampler));
             }
         }
     }
-    batch.trace(integrator, camera.position, mode, &mut pixels);
+    batch.trace(integrator, camera.position, &mut pixels);
     pixels
 }
 
-/// How a batch's camera samples are traced.
-#[derive(Clone, Copy)]
-enum Tracing {
-    /// Only to their first hits, for the feature buffers.
-    FirstHits,
-    /// Eight paths at a time ([`Integrator::sample_lanes`]).
-    Lockstep,
-    OnePath,
-}
-
 /// Camera samples waiting to be traced together, with the pixel slot each belongs to.
+#[derive(Default)]
 struct Batch {
     slots: Vec<usize>,
     directions: Vec<Vec3>,
@@ -254,19 +243,11 @@ struct Batch {
 
 impl Batch {
     /// Traces the waiting samples into their pixels' sums and empties the batch.
-    fn trace(&mut self, integrator: &Integrator, origin: Vec3, mode: Tracing, pixels: &mut [PixelSums]) {
-        let samples = match mode {
-            Tracing::FirstHits => {
-                self.directions.iter().map(|&direction| integrator.first_hit(origin, direction)).collect()
-            }
-            Tracing::Lockstep => integrator.sample_lanes(origin, &self.directions, &mut self.samplers),
-            Tracing::OnePath => self
-                .directions
-                .iter()
-                .zip(&mut self.samplers)
-                .map(|(&direction, sampler)| integrator.sample(origin, direction, sampler))
-                .collect(),
-        };
+    fn trace(&mut self, integrator: &Integrator, origin: Vec3, pixels: &mut [PixelSums]) {
+        if self.slots.is_empty() {
+            return;
+        }
+        let samples = integrator.sample_lanes(origin, &self.directions, &mut self.samplers);
         for (slot, sample) in self.slots.iter().zip(&samples) {
             pixels[*slot].add(sample);
         }

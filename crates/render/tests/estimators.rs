@@ -1,22 +1,15 @@
 //! The estimator against closed forms: furnaces, a sky-lit plane, and the
 //! light-sampling densities.
 
-use std::path::PathBuf;
 use std::sync::atomic::AtomicU64;
 
 use glam::{Vec2, Vec3};
 use render::camera::Camera;
 use render::{RenderSettings, Renderer};
 use scene::{CameraPose, Environment, Material, Scene, Triangle};
+use shapes::{quad, scene};
 
-fn quad(corners: [Vec3; 4], material: u32) -> [Triangle; 2] {
-    let tri = |a: usize, b: usize, c: usize| {
-        let positions = [corners[a], corners[b], corners[c]];
-        let normal = (positions[1] - positions[0]).cross(positions[2] - positions[0]).normalize();
-        Triangle { positions, normals: [normal; 3], uvs: [[Vec2::ZERO; 3]; 2], tangents: None, material }
-    };
-    [tri(0, 1, 2), tri(0, 2, 3)]
-}
+mod shapes;
 
 /// The six faces of the cube [-1, 1]^3, wound to face inwards.
 fn inward_cube(material: u32) -> Vec<Triangle> {
@@ -51,20 +44,6 @@ fn ground_plane() -> Vec<Triangle> {
         Vec3::new(50.0, 0.0, -50.0),
     ];
     quad(corners, 0).to_vec()
-}
-
-fn scene(triangles: Vec<Triangle>, materials: Vec<Material>, environment: Environment) -> Scene {
-    Scene {
-        source: PathBuf::from("test"),
-        triangles,
-        materials,
-        textures: Vec::new(),
-        environment,
-        camera: None,
-        camera_source: String::new(),
-        warnings: Vec::new(),
-        files: Vec::new(),
-    }
 }
 
 /// Mean radiance over a small image.

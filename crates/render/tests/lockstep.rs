@@ -1,15 +1,18 @@
 //! Eight paths at a time give each sample the bits of one path at a time:
 //! radiance, features and ray counts, for full and part-filled batches.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use frames::Materials;
-use glam::{Vec2, Vec3};
+use glam::Vec3;
 use render::Renderer;
 use render::camera::Camera;
 use render::integrator::{Integrator, LANES, PathSample};
 use render::sampler::Sampler;
-use scene::{Environment, Material, Scene, Triangle};
+use scene::{Environment, Material, PunctualLight, Scene, Sun};
+use shapes::{quad, scene};
+
+mod shapes;
 
 /// Every bit of a sample, so that -0 and NaN count as themselves.
 fn bits(sample: &PathSample) -> Vec<u32> {
@@ -71,18 +74,9 @@ fn the_cornell_box_traced_eight_at_a_time_gives_each_sample_its_own_bits() {
     }
 }
 
-fn quad(corners: [Vec3; 4], material: u32) -> [Triangle; 2] {
-    let triangle = |a: usize, b: usize, c: usize| {
-        let positions = [corners[a], corners[b], corners[c]];
-        let normal = (positions[1] - positions[0]).cross(positions[2] - positions[0]).normalize();
-        Triangle { positions, normals: [normal; 3], uvs: [[Vec2::ZERO; 3]; 2], tangents: None, material }
-    };
-    [triangle(0, 1, 2), triangle(0, 2, 3)]
-}
-
-/// A floor under a tilted lamp that emits from both sides, open to an empty
-/// environment: rays that escape, lamps seen from the back, emitters hit by
-/// the BSDF sample.
+/// A floor under a tilted lamp that emits from both sides, open to
+/// `environment`: rays that escape, lamps seen from the back, emitters hit
+/// by the BSDF sample.
 fn open_scene(environment: Environment) -> Scene {
     let floor = quad(
         [Vec3::new(-4.0, 0.0, -4.0), Vec3::new(-4.0, 0.0, 4.0), Vec3::new(4.0, 0.0, 4.0), Vec3::new(4.0, 0.0, -4.0)],
@@ -101,23 +95,17 @@ fn open_scene(environment: Environment) -> Scene {
             ..Material::fallback("lamp")
         },
     ];
-    Scene {
-        source: PathBuf::from("open"),
-        triangles: floor.into_iter().chain(lamp).collect(),
-        materials,
-        textures: Vec::new(),
-        environment,
-        camera: None,
-        camera_source: String::new(),
-        warnings: Vec::new(),
-        files: Vec::new(),
-    }
+    scene(floor.into_iter().chain(lamp).collect(), materials, environment)
+}
+
+/// A sun low enough to light the floor under the lamp at a slant, and wide
+/// enough that BSDF samples find it.
+fn sun() -> Sun {
+    Sun { direction: Vec3::new(0.6, 0.5, 0.2).normalize(), radiance: Vec3::new(50.0, 45.0, 40.0), half_angle: 0.1 }
 }
 
 #[test]
-fn an_open_scene_with_a_double_sided_lamp_traced_eight_at_a_time_gives_each_sample_its_own_bits() {
-    let scene = open_scene(Environment::default());
-    let renderer = Renderer::new(&scene);
+fn an_open_scene_traced_eight_at_a_time_gives_each_sample_its_own_bits_under_any_of_its_lights() {
     let size = 20;
     let pose = scene::CameraPose {
         position: Vec3::new(0.0, 3.0, 5.0),
@@ -126,20 +114,35 @@ fn an_open_scene_with_a_double_sided_lamp_traced_eight_at_a_time_gives_each_samp
         fov_y_deg: 70.0,
     };
     let camera = Camera::new(pose, size, size);
-    for max_bounces in [0, 1, 2] {
-        let integrator = renderer.integrator(max_bounces, Materials::Full, Default::default());
-        assert!(integrator.traces_in_lockstep());
-        for batch in [LANES, 3] {
-            let lit = compare(&integrator, &camera, size, 1600, batch);
-            assert!(lit > 400, "{lit} of 1600 samples lit");
+    let sky = Some(Vec3::new(0.3, 0.4, 0.6));
+    let lightings = [
+        ("the lamp", true, Environment::default()),
+        ("the lamp and a sky", true, Environment { sky, ..Environment::default() }),
+        ("a sky and a sun", false, Environment { sky, sun: Some(sun()), ..Environment::default() }),
+        ("the lamp, a sky and a sun", true, Environment { sky, sun: Some(sun()), ..Environment::default() }),
+    ];
+    for (lighting, lamp, environment) in lightings {
+        let mut scene = open_scene(environment);
+        if !lamp {
+            scene.materials[1].emission = Vec3::ZERO;
+        }
+        let renderer = Renderer::new(&scene);
+        for max_bounces in [0, 1, 2] {
+            let integrator = renderer.integrator(max_bounces, Materials::Full, Default::default());
+            assert!(integrator.traces_in_lockstep(), "{lighting}");
+            for batch in [LANES, 3] {
+                let lit = compare(&integrator, &camera, size, 1600, batch);
+                assert!(lit > 400, "{lighting}: {lit} of 1600 samples lit");
+            }
         }
     }
 }
 
 #[test]
-fn scenes_with_a_sky_or_a_glossy_surface_are_traced_one_path_at_a_time() {
-    let sky = open_scene(Environment { sky: Some(Vec3::ONE), ..Environment::default() });
-    let renderer = Renderer::new(&sky);
+fn scenes_with_a_punctual_light_or_a_glossy_surface_are_traced_one_path_at_a_time() {
+    let point = PunctualLight::Point { position: Vec3::new(0.0, 2.0, 0.0), intensity: Vec3::ONE };
+    let lit = open_scene(Environment { lights: vec![point], ..Environment::default() });
+    let renderer = Renderer::new(&lit);
     assert!(!renderer.integrator(1, Materials::Full, Default::default()).traces_in_lockstep());
 
     let mut glossy = open_scene(Environment::default());

@@ -20,6 +20,7 @@ use wide::{CmpEq, CmpGt, CmpLt, f32x8};
 
 use super::{Integrator, PathSample};
 use crate::bvh::{Hit, interpolate};
+use crate::light::Emitter;
 use crate::material;
 use crate::sampler::Sampler;
 use crate::sampling::{luminance, power_heuristic};
@@ -29,11 +30,10 @@ pub const LANES: usize = 8;
 
 impl Integrator<'_> {
     /// Whether [`Self::sample_lanes`] traces this scene: every surface
-    /// Lambertian with no normal map, and every light an emissive triangle.
+    /// Lambertian with no normal map, and no punctual light.
     pub fn traces_in_lockstep(&self) -> bool {
         let diffuse = self.materials == Materials::Diffuse;
-        self.lights.has_emissive_triangles()
-            && self.lights.has_only_triangles()
+        !self.lights.has_punctual_lights()
             && self.scene.materials.iter().all(|m| diffuse || (m.is_lambertian() && m.normal_texture.is_none()))
     }
 
@@ -96,21 +96,47 @@ impl Integrator<'_> {
 
             let bsdf_draws: [[f32; 2]; LANES] =
                 std::array::from_fn(|lane| if live & 1 << lane == 0 { [0.0; 2] } else { samplers[lane].next_2d() });
-            let bsdf = cosine_hemisphere_samples(surfaces.normal, bsdf_draws);
+            let bsdf =
+                cosine_hemisphere_samples(surfaces.normal, [0, 1].map(|axis| f32x8::from(bsdf_draws.map(|u| u[axis]))));
             live &= bsdf.cosine.cmp_gt(f32x8::ZERO).move_mask() as u32;
             live &= bsdf.direction.dot(surfaces.geometric_normal).cmp_gt(f32x8::ZERO).move_mask() as u32;
             let bsdf_pdf = bsdf.cosine * FRAC_1_PI;
             throughput = throughput.select(live, throughput * surfaces.base_color);
             live &= !throughput.all_zero();
             let origins = offset_lanes(surfaces.point, surfaces.geometric_normal);
+            // The sun and sky a BSDF sample that leaves the scene sees, MIS-weighted.
+            let escape = |lane: usize, radiance: &mut Vec3x8| {
+                let (direction, weight) = (bsdf.direction.lane(lane), throughput.lane(lane));
+                let mut gathered = radiance.lane(lane);
+                for (emitted, light_pdf) in self.lights.escaped(direction, surfaces.normal.lane(lane)) {
+                    gathered += weight * emitted * power_heuristic(bsdf_pdf.lane(lane), light_pdf);
+                }
+                radiance.set_lane(lane, gathered);
+            };
+            // The last vertex's BSDF ray only looks for light: without emissive
+            // surfaces, only light from the sky or sun can arrive, which needs an
+            // occlusion test, not the closest hit.
+            if bounce == self.max_bounces && !self.lights.has_emissive_triangles() {
+                for lane in (0..LANES).filter(|&lane| live & 1 << lane != 0) {
+                    rays[lane] += 1;
+                    if !self.bvh.occluded(self.scene, origins.lane(lane), bsdf.direction.lane(lane), f32::INFINITY) {
+                        escape(lane, &mut radiance);
+                    }
+                }
+                break;
+            }
             let hits: [Option<Hit>; LANES] = std::array::from_fn(|lane| {
                 if live & 1 << lane == 0 {
                     return None;
                 }
                 rays[lane] += 1;
-                self.bvh.closest_hit(self.scene, origins.lane(lane), bsdf.direction.lane(lane), f32::INFINITY)
+                let hit =
+                    self.bvh.closest_hit(self.scene, origins.lane(lane), bsdf.direction.lane(lane), f32::INFINITY);
+                if hit.is_none() {
+                    escape(lane, &mut radiance);
+                }
+                hit
             });
-            // Rays that leave the scene see nothing: it has no sun or sky.
             live &= lanes_where(|lane| hits[lane].is_some());
             let faces = self.faces(bsdf.direction, &hits);
             for lane in (0..LANES).filter(|&lane| live & 1 << lane != 0) {
@@ -189,8 +215,8 @@ impl Integrator<'_> {
     }
 
     /// One light sample at each live lane's surface from its three uniform
-    /// numbers: [`Integrator::direct_light`](super::Integrator) at a Lambertian surface lit by
-    /// emissive triangles. `rays` counts each lane's shadow ray.
+    /// numbers: [`Integrator::direct_light`](super::Integrator) at a
+    /// Lambertian surface. `rays` counts each lane's shadow ray.
     fn direct_light_lanes(
         &self,
         surfaces: &SurfaceLanes,
@@ -198,47 +224,139 @@ impl Integrator<'_> {
         live: u32,
         rays: &mut [u32; LANES],
     ) -> Vec3x8 {
-        let chosen: [Option<_>; LANES] = std::array::from_fn(|lane| {
-            (live & 1 << lane != 0).then(|| self.lights.chosen_triangle(draws[lane][0])).flatten()
+        let chosen: [Option<(Emitter, f32)>; LANES] =
+            std::array::from_fn(|lane| (live & 1 << lane != 0).then(|| self.lights.choose(draws[lane][0])).flatten());
+        let u = [1, 2].map(|axis| f32x8::from(draws.map(|draw| draw[axis])));
+        let lanes_choosing =
+            |kind: fn(&Emitter) -> bool| lanes_where(|lane| chosen[lane].as_ref().is_some_and(|(e, _)| kind(e)));
+        let triangle_lanes = lanes_choosing(|e| matches!(e, Emitter::Triangle(_)));
+        let sun_lanes = lanes_choosing(|e| matches!(e, Emitter::Sun(_)));
+        let sky_lanes = lanes_choosing(|e| matches!(e, Emitter::Sky(_)));
+        let triangles = (triangle_lanes != 0).then(|| self.triangle_light_geometry(surfaces, &chosen, u));
+        let suns = chosen.iter().find_map(|lane| match lane {
+            Some((Emitter::Sun(sun), _)) => Some(cone_samples(sun.direction, sun.one_minus_cos_half_angle, u)),
+            _ => None,
         });
-        let triangle = |lane: usize| chosen[lane].map(|(emitter, _)| &self.scene.triangles[emitter.triangle as usize]);
+        let skies = (sky_lanes != 0).then(|| cosine_hemisphere_samples(surfaces.normal, u));
+        // The sun's and the sky's samples in their lanes: a direction to no
+        // point, with its density (the choice's probability included).
+        let mut distant_direction = Vec3x8::splat(Vec3::Z);
+        if let Some(sun) = &suns {
+            distant_direction = distant_direction.select(sun_lanes, *sun);
+        }
+        if let Some(sky) = &skies {
+            distant_direction = distant_direction.select(sky_lanes, sky.direction);
+        }
+        let distant = ((sun_lanes | sky_lanes) != 0).then(|| DistantLightGeometry::new(surfaces, distant_direction));
+        Vec3x8::gather(|lane| {
+            let Some((emitter, probability)) = &chosen[lane] else { return Vec3::ZERO };
+            let (pdf, radiance) = match emitter {
+                Emitter::Triangle(_) => {
+                    let g = triangles.as_ref().expect("the lanes that chose triangles have their geometry");
+                    return self.finish_triangle_light(g, lane, &chosen, rays);
+                }
+                Emitter::Sun(sun) => (probability / sun.solid_angle, sun.radiance),
+                Emitter::Sky(radiance) => {
+                    let cosine = skies.as_ref().expect("the lanes that chose the sky have its samples").cosine;
+                    (probability * cosine.lane(lane).max(0.0) * FRAC_1_PI, *radiance)
+                }
+                Emitter::Punctual(_) => unreachable!("a scene with punctual lights is traced one path at a time"),
+            };
+            let g = distant.as_ref().expect("the lanes that chose the sun or sky have their geometry");
+            let cosine = g.cosine.lane(lane);
+            if pdf <= 0.0 || g.geometric_cosine.lane(lane) <= 0.0 || cosine <= 0.0 || luminance(radiance) <= 0.0 {
+                return Vec3::ZERO;
+            }
+            let f = surfaces.base_color.lane(lane) * FRAC_1_PI;
+            if f == Vec3::ZERO {
+                return Vec3::ZERO;
+            }
+            rays[lane] += 1;
+            if self.bvh.occluded(self.scene, g.shadow_origin.lane(lane), distant_direction.lane(lane), f32::INFINITY) {
+                return Vec3::ZERO;
+            }
+            let weight = power_heuristic(pdf, cosine * FRAC_1_PI);
+            f * cosine * radiance * (weight / pdf)
+        })
+    }
+
+    /// The 8-wide part of the light samples of lanes that chose a triangle.
+    fn triangle_light_geometry(
+        &self,
+        surfaces: &SurfaceLanes,
+        chosen: &[Option<(Emitter, f32)>; LANES],
+        u: [f32x8; 2],
+    ) -> TriangleLightGeometry {
+        let emitter = |lane: usize| match &chosen[lane] {
+            Some((Emitter::Triangle(emitter), probability)) => Some((*emitter, *probability)),
+            _ => None,
+        };
+        let triangle = |lane: usize| emitter(lane).map(|(emitter, _)| &self.scene.triangles[emitter.triangle as usize]);
         let vertex = |corner: usize| Vec3x8::gather(|lane| triangle(lane).map_or(Vec3::ZERO, |t| t.positions[corner]));
         let scalar =
             |value: &dyn Fn(usize) -> Option<f32>| f32x8::from(std::array::from_fn(|lane| value(lane).unwrap_or(1.0)));
-        let g = TriangleLightGeometry::new(TriangleLightInputs {
+        TriangleLightGeometry::new(TriangleLightInputs {
             point: surfaces.point,
             geometric_normal: surfaces.geometric_normal,
             bsdf_normal: surfaces.normal,
             base_color: surfaces.base_color,
             corners: [vertex(0), vertex(1), vertex(2)],
-            emitter_normal: Vec3x8::gather(|lane| chosen[lane].map_or(Vec3::Z, |(emitter, _)| emitter.normal)),
-            area: scalar(&|lane| chosen[lane].map(|(emitter, _)| emitter.area)),
-            probability: scalar(&|lane| chosen[lane].map(|(_, probability)| probability)),
-            u: [scalar(&|lane| Some(draws[lane][1])), scalar(&|lane| Some(draws[lane][2]))],
-        });
-        Vec3x8::gather(|lane| {
-            let Some(triangle) = triangle(lane) else { return Vec3::ZERO };
-            let scene = self.scene;
-            let material = &scene.materials[triangle.material as usize];
-            if g.distance.lane(lane) == 0.0 || !material.emits_towards(g.front_cosine.lane(lane)) {
-                return Vec3::ZERO;
-            }
-            let barycentric = Vec2::new(g.b1.lane(lane), g.b2.lane(lane));
-            let uvs = triangle.uvs.map(|set| interpolate(set, barycentric));
-            let radiance = material::emission(material, &scene.textures, uvs);
-            if g.geometric_cosine.lane(lane) <= 0.0 || g.cosine.lane(lane) <= 0.0 || luminance(radiance) <= 0.0 {
-                return Vec3::ZERO;
-            }
-            if g.f.lane(lane) == Vec3::ZERO {
-                return Vec3::ZERO;
-            }
-            rays[lane] += 1;
-            let (origin, direction) = (g.shadow_origin.lane(lane), g.shadow_direction.lane(lane));
-            if self.bvh.occluded(scene, origin, direction, g.shadow_length.lane(lane)) {
-                return Vec3::ZERO;
-            }
-            g.f_cosine.lane(lane) * radiance * g.weight_over_pdf.lane(lane)
+            emitter_normal: Vec3x8::gather(|lane| emitter(lane).map_or(Vec3::Z, |(emitter, _)| emitter.normal)),
+            area: scalar(&|lane| emitter(lane).map(|(emitter, _)| emitter.area)),
+            probability: scalar(&|lane| emitter(lane).map(|(_, probability)| probability)),
+            u,
         })
+    }
+
+    /// What [`Integrator::direct_light`](super::Integrator) returns for
+    /// `lane`, which chose a triangle, from its 8-wide part `g`.
+    fn finish_triangle_light(
+        &self,
+        g: &TriangleLightGeometry,
+        lane: usize,
+        chosen: &[Option<(Emitter, f32)>; LANES],
+        rays: &mut [u32; LANES],
+    ) -> Vec3 {
+        let Some((Emitter::Triangle(emitter), _)) = &chosen[lane] else { unreachable!("the lane chose a triangle") };
+        let scene = self.scene;
+        let triangle = &scene.triangles[emitter.triangle as usize];
+        let material = &scene.materials[triangle.material as usize];
+        if g.distance.lane(lane) == 0.0 || !material.emits_towards(g.front_cosine.lane(lane)) {
+            return Vec3::ZERO;
+        }
+        let barycentric = Vec2::new(g.b1.lane(lane), g.b2.lane(lane));
+        let uvs = triangle.uvs.map(|set| interpolate(set, barycentric));
+        let radiance = material::emission(material, &scene.textures, uvs);
+        if g.geometric_cosine.lane(lane) <= 0.0 || g.cosine.lane(lane) <= 0.0 || luminance(radiance) <= 0.0 {
+            return Vec3::ZERO;
+        }
+        if g.f.lane(lane) == Vec3::ZERO {
+            return Vec3::ZERO;
+        }
+        rays[lane] += 1;
+        let (origin, direction) = (g.shadow_origin.lane(lane), g.shadow_direction.lane(lane));
+        if self.bvh.occluded(scene, origin, direction, g.shadow_length.lane(lane)) {
+            return Vec3::ZERO;
+        }
+        g.f_cosine.lane(lane) * radiance * g.weight_over_pdf.lane(lane)
+    }
+}
+
+/// The 8-wide part of light samples towards the sun or sky: the cosines
+/// with the surface's normals and the shadow ray's origin.
+struct DistantLightGeometry {
+    cosine: f32x8,
+    geometric_cosine: f32x8,
+    shadow_origin: Vec3x8,
+}
+
+impl DistantLightGeometry {
+    fn new(surfaces: &SurfaceLanes, direction: Vec3x8) -> Self {
+        Self {
+            cosine: direction.dot(surfaces.normal),
+            geometric_cosine: direction.dot(surfaces.geometric_normal),
+            shadow_origin: offset_lanes(surfaces.point, surfaces.geometric_normal),
+        }
     }
 }
 
@@ -377,18 +495,30 @@ struct CosineSamples {
     cosine: f32x8,
 }
 
-fn cosine_hemisphere_samples(normal: Vec3x8, u: [[f32; 2]; LANES]) -> CosineSamples {
-    let u0 = f32x8::from(u.map(|u| u[0]));
-    let u1 = f32x8::from(u.map(|u| u[1]));
+fn cosine_hemisphere_samples(normal: Vec3x8, [u0, u1]: [f32x8; 2]) -> CosineSamples {
     let radius = u0.sqrt();
-    let phi = (f32x8::splat(TAU) * u1).to_array();
-    // sin and cos lane by lane: libm's, as the scalar sample takes them.
-    let cos = f32x8::from(phi.map(f32::cos));
-    let sin = f32x8::from(phi.map(f32::sin));
+    let (cos, sin) = cos_and_sin(f32x8::splat(TAU) * u1);
     let (t, b) = basis_lanes(normal);
     let z = (f32x8::ONE - u0).max(f32x8::ZERO).sqrt();
     let direction = (t * (radius * cos) + b * (radius * sin) + normal * z).normalize();
     CosineSamples { direction, cosine: direction.dot(normal) }
+}
+
+/// [`crate::sampling::sample_cone`] about `axis` for each lane's `u`.
+fn cone_samples(axis: Vec3, one_minus_cos_max: f32, u: [f32x8; 2]) -> Vec3x8 {
+    let one_minus_cos = u[0] * one_minus_cos_max;
+    let cos_theta = f32x8::ONE - one_minus_cos;
+    let sin_theta = (one_minus_cos * (f32x8::splat(2.0) - one_minus_cos)).max(f32x8::ZERO).sqrt();
+    let (cos, sin) = cos_and_sin(f32x8::splat(TAU) * u[1]);
+    let (t, b) = crate::sampling::basis(axis);
+    (Vec3x8::splat(t) * (sin_theta * cos) + Vec3x8::splat(b) * (sin_theta * sin) + Vec3x8::splat(axis) * cos_theta)
+        .normalize()
+}
+
+/// The cosine and sine of each lane: libm's, as the one-path functions take them.
+fn cos_and_sin(angle: f32x8) -> (f32x8, f32x8) {
+    let angles = angle.to_array();
+    (f32x8::from(angles.map(f32::cos)), f32x8::from(angles.map(f32::sin)))
 }
 
 /// [`crate::sampling::basis`], 8-wide.
