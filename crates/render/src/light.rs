@@ -52,6 +52,7 @@ pub(crate) struct SunDisk {
 }
 
 /// An emitter that [`Lights::choose`] picks.
+#[derive(Clone, Copy)]
 pub(crate) enum Emitter<'a> {
     Triangle(&'a EmissiveTriangle),
     Sun(&'a SunDisk),

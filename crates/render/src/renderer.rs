@@ -15,7 +15,7 @@ use crate::camera::Camera;
 use crate::integrator::{Integrator, LANES, PathSample};
 use crate::light::Lights;
 use crate::memory::prefer_huge_pages;
-use crate::sampler::Sampler;
+use crate::sampler::{PixelKey, Sampler};
 
 /// What to render, apart from the scene and camera.
 #[derive(Clone, Debug, PartialEq)]
@@ -209,9 +209,9 @@ fn render_tile(
     let mut batch = Batch::default();
     let coordinates = (tile.y0..tile.y1).flat_map(|y| (tile.x0..tile.x1).map(move |x| (x, y)));
     for (slot, (x, y)) in coordinates.enumerate() {
-        let pixel = y as u64 * settings.width as u64 + x as u64;
+        let key = PixelKey::new(settings.seed, frame, y as u64 * settings.width as u64 + x as u64);
         for sample_index in 0..settings.spp {
-            let mut sampler = Sampler::new(settings.seed, frame, pixel, sample_index);
+            let mut sampler = key.sampler(sample_index);
             // Box filter: a uniform position inside the pixel.
             let [jx, jy] = sampler.next_2d();
             let direction = camera.direction(x as f32 + jx, y as f32 + jy);

@@ -27,15 +27,31 @@ fn mix64(mut z: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// Keys are chained through the finaliser one part at a time, never
+/// multiplied together, so no index being zero collapses different keys.
+fn chain(key: u64, part: u64) -> u64 {
+    mix64(key ^ mix64(part.wrapping_add(GOLDEN_GAMMA)))
+}
+
+/// The key of one pixel's samples: what their samplers share, chained once
+/// for all of them.
+#[derive(Clone, Copy, Debug)]
+pub struct PixelKey(u64);
+
+impl PixelKey {
+    pub fn new(seed: u64, frame: u32, pixel: u64) -> Self {
+        Self(chain(chain(mix64(seed.wrapping_add(GOLDEN_GAMMA)), frame as u64), pixel))
+    }
+
+    /// The stream of the pixel's sample `sample`.
+    pub fn sampler(self, sample: u32) -> Sampler {
+        Sampler { key: chain(self.0, sample as u64), dimension: 0 }
+    }
+}
+
 impl Sampler {
-    /// Keys are chained through the finaliser one at a time, never multiplied
-    /// together, so no index being zero collapses different keys.
     pub fn new(seed: u64, frame: u32, pixel: u64, sample: u32) -> Self {
-        let mut key = mix64(seed.wrapping_add(GOLDEN_GAMMA));
-        for part in [frame as u64, pixel, sample as u64] {
-            key = mix64(key ^ mix64(part.wrapping_add(GOLDEN_GAMMA)));
-        }
-        Self { key, dimension: 0 }
+        PixelKey::new(seed, frame, pixel).sampler(sample)
     }
 
     /// Uniform in [0, 1), with 24 bits of resolution so that it is exactly

@@ -1,15 +1,16 @@
 //! Eight paths at a time, for scenes of Lambertian surfaces lit by emissive
-//! triangles: each stage of a path (surface records, the light sample and
-//! its shadow ray's ends, the BSDF sample, MIS) computed for eight samples at
-//! once on SIMD lanes, in structure-of-arrays form; traversal, the sampler's
-//! hashes and texture lookups lane by lane. Every 8-wide function does the
+//! triangles, a sky and a sun: each stage of a path (surface records, the
+//! light sample and its shadow ray's ends, the BSDF sample, MIS) computed for
+//! eight samples at once on SIMD lanes, in structure-of-arrays form;
+//! traversal, the sampler's hashes, sine and cosine, texture lookups and the
+//! light that escaped rays see lane by lane. Every 8-wide function does the
 //! operations of its one-path counterpart in [`Integrator::sample`] in the
 //! same order, with no fused multiply-adds, so each lane gets the bits that
-//! function gives its sample (a test compares them). Other scenes take
-//! [`Integrator::sample`] one path at a time: a lane that needs a branch the
-//! others do not (a glossy lobe, the sun) would run the one-path code on
-//! its own, and per-lane calls into it cost more than the lanes gain
-//! (docs/DESIGN.md).
+//! function gives its sample (a test compares them). Scenes with a glossy
+//! lobe, a normal map or a punctual light take [`Integrator::sample`] one
+//! path at a time: a lane that needs a branch the others do not would run
+//! the one-path code on its own, and per-lane calls into it cost more than
+//! the lanes gain (docs/DESIGN.md).
 
 use std::f32::consts::{FRAC_1_PI, TAU};
 use std::ops::{Add, Mul, Sub};
@@ -45,7 +46,7 @@ impl Integrator<'_> {
         assert!(directions.len() <= LANES && directions.len() == samplers.len());
         let mut rays = [1u32; LANES];
         let ray_directions = Vec3x8::gather(|lane| directions.get(lane).copied().unwrap_or(Vec3::Z));
-        let hits: [Option<Hit>; LANES] = std::array::from_fn(|lane| {
+        let hits: [Option<Hit>; LANES] = each_lane(|lane| {
             let &direction = directions.get(lane)?;
             self.bvh.closest_hit(self.scene, origin, direction, f32::INFINITY)
         });
@@ -84,7 +85,7 @@ impl Integrator<'_> {
             if live == 0 {
                 break;
             }
-            let draws: [[f32; 3]; LANES] = std::array::from_fn(|lane| {
+            let draws: [[f32; 3]; LANES] = each_lane(|lane| {
                 if live & 1 << lane == 0 {
                     return [0.0; 3];
                 }
@@ -95,7 +96,7 @@ impl Integrator<'_> {
             radiance = radiance + throughput * direct;
 
             let bsdf_draws: [[f32; 2]; LANES] =
-                std::array::from_fn(|lane| if live & 1 << lane == 0 { [0.0; 2] } else { samplers[lane].next_2d() });
+                each_lane(|lane| if live & 1 << lane == 0 { [0.0; 2] } else { samplers[lane].next_2d() });
             let bsdf =
                 cosine_hemisphere_samples(surfaces.normal, [0, 1].map(|axis| f32x8::from(bsdf_draws.map(|u| u[axis]))));
             live &= bsdf.cosine.cmp_gt(f32x8::ZERO).move_mask() as u32;
@@ -125,7 +126,7 @@ impl Integrator<'_> {
                 }
                 break;
             }
-            let hits: [Option<Hit>; LANES] = std::array::from_fn(|lane| {
+            let hits: [Option<Hit>; LANES] = each_lane(|lane| {
                 if live & 1 << lane == 0 {
                     return None;
                 }
@@ -186,9 +187,9 @@ impl Integrator<'_> {
         faces: &FaceLanes,
     ) -> SurfaceLanes {
         let triangle = |lane: usize| hits[lane].map(|hit| &self.scene.triangles[hit.triangle as usize]);
-        let b1 = f32x8::from(std::array::from_fn(|lane| hits[lane].map_or(0.0, |hit| hit.barycentric.x)));
-        let b2 = f32x8::from(std::array::from_fn(|lane| hits[lane].map_or(0.0, |hit| hit.barycentric.y)));
-        let distance = f32x8::from(std::array::from_fn(|lane| hits[lane].map_or(0.0, |hit| hit.distance)));
+        let b1 = gather(|lane| hits[lane].map_or(0.0, |hit| hit.barycentric.x));
+        let b2 = gather(|lane| hits[lane].map_or(0.0, |hit| hit.barycentric.y));
+        let distance = gather(|lane| hits[lane].map_or(0.0, |hit| hit.distance));
         let normal = |index: usize| Vec3x8::gather(|lane| triangle(lane).map_or(Vec3::Z, |t| t.normals[index]));
         let front = faces.front;
         let geometric_normal =
@@ -197,18 +198,24 @@ impl Integrator<'_> {
         let shading_normal = interpolated.normalize_or(front);
         let below = shading_normal.dot(geometric_normal).cmp_lt(f32x8::ZERO).move_mask() as u32;
         let shading_normal = shading_normal.select(below, shading_normal.negate());
-        let textured = |lane: usize| {
+        let materials: [Option<_>; LANES] = each_lane(|lane| {
             let hit = hits[lane]?;
             let triangle = &self.scene.triangles[hit.triangle as usize];
             let material = &self.scene.materials[triangle.material as usize];
-            Some((material, triangle.uvs.map(|set| interpolate(set, hit.barycentric))))
-        };
+            // The base colour is all a Lambertian surface reads of its
+            // textures, and only a texture reads the UVs.
+            let uvs = material
+                .base_color_texture
+                .map_or([Vec2::ZERO; 2], |_| triangle.uvs.map(|set| interpolate(set, hit.barycentric)));
+            Some((material, uvs))
+        });
         // Every lane's texel loads start before the first lookup waits for its own.
-        for (material, uvs) in (0..LANES).filter_map(textured) {
-            material::prefetch_surface_texels(material, self.materials, &self.scene.textures, uvs);
+        for &(material, uvs) in materials.iter().flatten().filter(|(material, _)| material.base_color_texture.is_some())
+        {
+            material::prefetch_surface_texels(material, Materials::Diffuse, &self.scene.textures, uvs);
         }
         let base_color = Vec3x8::gather(|lane| {
-            textured(lane)
+            materials[lane]
                 .map_or(Vec3::ZERO, |(material, uvs)| material::base_color(material, &self.scene.textures, uvs))
         });
         SurfaceLanes { point: origins + directions * distance, geometric_normal, normal: shading_normal, base_color }
@@ -225,7 +232,7 @@ impl Integrator<'_> {
         rays: &mut [u32; LANES],
     ) -> Vec3x8 {
         let chosen: [Option<(Emitter, f32)>; LANES] =
-            std::array::from_fn(|lane| (live & 1 << lane != 0).then(|| self.lights.choose(draws[lane][0])).flatten());
+            each_lane(|lane| (live & 1 << lane != 0).then(|| self.lights.choose(draws[lane][0])).flatten());
         let u = [1, 2].map(|axis| f32x8::from(draws.map(|draw| draw[axis])));
         let lanes_choosing =
             |kind: fn(&Emitter) -> bool| lanes_where(|lane| chosen[lane].as_ref().is_some_and(|(e, _)| kind(e)));
@@ -293,8 +300,6 @@ impl Integrator<'_> {
         };
         let triangle = |lane: usize| emitter(lane).map(|(emitter, _)| &self.scene.triangles[emitter.triangle as usize]);
         let vertex = |corner: usize| Vec3x8::gather(|lane| triangle(lane).map_or(Vec3::ZERO, |t| t.positions[corner]));
-        let scalar =
-            |value: &dyn Fn(usize) -> Option<f32>| f32x8::from(std::array::from_fn(|lane| value(lane).unwrap_or(1.0)));
         TriangleLightGeometry::new(TriangleLightInputs {
             point: surfaces.point,
             geometric_normal: surfaces.geometric_normal,
@@ -302,8 +307,8 @@ impl Integrator<'_> {
             base_color: surfaces.base_color,
             corners: [vertex(0), vertex(1), vertex(2)],
             emitter_normal: Vec3x8::gather(|lane| emitter(lane).map_or(Vec3::Z, |(emitter, _)| emitter.normal)),
-            area: scalar(&|lane| emitter(lane).map(|(emitter, _)| emitter.area)),
-            probability: scalar(&|lane| emitter(lane).map(|(_, probability)| probability)),
+            area: gather(|lane| emitter(lane).map_or(1.0, |(emitter, _)| emitter.area)),
+            probability: gather(|lane| emitter(lane).map_or(1.0, |(_, probability)| probability)),
             u,
         })
     }
@@ -351,6 +356,7 @@ struct DistantLightGeometry {
 }
 
 impl DistantLightGeometry {
+    #[inline(always)]
     fn new(surfaces: &SurfaceLanes, direction: Vec3x8) -> Self {
         Self {
             cosine: direction.dot(surfaces.normal),
@@ -360,7 +366,25 @@ impl DistantLightGeometry {
     }
 }
 
+/// `value` of each lane, in lane order: a loop, which inlines where
+/// `std::array::from_fn` (its drop guard) did not.
+#[inline(always)]
+fn each_lane<T: Copy>(mut value: impl FnMut(usize) -> T) -> [T; LANES] {
+    let mut values = [value(0); LANES];
+    for (lane, slot) in values.iter_mut().enumerate().skip(1) {
+        *slot = value(lane);
+    }
+    values
+}
+
+/// Each lane's `value`.
+#[inline(always)]
+fn gather(value: impl FnMut(usize) -> f32) -> f32x8 {
+    f32x8::from(each_lane(value))
+}
+
 /// The set bits of lanes where `condition` holds.
+#[inline(always)]
 fn lanes_where(condition: impl Fn(usize) -> bool) -> u32 {
     (0..LANES).filter(|&lane| condition(lane)).fold(0, |bits, lane| bits | 1 << lane)
 }
@@ -441,6 +465,7 @@ struct TriangleLightGeometry {
 }
 
 impl TriangleLightGeometry {
+    #[inline(always)]
     fn new(inputs: TriangleLightInputs) -> Self {
         let TriangleLightInputs {
             point,
@@ -495,6 +520,7 @@ struct CosineSamples {
     cosine: f32x8,
 }
 
+#[inline(always)]
 fn cosine_hemisphere_samples(normal: Vec3x8, [u0, u1]: [f32x8; 2]) -> CosineSamples {
     let radius = u0.sqrt();
     let (cos, sin) = cos_and_sin(f32x8::splat(TAU) * u1);
@@ -505,6 +531,7 @@ fn cosine_hemisphere_samples(normal: Vec3x8, [u0, u1]: [f32x8; 2]) -> CosineSamp
 }
 
 /// [`crate::sampling::sample_cone`] about `axis` for each lane's `u`.
+#[inline(always)]
 fn cone_samples(axis: Vec3, one_minus_cos_max: f32, u: [f32x8; 2]) -> Vec3x8 {
     let one_minus_cos = u[0] * one_minus_cos_max;
     let cos_theta = f32x8::ONE - one_minus_cos;
@@ -516,12 +543,14 @@ fn cone_samples(axis: Vec3, one_minus_cos_max: f32, u: [f32x8; 2]) -> Vec3x8 {
 }
 
 /// The cosine and sine of each lane: libm's, as the one-path functions take them.
+#[inline(always)]
 fn cos_and_sin(angle: f32x8) -> (f32x8, f32x8) {
     let angles = angle.to_array();
     (f32x8::from(angles.map(f32::cos)), f32x8::from(angles.map(f32::sin)))
 }
 
 /// [`crate::sampling::basis`], 8-wide.
+#[inline(always)]
 fn basis_lanes(n: Vec3x8) -> (Vec3x8, Vec3x8) {
     let one = f32x8::ONE;
     let sign = one.copysign(n.z);
@@ -534,6 +563,7 @@ fn basis_lanes(n: Vec3x8) -> (Vec3x8, Vec3x8) {
 }
 
 /// [`crate::sampling::power_heuristic`], 8-wide.
+#[inline(always)]
 fn power_heuristic_lanes(pdf: f32x8, other_pdf: f32x8) -> f32x8 {
     let (a, b) = (pdf * pdf, other_pdf * other_pdf);
     let sum = a + b;
@@ -541,6 +571,7 @@ fn power_heuristic_lanes(pdf: f32x8, other_pdf: f32x8) -> f32x8 {
 }
 
 /// [`super::offset`], 8-wide.
+#[inline(always)]
 fn offset_lanes(point: Vec3x8, normal: Vec3x8) -> Vec3x8 {
     let largest = point.x.abs().max(point.y.abs().max(point.z.abs()));
     point + normal * (f32x8::splat(2e-5) * (f32x8::ONE + largest))
@@ -548,6 +579,7 @@ fn offset_lanes(point: Vec3x8, normal: Vec3x8) -> Vec3x8 {
 
 /// `-value`: flips the sign bit, as scalar negation does (0 - value would
 /// give +0 for +0).
+#[inline(always)]
 fn negate(value: f32x8) -> f32x8 {
     value ^ f32x8::splat(-0.0)
 }
@@ -561,8 +593,9 @@ struct Vec3x8 {
 }
 
 impl Vec3x8 {
+    #[inline(always)]
     fn gather(value: impl FnMut(usize) -> Vec3) -> Self {
-        let values: [Vec3; LANES] = std::array::from_fn(value);
+        let values: [Vec3; LANES] = each_lane(value);
         Self {
             x: f32x8::from(values.map(|v| v.x)),
             y: f32x8::from(values.map(|v| v.y)),
@@ -570,14 +603,17 @@ impl Vec3x8 {
         }
     }
 
+    #[inline(always)]
     fn splat(value: Vec3) -> Self {
         Self { x: f32x8::splat(value.x), y: f32x8::splat(value.y), z: f32x8::splat(value.z) }
     }
 
+    #[inline(always)]
     fn lane(&self, lane: usize) -> Vec3 {
         Vec3::new(self.x.lane(lane), self.y.lane(lane), self.z.lane(lane))
     }
 
+    #[inline(always)]
     fn set_lane(&mut self, lane: usize, value: Vec3) {
         self.x.as_array_mut()[lane] = value.x;
         self.y.as_array_mut()[lane] = value.y;
@@ -585,25 +621,26 @@ impl Vec3x8 {
     }
 
     /// `other` in the lanes whose bit is set in `lanes`, `self` elsewhere.
+    #[inline(always)]
     fn select(self, lanes: u32, other: Self) -> Self {
-        let mask =
-            f32x8::from(std::array::from_fn(
-                |lane| if lanes & 1 << lane != 0 { f32::from_bits(u32::MAX) } else { 0.0 },
-            ));
+        let mask = f32x8::from(each_lane(|lane| if lanes & 1 << lane != 0 { f32::from_bits(u32::MAX) } else { 0.0 }));
         Self { x: mask.blend(other.x, self.x), y: mask.blend(other.y, self.y), z: mask.blend(other.z, self.z) }
     }
 
     /// The bits of the lanes whose three coordinates are all zero.
+    #[inline(always)]
     fn all_zero(self) -> u32 {
         let zero = f32x8::ZERO;
         (self.x.cmp_eq(zero) & self.y.cmp_eq(zero) & self.z.cmp_eq(zero)).move_mask() as u32
     }
 
+    #[inline(always)]
     fn negate(self) -> Self {
         Self { x: negate(self.x), y: negate(self.y), z: negate(self.z) }
     }
 
     /// glam's `Vec3::cross`.
+    #[inline(always)]
     fn cross(self, other: Self) -> Self {
         Self {
             x: self.y * other.z - other.y * self.z,
@@ -613,21 +650,25 @@ impl Vec3x8 {
     }
 
     /// glam's `Vec3::dot`: the products summed in the same order.
+    #[inline(always)]
     fn dot(self, other: Self) -> f32x8 {
         self.x * other.x + self.y * other.y + self.z * other.z
     }
 
+    #[inline(always)]
     fn length(self) -> f32x8 {
         self.dot(self).sqrt()
     }
 
     /// glam's `Vec3::normalize`: times the reciprocal of the length.
+    #[inline(always)]
     fn normalize(self) -> Self {
         self * (f32x8::ONE / self.length())
     }
 
     /// glam's `Vec3::normalize_or`: `fallback` where the reciprocal of the
     /// length is not finite and positive.
+    #[inline(always)]
     fn normalize_or(self, fallback: Self) -> Self {
         let reciprocal = f32x8::ONE / self.length();
         let usable = reciprocal.is_finite() & reciprocal.cmp_gt(f32x8::ZERO);
@@ -642,6 +683,7 @@ impl Vec3x8 {
 
 impl Add for Vec3x8 {
     type Output = Self;
+    #[inline(always)]
     fn add(self, other: Self) -> Self {
         Self { x: self.x + other.x, y: self.y + other.y, z: self.z + other.z }
     }
@@ -649,6 +691,7 @@ impl Add for Vec3x8 {
 
 impl Sub for Vec3x8 {
     type Output = Self;
+    #[inline(always)]
     fn sub(self, other: Self) -> Self {
         Self { x: self.x - other.x, y: self.y - other.y, z: self.z - other.z }
     }
@@ -656,6 +699,7 @@ impl Sub for Vec3x8 {
 
 impl Mul for Vec3x8 {
     type Output = Self;
+    #[inline(always)]
     fn mul(self, other: Self) -> Self {
         Self { x: self.x * other.x, y: self.y * other.y, z: self.z * other.z }
     }
@@ -663,6 +707,7 @@ impl Mul for Vec3x8 {
 
 impl Mul<f32x8> for Vec3x8 {
     type Output = Self;
+    #[inline(always)]
     fn mul(self, scale: f32x8) -> Self {
         Self { x: self.x * scale, y: self.y * scale, z: self.z * scale }
     }
@@ -670,6 +715,7 @@ impl Mul<f32x8> for Vec3x8 {
 
 impl std::ops::Div<f32x8> for Vec3x8 {
     type Output = Self;
+    #[inline(always)]
     fn div(self, divisor: f32x8) -> Self {
         Self { x: self.x / divisor, y: self.y / divisor, z: self.z / divisor }
     }
@@ -681,6 +727,7 @@ trait Lane {
 }
 
 impl Lane for f32x8 {
+    #[inline(always)]
     fn lane(&self, lane: usize) -> f32 {
         self.as_array_ref()[lane]
     }
