@@ -13,20 +13,9 @@
 # BENCH_A and BENCH_B are `cargo bench -p render --bench paths --no-run`
 # executables; `--threads` is 1 unless given (then the runs are not pinned).
 set -euo pipefail
-if [ $# -lt 4 ]; then
-    sed -n '2,15p' "$0" >&2
-    exit 2
-fi
-pairs=$1
-shift
-options=()
-while [ $# -gt 0 ] && [ "$1" != "--" ]; do
-    options+=("$1")
-    shift
-done
-[ $# -eq 3 ] || { echo "error: give two bench executables after --" >&2; exit 2; }
-a=$2
-b=$3
+usage_end=15
+source "$(dirname "$0")/two_builds.sh"
+pairs=$count
 pin=(taskset -c 1)
 case " ${options[*]} " in
     *" --threads "*) pin=() ;;

@@ -12,20 +12,9 @@
 # BENCH_A and BENCH_B are `cargo bench -p render --bench paths --no-run`
 # executables (copy each out of target/release/deps before building the next).
 set -euo pipefail
-if [ $# -lt 4 ]; then
-    sed -n '2,14p' "$0" >&2
-    exit 2
-fi
-rounds=$1
-shift
-options=()
-while [ $# -gt 0 ] && [ "$1" != "--" ]; do
-    options+=("$1")
-    shift
-done
-[ $# -eq 3 ] || { echo "error: give two bench executables after --" >&2; exit 2; }
-a=$2
-b=$3
+usage_end=14
+source "$(dirname "$0")/two_builds.sh"
+rounds=$count
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 for round in $(seq "$rounds"); do
