@@ -63,7 +63,6 @@ struct Surface {
     bsdf: Bsdf,
 }
 
-#[derive(Clone, Copy)]
 pub struct Integrator<'a> {
     pub scene: &'a Scene,
     pub bvh: &'a Bvh,
