@@ -30,7 +30,7 @@ pub struct LightSample {
     pub is_delta: bool,
 }
 
-pub struct EmissiveTriangle {
+pub(crate) struct EmissiveTriangle {
     pub triangle: u32,
     pub area: f32,
     /// Unit geometric normal of the emitting (front) side.

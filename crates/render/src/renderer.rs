@@ -110,6 +110,7 @@ impl<'a> Renderer<'a> {
     ) -> RenderedFrame {
         let integrator = self.integrator(settings.max_bounces, settings.materials, settings.masking);
         let (width, height) = (settings.width, settings.height);
+        let lockstep = !settings.aovs_only && integrator.traces_in_lockstep();
         let tiles: Vec<(u32, u32)> = (0..height.div_ceil(TILE))
             .flat_map(|ty| (0..width.div_ceil(TILE)).map(move |tx| (tx * TILE, ty * TILE)))
             .collect();
@@ -117,7 +118,7 @@ impl<'a> Renderer<'a> {
             .par_iter()
             .map(|&(x0, y0)| {
                 let tile = Tile { x0, y0, x1: (x0 + TILE).min(width), y1: (y0 + TILE).min(height) };
-                let pixels = render_tile(&integrator, camera, frame_number, settings, tile);
+                let pixels = render_tile(&integrator, camera, frame_number, settings, lockstep, tile);
                 paths_done.fetch_add(pixels.len() as u64 * settings.spp as u64, Ordering::Relaxed);
                 (pixels, (x0, y0))
             })
@@ -192,8 +193,8 @@ struct Tile {
     y1: u32,
 }
 
-/// The sums of a tile's pixels, row by row. Where the scene allows, the
-/// tile's samples are traced [`LANES`] at a time in pixel and sample order,
+/// The sums of a tile's pixels, row by row. With `lockstep` (where the
+/// scene allows it), the tile's samples are traced [`LANES`] at a time in pixel and sample order,
 /// so that each pixel's sums still add its samples in the order of their
 /// index; elsewhere one at a time, as they are drawn.
 fn render_tile(
@@ -201,11 +202,11 @@ fn render_tile(
     camera: &Camera,
     frame: u32,
     settings: &RenderSettings,
+    lockstep: bool,
     tile: Tile,
 ) -> Vec<PixelSums> {
     let mut pixels: Vec<PixelSums> =
         (0..(tile.x1 - tile.x0) * (tile.y1 - tile.y0)).map(|_| PixelSums::default()).collect();
-    let lockstep = !settings.aovs_only && integrator.traces_in_lockstep();
     let mut batch = Batch::default();
     let coordinates = (tile.y0..tile.y1).flat_map(|y| (tile.x0..tile.x1).map(move |x| (x, y)));
     for (slot, (x, y)) in coordinates.enumerate() {

@@ -21,7 +21,7 @@ use wide::{CmpEq, CmpGt, CmpLt, f32x8};
 
 use super::{Integrator, PathSample};
 use crate::bvh::{Hit, interpolate};
-use crate::light::Emitter;
+use crate::light::{EmissiveTriangle, Emitter};
 use crate::material;
 use crate::sampler::Sampler;
 use crate::sampling::{luminance, power_heuristic};
@@ -54,7 +54,7 @@ impl Integrator<'_> {
         let faces = self.faces(ray_directions, &hits);
         let mut surfaces = self.surfaces(origins, ray_directions, &hits, &faces);
         let mut live = lanes_where(|lane| hits[lane].is_some());
-        let emitted = Vec3x8::gather(|lane| faces.emitted(self, lane, &hits));
+        let emitted = Vec3x8::gather(|lane| faces.emitted(self, lane, &hits).unwrap_or(Vec3::ZERO));
         let mut samples: Vec<PathSample> = (0..directions.len())
             .map(|lane| match hits[lane] {
                 None => PathSample {
@@ -142,8 +142,7 @@ impl Integrator<'_> {
             let faces = self.faces(bsdf.direction, &hits);
             for lane in (0..LANES).filter(|&lane| live & 1 << lane != 0) {
                 let Some(hit) = hits[lane] else { continue };
-                if faces.emits(self, lane, &hits) {
-                    let emitted = faces.emitted(self, lane, &hits);
+                if let Some(emitted) = faces.emitted(self, lane, &hits) {
                     let front_cosine = faces.front_cosine.lane(lane);
                     let light_pdf = self.lights.triangle_pdf(hit.triangle, hit.distance, front_cosine.abs());
                     let weight = power_heuristic(bsdf_pdf.lane(lane), light_pdf);
@@ -258,9 +257,9 @@ impl Integrator<'_> {
         Vec3x8::gather(|lane| {
             let Some((emitter, probability)) = &chosen[lane] else { return Vec3::ZERO };
             let (pdf, radiance) = match emitter {
-                Emitter::Triangle(_) => {
+                Emitter::Triangle(emitter) => {
                     let g = triangles.as_ref().expect("the lanes that chose triangles have their geometry");
-                    return self.finish_triangle_light(g, lane, &chosen, rays);
+                    return self.finish_triangle_light(g, lane, emitter, rays);
                 }
                 Emitter::Sun(sun) => (probability / sun.solid_angle, sun.radiance),
                 Emitter::Sky(radiance) => {
@@ -314,15 +313,14 @@ impl Integrator<'_> {
     }
 
     /// What [`Integrator::direct_light`](super::Integrator) returns for
-    /// `lane`, which chose a triangle, from its 8-wide part `g`.
+    /// `lane`, which chose `emitter`, from its 8-wide part `g`.
     fn finish_triangle_light(
         &self,
         g: &TriangleLightGeometry,
         lane: usize,
-        chosen: &[Option<(Emitter, f32)>; LANES],
+        emitter: &EmissiveTriangle,
         rays: &mut [u32; LANES],
     ) -> Vec3 {
-        let Some((Emitter::Triangle(emitter), _)) = &chosen[lane] else { unreachable!("the lane chose a triangle") };
         let scene = self.scene;
         let triangle = &scene.triangles[emitter.triangle as usize];
         let material = &scene.materials[triangle.material as usize];
@@ -398,24 +396,17 @@ struct FaceLanes {
 }
 
 impl FaceLanes {
-    /// Whether `lane`'s face emits towards its ray.
-    fn emits(&self, integrator: &Integrator, lane: usize, hits: &[Option<Hit>; LANES]) -> bool {
-        hits[lane].is_some_and(|hit| {
-            let triangle = &integrator.scene.triangles[hit.triangle as usize];
-            integrator.scene.materials[triangle.material as usize].emits_towards(self.front_cosine.lane(lane))
-        })
-    }
-
-    /// The light `lane`'s face emits towards its ray: [`Integrator::emitted`].
-    fn emitted(&self, integrator: &Integrator, lane: usize, hits: &[Option<Hit>; LANES]) -> Vec3 {
-        if !self.emits(integrator, lane, hits) {
-            return Vec3::ZERO;
-        }
-        let hit = hits[lane].expect("a face that emits was hit");
+    /// The light `lane`'s face emits towards its ray ([`Integrator::emitted`]);
+    /// `None` where the lane hit nothing or its face does not emit that way.
+    fn emitted(&self, integrator: &Integrator, lane: usize, hits: &[Option<Hit>; LANES]) -> Option<Vec3> {
+        let hit = hits[lane]?;
         let triangle = &integrator.scene.triangles[hit.triangle as usize];
         let material = &integrator.scene.materials[triangle.material as usize];
+        if !material.emits_towards(self.front_cosine.lane(lane)) {
+            return None;
+        }
         let uvs = triangle.uvs.map(|set| interpolate(set, hit.barycentric));
-        material::emission(material, &integrator.scene.textures, uvs)
+        Some(material::emission(material, &integrator.scene.textures, uvs))
     }
 }
 
