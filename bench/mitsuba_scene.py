@@ -1,16 +1,32 @@
-"""Builds a Mitsuba 3 scene from an sppkit OBJ scene folder, for cross-checks.
+"""Builds a Mitsuba 3 scene from an sppkit OBJ scene folder, for cross-checks
+and speed comparisons.
 
 Mitsuba's OBJ loader ignores .mtl files, so the OBJ is split into one shape per
 material. Faces keep their winding; normals are flat (`face_normals`), as sppkit
-uses for files without `vn`. Materials are diffuse, except white conductors
-(MTL `Pm 1` with `Kd 1 1 1`), which become Mitsuba's `roughconductor` with GGX,
-alpha = `Pr` squared, visible-normal sampling and no Fresnel term (`material
-none`): sppkit's Schlick term with f0 = 1 is 1 as well, so the two agree where
-their microfacet models do. Emissive materials (MTL `Ke`) become area emitters,
-`scene.toml`'s sky a constant emitter. The camera is the first key of
-`camera.toml`, with the field of view over the image height. With `textures`,
-a material's `map_Kd` becomes its diffuse reflectance (a bilinear `bitmap`,
-the texture coordinates kept), for speed comparisons on textured scenes.
+uses for files without `vn`. Emissive materials (MTL `Ke`) become area
+emitters, `scene.toml`'s sky a constant emitter. The camera is the first key of
+`camera.toml`, with the field of view over the image height.
+
+`materials` says how the MTL materials become Mitsuba's BSDFs:
+
+- `crosscheck` (the default): diffuse, except white conductors (MTL `Pm 1`
+  with `Kd 1 1 1`), which become Mitsuba's `roughconductor` with GGX, alpha =
+  `Pr` squared, visible-normal sampling and no Fresnel term (`material
+  none`): sppkit's Schlick term with f0 = 1 is 1 as well, so the two agree
+  where their microfacet models do. Anything else is refused.
+- `diffuse`: every material Lambertian in its `Kd` (sppkit's `--materials
+  diffuse` on an MTL without textures).
+- `diffuse-textured`: Lambertian in its `map_Kd` where it has one (a bilinear
+  `bitmap`, the texture coordinates kept).
+- `principled`: Mitsuba's counterpart of sppkit's glTF metallic-roughness
+  reading of the MTL, for speed comparisons of glossy, textured scenes:
+  `principled` with the base colour (`map_Kd` or `Kd`), roughness `Pr`,
+  metallic `Pm` and the dielectric f0 of `Ni` (`specular` = f0 / 0.08),
+  inside `normalmap` where the material has `norm`. Not the same model as
+  sppkit's (Disney's lobes against a GGX layer over a Lambertian base), and
+  `map_d` cut-outs are left out (Mitsuba's `mask` would pass camera and bounce
+  rays through them but not shadow rays), so it is the same kind of work, not
+  the same image.
 """
 
 import os
@@ -44,6 +60,7 @@ def import_mitsuba(variant):
 
 def read_mtl(path):
     materials, current = {}, None
+    folder = os.path.dirname(path)
     with open(path) as f:
         for line in f:
             words = line.split()
@@ -51,28 +68,54 @@ def read_mtl(path):
                 continue
             if words[0] == "newmtl":
                 current = materials.setdefault(words[1], {"Kd": [0.8, 0.8, 0.8], "Ke": None})
-            elif words[0] == "map_Kd" and current is not None:
-                current["map_Kd"] = os.path.join(os.path.dirname(path), " ".join(words[1:]))
-            elif words[0] in ("Kd", "Ke") and current is not None:
+            elif current is None:
+                continue
+            elif words[0] == "map_Kd":
+                current["map_Kd"] = os.path.join(folder, " ".join(words[1:]))
+            elif words[0] in ("norm", "map_d"):
+                # `norm -bm 1.0 file`: the file is the last word.
+                current[words[0]] = os.path.join(folder, words[-1])
+            elif words[0] in ("Kd", "Ke"):
                 current[words[0]] = [float(x) for x in words[1:4]]
-            elif words[0] in ("Pm", "Pr") and current is not None:
+            elif words[0] in ("Pm", "Pr", "Ni"):
                 current[words[0]] = float(words[1])
-            elif words[0] in ("Ks", "Ns", "map_Ks", "norm", "map_Bump", "bump") and current is not None:
+            elif words[0] in ("Ks", "Ns", "map_Ks", "map_Bump", "bump"):
                 current.setdefault("unsupported", []).append(words[0])
     return materials
 
 
-def bsdf_of(name, material, diffuse, textures):
-    """Mitsuba's BSDF for an MTL material as sppkit reads it (its base colour
-    alone where `diffuse`, its `map_Kd` in place of `Kd` where `textures`)."""
-    if diffuse:
-        if textures and "map_Kd" in material:
-            return {"type": "diffuse", "reflectance": {"type": "bitmap", "filename": material["map_Kd"]}}
-        return {"type": "diffuse", "reflectance": {"type": "rgb", "value": material["Kd"]}}
-    if textures:
-        raise SystemExit("textures are read for diffuse materials only")
-    if material.get("unsupported"):
-        raise SystemExit(f"material {name}: {', '.join(material['unsupported'])} has no Mitsuba counterpart here")
+MATERIALS = ("crosscheck", "diffuse", "diffuse-textured", "principled")
+
+
+def base_colour(material, textures):
+    """The material's `map_Kd` as a bilinear bitmap where `textures` and it
+    has one, else its `Kd`."""
+    if textures and "map_Kd" in material:
+        return {"type": "bitmap", "filename": material["map_Kd"]}
+    return {"type": "rgb", "value": material["Kd"]}
+
+
+def bsdf_of(name, material, materials):
+    """Mitsuba's BSDF for an MTL material in the reading `materials` (see the
+    module's docstring)."""
+    if materials in ("diffuse", "diffuse-textured"):
+        return {"type": "diffuse", "reflectance": base_colour(material, materials == "diffuse-textured")}
+    if materials == "principled":
+        ior = material.get("Ni", 1.5)
+        bsdf = {
+            "type": "principled",
+            "base_color": base_colour(material, True),
+            "roughness": material.get("Pr", 1.0),
+            "metallic": material.get("Pm", 0.0),
+            "specular": ((ior - 1) / (ior + 1)) ** 2 / 0.08,
+        }
+        if "norm" in material:
+            bsdf = {"type": "normalmap", "normalmap": {"type": "bitmap", "filename": material["norm"], "raw": True},
+                    "bsdf": bsdf}
+        return bsdf
+    unsupported = material.get("unsupported", []) + (["norm"] if "norm" in material else [])
+    if unsupported:
+        raise SystemExit(f"material {name}: {', '.join(unsupported)} has no Mitsuba counterpart here")
     if "Pm" not in material and "Pr" not in material:
         return {"type": "diffuse", "reflectance": {"type": "rgb", "value": material["Kd"]}}
     if material.get("Pm") != 1.0 or material["Kd"] != [1.0, 1.0, 1.0]:
@@ -140,13 +183,14 @@ def split_obj_by_material(obj_path, out_dir, textures=False):
     return paths, mtl
 
 
-def scene_dict(scene_dir, work_dir, width, height, spp, max_depth=3, diffuse=False, textures=False):
-    """Mitsuba's scene for an sppkit OBJ folder; `diffuse` renders every
-    material Lambertian in its Kd (sppkit's `--materials diffuse`), or in its
-    `map_Kd` where it has one and `textures`."""
+def scene_dict(scene_dir, work_dir, width, height, spp, max_depth=3, materials="crosscheck"):
+    """Mitsuba's scene for an sppkit OBJ folder, its materials read as
+    `materials` says (one of MATERIALS)."""
+    assert materials in MATERIALS, f"materials must be one of {MATERIALS}, not {materials}"
+    textures = materials in ("diffuse-textured", "principled")
     obj = sorted(f for f in os.listdir(scene_dir) if f.endswith(".obj") and not f.startswith("m-"))
     assert len(obj) == 1, f"{scene_dir}: expected one .obj, found {obj}"
-    shapes, materials = split_obj_by_material(os.path.join(scene_dir, obj[0]), work_dir, textures)
+    shapes, mtl = split_obj_by_material(os.path.join(scene_dir, obj[0]), work_dir, textures)
     with open(os.path.join(scene_dir, "camera.toml"), "rb") as f:
         camera = tomllib.load(f)
     key = min(camera["key"], key=lambda k: k["frame"])
@@ -174,12 +218,12 @@ def scene_dict(scene_dir, work_dir, width, height, spp, max_depth=3, diffuse=Fal
         },
     }
     for name, path in shapes.items():
-        material = materials.get(name, {"Kd": [0.8, 0.8, 0.8], "Ke": None})
+        material = mtl.get(name, {"Kd": [0.8, 0.8, 0.8], "Ke": None})
         shape = {
             "type": "obj",
             "filename": path,
             "face_normals": True,
-            "bsdf": bsdf_of(name, material, diffuse, textures),
+            "bsdf": bsdf_of(name, material, materials),
         }
         if material["Ke"] and max(material["Ke"]) > 0:
             shape["emitter"] = {"type": "area", "radiance": {"type": "rgb", "value": material["Ke"]}}

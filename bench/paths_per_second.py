@@ -14,11 +14,15 @@ from bench/make_heavy_scene.py, and the Sponza glTF of ../shared (or
 with its textures and alpha-masked plants; Mitsuba renders the same triangles
 exported to OBJ by `cargo run --release -p scene --example export_obj` (base
 colours only, no cut-outs, and every material Lambertian), which favours
-Mitsuba; two more rows render that OBJ with both renderers, like for like
+Mitsuba; three more rows render that OBJ with both renderers, like for like
 (not part of #17's floor, which names the glTF): cut to Kd and Ke (the same
-Lambertian surfaces), and cut to Kd, Ke and `map_Kd` (the same textured
+Lambertian surfaces); cut to Kd, Ke and `map_Kd` (the same textured
 Lambertian surfaces, Mitsuba's `bitmap` bilinear as sppkit's lookups; no
-cut-outs), which says what the textures cost each renderer.
+cut-outs), which says what the textures cost each renderer; and cut to Kd,
+Ke, `map_Kd`, Pr, Pm, Ni and `norm` (glossy, textured and normal-mapped, no
+cut-outs: sppkit's metallic-roughness reading of the MTL against Mitsuba's
+`principled` BSDF inside `normalmap`, bench/mitsuba_scene.py), which says
+what the glTF's kind of materials costs each.
 sppkit renders each scene twice, interleaved: with its materials (`--materials full`, the
 default: glTF metallic-roughness and normal maps) and Lambertian in the base
 colour (`--materials diffuse`), so that the cost of the materials shows beside
@@ -91,18 +95,16 @@ def export_obj(gltf, folder):
     return folder
 
 
-def lambertian_copy(folder, copy, textures):
-    """`folder`'s OBJ scene with its MTL cut to names, Kd and Ke (and
-    `map_Kd` where `textures`): Lambertian surfaces without cut-outs, normal
-    maps or glossy lobes, the scene Mitsuba renders of it, for sppkit to
-    render like for like."""
-    keep = [["newmtl"], ["Kd"], ["Ke"]] + ([["map_Kd"]] if textures else [])
+def material_copy(folder, copy, keep):
+    """`folder`'s OBJ scene with its MTL cut to the statements in `keep`
+    (with `newmtl`), its other files linked: the scene Mitsuba renders of it,
+    for sppkit to render like for like."""
     os.makedirs(copy)
     for name in os.listdir(folder):
         source, target = os.path.join(folder, name), os.path.join(copy, name)
         if name.endswith(".mtl"):
             with open(source) as f:
-                lines = [line for line in f if line.split()[:1] in keep]
+                lines = [line for line in f if line.split()[:1] in [["newmtl"]] + [[key] for key in keep]]
             with open(target, "w") as f:
                 f.writelines(lines)
         else:
@@ -114,12 +116,11 @@ class Mitsuba:
     """A scene loaded in one of Mitsuba's variants and rendered once, so that
     the kernels are compiled: what `render` times is a warm render."""
 
-    def __init__(self, mi, dr, variant, scene_path, work, args, textures):
+    def __init__(self, mi, dr, variant, scene_path, work, args, materials):
         self.mi, self.dr, self.variant, self.paths = mi, dr, variant, args.size * args.size * args.spp
         mi.set_variant(variant)
         start = time.perf_counter()
-        self.scene = mi.load_dict(scene_dict(scene_path, work, args.size, args.size, args.spp, diffuse=True,
-                                             textures=textures))
+        self.scene = mi.load_dict(scene_dict(scene_path, work, args.size, args.size, args.spp, materials=materials))
         self.load = time.perf_counter() - start
         self.seed = 0
         self.render()
@@ -159,23 +160,27 @@ def main():
         subprocess.run([sys.executable, os.path.join(REPO, "bench", "make_heavy_scene.py"), heavy], check=True,
                        capture_output=True)
         # (name, sppkit's scene, Mitsuba's where it differs, sppkit's flags, whether #17's floor counts it,
-        # whether Mitsuba reads the base-colour textures)
-        scenes = [("cornell-box (36 triangles)", os.path.join(REPO, "scenes", "cornell-box"), None, (), True, False),
-                  ("heavy (295,036 triangles)", heavy, None, (), True, False)]
+        # how Mitsuba reads the MTL materials: bench/mitsuba_scene.py)
+        scenes = [("cornell-box (36 triangles)", os.path.join(REPO, "scenes", "cornell-box"), None, (), True,
+                   "diffuse"),
+                  ("heavy (295,036 triangles)", heavy, None, (), True, "diffuse")]
         if args.sponza:
             exported = export_obj(args.sponza, os.path.join(work, "sponza-obj"))
             sky = os.path.join(exported, "scene.toml")
             with open(sky, "w") as f:
                 f.write("[sky]\nradiance = [1.0, 1.0, 1.0]\n")
             scenes.append(("sponza (262,087 triangles)", args.sponza, exported,
-                           ("--environment", sky, "--camera-name", "CameraMain"), True, False))
-            for textures, label in [(False, "untextured"), (True, "with its base-colour textures")]:
-                copy = lambertian_copy(exported, os.path.join(work, f"sponza-lambertian-{textures}"), textures)
+                           ("--environment", sky, "--camera-name", "CameraMain"), True, "diffuse"))
+            for keep, materials, label in [(["Kd", "Ke"], "diffuse", "untextured"),
+                                           (["Kd", "Ke", "map_Kd"], "diffuse-textured", "with its base-colour textures"),
+                                           (["Kd", "Ke", "map_Kd", "Pr", "Pm", "Ni", "norm"], "principled",
+                                            "glossy, with its textures and normal maps")]:
+                copy = material_copy(exported, os.path.join(work, f"sponza-{materials}"), keep)
                 scenes.append((f"sponza, the OBJ {label}, both renderers", copy, None,
-                               ("--environment", os.path.join(copy, "scene.toml")), False, textures))
-        for name, path, mitsuba_path, extra, floor, textures in scenes:
-            mitsuba = Mitsuba(mi, dr, "llvm_ad_rgb", mitsuba_path or path, work, args, textures)
-            mitsuba_scalar = Mitsuba(mi, dr, "scalar_rgb", mitsuba_path or path, work, args, textures)
+                               ("--environment", os.path.join(copy, "scene.toml")), False, materials))
+        for name, path, mitsuba_path, extra, floor, materials in scenes:
+            mitsuba = Mitsuba(mi, dr, "llvm_ad_rgb", mitsuba_path or path, work, args, materials)
+            mitsuba_scalar = Mitsuba(mi, dr, "scalar_rgb", mitsuba_path or path, work, args, materials)
             runs, diffuse_runs, mitsuba_seconds, scalar_seconds = [], [], [], []
             for _ in range(args.repeats):
                 runs.append(sppkit_run(args.sppkit, path, args, os.path.join(work, "out"), extra))

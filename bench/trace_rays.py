@@ -125,7 +125,7 @@ def main():
         print("| scene | rays | closest hit | ratio | occlusion | ratio |")
         print("|---|---|---|---|---|---|")
         for scene_path in scenes:
-            scene = mi.load_dict(scene_dict(scene_path, work, 64, 64, 1, diffuse=True))
+            scene = mi.load_dict(scene_dict(scene_path, work, 64, 64, 1, materials="diffuse"))
             for kind, rays in [("camera", camera_rays(mi, scene, args.count)),
                                ("scattered", scattered_rays(scene, args.count))]:
                 rays_path = os.path.join(work, "rays.bin")
