@@ -33,7 +33,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(__file__))
 from mitsuba_scene import import_mitsuba, scene_dict  # noqa: E402
-from paths_per_second import SHARED_SPONZA, export_obj, untextured_copy  # noqa: E402
+from paths_per_second import SHARED_SPONZA, export_obj, material_copy  # noqa: E402
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -117,7 +117,7 @@ def main():
             scenes = [os.path.join(REPO, "scenes", "cornell-box"), heavy]
             if os.path.exists(SHARED_SPONZA):
                 exported = export_obj(SHARED_SPONZA, os.path.join(work, "sponza-obj"))
-                scenes.append(untextured_copy(exported, os.path.join(work, "sponza")))
+                scenes.append(material_copy(exported, os.path.join(work, "sponza"), ["Kd", "Ke"]))
             else:
                 print(f"Sponza not traced: {SHARED_SPONZA} is absent (../shared is not here)\n")
         print(f"{args.count} rays a set, {args.threads} threads, median of {args.repeats}; M rays/s, sppkit / "
