@@ -51,8 +51,10 @@ $(PIPELINE_MK): $(PIPELINE) $(SPPKIT)
 # The Rust tests, then the renderer against Mitsuba 3 on the Cornell box (as it
 # is, and with blocks of GGX metal at alpha 0.1 and 0.5), and the
 # metrics against scikit-image on rendered frames (these skip with a message where
-# the Python packages are missing; .ci/run installs them).
+# the Python packages are missing; .ci/run installs them), after a static check
+# that the bench scripts' imports from one another resolve.
 test:
+	$(PYTHON) bench/check_local_imports.py
 	$(CARGO) test --workspace --release --locked
 	$(PYTHON) bench/crosscheck_mitsuba.py scenes/cornell-box --size 64 --spp 1024 --variant scalar_rgb \
 		--sppkit $(TARGET_DIR)/release/sppkit --max-error 0.005 --skip-without-mitsuba
