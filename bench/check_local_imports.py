@@ -35,11 +35,12 @@ def main():
     for module, path in scripts.items():
         with open(path) as f:
             trees[module] = ast.parse(f.read(), filename=path)
+    defined = {module: defined_names(tree) for module, tree in trees.items()}
     problems = []
     for module, tree in trees.items():
         for node in ast.walk(tree):
             if isinstance(node, ast.ImportFrom) and node.module in trees and node.level == 0:
-                missing = [alias.name for alias in node.names if alias.name not in defined_names(trees[node.module])]
+                missing = [alias.name for alias in node.names if alias.name not in defined[node.module]]
                 problems += [f"bench/{module}.py:{node.lineno}: bench/{node.module}.py defines no {name}"
                              for name in missing]
     for problem in problems:

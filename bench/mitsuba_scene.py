@@ -85,12 +85,14 @@ def read_mtl(path):
 
 
 MATERIALS = ("crosscheck", "diffuse", "diffuse-textured", "principled")
+# The readings that read `map_Kd`, and so keep the faces' texture coordinates.
+TEXTURED = ("diffuse-textured", "principled")
 
 
-def base_colour(material, textures):
-    """The material's `map_Kd` as a bilinear bitmap where `textures` and it
-    has one, else its `Kd`."""
-    if textures and "map_Kd" in material:
+def base_colour(material, materials):
+    """The material's `map_Kd` as a bilinear bitmap where the reading
+    `materials` is TEXTURED and it has one, else its `Kd`."""
+    if materials in TEXTURED and "map_Kd" in material:
         return {"type": "bitmap", "filename": material["map_Kd"]}
     return {"type": "rgb", "value": material["Kd"]}
 
@@ -99,12 +101,12 @@ def bsdf_of(name, material, materials):
     """Mitsuba's BSDF for an MTL material in the reading `materials` (see the
     module's docstring)."""
     if materials in ("diffuse", "diffuse-textured"):
-        return {"type": "diffuse", "reflectance": base_colour(material, materials == "diffuse-textured")}
+        return {"type": "diffuse", "reflectance": base_colour(material, materials)}
     if materials == "principled":
         ior = material.get("Ni", 1.5)
         bsdf = {
             "type": "principled",
-            "base_color": base_colour(material, True),
+            "base_color": base_colour(material, materials),
             "roughness": material.get("Pr", 1.0),
             "metallic": material.get("Pm", 0.0),
             "specular": ((ior - 1) / (ior + 1)) ** 2 / 0.08,
@@ -187,7 +189,7 @@ def scene_dict(scene_dir, work_dir, width, height, spp, max_depth=3, materials="
     """Mitsuba's scene for an sppkit OBJ folder, its materials read as
     `materials` says (one of MATERIALS)."""
     assert materials in MATERIALS, f"materials must be one of {MATERIALS}, not {materials}"
-    textures = materials in ("diffuse-textured", "principled")
+    textures = materials in TEXTURED
     obj = sorted(f for f in os.listdir(scene_dir) if f.endswith(".obj") and not f.startswith("m-"))
     assert len(obj) == 1, f"{scene_dir}: expected one .obj, found {obj}"
     shapes, mtl = split_obj_by_material(os.path.join(scene_dir, obj[0]), work_dir, textures)

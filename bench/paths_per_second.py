@@ -99,12 +99,13 @@ def material_copy(folder, copy, keep):
     """`folder`'s OBJ scene with its MTL cut to the statements in `keep`
     (with `newmtl`), its other files linked: the scene Mitsuba renders of it,
     for sppkit to render like for like."""
+    statements = {"newmtl", *keep}
     os.makedirs(copy)
     for name in os.listdir(folder):
         source, target = os.path.join(folder, name), os.path.join(copy, name)
         if name.endswith(".mtl"):
             with open(source) as f:
-                lines = [line for line in f if line.split()[:1] in [["newmtl"]] + [[key] for key in keep]]
+                lines = [line for line in f if (line.split() or [""])[0] in statements]
             with open(target, "w") as f:
                 f.writelines(lines)
         else:

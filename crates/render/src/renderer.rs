@@ -194,9 +194,9 @@ struct Tile {
 }
 
 /// The sums of a tile's pixels, row by row. With `lockstep` (where the
-/// scene allows it), the tile's samples are traced [`LANES`] at a time in pixel and sample order,
-/// so that each pixel's sums still add its samples in the order of their
-/// index; elsewhere one at a time, as they are drawn.
+/// scene allows it), the tile's samples are traced [`LANES`] at a time in
+/// pixel and sample order, so that each pixel's sums still add its samples
+/// in the order of their index; elsewhere one at a time, as they are drawn.
 fn render_tile(
     integrator: &Integrator,
     camera: &Camera,

@@ -7,7 +7,7 @@
 /// traversal): the ray is itself a function of the seeded sample, so the
 /// image stays deterministic.
 pub fn hash_unit(parts: &[u64]) -> f32 {
-    let key = parts.iter().fold(GOLDEN_GAMMA, |key, &part| mix64(key ^ mix64(part.wrapping_add(GOLDEN_GAMMA))));
+    let key = parts.iter().fold(GOLDEN_GAMMA, |key, &part| chain(key, part));
     (key >> 40) as f32 * (1.0 / (1u32 << 24) as f32)
 }
 
