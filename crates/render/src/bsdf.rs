@@ -504,5 +504,6 @@ fn sample_visible_normal(wo: Vec3, alpha: f32, u: [f32; 2]) -> Vec3 {
     Vec3::new(alpha * hemisphere.x, alpha * hemisphere.y, hemisphere.z.max(0.0)).normalize()
 }
 
+pub(crate) mod lanes;
 #[cfg(test)]
 mod tests;

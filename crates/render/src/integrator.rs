@@ -19,7 +19,7 @@ use crate::sampler::Sampler;
 use crate::sampling::{luminance, power_heuristic};
 
 mod lockstep;
-pub use lockstep::LANES;
+pub use crate::lanes::LANES;
 
 /// What one camera sample returns: radiance and the first-hit features.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -40,6 +40,7 @@ pub struct PathSample {
 }
 
 /// The triangle a ray hit, as far as finding the light it emits needs.
+#[derive(Clone, Copy)]
 struct Face<'a> {
     triangle: &'a Triangle,
     material: &'a Material,
@@ -52,6 +53,7 @@ struct Face<'a> {
 }
 
 /// A point on a surface as the integrator needs it.
+#[derive(Clone, Copy)]
 struct Surface {
     point: Vec3,
     /// Unit geometric normal on the side the ray came from.

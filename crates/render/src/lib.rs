@@ -9,6 +9,7 @@ pub mod bvh;
 pub mod camera;
 mod error;
 pub mod integrator;
+mod lanes;
 pub mod light;
 pub mod material;
 mod memory;

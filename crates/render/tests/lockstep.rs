@@ -1,15 +1,16 @@
 //! Eight paths at a time give each sample the bits of one path at a time:
-//! radiance, features and ray counts, for full and part-filled batches.
+//! radiance, features and ray counts, for full and part-filled batches, on
+//! Lambertian, glossy and normal-mapped surfaces.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-use frames::Materials;
-use glam::Vec3;
+use frames::{Masking, Materials};
+use glam::{Vec2, Vec3};
 use render::Renderer;
 use render::camera::Camera;
 use render::integrator::{Integrator, LANES, PathSample};
 use render::sampler::Sampler;
-use scene::{Environment, Material, PunctualLight, Scene, Sun};
+use scene::{Environment, Material, NormalMap, PunctualLight, Scene, Sun, Texture, TextureChannel, TextureRef};
 use shapes::{quad, scene};
 
 mod shapes;
@@ -138,17 +139,72 @@ fn an_open_scene_traced_eight_at_a_time_gives_each_sample_its_own_bits_under_any
     }
 }
 
+/// The open scene with its floor glossy (`metallic`, GGX `roughness` and
+/// the dielectric layer on), tiled in UVs, and with `normal_map` a 4x4
+/// normal map of tilted normals over it: lanes of glossy, Lambertian (the
+/// lamp) and missed surfaces side by side.
+fn glossy_open_scene(environment: Environment, metallic: f32, roughness: f32, normal_map: bool) -> Scene {
+    let mut scene = open_scene(environment);
+    for triangle in scene.triangles.iter_mut().filter(|t| t.material == 0) {
+        triangle.uvs[0] = triangle.positions.map(|p| Vec2::new(p.x + 4.0, p.z + 4.0) * 0.5);
+    }
+    let floor = &mut scene.materials[0];
+    floor.metallic = metallic;
+    floor.roughness = roughness;
+    floor.specular_weight = 1.0;
+    if normal_map {
+        let texels = (0..16u8).map(|i| [40 + 12 * i, 220 - 11 * i, 200 + 3 * (i % 5), 255]).collect();
+        scene.textures.push(Texture { path: PathBuf::from("bumps"), width: 4, height: 4, texels, has_alpha: false });
+        floor.normal_texture = Some(NormalMap { texture: TextureRef::plain(0, TextureChannel::Linear), scale: 1.0 });
+    }
+    scene
+}
+
 #[test]
-fn scenes_with_a_punctual_light_or_a_glossy_surface_are_traced_one_path_at_a_time() {
+fn glossy_and_normal_mapped_surfaces_traced_eight_at_a_time_give_each_sample_its_own_bits() {
+    let size = 20;
+    let pose = scene::CameraPose {
+        position: Vec3::new(0.0, 3.0, 5.0),
+        look_at: Vec3::new(0.0, 0.5, 0.0),
+        up: Vec3::Y,
+        fov_y_deg: 70.0,
+    };
+    let camera = Camera::new(pose, size, size);
+    let sky = Some(Vec3::new(0.3, 0.4, 0.6));
+    let lightings = [
+        ("the lamp", Environment::default()),
+        ("the lamp, a sky and a sun", Environment { sky, sun: Some(sun()), ..Environment::default() }),
+    ];
+    for (lighting, environment) in lightings {
+        for (metallic, roughness) in [(0.0, 0.3), (1.0, 0.05), (0.5, 0.7)] {
+            for normal_map in [false, true] {
+                let scene = glossy_open_scene(environment.clone(), metallic, roughness, normal_map);
+                let renderer = Renderer::new(&scene);
+                for masking in [Masking::HeightCorrelated, Masking::Separable] {
+                    for max_bounces in [1, 2] {
+                        let integrator = renderer.integrator(max_bounces, Materials::Full, masking);
+                        assert!(integrator.traces_in_lockstep());
+                        let case = format!(
+                            "{lighting}, metallic {metallic}, roughness {roughness}, normal map {normal_map}, \
+                             {masking:?}, {max_bounces} bounces"
+                        );
+                        for batch in [LANES, 3] {
+                            let lit = compare(&integrator, &camera, size, 1600, batch);
+                            assert!(lit > 400, "{case}: {lit} of 1600 samples lit");
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn scenes_with_a_punctual_light_are_traced_one_path_at_a_time() {
     let point = PunctualLight::Point { position: Vec3::new(0.0, 2.0, 0.0), intensity: Vec3::ONE };
     let lit = open_scene(Environment { lights: vec![point], ..Environment::default() });
     let renderer = Renderer::new(&lit);
-    assert!(!renderer.integrator(1, Materials::Full, Default::default()).traces_in_lockstep());
-
-    let mut glossy = open_scene(Environment::default());
-    glossy.materials[0].metallic = 1.0;
-    let renderer = Renderer::new(&glossy);
-    assert!(!renderer.integrator(1, Materials::Full, Default::default()).traces_in_lockstep());
-    // Read as Lambertian, the same surface is traced eight at a time.
-    assert!(renderer.integrator(1, Materials::Diffuse, Default::default()).traces_in_lockstep());
+    for materials in [Materials::Full, Materials::Diffuse] {
+        assert!(!renderer.integrator(1, materials, Default::default()).traces_in_lockstep());
+    }
 }

@@ -1,41 +1,40 @@
-//! Eight paths at a time, for scenes of Lambertian surfaces lit by emissive
-//! triangles, a sky and a sun: each stage of a path (surface records, the
-//! light sample and its shadow ray's ends, the BSDF sample, MIS) computed for
-//! eight samples at once on SIMD lanes, in structure-of-arrays form;
-//! traversal, the sampler's hashes, sine and cosine, texture lookups and the
-//! light that escaped rays see lane by lane. Every 8-wide function does the
+//! Eight paths at a time, for scenes lit by emissive triangles, a sky and a
+//! sun: each stage of a path (the light sample and its shadow ray's ends,
+//! the BSDF's value and density there, the BSDF sample, MIS) computed for
+//! eight samples at once on SIMD lanes, in structure-of-arrays form, and
+//! the surface records too where all eight are Lambertian with no normal
+//! map; traversal, the sampler's hashes, sine and cosine, texture lookups,
+//! the albedo table's lookups, the records of other surfaces and the light
+//! that escaped rays see lane by lane. Every 8-wide function does the
 //! operations of its one-path counterpart in [`Integrator::sample`] in the
 //! same order, with no fused multiply-adds, so each lane gets the bits that
-//! function gives its sample (a test compares them). Scenes with a glossy
-//! lobe, a normal map or a punctual light take [`Integrator::sample`] one
-//! path at a time: a lane that needs a branch the others do not would run
-//! the one-path code on its own, and per-lane calls into it cost more than
-//! the lanes gain (docs/DESIGN.md).
+//! function gives its sample (a test compares them). Scenes with a
+//! punctual light take [`Integrator::sample`] one path at a time: its
+//! light sample is a branch the lanes do not have, and per-lane calls into
+//! the one-path code cost more than the lanes gain (docs/DESIGN.md).
 
 use std::f32::consts::{FRAC_1_PI, TAU};
-use std::ops::{Add, Mul, Sub};
 
 use frames::Materials;
 use glam::{Vec2, Vec3};
-use wide::{CmpEq, CmpGt, CmpLt, f32x8};
+use wide::{CmpGt, CmpLt, f32x8};
 
-use super::{Integrator, PathSample};
+use super::{Face, Integrator, PathSample, Surface};
+use crate::bsdf::lanes::LobesLanes;
 use crate::bvh::{Hit, interpolate};
+use crate::lanes::{
+    LANES, Lane, Vec3x8, basis_lanes, cos_and_sin, cosine_hemisphere_direction, each_lane, gather, lanes_where, negate,
+};
 use crate::light::{EmissiveTriangle, Emitter};
 use crate::material;
 use crate::sampler::Sampler;
 use crate::sampling::{luminance, power_heuristic};
 
-/// Paths traced side by side.
-pub const LANES: usize = 8;
-
 impl Integrator<'_> {
-    /// Whether [`Self::sample_lanes`] traces this scene: every surface
-    /// Lambertian with no normal map, and no punctual light.
+    /// Whether [`Self::sample_lanes`] traces this scene: one without
+    /// punctual lights.
     pub fn traces_in_lockstep(&self) -> bool {
-        let diffuse = self.materials == Materials::Diffuse;
         !self.lights.has_punctual_lights()
-            && self.scene.materials.iter().all(|m| diffuse || (m.is_lambertian() && m.normal_texture.is_none()))
     }
 
     /// [`Self::sample`] for up to [`LANES`] rays from `origin`, each with its
@@ -69,9 +68,9 @@ impl Integrator<'_> {
                     albedo: if emitted.lane(lane).max_element() > 0.0 {
                         Vec3::ONE
                     } else {
-                        surfaces.base_color.lane(lane)
+                        surfaces.lobes.base_color().lane(lane)
                     },
-                    normal: surfaces.normal.lane(lane),
+                    normal: surfaces.shading_normal.lane(lane),
                     depth: Some(hit.distance),
                     rays: 1,
                 },
@@ -97,19 +96,18 @@ impl Integrator<'_> {
 
             let bsdf_draws: [[f32; 2]; LANES] =
                 each_lane(|lane| if live & 1 << lane == 0 { [0.0; 2] } else { samplers[lane].next_2d() });
-            let bsdf =
-                cosine_hemisphere_samples(surfaces.normal, [0, 1].map(|axis| f32x8::from(bsdf_draws.map(|u| u[axis]))));
-            live &= bsdf.cosine.cmp_gt(f32x8::ZERO).move_mask() as u32;
+            let bsdf = surfaces.lobes.sample([0, 1].map(|axis| f32x8::from(bsdf_draws.map(|u| u[axis]))));
+            live &= bsdf.drawn;
             live &= bsdf.direction.dot(surfaces.geometric_normal).cmp_gt(f32x8::ZERO).move_mask() as u32;
-            let bsdf_pdf = bsdf.cosine * FRAC_1_PI;
-            throughput = throughput.select(live, throughput * surfaces.base_color);
+            let bsdf_pdf = bsdf.pdf;
+            throughput = throughput.select(live, throughput * bsdf.weight);
             live &= !throughput.all_zero();
             let origins = offset_lanes(surfaces.point, surfaces.geometric_normal);
             // The sun and sky a BSDF sample that leaves the scene sees, MIS-weighted.
             let escape = |lane: usize, radiance: &mut Vec3x8| {
                 let (direction, weight) = (bsdf.direction.lane(lane), throughput.lane(lane));
                 let mut gathered = radiance.lane(lane);
-                for (emitted, light_pdf) in self.lights.escaped(direction, surfaces.normal.lane(lane)) {
+                for (emitted, light_pdf) in self.lights.escaped(direction, surfaces.lobes.normal().lane(lane)) {
                     gathered += weight * emitted * power_heuristic(bsdf_pdf.lane(lane), light_pdf);
                 }
                 radiance.set_lane(lane, gathered);
@@ -177,8 +175,28 @@ impl Integrator<'_> {
     }
 
     /// The surface records of the faces that rays from `origins` along
-    /// `directions` hit: [`Integrator::surface`] for a Lambertian surface.
+    /// `directions` hit: 8-wide where every lane's surface is Lambertian
+    /// with no normal map, [`Integrator::surface`] lane by lane elsewhere.
     fn surfaces(
+        &self,
+        origins: Vec3x8,
+        directions: Vec3x8,
+        hits: &[Option<Hit>; LANES],
+        faces: &FaceLanes,
+    ) -> SurfaceLanes {
+        let material = |hit: &Hit| &self.scene.materials[self.scene.triangles[hit.triangle as usize].material as usize];
+        let lambertian = self.materials == Materials::Diffuse
+            || hits.iter().flatten().map(material).all(|m| m.is_lambertian() && m.normal_texture.is_none());
+        if lambertian {
+            self.lambertian_surfaces(origins, directions, hits, faces)
+        } else {
+            self.surfaces_lane_by_lane(origins, directions, hits)
+        }
+    }
+
+    /// [`Self::surfaces`] where every lane's surface is Lambertian with no
+    /// normal map.
+    fn lambertian_surfaces(
         &self,
         origins: Vec3x8,
         directions: Vec3x8,
@@ -217,12 +235,35 @@ impl Integrator<'_> {
             materials[lane]
                 .map_or(Vec3::ZERO, |(material, uvs)| material::base_color(material, &self.scene.textures, uvs))
         });
-        SurfaceLanes { point: origins + directions * distance, geometric_normal, normal: shading_normal, base_color }
+        SurfaceLanes {
+            point: origins + directions * distance,
+            geometric_normal,
+            shading_normal,
+            lobes: LobesLanes::lambertian(shading_normal, base_color),
+        }
+    }
+
+    /// [`Self::surfaces`] from [`Integrator::surface`], lane by lane.
+    fn surfaces_lane_by_lane(&self, origins: Vec3x8, directions: Vec3x8, hits: &[Option<Hit>; LANES]) -> SurfaceLanes {
+        let faces: [Option<Face>; LANES] = each_lane(|lane| Some(self.face(directions.lane(lane), hits[lane]?)));
+        // Every lane's texel loads start before the first lookup waits for its own.
+        for face in faces.iter().flatten() {
+            material::prefetch_surface_texels(face.material, self.materials, &self.scene.textures, face.uvs);
+        }
+        let surfaces: [Option<Surface>; LANES] =
+            each_lane(|lane| Some(self.surface(origins.lane(lane), directions.lane(lane), hits[lane]?, faces[lane]?)));
+        let field = |value: fn(&Surface) -> Vec3| Vec3x8::gather(|lane| surfaces[lane].as_ref().map_or(Vec3::Z, value));
+        SurfaceLanes {
+            point: field(|surface| surface.point),
+            geometric_normal: field(|surface| surface.geometric_normal),
+            shading_normal: field(|surface| surface.shading_normal),
+            lobes: LobesLanes::towards(&surfaces.map(|surface| surface.map(|s| s.bsdf)), directions.negate()),
+        }
     }
 
     /// One light sample at each live lane's surface from its three uniform
-    /// numbers: [`Integrator::direct_light`](super::Integrator) at a
-    /// Lambertian surface. `rays` counts each lane's shadow ray.
+    /// numbers: [`Integrator::direct_light`](super::Integrator). `rays`
+    /// counts each lane's shadow ray.
     fn direct_light_lanes(
         &self,
         surfaces: &SurfaceLanes,
@@ -243,7 +284,7 @@ impl Integrator<'_> {
             Some((Emitter::Sun(sun), _)) => Some(cone_samples(sun.direction, sun.one_minus_cos_half_angle, u)),
             _ => None,
         });
-        let skies = (sky_lanes != 0).then(|| cosine_hemisphere_samples(surfaces.normal, u));
+        let skies = (sky_lanes != 0).then(|| cosine_hemisphere_samples(surfaces.lobes.normal(), u));
         // The sun's and the sky's samples in their lanes: a direction to no
         // point, with its density (the choice's probability included).
         let mut distant_direction = Vec3x8::splat(Vec3::Z);
@@ -273,7 +314,7 @@ impl Integrator<'_> {
             if pdf <= 0.0 || g.geometric_cosine.lane(lane) <= 0.0 || cosine <= 0.0 || luminance(radiance) <= 0.0 {
                 return Vec3::ZERO;
             }
-            let f = surfaces.base_color.lane(lane) * FRAC_1_PI;
+            let f = g.f.lane(lane);
             if f == Vec3::ZERO {
                 return Vec3::ZERO;
             }
@@ -281,7 +322,7 @@ impl Integrator<'_> {
             if self.bvh.occluded(self.scene, g.shadow_origin.lane(lane), distant_direction.lane(lane), f32::INFINITY) {
                 return Vec3::ZERO;
             }
-            let weight = power_heuristic(pdf, cosine * FRAC_1_PI);
+            let weight = power_heuristic(pdf, g.bsdf_pdf.lane(lane));
             f * cosine * radiance * (weight / pdf)
         })
     }
@@ -302,8 +343,7 @@ impl Integrator<'_> {
         TriangleLightGeometry::new(TriangleLightInputs {
             point: surfaces.point,
             geometric_normal: surfaces.geometric_normal,
-            bsdf_normal: surfaces.normal,
-            base_color: surfaces.base_color,
+            lobes: &surfaces.lobes,
             corners: [vertex(0), vertex(1), vertex(2)],
             emitter_normal: Vec3x8::gather(|lane| emitter(lane).map_or(Vec3::Z, |(emitter, _)| emitter.normal)),
             area: gather(|lane| emitter(lane).map_or(1.0, |(emitter, _)| emitter.area)),
@@ -346,45 +386,28 @@ impl Integrator<'_> {
 }
 
 /// The 8-wide part of light samples towards the sun or sky: the cosines
-/// with the surface's normals and the shadow ray's origin.
+/// with the surface's normals, the BSDF's value and density, and the shadow
+/// ray's origin.
 struct DistantLightGeometry {
     cosine: f32x8,
     geometric_cosine: f32x8,
+    f: Vec3x8,
+    bsdf_pdf: f32x8,
     shadow_origin: Vec3x8,
 }
 
 impl DistantLightGeometry {
     #[inline(always)]
     fn new(surfaces: &SurfaceLanes, direction: Vec3x8) -> Self {
+        let (f, bsdf_pdf) = surfaces.lobes.eval(direction);
         Self {
-            cosine: direction.dot(surfaces.normal),
+            cosine: direction.dot(surfaces.lobes.normal()),
             geometric_cosine: direction.dot(surfaces.geometric_normal),
+            f,
+            bsdf_pdf,
             shadow_origin: offset_lanes(surfaces.point, surfaces.geometric_normal),
         }
     }
-}
-
-/// `value` of each lane, in lane order: a loop, which inlines where
-/// `std::array::from_fn` (its drop guard) did not.
-#[inline(always)]
-fn each_lane<T: Copy>(mut value: impl FnMut(usize) -> T) -> [T; LANES] {
-    let mut values = [value(0); LANES];
-    for (lane, slot) in values.iter_mut().enumerate().skip(1) {
-        *slot = value(lane);
-    }
-    values
-}
-
-/// Each lane's `value`.
-#[inline(always)]
-fn gather(value: impl FnMut(usize) -> f32) -> f32x8 {
-    f32x8::from(each_lane(value))
-}
-
-/// The set bits of lanes where `condition` holds.
-#[inline(always)]
-fn lanes_where(condition: impl Fn(usize) -> bool) -> u32 {
-    (0..LANES).filter(|&lane| condition(lane)).fold(0, |bits, lane| bits | 1 << lane)
 }
 
 /// The faces rays hit, 8-wide.
@@ -410,22 +433,22 @@ impl FaceLanes {
     }
 }
 
-/// Lambertian surface records, 8-wide.
+/// Surface records, 8-wide.
 struct SurfaceLanes {
     point: Vec3x8,
     /// Unit geometric normal on the side the ray came from.
     geometric_normal: Vec3x8,
-    /// Unit shading normal, the BSDF's, in the same hemisphere.
-    normal: Vec3x8,
-    base_color: Vec3x8,
+    /// Unit shading normal, in the same hemisphere.
+    shading_normal: Vec3x8,
+    /// The BSDFs towards the rays that found the points.
+    lobes: LobesLanes,
 }
 
 /// What the 8-wide part of a triangle light sample reads, lane by lane.
-struct TriangleLightInputs {
+struct TriangleLightInputs<'a> {
     point: Vec3x8,
     geometric_normal: Vec3x8,
-    bsdf_normal: Vec3x8,
-    base_color: Vec3x8,
+    lobes: &'a LobesLanes,
     corners: [Vec3x8; 3],
     /// The emitting side's unit normal.
     emitter_normal: Vec3x8,
@@ -436,7 +459,7 @@ struct TriangleLightInputs {
 }
 
 /// [`crate::light::Lights::sample`]'s triangle branch and
-/// [`Integrator::direct_light`]'s arithmetic for a Lambertian surface, 8-wide.
+/// [`Integrator::direct_light`]'s arithmetic, 8-wide.
 struct TriangleLightGeometry {
     b1: f32x8,
     b2: f32x8,
@@ -461,8 +484,7 @@ impl TriangleLightGeometry {
         let TriangleLightInputs {
             point,
             geometric_normal,
-            bsdf_normal,
-            base_color,
+            lobes,
             corners: [p0, p1, p2],
             emitter_normal,
             area,
@@ -480,9 +502,8 @@ impl TriangleLightGeometry {
         let cos_light = front_cosine.abs();
         let pdf = probability * distance * distance / (area * cos_light);
         let facing_emitter_normal = emitter_normal * f32x8::ONE.copysign(front_cosine);
-        let cosine = direction.dot(bsdf_normal);
-        let f = base_color * f32x8::splat(FRAC_1_PI);
-        let bsdf_pdf = cosine * FRAC_1_PI;
+        let cosine = direction.dot(lobes.normal());
+        let (f, bsdf_pdf) = lobes.eval(direction);
         let shadow_origin = offset_lanes(point, geometric_normal);
         let shadow_target = offset_lanes(point + direction * distance, facing_emitter_normal);
         let shadow = shadow_target - shadow_origin;
@@ -513,11 +534,8 @@ struct CosineSamples {
 
 #[inline(always)]
 fn cosine_hemisphere_samples(normal: Vec3x8, [u0, u1]: [f32x8; 2]) -> CosineSamples {
-    let radius = u0.sqrt();
-    let (cos, sin) = cos_and_sin(f32x8::splat(TAU) * u1);
-    let (t, b) = basis_lanes(normal);
-    let z = (f32x8::ONE - u0).max(f32x8::ZERO).sqrt();
-    let direction = (t * (radius * cos) + b * (radius * sin) + normal * z).normalize();
+    let angle = cos_and_sin(f32x8::splat(TAU) * u1);
+    let direction = cosine_hemisphere_direction(normal, basis_lanes(normal), u0, angle);
     CosineSamples { direction, cosine: direction.dot(normal) }
 }
 
@@ -533,26 +551,6 @@ fn cone_samples(axis: Vec3, one_minus_cos_max: f32, u: [f32x8; 2]) -> Vec3x8 {
         .normalize()
 }
 
-/// The cosine and sine of each lane: libm's, as the one-path functions take them.
-#[inline(always)]
-fn cos_and_sin(angle: f32x8) -> (f32x8, f32x8) {
-    let angles = angle.to_array();
-    (f32x8::from(angles.map(f32::cos)), f32x8::from(angles.map(f32::sin)))
-}
-
-/// [`crate::sampling::basis`], 8-wide.
-#[inline(always)]
-fn basis_lanes(n: Vec3x8) -> (Vec3x8, Vec3x8) {
-    let one = f32x8::ONE;
-    let sign = one.copysign(n.z);
-    let a = f32x8::splat(-1.0) / (sign + n.z);
-    let b = n.x * n.y * a;
-    (
-        Vec3x8 { x: one + sign * n.x * n.x * a, y: sign * b, z: negate(sign) * n.x },
-        Vec3x8 { x: b, y: sign + n.y * n.y * a, z: negate(n.y) },
-    )
-}
-
 /// [`crate::sampling::power_heuristic`], 8-wide.
 #[inline(always)]
 fn power_heuristic_lanes(pdf: f32x8, other_pdf: f32x8) -> f32x8 {
@@ -566,160 +564,4 @@ fn power_heuristic_lanes(pdf: f32x8, other_pdf: f32x8) -> f32x8 {
 fn offset_lanes(point: Vec3x8, normal: Vec3x8) -> Vec3x8 {
     let largest = point.x.abs().max(point.y.abs().max(point.z.abs()));
     point + normal * (f32x8::splat(2e-5) * (f32x8::ONE + largest))
-}
-
-/// `-value`: flips the sign bit, as scalar negation does (0 - value would
-/// give +0 for +0).
-#[inline(always)]
-fn negate(value: f32x8) -> f32x8 {
-    value ^ f32x8::splat(-0.0)
-}
-
-/// Eight 3-vectors, one a lane, each coordinate in a SIMD register.
-#[derive(Clone, Copy, Debug)]
-struct Vec3x8 {
-    x: f32x8,
-    y: f32x8,
-    z: f32x8,
-}
-
-impl Vec3x8 {
-    #[inline(always)]
-    fn gather(value: impl FnMut(usize) -> Vec3) -> Self {
-        let values: [Vec3; LANES] = each_lane(value);
-        Self {
-            x: f32x8::from(values.map(|v| v.x)),
-            y: f32x8::from(values.map(|v| v.y)),
-            z: f32x8::from(values.map(|v| v.z)),
-        }
-    }
-
-    #[inline(always)]
-    fn splat(value: Vec3) -> Self {
-        Self { x: f32x8::splat(value.x), y: f32x8::splat(value.y), z: f32x8::splat(value.z) }
-    }
-
-    #[inline(always)]
-    fn lane(&self, lane: usize) -> Vec3 {
-        Vec3::new(self.x.lane(lane), self.y.lane(lane), self.z.lane(lane))
-    }
-
-    #[inline(always)]
-    fn set_lane(&mut self, lane: usize, value: Vec3) {
-        self.x.as_array_mut()[lane] = value.x;
-        self.y.as_array_mut()[lane] = value.y;
-        self.z.as_array_mut()[lane] = value.z;
-    }
-
-    /// `other` in the lanes whose bit is set in `lanes`, `self` elsewhere.
-    #[inline(always)]
-    fn select(self, lanes: u32, other: Self) -> Self {
-        let mask = f32x8::from(each_lane(|lane| if lanes & 1 << lane != 0 { f32::from_bits(u32::MAX) } else { 0.0 }));
-        Self { x: mask.blend(other.x, self.x), y: mask.blend(other.y, self.y), z: mask.blend(other.z, self.z) }
-    }
-
-    /// The bits of the lanes whose three coordinates are all zero.
-    #[inline(always)]
-    fn all_zero(self) -> u32 {
-        let zero = f32x8::ZERO;
-        (self.x.cmp_eq(zero) & self.y.cmp_eq(zero) & self.z.cmp_eq(zero)).move_mask() as u32
-    }
-
-    #[inline(always)]
-    fn negate(self) -> Self {
-        Self { x: negate(self.x), y: negate(self.y), z: negate(self.z) }
-    }
-
-    /// glam's `Vec3::cross`.
-    #[inline(always)]
-    fn cross(self, other: Self) -> Self {
-        Self {
-            x: self.y * other.z - other.y * self.z,
-            y: self.z * other.x - other.z * self.x,
-            z: self.x * other.y - other.x * self.y,
-        }
-    }
-
-    /// glam's `Vec3::dot`: the products summed in the same order.
-    #[inline(always)]
-    fn dot(self, other: Self) -> f32x8 {
-        self.x * other.x + self.y * other.y + self.z * other.z
-    }
-
-    #[inline(always)]
-    fn length(self) -> f32x8 {
-        self.dot(self).sqrt()
-    }
-
-    /// glam's `Vec3::normalize`: times the reciprocal of the length.
-    #[inline(always)]
-    fn normalize(self) -> Self {
-        self * (f32x8::ONE / self.length())
-    }
-
-    /// glam's `Vec3::normalize_or`: `fallback` where the reciprocal of the
-    /// length is not finite and positive.
-    #[inline(always)]
-    fn normalize_or(self, fallback: Self) -> Self {
-        let reciprocal = f32x8::ONE / self.length();
-        let usable = reciprocal.is_finite() & reciprocal.cmp_gt(f32x8::ZERO);
-        let normalized = self * reciprocal;
-        Self {
-            x: usable.blend(normalized.x, fallback.x),
-            y: usable.blend(normalized.y, fallback.y),
-            z: usable.blend(normalized.z, fallback.z),
-        }
-    }
-}
-
-impl Add for Vec3x8 {
-    type Output = Self;
-    #[inline(always)]
-    fn add(self, other: Self) -> Self {
-        Self { x: self.x + other.x, y: self.y + other.y, z: self.z + other.z }
-    }
-}
-
-impl Sub for Vec3x8 {
-    type Output = Self;
-    #[inline(always)]
-    fn sub(self, other: Self) -> Self {
-        Self { x: self.x - other.x, y: self.y - other.y, z: self.z - other.z }
-    }
-}
-
-impl Mul for Vec3x8 {
-    type Output = Self;
-    #[inline(always)]
-    fn mul(self, other: Self) -> Self {
-        Self { x: self.x * other.x, y: self.y * other.y, z: self.z * other.z }
-    }
-}
-
-impl Mul<f32x8> for Vec3x8 {
-    type Output = Self;
-    #[inline(always)]
-    fn mul(self, scale: f32x8) -> Self {
-        Self { x: self.x * scale, y: self.y * scale, z: self.z * scale }
-    }
-}
-
-impl std::ops::Div<f32x8> for Vec3x8 {
-    type Output = Self;
-    #[inline(always)]
-    fn div(self, divisor: f32x8) -> Self {
-        Self { x: self.x / divisor, y: self.y / divisor, z: self.z / divisor }
-    }
-}
-
-/// One lane of an `f32x8`.
-trait Lane {
-    fn lane(&self, lane: usize) -> f32;
-}
-
-impl Lane for f32x8 {
-    #[inline(always)]
-    fn lane(&self, lane: usize) -> f32 {
-        self.as_array_ref()[lane]
-    }
 }
