@@ -136,6 +136,7 @@ impl<'a> Integrator<'a> {
             if bounce == self.max_bounces {
                 break;
             }
+            self.prefetch_texels(&face);
             surface = self.surface(origin, to_next, hit, face);
         }
         PathSample { radiance, rays, ..first }
@@ -162,6 +163,7 @@ impl<'a> Integrator<'a> {
         };
         let face = self.face(direction, hit);
         let emitted = self.emitted(&face);
+        self.prefetch_texels(&face);
         let surface = self.surface(origin, direction, hit, face);
         let first = PathSample {
             radiance: Vec3::ZERO,
@@ -232,10 +234,16 @@ impl<'a> Integrator<'a> {
         }
     }
 
-    /// The surface record at `face`, hit by the ray from `origin` along `direction`.
+    /// Starts loading the texels that [`Self::surface`] reads at `face`.
+    fn prefetch_texels(&self, face: &Face) {
+        material::prefetch_surface_texels(face.material, self.materials, &self.scene.textures, face.uvs);
+    }
+
+    /// The surface record at `face`, hit by the ray from `origin` along
+    /// `direction`; [`Self::prefetch_texels`] comes first, so that the
+    /// loads of its texture lookups overlap.
     fn surface(&self, origin: Vec3, direction: Vec3, hit: Hit, face: Face<'a>) -> Surface {
         let Face { triangle, material, front, front_cosine, uvs: uv } = face;
-        material::prefetch_surface_texels(material, self.materials, &self.scene.textures, uv);
         let geometric_normal = if front_cosine > 0.0 { front } else { -front };
         let mut shading_normal = interpolate(triangle.normals, hit.barycentric).normalize_or(front);
         let full = self.materials == Materials::Full;

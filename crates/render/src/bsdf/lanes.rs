@@ -45,11 +45,11 @@ impl LobesLanes {
 
     /// [`Bsdf::towards`] for each lane's BSDF and outgoing direction; a lane
     /// without a BSDF is Lambertian and black.
-    pub(crate) fn towards(bsdfs: &[Option<Bsdf>; LANES], outgoing: Vec3x8) -> Self {
+    pub(crate) fn towards(bsdfs: [Option<&Bsdf>; LANES], outgoing: Vec3x8) -> Self {
         let normal = Vec3x8::gather(|lane| bsdfs[lane].map_or(Vec3::Z, |bsdf| bsdf.normal));
         let base_color = Vec3x8::gather(|lane| bsdfs[lane].map_or(Vec3::ZERO, |bsdf| bsdf.reflectance.base_color));
         let glossy_lanes = lanes_where(|lane| bsdfs[lane].is_some_and(|bsdf| !bsdf.lambertian));
-        let glossy = (glossy_lanes != 0).then(|| GlossyLanes::new(bsdfs, glossy_lanes, normal, base_color, outgoing));
+        let glossy = (glossy_lanes != 0).then(|| GlossyLanes::new(&bsdfs, glossy_lanes, normal, base_color, outgoing));
         Self { normal, base_color, glossy }
     }
 
@@ -149,7 +149,7 @@ struct GlossyLanes {
 }
 
 impl GlossyLanes {
-    fn new(bsdfs: &[Option<Bsdf>; LANES], lanes: u32, normal: Vec3x8, base_color: Vec3x8, outgoing: Vec3x8) -> Self {
+    fn new(bsdfs: &[Option<&Bsdf>; LANES], lanes: u32, normal: Vec3x8, base_color: Vec3x8, outgoing: Vec3x8) -> Self {
         let reflectance = |lane: usize| bsdfs[lane].filter(|_| lanes & 1 << lane != 0).map(|bsdf| bsdf.reflectance);
         let masking = bsdfs.iter().flatten().next().map_or(Masking::default(), |bsdf| bsdf.masking);
         let (tangent, bitangent) = basis_lanes(normal);
@@ -359,7 +359,8 @@ mod tests {
                     Vec3::new(r * phi.cos(), r * phi.sin(), z)
                 });
                 let draws: [[f32; 2]; LANES] = each_lane(|_| sampler.next_2d());
-                let lanes = LobesLanes::towards(&bsdfs, Vec3x8::gather(|lane| outgoing[lane]));
+                let lanes =
+                    LobesLanes::towards(each_lane(|lane| bsdfs[lane].as_ref()), Vec3x8::gather(|lane| outgoing[lane]));
                 let (f, pdf) = lanes.eval(Vec3x8::gather(|lane| incoming[lane]));
                 let drawn = lanes.sample([0, 1].map(|axis| f32x8::from(draws.map(|u| u[axis]))));
                 for lane in (0..LANES).filter(|&lane| bsdfs[lane].is_some()) {

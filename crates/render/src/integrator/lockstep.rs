@@ -248,7 +248,7 @@ impl Integrator<'_> {
         let faces: [Option<Face>; LANES] = each_lane(|lane| Some(self.face(directions.lane(lane), hits[lane]?)));
         // Every lane's texel loads start before the first lookup waits for its own.
         for face in faces.iter().flatten() {
-            material::prefetch_surface_texels(face.material, self.materials, &self.scene.textures, face.uvs);
+            self.prefetch_texels(face);
         }
         let surfaces: [Option<Surface>; LANES] =
             each_lane(|lane| Some(self.surface(origins.lane(lane), directions.lane(lane), hits[lane]?, faces[lane]?)));
@@ -257,7 +257,7 @@ impl Integrator<'_> {
             point: field(|surface| surface.point),
             geometric_normal: field(|surface| surface.geometric_normal),
             shading_normal: field(|surface| surface.shading_normal),
-            lobes: LobesLanes::towards(&surfaces.map(|surface| surface.map(|s| s.bsdf)), directions.negate()),
+            lobes: LobesLanes::towards(each_lane(|lane| surfaces[lane].as_ref().map(|s| &s.bsdf)), directions.negate()),
         }
     }
 
