@@ -13,7 +13,7 @@ use scene::{Material, Scene, Triangle};
 
 use crate::bsdf::{Bsdf, Lobes, Reflectance};
 use crate::bvh::{Bvh, Hit, interpolate};
-use crate::light::Lights;
+use crate::light::{LightSample, Lights};
 use crate::material;
 use crate::sampler::Sampler;
 use crate::sampling::{luminance, power_heuristic};
@@ -52,6 +52,16 @@ struct Face<'a> {
     uvs: [Vec2; 2],
 }
 
+/// A surface point receiving a light sample.
+#[derive(Clone, Copy)]
+struct Receiver {
+    point: Vec3,
+    /// Unit geometric normal on the side the light must arrive from.
+    geometric_normal: Vec3,
+    /// The BSDF's unit normal.
+    normal: Vec3,
+}
+
 /// A point on a surface as the integrator needs it.
 #[derive(Clone, Copy)]
 struct Surface {
@@ -75,7 +85,10 @@ pub struct Integrator<'a> {
 }
 
 impl<'a> Integrator<'a> {
-    /// Radiance arriving at `origin` from `direction`.
+    /// Radiance arriving at `origin` from `direction`, one path at a time:
+    /// the estimator as written down, which [`Self::sample_lanes`] (what
+    /// the renderer traces) follows bit for bit, and which the estimator
+    /// tests check.
     pub fn sample(&self, origin: Vec3, direction: Vec3, sampler: &mut Sampler) -> PathSample {
         let (first, vertex) = self.first_vertex(origin, direction);
         let Some((mut surface, emitted)) = vertex else {
@@ -185,19 +198,34 @@ impl<'a> Integrator<'a> {
         let Some(light) = self.lights.sample(self.scene, surface.point, normal, choice, u) else {
             return Vec3::ZERO;
         };
+        let receiver = Receiver { point: surface.point, geometric_normal: surface.geometric_normal, normal };
+        self.light_arriving(receiver, &light, |direction| lobes.eval(direction), rays)
+    }
+
+    /// What the light sample `light` at `receiver` contributes, MIS-weighted
+    /// against BSDF sampling, where `eval` gives the BSDF's value and
+    /// density towards a direction; `rays` counts its shadow ray.
+    fn light_arriving(
+        &self,
+        receiver: Receiver,
+        light: &LightSample,
+        eval: impl FnOnce(Vec3) -> (Vec3, f32),
+        rays: &mut u32,
+    ) -> Vec3 {
+        let Receiver { point, geometric_normal, normal } = receiver;
         let cosine = light.direction.dot(normal);
-        if light.direction.dot(surface.geometric_normal) <= 0.0 || cosine <= 0.0 || luminance(light.radiance) <= 0.0 {
+        if light.direction.dot(geometric_normal) <= 0.0 || cosine <= 0.0 || luminance(light.radiance) <= 0.0 {
             return Vec3::ZERO;
         }
-        let (f, bsdf_pdf) = lobes.eval(light.direction);
+        let (f, bsdf_pdf) = eval(light.direction);
         if f == Vec3::ZERO {
             return Vec3::ZERO;
         }
         // The shadow ray joins points moved off both surfaces, so that at grazing
         // angles it hits neither the receiver nor the emitter it aims at.
-        let origin = offset(surface.point, surface.geometric_normal);
+        let origin = offset(point, geometric_normal);
         let (shadow_direction, max_distance) = if light.distance.is_finite() {
-            let target = offset(surface.point + light.direction * light.distance, light.emitter_normal);
+            let target = offset(point + light.direction * light.distance, light.emitter_normal);
             let to_target = target - origin;
             let length = to_target.length();
             (to_target / length, length * (1.0 - 1e-4))

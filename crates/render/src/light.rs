@@ -236,7 +236,8 @@ impl Lights {
         Some((emitter, probability))
     }
 
-    fn sample_punctual(&self, light: &PunctualLight, point: Vec3, probability: f32) -> Option<LightSample> {
+    /// [`Self::sample`] where it chose the punctual `light` with `probability`.
+    pub(crate) fn sample_punctual(&self, light: &PunctualLight, point: Vec3, probability: f32) -> Option<LightSample> {
         let towards = |position: Vec3| {
             let offset = position - point;
             let distance = offset.length();

@@ -110,7 +110,6 @@ impl<'a> Renderer<'a> {
     ) -> RenderedFrame {
         let integrator = self.integrator(settings.max_bounces, settings.materials, settings.masking);
         let (width, height) = (settings.width, settings.height);
-        let lockstep = !settings.aovs_only && integrator.traces_in_lockstep();
         let tiles: Vec<(u32, u32)> = (0..height.div_ceil(TILE))
             .flat_map(|ty| (0..width.div_ceil(TILE)).map(move |tx| (tx * TILE, ty * TILE)))
             .collect();
@@ -118,7 +117,7 @@ impl<'a> Renderer<'a> {
             .par_iter()
             .map(|&(x0, y0)| {
                 let tile = Tile { x0, y0, x1: (x0 + TILE).min(width), y1: (y0 + TILE).min(height) };
-                let pixels = render_tile(&integrator, camera, frame_number, settings, lockstep, tile);
+                let pixels = render_tile(&integrator, camera, frame_number, settings, tile);
                 paths_done.fetch_add(pixels.len() as u64 * settings.spp as u64, Ordering::Relaxed);
                 (pixels, (x0, y0))
             })
@@ -193,16 +192,15 @@ struct Tile {
     y1: u32,
 }
 
-/// The sums of a tile's pixels, row by row. With `lockstep` (where the
-/// scene allows it), the tile's samples are traced [`LANES`] at a time in
-/// pixel and sample order, so that each pixel's sums still add its samples
-/// in the order of their index; elsewhere one at a time, as they are drawn.
+/// The sums of a tile's pixels, row by row. The tile's samples are traced
+/// [`LANES`] at a time in pixel and sample order, so that each pixel's sums
+/// still add its samples in the order of their index; first hits alone
+/// (`aovs_only`) one at a time, as they are drawn.
 fn render_tile(
     integrator: &Integrator,
     camera: &Camera,
     frame: u32,
     settings: &RenderSettings,
-    lockstep: bool,
     tile: Tile,
 ) -> Vec<PixelSums> {
     let mut pixels: Vec<PixelSums> =
@@ -216,17 +214,15 @@ fn render_tile(
             // Box filter: a uniform position inside the pixel.
             let [jx, jy] = sampler.next_2d();
             let direction = camera.direction(x as f32 + jx, y as f32 + jy);
-            if lockstep {
-                batch.slots.push(slot);
-                batch.directions.push(direction);
-                batch.samplers.push(sampler);
-                if batch.slots.len() == LANES {
-                    batch.trace(integrator, camera.position, &mut pixels);
-                }
-            } else if settings.aovs_only {
+            if settings.aovs_only {
                 pixels[slot].add(&integrator.first_hit(camera.position, direction));
-            } else {
-                pixels[slot].add(&integrator.sample(camera.position, direction, &mut sampler));
+                continue;
+            }
+            batch.slots.push(slot);
+            batch.directions.push(direction);
+            batch.samplers.push(sampler);
+            if batch.slots.len() == LANES {
+                batch.trace(integrator, camera.position, &mut pixels);
             }
         }
     }

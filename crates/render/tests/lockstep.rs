@@ -66,7 +66,6 @@ fn the_cornell_box_traced_eight_at_a_time_gives_each_sample_its_own_bits() {
     for materials in [Materials::Full, Materials::Diffuse] {
         for max_bounces in [0, 1, 3] {
             let integrator = renderer.integrator(max_bounces, materials, Default::default());
-            assert!(integrator.traces_in_lockstep());
             for batch in [LANES, 5, 1] {
                 let lit = compare(&integrator, &camera, size, 2000, batch);
                 assert!(lit > 1000, "{lit} of 2000 samples lit");
@@ -130,7 +129,6 @@ fn an_open_scene_traced_eight_at_a_time_gives_each_sample_its_own_bits_under_any
         let renderer = Renderer::new(&scene);
         for max_bounces in [0, 1, 2] {
             let integrator = renderer.integrator(max_bounces, Materials::Full, Default::default());
-            assert!(integrator.traces_in_lockstep(), "{lighting}");
             for batch in [LANES, 3] {
                 let lit = compare(&integrator, &camera, size, 1600, batch);
                 assert!(lit > 400, "{lighting}: {lit} of 1600 samples lit");
@@ -183,7 +181,6 @@ fn glossy_and_normal_mapped_surfaces_traced_eight_at_a_time_give_each_sample_its
                 for masking in [Masking::HeightCorrelated, Masking::Separable] {
                     for max_bounces in [1, 2] {
                         let integrator = renderer.integrator(max_bounces, Materials::Full, masking);
-                        assert!(integrator.traces_in_lockstep());
                         let case = format!(
                             "{lighting}, metallic {metallic}, roughness {roughness}, normal map {normal_map}, \
                              {masking:?}, {max_bounces} bounces"
@@ -200,11 +197,52 @@ fn glossy_and_normal_mapped_surfaces_traced_eight_at_a_time_give_each_sample_its
 }
 
 #[test]
-fn scenes_with_a_punctual_light_are_traced_one_path_at_a_time() {
-    let point = PunctualLight::Point { position: Vec3::new(0.0, 2.0, 0.0), intensity: Vec3::ONE };
-    let lit = open_scene(Environment { lights: vec![point], ..Environment::default() });
-    let renderer = Renderer::new(&lit);
-    for materials in [Materials::Full, Materials::Diffuse] {
-        assert!(!renderer.integrator(1, materials, Default::default()).traces_in_lockstep());
+fn punctual_lights_traced_eight_at_a_time_give_each_sample_its_own_bits() {
+    let size = 20;
+    let pose = scene::CameraPose {
+        position: Vec3::new(0.0, 3.0, 5.0),
+        look_at: Vec3::new(0.0, 0.5, 0.0),
+        up: Vec3::Y,
+        fov_y_deg: 70.0,
+    };
+    let camera = Camera::new(pose, size, size);
+    let lights = vec![
+        PunctualLight::Point { position: Vec3::new(1.5, 2.0, 0.5), intensity: Vec3::new(4.0, 3.0, 2.0) },
+        PunctualLight::Spot {
+            position: Vec3::new(-1.5, 3.0, 1.0),
+            direction: Vec3::new(0.3, -1.0, -0.2).normalize(),
+            intensity: Vec3::new(20.0, 20.0, 15.0),
+            cos_inner: 0.95,
+            cos_outer: 0.8,
+        },
+        PunctualLight::Directional {
+            towards_light: Vec3::new(-0.4, 0.8, 0.3).normalize(),
+            irradiance: Vec3::new(1.0, 0.9, 0.8),
+        },
+    ];
+    let sky = Some(Vec3::new(0.3, 0.4, 0.6));
+    // The first lighting alone, with the lamp off, lights only by the punctual lights.
+    for (lighting, lamp, environment) in [
+        ("point, spot and directional lights", false, Environment { lights: lights.clone(), ..Environment::default() }),
+        ("those, the lamp, a sky and a sun", true, Environment { lights, sky, sun: Some(sun()) }),
+    ] {
+        for glossy in [false, true] {
+            let mut scene = if glossy {
+                glossy_open_scene(environment.clone(), 0.5, 0.3, true)
+            } else {
+                open_scene(environment.clone())
+            };
+            if !lamp {
+                scene.materials[1].emission = Vec3::ZERO;
+            }
+            let renderer = Renderer::new(&scene);
+            for max_bounces in [0, 1, 2] {
+                let integrator = renderer.integrator(max_bounces, Materials::Full, Default::default());
+                for batch in [LANES, 3] {
+                    let lit = compare(&integrator, &camera, size, 1600, batch);
+                    assert!(lit > 400, "{lighting}, glossy {glossy}: {lit} of 1600 samples lit");
+                }
+            }
+        }
     }
 }

@@ -1,17 +1,15 @@
-//! Eight paths at a time, for scenes lit by emissive triangles, a sky and a
-//! sun: each stage of a path (the light sample and its shadow ray's ends,
-//! the BSDF's value and density there, the BSDF sample, MIS) computed for
-//! eight samples at once on SIMD lanes, in structure-of-arrays form, and
-//! the surface records too where all eight are Lambertian with no normal
-//! map; traversal, the sampler's hashes, sine and cosine, texture lookups,
-//! the albedo table's lookups, the records of other surfaces and the light
-//! that escaped rays see lane by lane. Every 8-wide function does the
-//! operations of its one-path counterpart in [`Integrator::sample`] in the
-//! same order, with no fused multiply-adds, so each lane gets the bits that
-//! function gives its sample (a test compares them). Scenes with a
-//! punctual light take [`Integrator::sample`] one path at a time: its
-//! light sample is a branch the lanes do not have, and per-lane calls into
-//! the one-path code cost more than the lanes gain (docs/DESIGN.md).
+//! Eight paths at a time, as the renderer traces them: each stage of a
+//! path (the light sample and its shadow ray's ends, the BSDF's value and
+//! density there, the BSDF sample, MIS) computed for eight samples at once
+//! on SIMD lanes, in structure-of-arrays form, and the surface records too
+//! where all eight are Lambertian with no normal map; traversal, the
+//! sampler's hashes, sine and cosine, texture and albedo-table lookups, the
+//! records of other surfaces, a punctual light's direction and shadow ray,
+//! and the light that escaped rays see lane by lane. Every 8-wide function
+//! does the operations of its one-path counterpart in
+//! [`Integrator::sample`] in the same order, with no fused multiply-adds,
+//! so each lane gets the bits that function gives its sample (a test
+//! compares them).
 
 use std::f32::consts::{FRAC_1_PI, TAU};
 
@@ -19,29 +17,21 @@ use frames::Materials;
 use glam::{Vec2, Vec3};
 use wide::{CmpGt, CmpLt, f32x8};
 
-use super::{Face, Integrator, PathSample, Surface};
+use super::{Face, Integrator, PathSample, Receiver, Surface};
 use crate::bsdf::lanes::LobesLanes;
 use crate::bvh::{Hit, interpolate};
 use crate::lanes::{
     LANES, Lane, Vec3x8, basis_lanes, cos_and_sin, cosine_hemisphere_direction, each_lane, gather, lanes_where, negate,
 };
-use crate::light::{EmissiveTriangle, Emitter};
+use crate::light::{EmissiveTriangle, Emitter, LightSample};
 use crate::material;
 use crate::sampler::Sampler;
 use crate::sampling::{luminance, power_heuristic};
 
 impl Integrator<'_> {
-    /// Whether [`Self::sample_lanes`] traces this scene: one without
-    /// punctual lights.
-    pub fn traces_in_lockstep(&self) -> bool {
-        !self.lights.has_punctual_lights()
-    }
-
     /// [`Self::sample`] for up to [`LANES`] rays from `origin`, each with its
-    /// own sampler, in a scene that [`Self::traces_in_lockstep`]: the same
-    /// samples, bit for bit.
+    /// own sampler: the same samples, bit for bit.
     pub fn sample_lanes(&self, origin: Vec3, directions: &[Vec3], samplers: &mut [Sampler]) -> Vec<PathSample> {
-        debug_assert!(self.traces_in_lockstep());
         assert!(directions.len() <= LANES && directions.len() == samplers.len());
         let mut rays = [1u32; LANES];
         let ray_directions = Vec3x8::gather(|lane| directions.get(lane).copied().unwrap_or(Vec3::Z));
@@ -295,6 +285,17 @@ impl Integrator<'_> {
             distant_direction = distant_direction.select(sky_lanes, sky.direction);
         }
         let distant = ((sun_lanes | sky_lanes) != 0).then(|| DistantLightGeometry::new(surfaces, distant_direction));
+        // A punctual light's sample is a direction and a distance worked out
+        // lane by lane; the BSDF towards it is 8-wide.
+        let punctual: [Option<LightSample>; LANES] = each_lane(|lane| match &chosen[lane] {
+            Some((Emitter::Punctual(light), probability)) => {
+                self.lights.sample_punctual(light, surfaces.point.lane(lane), *probability)
+            }
+            _ => None,
+        });
+        let punctual_bsdf = punctual.iter().any(Option::is_some).then(|| {
+            surfaces.lobes.eval(Vec3x8::gather(|lane| punctual[lane].map_or(Vec3::Z, |light| light.direction)))
+        });
         Vec3x8::gather(|lane| {
             let Some((emitter, probability)) = &chosen[lane] else { return Vec3::ZERO };
             let (pdf, radiance) = match emitter {
@@ -307,7 +308,18 @@ impl Integrator<'_> {
                     let cosine = skies.as_ref().expect("the lanes that chose the sky have its samples").cosine;
                     (probability * cosine.lane(lane).max(0.0) * FRAC_1_PI, *radiance)
                 }
-                Emitter::Punctual(_) => unreachable!("a scene with punctual lights is traced one path at a time"),
+                Emitter::Punctual(_) => {
+                    let Some(light) = &punctual[lane] else { return Vec3::ZERO };
+                    let (f, bsdf_pdf) =
+                        punctual_bsdf.as_ref().expect("the lanes that chose a punctual light have its BSDF");
+                    let receiver = Receiver {
+                        point: surfaces.point.lane(lane),
+                        geometric_normal: surfaces.geometric_normal.lane(lane),
+                        normal: surfaces.lobes.normal().lane(lane),
+                    };
+                    let bsdf = |_| (f.lane(lane), bsdf_pdf.lane(lane));
+                    return self.light_arriving(receiver, light, bsdf, &mut rays[lane]);
+                }
             };
             let g = distant.as_ref().expect("the lanes that chose the sun or sky have their geometry");
             let cosine = g.cosine.lane(lane);
