@@ -39,20 +39,26 @@ impl Integrator<'_> {
             let &direction = directions.get(lane)?;
             self.bvh.closest_hit(self.scene, origin, direction, f32::INFINITY)
         });
+        let escaped = |direction: Vec3| PathSample {
+            radiance: self.seen_environment(direction),
+            albedo: Vec3::ONE,
+            normal: -direction,
+            depth: None,
+            rays: 1,
+        };
+        let mut live = lanes_where(|lane| hits[lane].is_some());
+        // A pixel's samples share a batch, so a pixel where the camera sees
+        // no surface leaves every lane empty: the lanes' set-up is saved.
+        if live == 0 {
+            return directions.iter().map(|&direction| escaped(direction)).collect();
+        }
         let origins = Vec3x8::splat(origin);
         let faces = self.faces(ray_directions, &hits);
         let mut surfaces = self.surfaces(origins, ray_directions, &hits, &faces);
-        let mut live = lanes_where(|lane| hits[lane].is_some());
         let emitted = Vec3x8::gather(|lane| faces.emitted(self, lane, &hits).unwrap_or(Vec3::ZERO));
         let mut samples: Vec<PathSample> = (0..directions.len())
             .map(|lane| match hits[lane] {
-                None => PathSample {
-                    radiance: self.seen_environment(directions[lane]),
-                    albedo: Vec3::ONE,
-                    normal: -directions[lane],
-                    depth: None,
-                    rays: 1,
-                },
+                None => escaped(directions[lane]),
                 Some(hit) => PathSample {
                     radiance: Vec3::ZERO,
                     albedo: if emitted.lane(lane).max_element() > 0.0 {
