@@ -98,6 +98,34 @@ fn open_scene(environment: Environment) -> Scene {
     scene(floor.into_iter().chain(lamp).collect(), materials, environment)
 }
 
+/// The open scene's camera's width and height in pixels.
+const OPEN_SCENE_SIZE: u32 = 20;
+
+/// A camera looking down at the open scene's floor and lamp, with the sky
+/// behind them in view.
+fn open_scene_camera() -> Camera {
+    let pose = scene::CameraPose {
+        position: Vec3::new(0.0, 3.0, 5.0),
+        look_at: Vec3::new(0.0, 0.5, 0.0),
+        up: Vec3::Y,
+        fov_y_deg: 70.0,
+    };
+    Camera::new(pose, OPEN_SCENE_SIZE, OPEN_SCENE_SIZE)
+}
+
+/// [`compare`] on `scene` through [`open_scene_camera`], for 0, 1 and 2
+/// bounces, in full and part-filled batches; `case` names the scene.
+fn compare_open_scene(scene: &Scene, case: &str) {
+    let renderer = Renderer::new(scene);
+    for max_bounces in [0, 1, 2] {
+        let integrator = renderer.integrator(max_bounces, Materials::Full, Default::default());
+        for batch in [LANES, 3] {
+            let lit = compare(&integrator, &open_scene_camera(), OPEN_SCENE_SIZE, 1600, batch);
+            assert!(lit > 400, "{case}: {lit} of 1600 samples lit");
+        }
+    }
+}
+
 /// A sun low enough to light the floor under the lamp at a slant, and wide
 /// enough that BSDF samples find it.
 fn sun() -> Sun {
@@ -106,14 +134,6 @@ fn sun() -> Sun {
 
 #[test]
 fn an_open_scene_traced_eight_at_a_time_gives_each_sample_its_own_bits_under_any_of_its_lights() {
-    let size = 20;
-    let pose = scene::CameraPose {
-        position: Vec3::new(0.0, 3.0, 5.0),
-        look_at: Vec3::new(0.0, 0.5, 0.0),
-        up: Vec3::Y,
-        fov_y_deg: 70.0,
-    };
-    let camera = Camera::new(pose, size, size);
     let sky = Some(Vec3::new(0.3, 0.4, 0.6));
     let lightings = [
         ("the lamp", true, Environment::default()),
@@ -126,14 +146,7 @@ fn an_open_scene_traced_eight_at_a_time_gives_each_sample_its_own_bits_under_any
         if !lamp {
             scene.materials[1].emission = Vec3::ZERO;
         }
-        let renderer = Renderer::new(&scene);
-        for max_bounces in [0, 1, 2] {
-            let integrator = renderer.integrator(max_bounces, Materials::Full, Default::default());
-            for batch in [LANES, 3] {
-                let lit = compare(&integrator, &camera, size, 1600, batch);
-                assert!(lit > 400, "{lighting}: {lit} of 1600 samples lit");
-            }
-        }
+        compare_open_scene(&scene, lighting);
     }
 }
 
@@ -160,14 +173,7 @@ fn glossy_open_scene(environment: Environment, metallic: f32, roughness: f32, no
 
 #[test]
 fn glossy_and_normal_mapped_surfaces_traced_eight_at_a_time_give_each_sample_its_own_bits() {
-    let size = 20;
-    let pose = scene::CameraPose {
-        position: Vec3::new(0.0, 3.0, 5.0),
-        look_at: Vec3::new(0.0, 0.5, 0.0),
-        up: Vec3::Y,
-        fov_y_deg: 70.0,
-    };
-    let camera = Camera::new(pose, size, size);
+    let (camera, size) = (open_scene_camera(), OPEN_SCENE_SIZE);
     let sky = Some(Vec3::new(0.3, 0.4, 0.6));
     let lightings = [
         ("the lamp", Environment::default()),
@@ -198,14 +204,6 @@ fn glossy_and_normal_mapped_surfaces_traced_eight_at_a_time_give_each_sample_its
 
 #[test]
 fn punctual_lights_traced_eight_at_a_time_give_each_sample_its_own_bits() {
-    let size = 20;
-    let pose = scene::CameraPose {
-        position: Vec3::new(0.0, 3.0, 5.0),
-        look_at: Vec3::new(0.0, 0.5, 0.0),
-        up: Vec3::Y,
-        fov_y_deg: 70.0,
-    };
-    let camera = Camera::new(pose, size, size);
     let lights = vec![
         PunctualLight::Point { position: Vec3::new(1.5, 2.0, 0.5), intensity: Vec3::new(4.0, 3.0, 2.0) },
         PunctualLight::Spot {
@@ -235,14 +233,7 @@ fn punctual_lights_traced_eight_at_a_time_give_each_sample_its_own_bits() {
             if !lamp {
                 scene.materials[1].emission = Vec3::ZERO;
             }
-            let renderer = Renderer::new(&scene);
-            for max_bounces in [0, 1, 2] {
-                let integrator = renderer.integrator(max_bounces, Materials::Full, Default::default());
-                for batch in [LANES, 3] {
-                    let lit = compare(&integrator, &camera, size, 1600, batch);
-                    assert!(lit > 400, "{lighting}, glossy {glossy}: {lit} of 1600 samples lit");
-                }
-            }
+            compare_open_scene(&scene, &format!("{lighting}, glossy {glossy}"));
         }
     }
 }
