@@ -70,8 +70,9 @@ impl LobesLanes {
         let mut pdf = cos_i * FRAC_1_PI;
         if let Some(glossy) = &self.glossy {
             let wi = glossy.local_of(wi, self.normal);
-            f = f.select(glossy.lanes, glossy.eval(wi, self.base_color));
-            pdf = select(glossy.lanes, glossy.pdf(wi), pdf);
+            let (glossy_f, glossy_pdf) = glossy.eval_and_pdf(wi, self.base_color);
+            f = f.select(glossy.lanes, glossy_f);
+            pdf = select(glossy.lanes, glossy_pdf, pdf);
         }
         (f.select_mask(below, Vec3x8::splat(Vec3::ZERO)), below.blend(f32x8::ZERO, pdf))
     }
@@ -98,8 +99,7 @@ impl LobesLanes {
 
         let lambertian = self.lambertian_sample(direction);
         let wi = glossy.local_of(direction, self.normal);
-        let pdf = glossy.pdf(wi);
-        let f = glossy.eval(wi, self.base_color);
+        let (f, pdf) = glossy.eval_and_pdf(wi, self.base_color);
         let drawn = (wi.z.cmp_gt(f32x8::ZERO) & pdf.cmp_gt(f32x8::ZERO)).move_mask() as u32;
         BsdfSampleLanes {
             direction,
@@ -207,39 +207,36 @@ impl GlossyLanes {
         self.tangent * v.x + self.bitangent * v.y + normal * v.z
     }
 
-    /// [`super::Glossy::eval`] at local `wi`.
-    fn eval(&self, wi: Vec3x8, base_color: Vec3x8) -> Vec3x8 {
+    /// [`super::Glossy::eval`] and [`super::Glossy::pdf`] at local `wi`,
+    /// which share the half vector and its microfacet density.
+    fn eval_and_pdf(&self, wi: Vec3x8, base_color: Vec3x8) -> (Vec3x8, f32x8) {
         let wo = self.wo;
         let one = Vec3x8::splat(Vec3::ONE);
+        let below = wi.z.cmp_le(f32x8::ZERO);
+        let half = (wo + wi).normalize_or_zero();
+        let alpha2 = self.alpha * self.alpha;
+        let density = ggx_d(half, alpha2);
+
         let (a, b) = lookups(self.table, wi.z.min(f32x8::ONE), &self.roughness);
         let layer_at_wi = self.dielectric_f0 * a + Vec3x8::splat_lanes(self.dielectric_f90 * b);
         // Kelemen and Szirmay-Kalos's coupling, as the one-path lobe has it.
         let diffuse = self.diffuse_scale * (one - layer_at_wi) * f32x8::splat(FRAC_1_PI);
-        let half = (wo + wi).normalize_or_zero();
         let cos_half = wo.dot(half).abs().min(f32x8::ONE);
         let w = pow5(f32x8::ONE - cos_half);
         let dielectric = self.dielectric_f0 + (Vec3x8::splat_lanes(self.dielectric_f90) - self.dielectric_f0) * w;
         let conductor = base_color + (one - base_color) * w;
         let fresnel = dielectric * (f32x8::ONE - self.metallic) + conductor * self.metallic;
-        let alpha2 = self.alpha * self.alpha;
-        let lobe = ggx_d(half, alpha2) * self.shadowing(wo, wi, alpha2) / (f32x8::splat(4.0) * wo.z * wi.z);
+        let lobe = density * self.shadowing(wo, wi, alpha2) / (f32x8::splat(4.0) * wo.z * wi.z);
         let with_specular = diffuse + fresnel * lobe;
         let f = diffuse.select_mask(wo.z.cmp_gt(f32x8::ZERO), with_specular);
-        f.select_mask(wi.z.cmp_le(f32x8::ZERO), Vec3x8::splat(Vec3::ZERO))
-    }
 
-    /// [`super::Glossy::pdf`] at local `wi`.
-    fn pdf(&self, wi: Vec3x8) -> f32x8 {
-        let wo = self.wo;
-        let diffuse = wi.z * FRAC_1_PI;
-        let half = (wo + wi).normalize_or_zero();
-        let alpha2 = self.alpha * self.alpha;
+        let diffuse_pdf = wi.z * FRAC_1_PI;
         // The visible-normal density of `half`, times the reflection's Jacobian 1 / (4 wo.h).
-        let specular = smith_g1(wo, alpha2) * ggx_d(half, alpha2) / (f32x8::splat(4.0) * wo.z);
+        let specular_pdf = smith_g1(wo, alpha2) * density / (f32x8::splat(4.0) * wo.z);
         let p = self.specular_probability;
-        let mixture = p * specular + (f32x8::ONE - p) * diffuse;
-        let pdf = p.cmp_eq(f32x8::ZERO).blend(diffuse, mixture);
-        wi.z.cmp_le(f32x8::ZERO).blend(f32x8::ZERO, pdf)
+        let mixture = p * specular_pdf + (f32x8::ONE - p) * diffuse_pdf;
+        let pdf = p.cmp_eq(f32x8::ZERO).blend(diffuse_pdf, mixture);
+        (f.select_mask(below, Vec3x8::splat(Vec3::ZERO)), below.blend(f32x8::ZERO, pdf))
     }
 
     /// [`super::shadowing`] for both directions above the horizon.
