@@ -83,6 +83,11 @@ struct Leaf {
 
 const _: () = assert!(size_of::<Leaf>() == 5 * 64);
 
+/// The most emissive triangles [`Bvh::may_meet_emitter`] tests one by one:
+/// four leaves, a few box tests' worth of work; a scene with more queries
+/// the tree as before.
+const LISTED_EMITTERS_AT_MOST: usize = 4 * LANES;
+
 /// A scene triangle's index, with [`CUT_OUT`] set where its material is a
 /// cut-out that rays must test.
 type LeafTriangle = u32;
@@ -91,6 +96,10 @@ const CUT_OUT: LeafTriangle = 1 << 31;
 pub struct Bvh {
     nodes: Vec<Node>,
     leaves: Vec<Leaf>,
+    /// Every emissive triangle, in leaves of their own, where the scene has
+    /// at most [`LISTED_EMITTERS_AT_MOST`]: [`Bvh::may_meet_emitter`] tests
+    /// them all.
+    emitters: Option<Vec<Leaf>>,
     /// The root: a node, a leaf, or `EMPTY` for a scene without triangles.
     root: Child,
     /// Whether queries take the AVX2 traversal (never off x86-64).
@@ -374,6 +383,11 @@ impl Bvh {
             })
             .collect();
         let params = BvhBuildParams { max_prims_per_leaf: LANES as u32, ..BvhBuildParams::medium_build() };
+        let emissive: Vec<u32> = (0..scene.triangles.len() as u32)
+            .filter(|&index| scene.materials[scene.triangles[index as usize].material as usize].is_emissive())
+            .collect();
+        let emitters = (emissive.len() <= LISTED_EMITTERS_AT_MOST)
+            .then(|| emissive.chunks(LANES).map(|chunk| leaf_of(scene, &triangles, chunk)).collect());
         let mut builder = Builder { scene, triangles: &triangles, nodes: Vec::new(), leaves: Vec::new() };
         let root = if triangles.is_empty() {
             EMPTY
@@ -384,13 +398,20 @@ impl Bvh {
         let Builder { nodes, leaves, .. } = builder;
         prefer_huge_pages(&nodes);
         prefer_huge_pages(&leaves);
-        Self { nodes, leaves, root, has_avx2: cpu_has_avx2(), build_time: start.elapsed() }
+        Self { nodes, leaves, emitters, root, has_avx2: cpu_has_avx2(), build_time: start.elapsed() }
     }
 
     /// The same tree traversed with the portable box test even where the CPU
     /// has AVX2: for comparing the two, which must give the same bits.
     pub fn with_portable_traversal(self) -> Self {
         Self { has_avx2: false, ..self }
+    }
+
+    /// The same tree with no list of emitters, so that every ray
+    /// [`Bvh::may_meet_emitter`] is asked about takes the closest hit: for
+    /// comparing the two, which must give the same frames.
+    pub fn without_emitter_list(self) -> Self {
+        Self { emitters: None, ..self }
     }
 
     /// Whether queries take the AVX2 traversal.
@@ -416,6 +437,35 @@ impl Bvh {
             return unsafe { self.occluded_avx2(scene, origin, direction, max_distance) };
         }
         self.occluded_with::<f32x8>(scene, origin, direction, max_distance)
+    }
+
+    /// Whether a ray could meet an emissive surface. False only where the
+    /// scene's emissive triangles are listed and Möller-Trumbore misses every
+    /// one of them: a closest-hit query tests a triangle with the same
+    /// arithmetic on the same ray, so it cannot return one either, and
+    /// whatever it would return emits nothing. Cut-outs are not tested, so a
+    /// transparent point still answers true. True without a test where the
+    /// scene has more than [`LISTED_EMITTERS_AT_MOST`] emissive triangles.
+    pub fn may_meet_emitter(&self, origin: Vec3, direction: Vec3) -> bool {
+        let Some(emitters) = &self.emitters else { return true };
+        #[cfg(target_arch = "x86_64")]
+        if self.has_avx2 {
+            // SAFETY: as in `closest_hit`.
+            return unsafe { Self::meets_any_avx2(emitters, origin, direction) };
+        }
+        Self::meets_any::<f32x8>(emitters, origin, direction)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn meets_any_avx2(leaves: &[Leaf], origin: Vec3, direction: Vec3) -> bool {
+        Self::meets_any::<Avx>(leaves, origin, direction)
+    }
+
+    #[inline(always)]
+    fn meets_any<L: Lanes>(leaves: &[Leaf], origin: Vec3, direction: Vec3) -> bool {
+        let ray = Ray::new(origin, direction);
+        leaves.iter().any(|leaf| triangles::<L>(&ray, leaf, f32::INFINITY).3 != 0)
     }
 
     /// The traversal compiled for AVX2, the leaf tests and cut-outs inlined
@@ -691,27 +741,33 @@ impl Builder<'_> {
     }
 
     fn leaf(&mut self, primitives: &[u32]) -> Child {
-        // obvhs's collapse honours max_prims_per_leaf; a larger leaf would
-        // lose triangles here, so it is a broken invariant, not a case.
-        assert!(primitives.len() <= LANES, "obvhs made a leaf of {} triangles, above {LANES}", primitives.len());
-        let mut lanes = [[[0.0f32; LANES]; 3]; 3];
-        let mut references: [LeafTriangle; LANES] = [!CUT_OUT; LANES];
-        for (lane, &primitive) in primitives.iter().enumerate() {
-            let t = self.triangles[primitive as usize];
-            let corners = [t.v0, t.v1 - t.v0, t.v2 - t.v0];
-            for (part, corner) in corners.iter().enumerate() {
-                for axis in 0..3 {
-                    lanes[part][axis][lane] = corner[axis];
-                }
-            }
-            let triangle = &self.scene.triangles[primitive as usize];
-            let cut_out = self.scene.materials[triangle.material as usize].is_cut_out();
-            references[lane] = if cut_out { primitive | CUT_OUT } else { primitive };
-        }
-        let [v0, edge1, edge2] = lanes;
-        self.leaves.push(Leaf { v0, edge1, edge2, triangles: references });
+        self.leaves.push(leaf_of(self.scene, self.triangles, primitives));
         LEAF | (self.leaves.len() - 1) as Child
     }
+}
+
+/// The leaf of up to eight of `triangles`, the scene's triangles as obvhs
+/// reads them.
+fn leaf_of(scene: &Scene, triangles: &[obvhs::triangle::Triangle], primitives: &[u32]) -> Leaf {
+    // obvhs's collapse honours max_prims_per_leaf; a larger leaf would
+    // lose triangles here, so it is a broken invariant, not a case.
+    assert!(primitives.len() <= LANES, "a leaf of {} triangles, above {LANES}", primitives.len());
+    let mut lanes = [[[0.0f32; LANES]; 3]; 3];
+    let mut references: [LeafTriangle; LANES] = [!CUT_OUT; LANES];
+    for (lane, &primitive) in primitives.iter().enumerate() {
+        let t = triangles[primitive as usize];
+        let corners = [t.v0, t.v1 - t.v0, t.v2 - t.v0];
+        for (part, corner) in corners.iter().enumerate() {
+            for axis in 0..3 {
+                lanes[part][axis][lane] = corner[axis];
+            }
+        }
+        let triangle = &scene.triangles[primitive as usize];
+        let cut_out = scene.materials[triangle.material as usize].is_cut_out();
+        references[lane] = if cut_out { primitive | CUT_OUT } else { primitive };
+    }
+    let [v0, edge1, edge2] = lanes;
+    Leaf { v0, edge1, edge2, triangles: references }
 }
 
 /// Attribute at barycentric (b1, b2) of the second and third vertex.

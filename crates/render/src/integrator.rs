@@ -62,6 +62,15 @@ struct Receiver {
     normal: Vec3,
 }
 
+/// Where a BSDF ray ends ([`Integrator::trace_bsdf_ray`]).
+enum RayEnd {
+    Surface(Hit),
+    /// Outside the scene, where it sees the sun and sky.
+    Escaped,
+    /// Where no light reaches it, found without the closest hit.
+    Unlit,
+}
+
 /// A point on a surface as the integrator needs it.
 #[derive(Clone, Copy)]
 struct Surface {
@@ -119,23 +128,16 @@ impl<'a> Integrator<'a> {
             }
             let origin = offset(surface.point, surface.geometric_normal);
             rays += 1;
-            // The last vertex's BSDF ray only looks for light: without emissive
-            // surfaces, only light from the sky or sun can arrive, which needs an
-            // occlusion test, not the closest hit.
-            if bounce == self.max_bounces && !self.lights.has_emissive_triangles() {
-                if !self.bvh.occluded(self.scene, origin, to_next, f32::INFINITY) {
+            let hit = match self.trace_bsdf_ray(origin, to_next, bounce == self.max_bounces) {
+                RayEnd::Surface(hit) => hit,
+                RayEnd::Escaped => {
+                    // The BSDF sample left the scene: the sun and sky it sees, MIS-weighted.
                     for (emitted, light_pdf) in self.lights.escaped(to_next, surface.bsdf.normal()) {
                         radiance += throughput * emitted * power_heuristic(bsdf_pdf, light_pdf);
                     }
+                    break;
                 }
-                break;
-            }
-            let Some(hit) = self.bvh.closest_hit(self.scene, origin, to_next, f32::INFINITY) else {
-                // The BSDF sample left the scene: the sun and sky it sees, MIS-weighted.
-                for (emitted, light_pdf) in self.lights.escaped(to_next, surface.bsdf.normal()) {
-                    radiance += throughput * emitted * power_heuristic(bsdf_pdf, light_pdf);
-                }
-                break;
+                RayEnd::Unlit => break,
             };
             // The last vertex only gathers the light its BSDF ray finds, so it
             // needs the face it hit, not the surface record's normals and
@@ -153,6 +155,24 @@ impl<'a> Integrator<'a> {
             surface = self.surface(origin, to_next, hit, face);
         }
         PathSample { radiance, rays, ..first }
+    }
+
+    /// Where the BSDF ray from `origin` along `direction` ends. The last
+    /// vertex's ray (`last`) only looks for light, so it takes the closest
+    /// hit only where it may meet an emissive triangle
+    /// ([`Bvh::may_meet_emitter`]); elsewhere only the sun or sky can reach
+    /// it, which an occlusion test decides, and nothing where there is
+    /// neither. Every answer is the one the closest hit would give.
+    fn trace_bsdf_ray(&self, origin: Vec3, direction: Vec3, last: bool) -> RayEnd {
+        if last && !self.bvh.may_meet_emitter(origin, direction) {
+            let sees_sky =
+                self.lights.has_distant_lights() && !self.bvh.occluded(self.scene, origin, direction, f32::INFINITY);
+            return if sees_sky { RayEnd::Escaped } else { RayEnd::Unlit };
+        }
+        match self.bvh.closest_hit(self.scene, origin, direction, f32::INFINITY) {
+            Some(hit) => RayEnd::Surface(hit),
+            None => RayEnd::Escaped,
+        }
     }
 
     /// What a camera ray that escapes the scene sees: no other strategy finds it.

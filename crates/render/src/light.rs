@@ -138,6 +138,11 @@ impl Lights {
         !self.triangles.is_empty()
     }
 
+    /// Whether a ray that leaves the scene can see light: a sun or a sky.
+    pub fn has_distant_lights(&self) -> bool {
+        self.sun.is_some() || self.sky.is_some()
+    }
+
     pub fn has_punctual_lights(&self) -> bool {
         !self.punctual.is_empty()
     }

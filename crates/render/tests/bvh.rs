@@ -1,6 +1,7 @@
 //! The BVH's ray queries against testing every triangle, on random triangle
 //! soups (thousands of rays, trees several levels deep, leaves of one to four
-//! triangles) and on rays along the axes, which meet boxes of zero thickness.
+//! triangles) and on rays along the axes, which meet boxes of zero thickness;
+//! and the emitter test that spares the last vertex's ray its closest hit.
 
 use std::path::PathBuf;
 
@@ -175,4 +176,52 @@ fn an_empty_scene_has_no_hits() {
     let bvh = Bvh::build(&scene);
     assert!(bvh.closest_hit(&scene, Vec3::ZERO, Vec3::X, f32::INFINITY).is_none());
     assert!(!bvh.occluded(&scene, Vec3::ZERO, Vec3::X, f32::INFINITY));
+}
+
+/// `scene` with its first `count` triangles emissive.
+fn with_emitters(mut scene: Scene, count: usize) -> Scene {
+    scene.materials.push(Material { emission: Vec3::ONE, ..Material::fallback("lamp") });
+    for triangle in &mut scene.triangles[..count] {
+        triangle.material = 1;
+    }
+    scene
+}
+
+#[test]
+fn a_ray_whose_closest_hit_is_an_emitter_may_always_meet_one() {
+    let mut random = Random(17);
+    for emitters in [0, 1, 8, 9, 32, 33] {
+        let scene = with_emitters(scene(random.triangles(400, 1.2)), emitters);
+        for bvh in [Bvh::build(&scene), Bvh::build(&scene).with_portable_traversal()] {
+            let (mut emitters_hit, mut ruled_out) = (0, 0);
+            for ray in 0..6000 {
+                let (origin, direction) = if emitters > 0 && ray % 2 == 0 {
+                    // Aimed at a corner or an edge of an emitter, where a ray
+                    // meets two triangles at one distance, or from a point on one.
+                    let [v0, v1, v2] = scene.triangles[ray / 2 % emitters].positions;
+                    let target = [v0, (v0 + v1) * 0.5, (v1 + v2) * 0.5, v0 * 0.2 + v1 * 0.3 + v2 * 0.5][ray / 2 % 4];
+                    let origin = if ray % 6 == 0 { (v0 + v1 + v2) / 3.0 } else { random.point(14.0) };
+                    (origin, (target - origin + random.point(1e-3)).normalize())
+                } else {
+                    let (origin, direction, _) = random.ray();
+                    (origin, direction)
+                };
+                let meets = bvh.may_meet_emitter(origin, direction);
+                let hit = bvh.closest_hit(&scene, origin, direction, f32::INFINITY);
+                if let Some(hit) = hit.filter(|hit| (hit.triangle as usize) < emitters) {
+                    assert!(meets, "{emitters} emitters: the ray {origin} {direction} hits emitter {hit:?}");
+                    emitters_hit += 1;
+                }
+                ruled_out += usize::from(!meets);
+            }
+            if emitters <= 32 {
+                assert!(ruled_out > 1000, "{emitters} emitters: only {ruled_out} of 6000 rays ruled out");
+            } else {
+                assert_eq!(ruled_out, 0, "more than 32 emitters are not listed, so no ray is ruled out");
+            }
+            if emitters > 0 {
+                assert!(emitters_hit > 500, "{emitters} emitters: only {emitters_hit} rays hit one");
+            }
+        }
+    }
 }

@@ -24,12 +24,10 @@ fn bits(sample: &PathSample) -> Vec<u32> {
     bits
 }
 
-/// Traces `rays` camera samples through `integrator` both ways, in batches
-/// of `batch` lanes, and compares every sample's bits; returns how many
-/// samples saw light, so that a test can check it compared paths that did.
-fn compare(integrator: &Integrator, camera: &Camera, size: u32, rays: u32, batch: usize) -> usize {
-    let mut lit = 0;
-    let jobs: Vec<(Vec3, Sampler)> = (0..rays)
+/// `rays` camera samples through `camera`'s `size` x `size` pixels: each
+/// one's direction and its sampler after the pixel jitter.
+fn camera_samples(camera: &Camera, size: u32, rays: u32) -> Vec<(Vec3, Sampler)> {
+    (0..rays)
         .map(|index| {
             let pixel = u64::from(index % (size * size));
             let mut sampler = Sampler::new(9, 0, pixel, index);
@@ -37,8 +35,15 @@ fn compare(integrator: &Integrator, camera: &Camera, size: u32, rays: u32, batch
             let (x, y) = ((pixel % u64::from(size)) as f32, (pixel / u64::from(size)) as f32);
             (camera.direction(x + jx, y + jy), sampler)
         })
-        .collect();
-    for chunk in jobs.chunks(batch) {
+        .collect()
+}
+
+/// Traces `rays` camera samples through `integrator` both ways, in batches
+/// of `batch` lanes, and compares every sample's bits; returns how many
+/// samples saw light, so that a test can check it compared paths that did.
+fn compare(integrator: &Integrator, camera: &Camera, size: u32, rays: u32, batch: usize) -> usize {
+    let mut lit = 0;
+    for chunk in camera_samples(camera, size, rays).chunks(batch) {
         let directions: Vec<Vec3> = chunk.iter().map(|(direction, _)| *direction).collect();
         let mut samplers: Vec<Sampler> = chunk.iter().map(|(_, sampler)| sampler.clone()).collect();
         let together = integrator.sample_lanes(camera.position, &directions, &mut samplers);
@@ -234,6 +239,50 @@ fn punctual_lights_traced_eight_at_a_time_give_each_sample_its_own_bits() {
                 scene.materials[1].emission = Vec3::ZERO;
             }
             compare_open_scene(&scene, &format!("{lighting}, glossy {glossy}"));
+        }
+    }
+}
+
+#[test]
+fn the_last_vertex_ray_asked_only_about_emitters_gives_the_bits_of_its_closest_hit() {
+    let sky = Some(Vec3::new(0.3, 0.4, 0.6));
+    let scenes = [
+        ("the Cornell box", cornell_box()),
+        ("the open scene under its lamp", open_scene(Environment::default())),
+        ("the open scene under its lamp and a sky", open_scene(Environment { sky, ..Environment::default() })),
+        (
+            "the open scene under its lamp and the sun",
+            open_scene(Environment { sun: Some(sun()), ..Environment::default() }),
+        ),
+    ];
+    for (case, scene) in &scenes {
+        let listed = Renderer::new(scene);
+        let mut unlisted = Renderer::new(scene);
+        unlisted.bvh = render::bvh::Bvh::build(scene).without_emitter_list();
+        let camera = match scene.camera {
+            Some(_) => Camera::new(scene.camera_path().at(0), OPEN_SCENE_SIZE, OPEN_SCENE_SIZE),
+            None => open_scene_camera(),
+        };
+        let samples = camera_samples(&camera, OPEN_SCENE_SIZE, 3000);
+        for max_bounces in [0, 1, 2] {
+            let [listed, unlisted] = [&listed, &unlisted]
+                .map(|renderer| renderer.integrator(max_bounces, Materials::Full, Default::default()));
+            let mut lit = 0;
+            for chunk in samples.chunks(LANES) {
+                let directions: Vec<Vec3> = chunk.iter().map(|(direction, _)| *direction).collect();
+                let mut samplers: Vec<Sampler> = chunk.iter().map(|(_, sampler)| sampler.clone()).collect();
+                let asked = listed.sample_lanes(camera.position, &directions, &mut samplers.clone());
+                let traced = unlisted.sample_lanes(camera.position, &directions, &mut samplers);
+                for (asked, traced) in asked.iter().zip(&traced) {
+                    assert_eq!(
+                        bits(asked),
+                        bits(traced),
+                        "{case}, {max_bounces} bounces: {asked:?} against {traced:?}"
+                    );
+                    lit += usize::from(traced.radiance.max_element() > 0.0);
+                }
+            }
+            assert!(lit > 1000, "{case}: {lit} of 3000 samples lit");
         }
     }
 }

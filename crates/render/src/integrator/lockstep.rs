@@ -17,7 +17,7 @@ use frames::Materials;
 use glam::{Vec2, Vec3};
 use wide::{CmpGt, CmpLt, f32x8};
 
-use super::{Face, Integrator, PathSample, Receiver, Surface};
+use super::{Face, Integrator, PathSample, RayEnd, Receiver, Surface};
 use crate::bsdf::lanes::LobesLanes;
 use crate::bvh::{Hit, interpolate};
 use crate::lanes::{
@@ -108,31 +108,25 @@ impl Integrator<'_> {
                 }
                 radiance.set_lane(lane, gathered);
             };
-            // The last vertex's BSDF ray only looks for light: without emissive
-            // surfaces, only light from the sky or sun can arrive, which needs an
-            // occlusion test, not the closest hit.
-            if bounce == self.max_bounces && !self.lights.has_emissive_triangles() {
-                for lane in (0..LANES).filter(|&lane| live & 1 << lane != 0) {
-                    rays[lane] += 1;
-                    if !self.bvh.occluded(self.scene, origins.lane(lane), bsdf.direction.lane(lane), f32::INFINITY) {
-                        escape(lane, &mut radiance);
-                    }
-                }
-                break;
-            }
+            let last = bounce == self.max_bounces;
             let hits: [Option<Hit>; LANES] = each_lane(|lane| {
                 if live & 1 << lane == 0 {
                     return None;
                 }
                 rays[lane] += 1;
-                let hit =
-                    self.bvh.closest_hit(self.scene, origins.lane(lane), bsdf.direction.lane(lane), f32::INFINITY);
-                if hit.is_none() {
-                    escape(lane, &mut radiance);
+                match self.trace_bsdf_ray(origins.lane(lane), bsdf.direction.lane(lane), last) {
+                    RayEnd::Surface(hit) => Some(hit),
+                    RayEnd::Escaped => {
+                        escape(lane, &mut radiance);
+                        None
+                    }
+                    RayEnd::Unlit => None,
                 }
-                hit
             });
             live &= lanes_where(|lane| hits[lane].is_some());
+            if live == 0 {
+                break;
+            }
             let faces = self.faces(bsdf.direction, &hits);
             for lane in (0..LANES).filter(|&lane| live & 1 << lane != 0) {
                 let Some(hit) = hits[lane] else { continue };
