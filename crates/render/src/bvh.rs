@@ -13,6 +13,7 @@
 //! paths 23% faster on the Cornell box and 15% faster in Sponza, and the
 //! 8-wide one is 11-17% faster again on large scenes (bench/README.md).
 
+use std::mem::MaybeUninit;
 use std::time::{Duration, Instant};
 
 use glam::{Vec2, Vec3, Vec3A};
@@ -328,22 +329,25 @@ enum Order {
 }
 
 /// A traversal stack that lives on the machine stack, spilling to the heap
-/// only for trees deeper than any real scene's.
+/// only for trees deeper than any real scene's. Its slots start
+/// uninitialised: filling 64 of them for every query cost more than a
+/// Cornell box ray's leaf tests' stores.
 struct Stack {
-    fixed: [(Child, f32); 64],
+    fixed: [MaybeUninit<(Child, f32)>; 64],
+    /// The slots of `fixed` below it are initialised.
     len: usize,
     spilled: Vec<(Child, f32)>,
 }
 
 impl Stack {
     fn new() -> Self {
-        Self { fixed: [(EMPTY, 0.0); 64], len: 0, spilled: Vec::new() }
+        Self { fixed: [MaybeUninit::uninit(); 64], len: 0, spilled: Vec::new() }
     }
 
     #[inline(always)]
     fn push(&mut self, child: Child, distance: f32) {
         if self.len < self.fixed.len() {
-            self.fixed[self.len] = (child, distance);
+            self.fixed[self.len].write((child, distance));
             self.len += 1;
         } else {
             self.spilled.push((child, distance));
@@ -359,7 +363,8 @@ impl Stack {
             return None;
         }
         self.len -= 1;
-        Some(self.fixed[self.len])
+        // SAFETY: `push` wrote every slot below the old `len`.
+        Some(unsafe { self.fixed[self.len].assume_init() })
     }
 }
 

@@ -35,7 +35,7 @@ impl Integrator<'_> {
         assert!(directions.len() <= LANES && directions.len() == samplers.len());
         let mut rays = [1u32; LANES];
         let ray_directions = Vec3x8::gather(|lane| directions.get(lane).copied().unwrap_or(Vec3::Z));
-        let hits: [Option<Hit>; LANES] = each_lane(|lane| {
+        let hits = HitLanes::trace(|lane| {
             let &direction = directions.get(lane)?;
             self.bvh.closest_hit(self.scene, origin, direction, f32::INFINITY)
         });
@@ -46,7 +46,7 @@ impl Integrator<'_> {
             depth: None,
             rays: 1,
         };
-        let mut live = lanes_where(|lane| hits[lane].is_some());
+        let mut live = hits.mask;
         // A pixel's samples share a batch, so a pixel where the camera sees
         // no surface leaves every lane empty: the lanes' set-up is saved.
         if live == 0 {
@@ -57,7 +57,7 @@ impl Integrator<'_> {
         let mut surfaces = self.surfaces(origins, ray_directions, &hits, &faces);
         let emitted = Vec3x8::gather(|lane| faces.emitted(self, lane, &hits).unwrap_or(Vec3::ZERO));
         let mut samples: Vec<PathSample> = (0..directions.len())
-            .map(|lane| match hits[lane] {
+            .map(|lane| match hits.get(lane) {
                 None => escaped(directions[lane]),
                 Some(hit) => PathSample {
                     radiance: Vec3::ZERO,
@@ -109,7 +109,7 @@ impl Integrator<'_> {
                 radiance.set_lane(lane, gathered);
             };
             let last = bounce == self.max_bounces;
-            let hits: [Option<Hit>; LANES] = each_lane(|lane| {
+            let hits = HitLanes::trace(|lane| {
                 if live & 1 << lane == 0 {
                     return None;
                 }
@@ -123,13 +123,13 @@ impl Integrator<'_> {
                     RayEnd::Unlit => None,
                 }
             });
-            live &= lanes_where(|lane| hits[lane].is_some());
+            live &= hits.mask;
             if live == 0 {
                 break;
             }
             let faces = self.faces(bsdf.direction, &hits);
             for lane in (0..LANES).filter(|&lane| live & 1 << lane != 0) {
-                let Some(hit) = hits[lane] else { continue };
+                let Some(hit) = hits.get(lane) else { continue };
                 if let Some(emitted) = faces.emitted(self, lane, &hits) {
                     let front_cosine = faces.front_cosine.lane(lane);
                     let light_pdf = self.lights.triangle_pdf(hit.triangle, hit.distance, front_cosine.abs());
@@ -153,10 +153,10 @@ impl Integrator<'_> {
     }
 
     /// The faces the rays along `directions` hit, where they hit one.
-    fn faces(&self, directions: Vec3x8, hits: &[Option<Hit>; LANES]) -> FaceLanes {
+    fn faces(&self, directions: Vec3x8, hits: &HitLanes) -> FaceLanes {
         let corner = |index: usize| {
             Vec3x8::gather(|lane| {
-                hits[lane].map_or(Vec3::ZERO, |hit| self.scene.triangles[hit.triangle as usize].positions[index])
+                hits.get(lane).map_or(Vec3::ZERO, |hit| self.scene.triangles[hit.triangle as usize].positions[index])
             })
         };
         let (p0, p1, p2) = (corner(0), corner(1), corner(2));
@@ -167,16 +167,13 @@ impl Integrator<'_> {
     /// The surface records of the faces that rays from `origins` along
     /// `directions` hit: 8-wide where every lane's surface is Lambertian
     /// with no normal map, [`Integrator::surface`] lane by lane elsewhere.
-    fn surfaces(
-        &self,
-        origins: Vec3x8,
-        directions: Vec3x8,
-        hits: &[Option<Hit>; LANES],
-        faces: &FaceLanes,
-    ) -> SurfaceLanes {
-        let material = |hit: &Hit| &self.scene.materials[self.scene.triangles[hit.triangle as usize].material as usize];
+    fn surfaces(&self, origins: Vec3x8, directions: Vec3x8, hits: &HitLanes, faces: &FaceLanes) -> SurfaceLanes {
+        let material = |hit: Hit| &self.scene.materials[self.scene.triangles[hit.triangle as usize].material as usize];
         let lambertian = self.materials == Materials::Diffuse
-            || hits.iter().flatten().map(material).all(|m| m.is_lambertian() && m.normal_texture.is_none());
+            || (0..LANES)
+                .filter_map(|lane| hits.get(lane))
+                .map(material)
+                .all(|m| m.is_lambertian() && m.normal_texture.is_none());
         if lambertian {
             self.lambertian_surfaces(origins, directions, hits, faces)
         } else {
@@ -190,13 +187,12 @@ impl Integrator<'_> {
         &self,
         origins: Vec3x8,
         directions: Vec3x8,
-        hits: &[Option<Hit>; LANES],
+        hits: &HitLanes,
         faces: &FaceLanes,
     ) -> SurfaceLanes {
-        let triangle = |lane: usize| hits[lane].map(|hit| &self.scene.triangles[hit.triangle as usize]);
-        let b1 = gather(|lane| hits[lane].map_or(0.0, |hit| hit.barycentric.x));
-        let b2 = gather(|lane| hits[lane].map_or(0.0, |hit| hit.barycentric.y));
-        let distance = gather(|lane| hits[lane].map_or(0.0, |hit| hit.distance));
+        let triangle = |lane: usize| hits.get(lane).map(|hit| &self.scene.triangles[hit.triangle as usize]);
+        let [b1, b2] = hits.barycentric.map(f32x8::from);
+        let distance = f32x8::from(hits.distance);
         let normal = |index: usize| Vec3x8::gather(|lane| triangle(lane).map_or(Vec3::Z, |t| t.normals[index]));
         let front = faces.front;
         let geometric_normal =
@@ -206,7 +202,7 @@ impl Integrator<'_> {
         let below = shading_normal.dot(geometric_normal).cmp_lt(f32x8::ZERO).move_mask() as u32;
         let shading_normal = shading_normal.select(below, shading_normal.negate());
         let materials: [Option<_>; LANES] = each_lane(|lane| {
-            let hit = hits[lane]?;
+            let hit = hits.get(lane)?;
             let triangle = &self.scene.triangles[hit.triangle as usize];
             let material = &self.scene.materials[triangle.material as usize];
             // The base colour is all a Lambertian surface reads of its
@@ -234,14 +230,15 @@ impl Integrator<'_> {
     }
 
     /// [`Self::surfaces`] from [`Integrator::surface`], lane by lane.
-    fn surfaces_lane_by_lane(&self, origins: Vec3x8, directions: Vec3x8, hits: &[Option<Hit>; LANES]) -> SurfaceLanes {
-        let faces: [Option<Face>; LANES] = each_lane(|lane| Some(self.face(directions.lane(lane), hits[lane]?)));
+    fn surfaces_lane_by_lane(&self, origins: Vec3x8, directions: Vec3x8, hits: &HitLanes) -> SurfaceLanes {
+        let faces: [Option<Face>; LANES] = each_lane(|lane| Some(self.face(directions.lane(lane), hits.get(lane)?)));
         // Every lane's texel loads start before the first lookup waits for its own.
         for face in faces.iter().flatten() {
             self.prefetch_texels(face);
         }
-        let surfaces: [Option<Surface>; LANES] =
-            each_lane(|lane| Some(self.surface(origins.lane(lane), directions.lane(lane), hits[lane]?, faces[lane]?)));
+        let surfaces: [Option<Surface>; LANES] = each_lane(|lane| {
+            Some(self.surface(origins.lane(lane), directions.lane(lane), hits.get(lane)?, faces[lane]?))
+        });
         let field = |value: fn(&Surface) -> Vec3| Vec3x8::gather(|lane| surfaces[lane].as_ref().map_or(Vec3::Z, value));
         SurfaceLanes {
             point: field(|surface| surface.point),
@@ -422,6 +419,46 @@ impl DistantLightGeometry {
     }
 }
 
+/// Eight rays' closest hits, part by part. Each lane's hit is taken apart as
+/// its query returns it: copying whole `Option<Hit>`s into an array read
+/// each back 16 bytes at once across the query's smaller stores, which
+/// store forwarding cannot serve (5% of the lanes' time on the Cornell box).
+struct HitLanes {
+    /// Bit i set where lane i's ray hit a surface.
+    mask: u32,
+    triangle: [u32; LANES],
+    /// Zero in the lanes that hit nothing, as are the barycentrics.
+    distance: [f32; LANES],
+    barycentric: [[f32; LANES]; 2],
+}
+
+impl HitLanes {
+    /// Each lane's `closest_hit`.
+    #[inline(always)]
+    fn trace(mut closest_hit: impl FnMut(usize) -> Option<Hit>) -> Self {
+        let mut hits = Self { mask: 0, triangle: [0; LANES], distance: [0.0; LANES], barycentric: [[0.0; LANES]; 2] };
+        for lane in 0..LANES {
+            if let Some(hit) = closest_hit(lane) {
+                hits.mask |= 1 << lane;
+                hits.triangle[lane] = hit.triangle;
+                hits.distance[lane] = hit.distance;
+                hits.barycentric[0][lane] = hit.barycentric.x;
+                hits.barycentric[1][lane] = hit.barycentric.y;
+            }
+        }
+        hits
+    }
+
+    #[inline(always)]
+    fn get(&self, lane: usize) -> Option<Hit> {
+        (self.mask & 1 << lane != 0).then(|| Hit {
+            triangle: self.triangle[lane],
+            distance: self.distance[lane],
+            barycentric: Vec2::new(self.barycentric[0][lane], self.barycentric[1][lane]),
+        })
+    }
+}
+
 /// The faces rays hit, 8-wide.
 struct FaceLanes {
     /// Unit geometric normal of the front (counter-clockwise) side.
@@ -433,8 +470,8 @@ struct FaceLanes {
 impl FaceLanes {
     /// The light `lane`'s face emits towards its ray ([`Integrator::emitted`]);
     /// `None` where the lane hit nothing or its face does not emit that way.
-    fn emitted(&self, integrator: &Integrator, lane: usize, hits: &[Option<Hit>; LANES]) -> Option<Vec3> {
-        let hit = hits[lane]?;
+    fn emitted(&self, integrator: &Integrator, lane: usize, hits: &HitLanes) -> Option<Vec3> {
+        let hit = hits.get(lane)?;
         let triangle = &integrator.scene.triangles[hit.triangle as usize];
         let material = &integrator.scene.materials[triangle.material as usize];
         if !material.emits_towards(self.front_cosine.lane(lane)) {
