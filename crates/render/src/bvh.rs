@@ -328,26 +328,33 @@ enum Order {
     LargestFirst,
 }
 
+const STACK_SLOTS: usize = 64;
+
+/// Slots of a traversal stack, left uninitialised: filling them for every
+/// query cost as much as a Cornell box ray's leaf tests' stores. They are
+/// the caller's local, not a field of [`Stack`]: a stack built with them
+/// inside was zeroed whole by a `memset` call.
+type StackSlots = MaybeUninit<[(Child, f32); STACK_SLOTS]>;
+
 /// A traversal stack that lives on the machine stack, spilling to the heap
-/// only for trees deeper than any real scene's. Its slots start
-/// uninitialised: filling 64 of them for every query cost more than a
-/// Cornell box ray's leaf tests' stores.
-struct Stack {
-    fixed: [MaybeUninit<(Child, f32)>; 64],
+/// only for trees deeper than any real scene's.
+struct Stack<'a> {
+    fixed: &'a mut StackSlots,
     /// The slots of `fixed` below it are initialised.
     len: usize,
     spilled: Vec<(Child, f32)>,
 }
 
-impl Stack {
-    fn new() -> Self {
-        Self { fixed: [MaybeUninit::uninit(); 64], len: 0, spilled: Vec::new() }
+impl<'a> Stack<'a> {
+    fn new(fixed: &'a mut StackSlots) -> Self {
+        Self { fixed, len: 0, spilled: Vec::new() }
     }
 
     #[inline(always)]
     fn push(&mut self, child: Child, distance: f32) {
-        if self.len < self.fixed.len() {
-            self.fixed[self.len].write((child, distance));
+        if self.len < STACK_SLOTS {
+            // SAFETY: `len` is in bounds.
+            unsafe { self.fixed.as_mut_ptr().cast::<(Child, f32)>().add(self.len).write((child, distance)) };
             self.len += 1;
         } else {
             self.spilled.push((child, distance));
@@ -364,7 +371,7 @@ impl Stack {
         }
         self.len -= 1;
         // SAFETY: `push` wrote every slot below the old `len`.
-        Some(unsafe { self.fixed[self.len].assume_init() })
+        Some(unsafe { self.fixed.as_ptr().cast::<(Child, f32)>().add(self.len).read() })
     }
 }
 
@@ -547,7 +554,8 @@ impl Bvh {
         mut visit: impl FnMut(usize, &mut f32) -> bool,
     ) {
         let mut max_distance = max_distance;
-        let mut stack = Stack::new();
+        let mut slots = StackSlots::uninit();
+        let mut stack = Stack::new(&mut slots);
         let mut current = self.root;
         if current == EMPTY {
             return;
@@ -581,7 +589,7 @@ impl Bvh {
     /// The largest of a node's hit children, to visit next; the others are
     /// pushed so that they pop largest first, and their loads started.
     #[inline(always)]
-    fn descend_largest_first(&self, stack: &mut Stack, node: &Node, distances: [f32; LANES], mask: i32) -> Child {
+    fn descend_largest_first(&self, stack: &mut Stack<'_>, node: &Node, distances: [f32; LANES], mask: i32) -> Child {
         if mask & (mask - 1) == 0 {
             return node.children[mask.trailing_zeros() as usize];
         }
@@ -607,7 +615,13 @@ impl Bvh {
     /// The nearest of a node's hit children, to visit next; the others are
     /// pushed farthest first, and their loads started.
     #[inline(always)]
-    fn descend_nearest_first(&self, stack: &mut Stack, node: &Node, distances: [f32; LANES], mut mask: i32) -> Child {
+    fn descend_nearest_first(
+        &self,
+        stack: &mut Stack<'_>,
+        node: &Node,
+        distances: [f32; LANES],
+        mut mask: i32,
+    ) -> Child {
         if mask & (mask - 1) == 0 {
             return node.children[mask.trailing_zeros() as usize];
         }
