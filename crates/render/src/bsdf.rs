@@ -29,6 +29,7 @@ use frames::Masking;
 use glam::Vec3;
 
 use crate::sampling::{basis, luminance, sample_cosine_hemisphere};
+use crate::sincos::sin_cos;
 
 /// The smallest GGX alpha: below it the lobe's peak density outgrows what f32
 /// products with radiance keep finite, and it is a mirror to any image.
@@ -496,8 +497,9 @@ fn sample_visible_normal(wo: Vec3, alpha: f32, u: [f32; 2]) -> Vec3 {
     // A point on the projected disk, its lower half squeezed by the view's tilt.
     let radius = u[0].sqrt();
     let phi = TAU * u[1];
-    let p1 = radius * phi.cos();
-    let mut p2 = radius * phi.sin();
+    let (sin, cos) = sin_cos(phi);
+    let p1 = radius * cos;
+    let mut p2 = radius * sin;
     let s = 0.5 * (1.0 + view.z);
     p2 = (1.0 - s) * (1.0 - p1 * p1).max(0.0).sqrt() + s * p2;
     let hemisphere = t1 * p1 + t2 * p2 + view * (1.0 - p1 * p1 - p2 * p2).max(0.0).sqrt();

@@ -35,13 +35,6 @@ pub(crate) fn gather(value: impl FnMut(usize) -> f32) -> f32x8 {
 pub(crate) fn lanes_where(condition: impl Fn(usize) -> bool) -> u32 {
     (0..LANES).filter(|&lane| condition(lane)).fold(0, |bits, lane| bits | 1 << lane)
 }
-/// The cosine and sine of each lane: libm's, as the one-path functions take them.
-#[inline(always)]
-pub(crate) fn cos_and_sin(angle: f32x8) -> (f32x8, f32x8) {
-    let angles = angle.to_array();
-    (f32x8::from(angles.map(f32::cos)), f32x8::from(angles.map(f32::sin)))
-}
-
 /// [`crate::sampling::luminance`], 8-wide.
 #[inline(always)]
 pub(crate) fn luminance_lanes(rgb: Vec3x8) -> f32x8 {

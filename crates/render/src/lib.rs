@@ -17,6 +17,7 @@ pub mod renderer;
 pub mod sampler;
 pub mod sampling;
 pub mod sequence;
+mod sincos;
 
 pub use error::RenderError;
 pub use renderer::{FRAME_BYTES_PER_PIXEL, RenderSettings, RenderedFrame, Renderer};

@@ -5,6 +5,8 @@ use std::f32::consts::TAU;
 
 use glam::Vec3;
 
+use crate::sincos::sin_cos;
+
 /// The luminance of linear Rec. 709 RGB.
 pub fn luminance(rgb: Vec3) -> f32 {
     rgb.dot(Vec3::new(0.2126, 0.7152, 0.0722))
@@ -30,7 +32,8 @@ pub fn sample_cosine_hemisphere(normal: Vec3, u: [f32; 2]) -> Vec3 {
     let phi = TAU * u[1];
     let (t, b) = basis(normal);
     let z = (1.0 - u[0]).max(0.0).sqrt();
-    (t * (radius * phi.cos()) + b * (radius * phi.sin()) + normal * z).normalize()
+    let (sin, cos) = sin_cos(phi);
+    (t * (radius * cos) + b * (radius * sin) + normal * z).normalize()
 }
 
 /// Uniform direction in the cone about `axis` whose half angle has
@@ -41,7 +44,8 @@ pub fn sample_cone(axis: Vec3, one_minus_cos_max: f32, u: [f32; 2]) -> Vec3 {
     let sin_theta = (one_minus_cos * (2.0 - one_minus_cos)).max(0.0).sqrt();
     let phi = TAU * u[1];
     let (t, b) = basis(axis);
-    (t * (sin_theta * phi.cos()) + b * (sin_theta * phi.sin()) + axis * cos_theta).normalize()
+    let (sin, cos) = sin_cos(phi);
+    (t * (sin_theta * cos) + b * (sin_theta * sin) + axis * cos_theta).normalize()
 }
 
 #[cfg(test)]

@@ -14,9 +14,10 @@ use wide::{CmpEq, CmpGt, CmpLe, CmpLt, f32x8};
 
 use super::{AlbedoTable, Bsdf, MIN_ALPHA, ONE_MINUS_EPSILON};
 use crate::lanes::{
-    LANES, Lane, Vec3x8, basis_lanes, cos_and_sin, cosine_hemisphere_direction, each_lane, gather, lanes_where,
-    luminance_lanes, negate,
+    LANES, Lane, Vec3x8, basis_lanes, cosine_hemisphere_direction, each_lane, gather, lanes_where, luminance_lanes,
+    negate,
 };
+use crate::sincos::sin_cos_lanes;
 
 /// Eight BSDFs, each for the direction its light leaves towards.
 pub(crate) struct LobesLanes {
@@ -79,7 +80,8 @@ impl LobesLanes {
 
     /// Draws a direction per lane from two uniform numbers each.
     pub(crate) fn sample(&self, [u0, u1]: [f32x8; 2]) -> BsdfSampleLanes {
-        let angle = cos_and_sin(f32x8::splat(TAU) * u1);
+        let (sin, cos) = sin_cos_lanes(f32x8::splat(TAU) * u1);
+        let angle = (cos, sin);
         let Some(glossy) = &self.glossy else {
             let direction = cosine_hemisphere_direction(self.normal, basis_lanes(self.normal), u0, angle);
             return self.lambertian_sample(direction);

@@ -2,14 +2,14 @@
 //! path (the light sample and its shadow ray's ends, the BSDF's value and
 //! density there, the BSDF sample, MIS) computed for eight samples at once
 //! on SIMD lanes, in structure-of-arrays form, and the surface records too
-//! where all eight are Lambertian with no normal map; traversal, the
-//! sampler's hashes, sine and cosine, texture and albedo-table lookups, the
-//! records of other surfaces, a punctual light's direction and shadow ray,
-//! and the light that escaped rays see lane by lane. Every 8-wide function
-//! does the operations of its one-path counterpart in
-//! [`Integrator::sample`] in the same order, with no fused multiply-adds,
-//! so each lane gets the bits that function gives its sample (a test
-//! compares them).
+//! where all eight are Lambertian with no normal map, and sine and cosine
+//! ([`crate::sincos`]); traversal, the sampler's hashes, texture and
+//! albedo-table lookups, the records of other surfaces, a punctual light's
+//! direction and shadow ray, and the light that escaped rays see lane by
+//! lane. Every 8-wide function does the operations of its one-path
+//! counterpart in [`Integrator::sample`] in the same order, with no fused
+//! multiply-adds but sine and cosine's own, so each lane gets the bits
+//! that function gives its sample (a test compares them).
 
 use std::f32::consts::{FRAC_1_PI, TAU};
 
@@ -21,12 +21,13 @@ use super::{Face, Integrator, PathSample, RayEnd, Receiver, Surface};
 use crate::bsdf::lanes::LobesLanes;
 use crate::bvh::{Hit, interpolate};
 use crate::lanes::{
-    LANES, Lane, Vec3x8, basis_lanes, cos_and_sin, cosine_hemisphere_direction, each_lane, gather, lanes_where, negate,
+    LANES, Lane, Vec3x8, basis_lanes, cosine_hemisphere_direction, each_lane, gather, lanes_where, negate,
 };
 use crate::light::{EmissiveTriangle, Emitter, LightSample};
 use crate::material;
 use crate::sampler::Sampler;
 use crate::sampling::{luminance, power_heuristic};
+use crate::sincos::sin_cos_lanes;
 
 impl Integrator<'_> {
     /// [`Self::sample`] for up to [`LANES`] rays from `origin`, each with its
@@ -583,7 +584,8 @@ struct CosineSamples {
 
 #[inline(always)]
 fn cosine_hemisphere_samples(normal: Vec3x8, [u0, u1]: [f32x8; 2]) -> CosineSamples {
-    let angle = cos_and_sin(f32x8::splat(TAU) * u1);
+    let (sin, cos) = sin_cos_lanes(f32x8::splat(TAU) * u1);
+    let angle = (cos, sin);
     let direction = cosine_hemisphere_direction(normal, basis_lanes(normal), u0, angle);
     CosineSamples { direction, cosine: direction.dot(normal) }
 }
@@ -594,7 +596,7 @@ fn cone_samples(axis: Vec3, one_minus_cos_max: f32, u: [f32x8; 2]) -> Vec3x8 {
     let one_minus_cos = u[0] * one_minus_cos_max;
     let cos_theta = f32x8::ONE - one_minus_cos;
     let sin_theta = (one_minus_cos * (f32x8::splat(2.0) - one_minus_cos)).max(f32x8::ZERO).sqrt();
-    let (cos, sin) = cos_and_sin(f32x8::splat(TAU) * u[1]);
+    let (sin, cos) = sin_cos_lanes(f32x8::splat(TAU) * u[1]);
     let (t, b) = crate::sampling::basis(axis);
     (Vec3x8::splat(t) * (sin_theta * cos) + Vec3x8::splat(b) * (sin_theta * sin) + Vec3x8::splat(axis) * cos_theta)
         .normalize()
