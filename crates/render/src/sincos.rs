@@ -185,8 +185,10 @@ mod tests {
 
     #[test]
     fn every_sampled_angle_gets_libm_s_bits_where_libm_is_glibc_with_fma() {
-        let glibc_with_fma = cfg!(all(target_arch = "x86_64", target_os = "linux", target_env = "gnu"))
-            && std::arch::is_x86_feature_detected!("fma");
+        #[cfg(all(target_arch = "x86_64", target_os = "linux", target_env = "gnu"))]
+        let glibc_with_fma = std::arch::is_x86_feature_detected!("fma");
+        #[cfg(not(all(target_arch = "x86_64", target_os = "linux", target_env = "gnu")))]
+        let glibc_with_fma = false;
         if !glibc_with_fma {
             eprintln!("skipped: libm here is not glibc's FMA sincosf, whose bits these are");
             return;
