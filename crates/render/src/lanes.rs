@@ -42,14 +42,14 @@ pub(crate) fn luminance_lanes(rgb: Vec3x8) -> f32x8 {
 }
 
 /// [`crate::sampling::sample_cosine_hemisphere`] about each lane's `normal`,
-/// whose [`basis_lanes`] is `basis`, for `u0` and the cosine and sine of
-/// `TAU * u1`.
+/// whose [`basis_lanes`] is `basis`, for `u0` and the sine and cosine of
+/// `TAU * u1` ([`crate::sincos::sin_cos_lanes`]).
 #[inline(always)]
 pub(crate) fn cosine_hemisphere_direction(
     normal: Vec3x8,
     (t, b): (Vec3x8, Vec3x8),
     u0: f32x8,
-    (cos, sin): (f32x8, f32x8),
+    (sin, cos): (f32x8, f32x8),
 ) -> Vec3x8 {
     let radius = u0.sqrt();
     let z = (f32x8::ONE - u0).max(f32x8::ZERO).sqrt();

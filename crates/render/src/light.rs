@@ -134,10 +134,6 @@ impl Lights {
         Self { triangles, emitter_of_triangle, sun: sun.map(SunDisk::new), sky, punctual, selection, cumulative, empty }
     }
 
-    pub fn has_emissive_triangles(&self) -> bool {
-        !self.triangles.is_empty()
-    }
-
     /// Whether a ray that leaves the scene can see light: a sun or a sky.
     pub fn has_distant_lights(&self) -> bool {
         self.sun.is_some() || self.sky.is_some()

@@ -80,8 +80,7 @@ impl LobesLanes {
 
     /// Draws a direction per lane from two uniform numbers each.
     pub(crate) fn sample(&self, [u0, u1]: [f32x8; 2]) -> BsdfSampleLanes {
-        let (sin, cos) = sin_cos_lanes(f32x8::splat(TAU) * u1);
-        let angle = (cos, sin);
+        let angle = sin_cos_lanes(f32x8::splat(TAU) * u1);
         let Some(glossy) = &self.glossy else {
             let direction = cosine_hemisphere_direction(self.normal, basis_lanes(self.normal), u0, angle);
             return self.lambertian_sample(direction);
@@ -291,9 +290,9 @@ fn reflect(w: Vec3x8, normal: Vec3x8) -> Vec3x8 {
     normal * (f32x8::splat(2.0) * w.dot(normal)) - w
 }
 
-/// [`super::sample_visible_normal`] for each lane, given `u0` and the cosine
-/// and sine of `TAU * u1`.
-fn sample_visible_normals(wo: Vec3x8, alpha: f32x8, u0: f32x8, (cos, sin): (f32x8, f32x8)) -> Vec3x8 {
+/// [`super::sample_visible_normal`] for each lane, given `u0` and the sine
+/// and cosine of `TAU * u1`.
+fn sample_visible_normals(wo: Vec3x8, alpha: f32x8, u0: f32x8, (sin, cos): (f32x8, f32x8)) -> Vec3x8 {
     let one = f32x8::ONE;
     let view = Vec3x8 { x: alpha * wo.x, y: alpha * wo.y, z: wo.z }.normalize();
     let length2 = view.x * view.x + view.y * view.y;

@@ -584,8 +584,7 @@ struct CosineSamples {
 
 #[inline(always)]
 fn cosine_hemisphere_samples(normal: Vec3x8, [u0, u1]: [f32x8; 2]) -> CosineSamples {
-    let (sin, cos) = sin_cos_lanes(f32x8::splat(TAU) * u1);
-    let angle = (cos, sin);
+    let angle = sin_cos_lanes(f32x8::splat(TAU) * u1);
     let direction = cosine_hemisphere_direction(normal, basis_lanes(normal), u0, angle);
     CosineSamples { direction, cosine: direction.dot(normal) }
 }
