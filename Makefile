@@ -22,7 +22,7 @@ OUT ?= out
 RUST_SOURCES := $(shell find src crates -name '*.rs') Cargo.toml Cargo.lock $(wildcard crates/*/Cargo.toml)
 
 .DEFAULT_GOAL := reproduce
-.PHONY: reproduce demo test bench crosscheck scenes clean
+.PHONY: reproduce demo test bench bench-rays crosscheck scenes clean
 
 # The study's pipeline at one scale: pipelines/$(PROFILE).toml (demo, quick or
 # paper). `make` runs the demo; `make PROFILE=quick reproduce` the quick one.
@@ -34,14 +34,16 @@ reproduce: $(OUT)/$(PROFILE)/report/report.md
 demo:
 	$(MAKE) PROFILE=demo reproduce
 
+# The RUSTFLAGS of `make`'s binary.
+BUILD_FLAGS = $(if $(filter dist,$(BUILD)),RUSTFLAGS="$(strip $(RUSTFLAGS) $(if $(CPU),-C target-cpu=$(CPU)))")
+
 $(SPPKIT): $(RUST_SOURCES)
-	$(if $(filter dist,$(BUILD)),RUSTFLAGS="$(strip $(RUSTFLAGS) $(if $(CPU),-C target-cpu=$(CPU)))") \
-	$(CARGO) build --profile $(BUILD) --locked
+	$(BUILD_FLAGS) $(CARGO) build --profile $(BUILD) --locked
 	@touch $@
 
 # The pipeline's rules (one per render, data set, model, evaluation and the
 # report) are generated from its TOML, and regenerated when it changes.
-ifeq ($(filter test clean bench crosscheck scenes,$(MAKECMDGOALS)),)
+ifeq ($(filter test clean bench bench-rays crosscheck scenes,$(MAKECMDGOALS)),)
 include $(PIPELINE_MK)
 endif
 
@@ -69,6 +71,13 @@ test:
 # Speed against Mitsuba's llvm variant (needs Mitsuba and Debian's libllvm19).
 bench: $(SPPKIT)
 	$(PYTHON) bench/paths_per_second.py --sppkit $(SPPKIT)
+
+# Traversal alone against Embree, on the same rays; sppkit's rays bench is
+# built as `make`'s binary is, and Embree is timed through Mitsuba and
+# through its own single-ray calls at two build qualities.
+bench-rays:
+	$(BUILD_FLAGS) $(PYTHON) bench/trace_rays.py --profile $(BUILD)
+	$(BUILD_FLAGS) $(PYTHON) bench/embree_build_quality.py --profile $(BUILD)
 
 # Agreement with Mitsuba at a high sample count.
 crosscheck: $(SPPKIT)

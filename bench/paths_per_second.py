@@ -113,6 +113,11 @@ def material_copy(folder, copy, keep):
     return copy
 
 
+def spread(row):
+    """The lowest and highest of a row's paired ratios."""
+    return f"{row['paired_ratios'][0]:.2f}-{row['paired_ratios'][-1]:.2f}x"
+
+
 class Mitsuba:
     """A scene loaded in one of Mitsuba's variants and rendered once, so that
     the kernels are compiled: what `render` times is a warm render."""
@@ -200,6 +205,10 @@ def main():
                 "theirs_scalar": mitsuba.paths / statistics.median(scalar_seconds),
                 "ours_wall": statistics.median(r["wall"] for r in runs),
                 "theirs_seconds": statistics.median(mitsuba_seconds),
+                # Each repeat's sppkit render over the Mitsuba render beside it: the spread says how far the
+                # machine's drift moves a ratio within one run.
+                "paired_ratios": sorted(run["rate"] * seconds / mitsuba.paths
+                                        for run, seconds in zip(runs, mitsuba_seconds)),
                 "bvh": runs[0]["bvh"],
                 "memory": runs[0]["memory"],
                 "load": mitsuba.load,
@@ -207,22 +216,25 @@ def main():
 
     print(f"{args.size}x{args.size}, {args.spp} spp, one bounce, {args.threads} threads, median of {args.repeats}, "
           f"sppkit ({args.sppkit}) and Mitsuba alternating, on {cpu_model()}\n")
-    print("| scene | sppkit M paths/s | sppkit diffuse M paths/s | Mitsuba llvm M paths/s | ratio "
+    print("| scene | sppkit M paths/s | sppkit diffuse M paths/s | Mitsuba llvm M paths/s | ratio | repeats' ratios "
           "| Mitsuba scalar M paths/s | ratio to scalar "
           "| sppkit M rays/s (rays a path) | Mitsuba M rays/s, at least | sppkit whole process | Mitsuba warm render "
           "| sppkit BVH build | sppkit peak memory | Mitsuba scene load |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for row in rows:
         print(f"| {row['name']} | {row['ours'] / 1e6:.2f} | {row['ours_diffuse'] / 1e6:.2f} | {row['theirs'] / 1e6:.2f} "
-              f"| {row['ours'] / row['theirs']:.2f}x | {row['theirs_scalar'] / 1e6:.2f} "
+              f"| {row['ours'] / row['theirs']:.2f}x | {spread(row)} | {row['theirs_scalar'] / 1e6:.2f} "
               f"| {row['ours'] / row['theirs_scalar']:.2f}x | {row['ours_rays'] / 1e6:.2f} ({row['rays_per_path']:.2f}) "
               f"| {row['theirs'] * row['rays_per_path'] / 1e6:.2f} "
               f"| {row['ours_wall']:.2f} s | {row['theirs_seconds']:.2f} s "
               f"| {row['bvh']:.3f} s | {row['memory']} MiB | {row['load']:.2f} s |")
+    print("\nThe repeats' ratios are each repeat's sppkit render over the Mitsuba render next to it, lowest and "
+          "highest: how far the machine's drift moves a ratio within this run.")
     print("\nsppkit counts its rays (camera, shadow and bounce rays). Mitsuba does not; its figure is its paths/s "
           "times sppkit's rays a path, a lower bound: its path integrator traces the same camera and bounce rays, "
           "and a shadow ray for every light sample, where sppkit skips those below the surface.\n")
-    verdicts = [(f"paths/s on {row['name']}: {row['ours'] / row['theirs']:.2f}x", row["ours"] >= row["theirs"])
+    verdicts = [(f"paths/s on {row['name']}: {row['ours'] / row['theirs']:.2f}x (repeats {spread(row)})",
+                 row["ours"] >= row["theirs"])
                 for row in rows if row["floor"]]
     cornell = rows[0]
     verdicts.append((f"Cornell box, sppkit's whole process {cornell['ours_wall']:.2f} s against Mitsuba's warm render "

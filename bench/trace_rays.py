@@ -2,7 +2,8 @@
 the same rays: rays/s for closest hits and for occlusion tests, and how many
 rays each finds hitting (they should agree but for rays grazing an edge).
 
-    python3 bench/trace_rays.py [SCENE_FOLDER ...] [--count 4194304] [--threads 2] [--repeats 3]
+    make bench-rays    # sppkit's half built as `make`'s binary is (dist profile, x86-64-v3), then:
+    python3 bench/trace_rays.py [SCENE_FOLDER ...] [--count 4194304] [--threads 2] [--repeats 3] [--profile dist]
 
 (`--count` is rounded down to a square, the camera rays' grid.)
 
@@ -84,14 +85,33 @@ def mitsuba_rates(mi, dr, scene, rays, repeats):
     return closest, int(np.count_nonzero(np.array(hit))), occluded, int(np.count_nonzero(np.array(blocked)))
 
 
+def rays_bench(args):
+    """The cargo command of sppkit's rays bench in `args.profile`."""
+    return ["cargo", "bench", "--quiet", "--locked", "--profile", args.profile, "-p", "render", "--bench", "rays"]
+
+
 def sppkit_rates(scene_path, rays_path, args):
-    command = ["cargo", "bench", "--quiet", "-p", "render", "--bench", "rays", "--", scene_path, rays_path,
-               "--threads", str(args.threads), "--repeats", str(args.repeats)]
+    command = rays_bench(args) + ["--", scene_path, rays_path, "--threads", str(args.threads),
+                                  "--repeats", str(args.repeats)]
     out = subprocess.run(command, check=True, capture_output=True, text=True, cwd=REPO).stdout
     match = re.search(r"closest hit ([\d.]+) M rays/s \((\d+) hit\), occlusion ([\d.]+) M rays/s \((\d+) blocked\)", out)
     if not match:
         raise SystemExit(f"unexpected output of the rays bench: {out}")
     return float(match[1]) * 1e6, int(match[2]), float(match[3]) * 1e6, int(match[4])
+
+
+def default_scenes(work):
+    """The Cornell box, the heavy scene and, where ../shared has it, Sponza as an untextured OBJ, made in `work`."""
+    heavy = os.path.join(work, "heavy")
+    subprocess.run([sys.executable, os.path.join(REPO, "bench", "make_heavy_scene.py"), heavy], check=True,
+                   capture_output=True)
+    scenes = [os.path.join(REPO, "scenes", "cornell-box"), heavy]
+    if os.path.exists(SHARED_SPONZA):
+        exported = export_obj(SHARED_SPONZA, os.path.join(work, "sponza-obj"))
+        scenes.append(material_copy(exported, os.path.join(work, "sponza"), ["Kd", "Ke"]))
+    else:
+        print(f"Sponza not traced: {SHARED_SPONZA} is absent (../shared is not here)\n")
+    return scenes
 
 
 def main():
@@ -100,6 +120,9 @@ def main():
     parser.add_argument("--count", type=int, default=1 << 22)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--profile", default="bench",
+                        help="the Cargo profile of sppkit's rays bench; `make bench-rays` passes `make`'s (dist), "
+                             "with its RUSTFLAGS")
     args = parser.parse_args()
     args.count = int(np.sqrt(args.count)) ** 2
 
@@ -107,19 +130,9 @@ def main():
     import drjit as dr
 
     dr.set_thread_count(args.threads)
-    subprocess.run(["cargo", "bench", "--quiet", "-p", "render", "--bench", "rays", "--no-run"], check=True, cwd=REPO)
+    subprocess.run(rays_bench(args) + ["--no-run"], check=True, cwd=REPO)
     with tempfile.TemporaryDirectory() as work:
-        scenes = args.scenes
-        if not scenes:
-            heavy = os.path.join(work, "heavy")
-            subprocess.run([sys.executable, os.path.join(REPO, "bench", "make_heavy_scene.py"), heavy], check=True,
-                           capture_output=True)
-            scenes = [os.path.join(REPO, "scenes", "cornell-box"), heavy]
-            if os.path.exists(SHARED_SPONZA):
-                exported = export_obj(SHARED_SPONZA, os.path.join(work, "sponza-obj"))
-                scenes.append(material_copy(exported, os.path.join(work, "sponza"), ["Kd", "Ke"]))
-            else:
-                print(f"Sponza not traced: {SHARED_SPONZA} is absent (../shared is not here)\n")
+        scenes = args.scenes or default_scenes(work)
         print(f"{args.count} rays a set, {args.threads} threads, median of {args.repeats}; M rays/s, sppkit / "
               "Mitsuba (rays hit or blocked, sppkit / Mitsuba)\n")
         print("| scene | rays | closest hit | ratio | occlusion | ratio |")
