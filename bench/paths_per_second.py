@@ -243,6 +243,11 @@ def main():
         verdicts.append(("Sponza not measured (--sponza PATH)", False))
     for text, holds in verdicts:
         print(f"- {'holds' if holds else 'does not hold'}: {text}")
+    unsteady = [row["name"] for row in rows if row["floor"] and row["ours"] >= row["theirs"]
+                and row["paired_ratios"][0] < 1.0]
+    if unsteady:
+        print(f"- of these, a repeat's pair fell below 1.0x on {', '.join(unsteady)}: the median holds, not every "
+              "repeat")
     print(f"\nThe floor of #17 (at least 1.0x Mitsuba llvm warm): {'holds' if all(h for _, h in verdicts) else 'does not hold'}")
 
 
