@@ -20,6 +20,7 @@ import argparse
 import glob
 import os
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -47,8 +48,11 @@ def embree_library():
 
 def compile_harness(work):
     library = embree_library()
+    compiler = shutil.which("cc")
+    if compiler is None:
+        raise SystemExit("no C compiler (cc) on PATH: bench/embree_rays.c must be compiled to call Embree")
     harness = os.path.join(work, "embree_rays")
-    subprocess.run(["cc", "-O2", "-std=c11", os.path.join(REPO, "bench", "embree_rays.c"), "-o", harness, library,
+    subprocess.run([compiler, "-O2", "-std=c11", os.path.join(REPO, "bench", "embree_rays.c"), "-o", harness, library,
                     f"-Wl,-rpath,{os.path.dirname(library)}", "-lm"], check=True)
     return harness
 
