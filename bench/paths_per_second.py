@@ -6,7 +6,7 @@ integrator and Embree, one path at a time as sppkit traces them, so that
 the table separates what the vectorised design is worth from the rest.
 
     make bench    # the binary `make` builds (Cargo.toml's dist profile), then:
-    python3 bench/paths_per_second.py --sppkit target/dist/sppkit [--threads 2] [--repeats 3]
+    python3 bench/paths_per_second.py --sppkit target/dist/sppkit [--threads 2] [--repeats 5]
 
 Scenes: the shipped Cornell box, the Cornell box with 295,000 sphere triangles
 from bench/make_heavy_scene.py, and the Sponza glTF of ../shared (or
@@ -34,13 +34,24 @@ The sppkit figure excludes scene
 loading and BVH building (reported apart with peak memory); the Mitsuba figure
 is a warm render (kernels already compiled), excluding scene loading.
 
-Each repeat renders with sppkit (full, then diffuse) and then with Mitsuba,
-so that the two renderers alternate and a change in the machine's speed
-touches both. It ends by saying whether #17's floor holds: sppkit's paths/s
-(with its materials) at least Mitsuba's on every scene, medians of the
-repeats, and on the Cornell box sppkit's whole process (load, BVH, render,
-EXR write: the wall time of `sppkit render`) no slower than Mitsuba's warm
-render alone.
+Each repeat renders with sppkit (its materials) beside Mitsuba llvm, then
+sppkit diffuse beside Mitsuba scalar, the order within each pair swapped
+every repeat, so that each compared pair meets the machine in the same few
+seconds and neither renderer always runs first. It ends by saying whether
+#17's floor holds: sppkit's paths/s (with its materials) at least Mitsuba's
+on every scene, and on the Cornell box sppkit's whole process (load, BVH,
+render, EXR write: the wall time of `sppkit render`) no slower than
+Mitsuba's warm render alone. It reads the floor two ways. The issue's rule:
+the ratio of the medians of the repeats. And what this shared machine's
+drift allows one to say: each repeat's pair gives a ratio, and the lowest
+and highest of n such ratios bound the median ratio with confidence
+1 - 2^(1-n) (94% at 5 repeats, the default; 75% at 3), whatever the
+drift's distribution, so a floor "holds" only where the lowest is at least
+1.0, "fails" where the highest is below, and is "level" where they
+straddle it. Where Sponza is measured it also reads the floor on the
+untextured OBJ, the row where both renderers do the same work (the floor's
+own Sponza row gives sppkit the glTF's glossy lobes, normal maps and
+cut-outs against Mitsuba's Lambertian OBJ: bench/README.md).
 """
 
 import argparse
@@ -118,6 +129,33 @@ def spread(row):
     return f"{row['paired_ratios'][0]:.2f}-{row['paired_ratios'][-1]:.2f}x"
 
 
+def median_confidence(pairs):
+    """The confidence with which the lowest and highest of `pairs`
+    independent draws bound their distribution's median: each draw falls on
+    either side of it with probability one half, and the bounds miss it only
+    where all fall on one side.
+
+    >>> median_confidence(3), median_confidence(5)
+    (0.75, 0.9375)
+    """
+    return 1 - 2.0 ** (1 - pairs)
+
+
+def interval_reading(ratios, floor=1.0):
+    """What the paired `ratios` (sppkit over Mitsuba, each repeat's pair)
+    say of `floor`: "holds" where even the lowest reaches it, "fails" where
+    even the highest stays below it, "level" where they straddle it.
+
+    >>> interval_reading([1.02, 1.10, 1.31]), interval_reading([0.79, 1.05, 1.30]), interval_reading([0.6, 0.8])
+    ('holds', 'level', 'fails')
+    """
+    if min(ratios) >= floor:
+        return "holds"
+    if max(ratios) < floor:
+        return "fails"
+    return "level"
+
+
 class Mitsuba:
     """A scene loaded in one of Mitsuba's variants and rendered once, so that
     the kernels are compiled: what `render` times is a warm render."""
@@ -147,12 +185,16 @@ def main():
     parser.add_argument("--size", type=int, default=256)
     parser.add_argument("--spp", type=int, default=64)
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5,
+                        help="repeats of each pair of renders, at least 3, as #17's floor asks (default 5: the "
+                             "paired ratios' range then bounds their median with 94%% confidence)")
     parser.add_argument("--sppkit", default=os.path.join(REPO, "target", "release", "sppkit"))
     parser.add_argument("--sponza", default=SHARED_SPONZA if os.path.exists(SHARED_SPONZA) else None,
                         help="Sponza.gltf (default ../shared/scenes-ext/sponza-amd-capsaicin/Sponza.gltf where "
                              "it exists)")
     args = parser.parse_args()
+    if args.repeats < 3:
+        parser.error(f"--repeats must be at least 3 (#17's floor takes the median of at least 3), got {args.repeats}")
     if not args.sponza:
         print(f"Sponza not measured: {SHARED_SPONZA} is absent (../shared is not here); pass --sponza PATH")
 
@@ -188,12 +230,16 @@ def main():
             mitsuba = Mitsuba(mi, dr, "llvm_ad_rgb", mitsuba_path or path, work, args, materials)
             mitsuba_scalar = Mitsuba(mi, dr, "scalar_rgb", mitsuba_path or path, work, args, materials)
             runs, diffuse_runs, mitsuba_seconds, scalar_seconds = [], [], [], []
-            for _ in range(args.repeats):
-                runs.append(sppkit_run(args.sppkit, path, args, os.path.join(work, "out"), extra))
-                diffuse_runs.append(sppkit_run(args.sppkit, path, args, os.path.join(work, "out"),
-                                               (*extra, "--materials", "diffuse")))
-                mitsuba_seconds.append(mitsuba.render())
-                scalar_seconds.append(mitsuba_scalar.render())
+            out = os.path.join(work, "out")
+            for repeat in range(args.repeats):
+                pairs = [(lambda: runs.append(sppkit_run(args.sppkit, path, args, out, extra)),
+                          lambda: mitsuba_seconds.append(mitsuba.render())),
+                         (lambda: diffuse_runs.append(sppkit_run(args.sppkit, path, args, out,
+                                                                 (*extra, "--materials", "diffuse"))),
+                          lambda: scalar_seconds.append(mitsuba_scalar.render()))]
+                for pair in pairs:
+                    for render in pair if repeat % 2 == 0 else reversed(pair):
+                        render()
             rows.append({
                 "name": name,
                 "floor": floor,
@@ -209,6 +255,7 @@ def main():
                 # machine's drift moves a ratio within one run.
                 "paired_ratios": sorted(run["rate"] * seconds / mitsuba.paths
                                         for run, seconds in zip(runs, mitsuba_seconds)),
+                "paired_wall_ratios": sorted(seconds / run["wall"] for run, seconds in zip(runs, mitsuba_seconds)),
                 "bvh": runs[0]["bvh"],
                 "memory": runs[0]["memory"],
                 "load": mitsuba.load,
@@ -233,22 +280,32 @@ def main():
     print("\nsppkit counts its rays (camera, shadow and bounce rays). Mitsuba does not; its figure is its paths/s "
           "times sppkit's rays a path, a lower bound: its path integrator traces the same camera and bounce rays, "
           "and a shadow ray for every light sample, where sppkit skips those below the surface.\n")
-    verdicts = [(f"paths/s on {row['name']}: {row['ours'] / row['theirs']:.2f}x (repeats {spread(row)})",
-                 row["ours"] >= row["theirs"])
-                for row in rows if row["floor"]]
+    confidence = median_confidence(args.repeats)
+    # (what is compared, the ratio of the medians, each repeat's paired ratios)
+    floors = [(f"paths/s on {row['name']}", row["ours"] / row["theirs"], row["paired_ratios"])
+              for row in rows if row["floor"]]
     cornell = rows[0]
-    verdicts.append((f"Cornell box, sppkit's whole process {cornell['ours_wall']:.2f} s against Mitsuba's warm render "
-                     f"{cornell['theirs_seconds']:.2f} s", cornell["ours_wall"] <= cornell["theirs_seconds"]))
+    floors.append((f"Cornell box, Mitsuba's warm render {cornell['theirs_seconds']:.2f} s over sppkit's whole "
+                   f"process {cornell['ours_wall']:.2f} s", cornell["theirs_seconds"] / cornell["ours_wall"],
+                   cornell["paired_wall_ratios"]))
+    print(f"#17's floor, at least 1.0x Mitsuba llvm warm; by the issue's rule (the ratio of the medians) and by "
+          f"the paired ratios' range, which bounds their median with {confidence:.0%} confidence at "
+          f"{args.repeats} repeats:")
+    for text, ratio, ratios in floors:
+        print(f"- {text}: {ratio:.2f}x, {'holds' if ratio >= 1.0 else 'does not hold'} by the issue's rule; "
+              f"{min(ratios):.2f}-{max(ratios):.2f}x paired: {interval_reading(ratios)}")
     if not args.sponza:
-        verdicts.append(("Sponza not measured (--sponza PATH)", False))
-    for text, holds in verdicts:
-        print(f"- {'holds' if holds else 'does not hold'}: {text}")
-    unsteady = [row["name"] for row in rows if row["floor"] and row["ours"] >= row["theirs"]
-                and row["paired_ratios"][0] < 1.0]
-    if unsteady:
-        print(f"- of these, a repeat's pair fell below 1.0x on {', '.join(unsteady)}: the median holds, not every "
-              "repeat")
-    print(f"\nThe floor of #17 (at least 1.0x Mitsuba llvm warm): {'holds' if all(h for _, h in verdicts) else 'does not hold'}")
+        print("- Sponza not measured (--sponza PATH): the floor is not read")
+    like_for_like = [row for row in rows if "untextured" in row["name"]]
+    for row in like_for_like:
+        print(f"- like for like, not the issue's row: paths/s on {row['name']}: {row['ours'] / row['theirs']:.2f}x; "
+              f"{spread(row)} paired: {interval_reading(row['paired_ratios'])}")
+    by_rule = bool(args.sponza) and all(ratio >= 1.0 for _, ratio, _ in floors)
+    readings = {interval_reading(ratios) for _, _, ratios in floors}
+    by_interval = ("fails" if "fails" in readings else "not read: Sponza not measured" if not args.sponza
+                   else "level" if "level" in readings else "holds")
+    print(f"\nThe floor of #17: {'holds' if by_rule else 'does not hold'} by the issue's rule; by the paired "
+          f"ratios ({confidence:.0%} confidence): {by_interval}")
 
 
 if __name__ == "__main__":
