@@ -54,9 +54,11 @@ $(PIPELINE_MK): $(PIPELINE) $(SPPKIT)
 # is, and with blocks of GGX metal at alpha 0.1 and 0.5), and the
 # metrics against scikit-image on rendered frames (these skip with a message where
 # the Python packages are missing; .ci/run installs them), after a static check
-# that the bench scripts' imports from one another resolve.
+# that the bench scripts' imports from one another resolve and the speed
+# bench's reading of its paired ratios (its doctests).
 test:
 	$(PYTHON) bench/check_local_imports.py
+	$(PYTHON) -m doctest bench/paths_per_second.py
 	$(CARGO) test --workspace --release --locked
 	$(PYTHON) bench/crosscheck_mitsuba.py scenes/cornell-box --size 64 --spp 1024 --variant scalar_rgb \
 		--sppkit $(TARGET_DIR)/release/sppkit --max-error 0.005 --skip-without-mitsuba
