@@ -231,12 +231,17 @@ def main():
             mitsuba_scalar = Mitsuba(mi, dr, "scalar_rgb", mitsuba_path or path, work, args, materials)
             runs, diffuse_runs, mitsuba_seconds, scalar_seconds = [], [], [], []
             out = os.path.join(work, "out")
+
+            def sppkit_into(results, flags):
+                return lambda: results.append(sppkit_run(args.sppkit, path, args, out, flags))
+
+            def mitsuba_into(results, variant):
+                return lambda: results.append(variant.render())
+
+            pairs = [(sppkit_into(runs, extra), mitsuba_into(mitsuba_seconds, mitsuba)),
+                     (sppkit_into(diffuse_runs, (*extra, "--materials", "diffuse")),
+                      mitsuba_into(scalar_seconds, mitsuba_scalar))]
             for repeat in range(args.repeats):
-                pairs = [(lambda: runs.append(sppkit_run(args.sppkit, path, args, out, extra)),
-                          lambda: mitsuba_seconds.append(mitsuba.render())),
-                         (lambda: diffuse_runs.append(sppkit_run(args.sppkit, path, args, out,
-                                                                 (*extra, "--materials", "diffuse"))),
-                          lambda: scalar_seconds.append(mitsuba_scalar.render()))]
                 for pair in pairs:
                     for render in pair if repeat % 2 == 0 else reversed(pair):
                         render()
