@@ -124,9 +124,14 @@ def material_copy(folder, copy, keep):
     return copy
 
 
-def spread(row):
-    """The lowest and highest of a row's paired ratios."""
-    return f"{row['paired_ratios'][0]:.2f}-{row['paired_ratios'][-1]:.2f}x"
+# What a row is to #17's floor: one of the issue's rows, the row read beside
+# them where both renderers do the same work, or neither.
+ISSUE_FLOOR, LIKE_FOR_LIKE = "the issue's floor", "like for like"
+
+
+def spread(ratios):
+    """The lowest and highest of paired ratios."""
+    return f"{min(ratios):.2f}-{max(ratios):.2f}x"
 
 
 def median_confidence(pairs):
@@ -207,26 +212,27 @@ def main():
         heavy = os.path.join(work, "heavy")
         subprocess.run([sys.executable, os.path.join(REPO, "bench", "make_heavy_scene.py"), heavy], check=True,
                        capture_output=True)
-        # (name, sppkit's scene, Mitsuba's where it differs, sppkit's flags, whether #17's floor counts it,
+        # (name, sppkit's scene, Mitsuba's where it differs, sppkit's flags, what it is to #17's floor,
         # how Mitsuba reads the MTL materials: bench/mitsuba_scene.py)
-        scenes = [("cornell-box (36 triangles)", os.path.join(REPO, "scenes", "cornell-box"), None, (), True,
-                   "diffuse"),
-                  ("heavy (295,036 triangles)", heavy, None, (), True, "diffuse")]
+        scenes = [("cornell-box (36 triangles)", os.path.join(REPO, "scenes", "cornell-box"), None, (),
+                   ISSUE_FLOOR, "diffuse"),
+                  ("heavy (295,036 triangles)", heavy, None, (), ISSUE_FLOOR, "diffuse")]
         if args.sponza:
             exported = export_obj(args.sponza, os.path.join(work, "sponza-obj"))
             sky = os.path.join(exported, "scene.toml")
             with open(sky, "w") as f:
                 f.write("[sky]\nradiance = [1.0, 1.0, 1.0]\n")
             scenes.append(("sponza (262,087 triangles)", args.sponza, exported,
-                           ("--environment", sky, "--camera-name", "CameraMain"), True, "diffuse"))
-            for keep, materials, label in [(["Kd", "Ke"], "diffuse", "untextured"),
-                                           (["Kd", "Ke", "map_Kd"], "diffuse-textured", "with its base-colour textures"),
-                                           (["Kd", "Ke", "map_Kd", "Pr", "Pm", "Ni", "norm"], "principled",
-                                            "glossy, with its textures and normal maps")]:
+                           ("--environment", sky, "--camera-name", "CameraMain"), ISSUE_FLOOR, "diffuse"))
+            for keep, materials, label, role in [
+                    (["Kd", "Ke"], "diffuse", "untextured", LIKE_FOR_LIKE),
+                    (["Kd", "Ke", "map_Kd"], "diffuse-textured", "with its base-colour textures", None),
+                    (["Kd", "Ke", "map_Kd", "Pr", "Pm", "Ni", "norm"], "principled",
+                     "glossy, with its textures and normal maps", None)]:
                 copy = material_copy(exported, os.path.join(work, f"sponza-{materials}"), keep)
                 scenes.append((f"sponza, the OBJ {label}, both renderers", copy, None,
-                               ("--environment", os.path.join(copy, "scene.toml")), False, materials))
-        for name, path, mitsuba_path, extra, floor, materials in scenes:
+                               ("--environment", os.path.join(copy, "scene.toml")), role, materials))
+        for name, path, mitsuba_path, extra, role, materials in scenes:
             mitsuba = Mitsuba(mi, dr, "llvm_ad_rgb", mitsuba_path or path, work, args, materials)
             mitsuba_scalar = Mitsuba(mi, dr, "scalar_rgb", mitsuba_path or path, work, args, materials)
             runs, diffuse_runs, mitsuba_seconds, scalar_seconds = [], [], [], []
@@ -247,7 +253,7 @@ def main():
                         render()
             rows.append({
                 "name": name,
-                "floor": floor,
+                "role": role,
                 "ours": statistics.median(r["rate"] for r in runs),
                 "ours_rays": statistics.median(r["rays"] for r in runs),
                 "rays_per_path": statistics.median(r["rays"] / r["rate"] for r in runs),
@@ -275,7 +281,7 @@ def main():
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for row in rows:
         print(f"| {row['name']} | {row['ours'] / 1e6:.2f} | {row['ours_diffuse'] / 1e6:.2f} | {row['theirs'] / 1e6:.2f} "
-              f"| {row['ours'] / row['theirs']:.2f}x | {spread(row)} | {row['theirs_scalar'] / 1e6:.2f} "
+              f"| {row['ours'] / row['theirs']:.2f}x | {spread(row['paired_ratios'])} | {row['theirs_scalar'] / 1e6:.2f} "
               f"| {row['ours'] / row['theirs_scalar']:.2f}x | {row['ours_rays'] / 1e6:.2f} ({row['rays_per_path']:.2f}) "
               f"| {row['theirs'] * row['rays_per_path'] / 1e6:.2f} "
               f"| {row['ours_wall']:.2f} s | {row['theirs_seconds']:.2f} s "
@@ -288,7 +294,7 @@ def main():
     confidence = median_confidence(args.repeats)
     # (what is compared, the ratio of the medians, each repeat's paired ratios)
     floors = [(f"paths/s on {row['name']}", row["ours"] / row["theirs"], row["paired_ratios"])
-              for row in rows if row["floor"]]
+              for row in rows if row["role"] == ISSUE_FLOOR]
     cornell = rows[0]
     floors.append((f"Cornell box, Mitsuba's warm render {cornell['theirs_seconds']:.2f} s over sppkit's whole "
                    f"process {cornell['ours_wall']:.2f} s", cornell["theirs_seconds"] / cornell["ours_wall"],
@@ -298,13 +304,12 @@ def main():
           f"{args.repeats} repeats:")
     for text, ratio, ratios in floors:
         print(f"- {text}: {ratio:.2f}x, {'holds' if ratio >= 1.0 else 'does not hold'} by the issue's rule; "
-              f"{min(ratios):.2f}-{max(ratios):.2f}x paired: {interval_reading(ratios)}")
+              f"{spread(ratios)} paired: {interval_reading(ratios)}")
     if not args.sponza:
         print("- Sponza not measured (--sponza PATH): the floor is not read")
-    like_for_like = [row for row in rows if "untextured" in row["name"]]
-    for row in like_for_like:
+    for row in (row for row in rows if row["role"] == LIKE_FOR_LIKE):
         print(f"- like for like, not the issue's row: paths/s on {row['name']}: {row['ours'] / row['theirs']:.2f}x; "
-              f"{spread(row)} paired: {interval_reading(row['paired_ratios'])}")
+              f"{spread(row['paired_ratios'])} paired: {interval_reading(row['paired_ratios'])}")
     by_rule = bool(args.sponza) and all(ratio >= 1.0 for _, ratio, _ in floors)
     readings = {interval_reading(ratios) for _, _, ratios in floors}
     by_interval = ("fails" if "fails" in readings else "not read: Sponza not measured" if not args.sponza
