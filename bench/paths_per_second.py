@@ -200,6 +200,8 @@ def main():
     args = parser.parse_args()
     if args.repeats < 3:
         parser.error(f"--repeats must be at least 3 (#17's floor takes the median of at least 3), got {args.repeats}")
+    if args.sponza and not os.path.isfile(args.sponza):
+        parser.error(f"--sponza {args.sponza}: no such file (the Sponza glTF, e.g. {SHARED_SPONZA})")
     if not args.sponza:
         print(f"Sponza not measured: {SHARED_SPONZA} is absent (../shared is not here); pass --sponza PATH")
 
