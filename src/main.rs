@@ -10,6 +10,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 
 mod frame_range;
+mod oidn_library;
 mod pipeline;
 mod pipeline_report;
 mod slurm;

@@ -305,6 +305,7 @@ impl Pipeline {
                 learning_rate: model.learning_rate,
                 ramp_up: model.ramp_up,
                 ramp_up_epochs: training.ramp_up_epochs,
+                decay: denoise::schedule::Decay::InverseSquareRoot,
             },
             network: denoise::NetworkConfig::default(),
             batch: training.batch.clone(),

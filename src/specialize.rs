@@ -73,11 +73,37 @@ pub struct SpecializeArgs {
     width: u32,
     #[arg(long, default_value_t = 128, value_parser = clap::value_parser!(u32).range(32..))]
     height: u32,
+    /// How the sequence is denoised: `refine-oidn` trains a network that
+    /// refines Intel Open Image Denoise's output of each frame; `fine-tune`
+    /// fine-tunes sppkit's own --base network. The default, `auto`, refines
+    /// OIDN where it is found (SPPKIT_OIDN, an installed OIDN 2.x, or
+    /// `pip install pyoidn`) and fine-tunes otherwise.
+    #[arg(long, value_enum, default_value_t = MethodArg::Auto)]
+    method: MethodArg,
     /// First of the seeds of the renders and of training (each render gets its own).
     #[arg(long, default_value_t = 1)]
     seed: u64,
     #[command(flatten)]
     device: crate::DeviceArg,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum MethodArg {
+    Auto,
+    RefineOidn,
+    FineTune,
+}
+
+/// How the sequence is denoised (see `--method`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+enum Method {
+    /// A network trained from zero on OIDN's output, the noisy colour and the
+    /// guides, that starts as the identity on OIDN's output.
+    RefineOidn,
+    /// The study's recipe: sppkit's base network fine-tuned on noisy targets.
+    #[default]
+    FineTune,
 }
 
 /// The shipped base model: the study's L_HDR clean-target recipe trained on
@@ -92,7 +118,12 @@ const BATCH_FRAMES: usize = 7;
 const BATCH_SIZE: usize = 4;
 /// The study's fine-tuning rate (its Table 2 models).
 const LEARNING_RATE: f64 = 3e-4;
+/// The peak rate of a refinement of OIDN's output (docs/DESIGN.md,
+/// "Refining OIDN").
+const REFINEMENT_LEARNING_RATE: f64 = 1e-4;
 const VALIDATION_FRAMES: u32 = 32;
+/// OIDN's setting for final frames, as a user would run it.
+const OIDN_QUALITY: oidn::Quality = oidn::Quality::High;
 const STEPS_PER_EPOCH: u32 = 15;
 /// Indirect bounces, as the shipped profiles render.
 const MAX_BOUNCES: u32 = 1;
@@ -116,6 +147,9 @@ struct Settings {
     /// Absent from folders specialised before the flag existed: the study's reading.
     #[serde(default)]
     ramp_up: bool,
+    /// Absent from folders specialised before OIDN was an option: fine-tuning.
+    #[serde(default)]
+    method: Method,
     base: PathBuf,
     seeds: Seeds,
 }
@@ -151,7 +185,18 @@ impl Seeds {
 }
 
 impl Settings {
-    fn resolve(args: &SpecializeArgs) -> Result<Self> {
+    fn resolve(args: &SpecializeArgs, oidn_found: bool) -> Result<Self> {
+        let method = match args.method {
+            MethodArg::Auto if oidn_found => Method::RefineOidn,
+            MethodArg::Auto | MethodArg::FineTune => Method::FineTune,
+            MethodArg::RefineOidn if oidn_found => Method::RefineOidn,
+            MethodArg::RefineOidn => {
+                bail!(
+                    "--method refine-oidn needs Open Image Denoise, which was not found ({})",
+                    crate::oidn_library::HOW_TO_INSTALL
+                )
+            }
+        };
         let path_frames = |camera: Option<&Path>| -> Result<std::ops::Range<u32>> {
             let path = match camera {
                 Some(file) => scene::CameraPath::load(file).context("cannot load the camera path")?,
@@ -189,6 +234,7 @@ impl Settings {
             reference_spp: args.reference_spp,
             steps: args.steps,
             ramp_up: args.ramp_up,
+            method,
             base: args.base.clone(),
             seeds: Seeds::from_first(args.seed),
         };
@@ -309,6 +355,23 @@ impl Layout {
     fn settings(&self) -> PathBuf {
         self.root.join("specialize.toml")
     }
+    /// The data set `name` with OIDN's output of its frames.
+    fn prefiltered(&self, name: &str) -> PathBuf {
+        self.data(&prefiltered_name(name))
+    }
+}
+
+fn prefiltered_name(name: &str) -> String {
+    format!("{name}-oidn")
+}
+
+/// What an evaluation scores on the validation frames.
+enum Candidate {
+    /// The noisy input itself.
+    Input,
+    Model(PathBuf),
+    /// OIDN's outputs: a data set of [`oidn::prefilter_dataset`]'s.
+    Prefiltered(PathBuf),
 }
 
 fn complete(dir: &Path) -> PathBuf {
@@ -320,13 +383,30 @@ fn mark_complete(dir: &Path) -> Result<()> {
 }
 
 pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
-    let settings = Settings::resolve(&args)?;
+    let oidn = crate::oidn_library::find()?;
+    let settings = Settings::resolve(&args, oidn.is_ok())?;
     let layout = Layout { root: args.out.clone() };
     let base = denoise::ModelDir::new(&settings.base);
     let base_config = base
         .read_config()?
         .with_context(|| format!("{}: no base model there (pass --base MODEL_FOLDER)", settings.base.display()))?;
     let base_latest = base.latest()?.with_context(|| format!("{}: has no finished epoch", settings.base.display()))?;
+    match (&oidn, settings.method) {
+        (Ok(oidn), Method::RefineOidn) => eprintln!(
+            "denoising with a network that refines OIDN {}'s output ({}), trained on this scene's noisy renders",
+            oidn.version(),
+            oidn.path().display()
+        ),
+        (Ok(oidn), Method::FineTune) => eprintln!(
+            "fine-tuning sppkit's base network; OIDN {} ({}) is scored beside it",
+            oidn.version(),
+            oidn.path().display()
+        ),
+        (Err(why), _) => eprintln!(
+            "OIDN {why}: fine-tuning sppkit's base network, scoring sppkit's models only ({})",
+            crate::oidn_library::HOW_TO_INSTALL
+        ),
+    }
     record_settings(&layout, &settings)?;
     let device_name = args.device.device.clone();
 
@@ -446,12 +526,43 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
         stages.push(dataset("reference", "reference", validation_frames, "reference"));
     }
 
-    let config = fine_tuning_config(&settings, &layout, &base_config);
+    // OIDN's output of the frames the models see: of the validation frames to
+    // score it, and of the training frames and the sequence to refine it.
+    let mut prefilter = |name: &str| {
+        let Ok(oidn) = &oidn else { return };
+        let (input, out) = (layout.data(name), layout.prefiltered(name));
+        stages.push(Stage {
+            name: format!("denoise data set {name} with OIDN {}", oidn.version()),
+            target: layout.manifest(&prefiltered_name(name)),
+            inputs: vec![layout.manifest(name)],
+            work: Work::Nothing,
+            run: Box::new(move || {
+                let input = dataset::Dataset::open(&input)?;
+                oidn::prefilter_dataset(oidn, &input, &out, OIDN_QUALITY, |_| {})?;
+                Ok(())
+            }),
+        });
+    };
+    prefilter("validation-a");
+    if settings.method == Method::RefineOidn {
+        prefilter("train-a");
+        if sequence != "train-a" {
+            prefilter(sequence);
+        }
+    }
+    let refines = settings.method == Method::RefineOidn;
+    // What the specialised model reads: the noisy data sets, or their OIDN copies.
+    let model_input = |name: &str| if refines { prefiltered_name(name) } else { name.to_string() };
+
+    let config = training_config(&settings, &layout, &base_config);
     let config_path = layout.root.join("train.toml");
     crate::pipeline::write_if_changed(&config_path, &toml::to_string(&config)?)?;
     let model = layout.model();
-    let mut model_inputs = vec![config_path.clone(), layout.manifest("train-a"), layout.manifest("train-b")];
-    model_inputs.push(settings.base.join("latest"));
+    let mut model_inputs =
+        vec![config_path.clone(), layout.manifest(&model_input("train-a")), layout.manifest("train-b")];
+    if !refines {
+        model_inputs.push(settings.base.join("latest"));
+    }
     if let Some(validation) = &config.validation {
         model_inputs.extend([validation.input.join("manifest.json"), validation.target.join("manifest.json")]);
     }
@@ -462,14 +573,17 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
         restart_if_changed: true,
     };
     let model_dir = model.clone();
+    let (epochs, steps) = (config.epochs, config.batches_per_epoch);
     stages.push(Stage {
-        name: format!(
-            "fine-tune {} ({} epochs of {} steps from {}, epoch {base_latest})",
-            model.display(),
-            config.epochs,
-            config.batches_per_epoch,
-            settings.base.display()
-        ),
+        name: if refines {
+            format!("train {} to refine OIDN's output ({epochs} epochs of {steps} steps)", model.display())
+        } else {
+            format!(
+                "fine-tune {} ({epochs} epochs of {steps} steps from {}, epoch {base_latest})",
+                model.display(),
+                settings.base.display()
+            )
+        },
         target: complete(&model),
         inputs: model_inputs,
         work: Work::Steps(f64::from(config.epochs * config.batches_per_epoch)),
@@ -487,7 +601,7 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
     let denoised = layout.denoised();
     let denoise_args = crate::DenoiseArgs {
         model: model.clone(),
-        input: layout.data(sequence),
+        input: layout.data(&model_input(sequence)),
         out: denoised.clone(),
         device: crate::DeviceArg { device: device_name.clone() },
     };
@@ -495,7 +609,7 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
     stages.push(Stage {
         name: format!("denoise frames {} into {}", settings.frames, denoised.display()),
         target: complete(&denoised),
-        inputs: vec![complete(&model), layout.manifest(sequence)],
+        inputs: vec![complete(&model), layout.manifest(&model_input(sequence))],
         work: Work::Pixels(pixels * settings.frames.0.len() as f64),
         run: Box::new(move || {
             crate::denoise(denoise_args, quiet)?;
@@ -503,24 +617,38 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
         }),
     });
 
-    let evaluation = |name: &str, model: Option<PathBuf>, target: &str, noisy_target: bool| {
-        let mut inputs = vec![layout.manifest("validation-a"), layout.manifest(target)];
-        match &model {
-            Some(dir) if dir == &layout.model() => inputs.push(complete(dir)),
-            Some(dir) => inputs.push(dir.join("latest")),
-            None => {}
+    let evaluation = |name: &str, candidate: &Candidate, target: &str, noisy_target: bool| {
+        let mut input = layout.data("validation-a");
+        let (mut model, mut outputs) = (None, None);
+        let mut inputs = vec![layout.manifest(target)];
+        match candidate {
+            Candidate::Input => {}
+            Candidate::Model(dir) if dir == &layout.model() => {
+                input = layout.data(&model_input("validation-a"));
+                inputs.push(complete(dir));
+                model = Some(dir.clone());
+            }
+            Candidate::Model(dir) => {
+                inputs.push(dir.join("latest"));
+                model = Some(dir.clone());
+            }
+            Candidate::Prefiltered(data) => {
+                inputs.push(data.join(dataset::MANIFEST));
+                outputs = Some(data.join(dataset::PREFILTERED_ARRAY));
+            }
         }
+        inputs.push(input.join(dataset::MANIFEST));
         let work =
             if model.is_some() { Work::Pixels(pixels * validation_frames.0.len() as f64) } else { Work::Nothing };
         let args = crate::EvalArgs {
             model,
-            input: layout.data("validation-a"),
+            input,
             target: layout.data(target),
             noisy_target,
             out: layout.eval(name),
             device: crate::DeviceArg { device: device_name.clone() },
             frames_out: None,
-            outputs: None,
+            outputs,
         };
         Stage {
             name: format!("score {name}"),
@@ -535,24 +663,37 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
             }),
         }
     };
-    let candidates = [("input", None), ("base", Some(settings.base.clone())), ("specialized", Some(model.clone()))];
-    for (name, model) in &candidates {
+    let mut candidates = vec![("input", Candidate::Input)];
+    if !refines {
+        candidates.push(("base", Candidate::Model(settings.base.clone())));
+    }
+    candidates.push(("specialized", Candidate::Model(model.clone())));
+    if oidn.is_ok() {
+        candidates.push(("oidn", Candidate::Prefiltered(layout.prefiltered("validation-a"))));
+    }
+    for (name, candidate) in &candidates {
         let file = format!("{name}-noisy-target");
-        stages.push(evaluation(&file, model.clone(), "validation-b", true));
+        stages.push(evaluation(&file, candidate, "validation-b", true));
         if settings.reference_spp.is_some() {
             let file = format!("{name}-reference");
-            stages.push(evaluation(&file, model.clone(), "reference", false));
+            stages.push(evaluation(&file, candidate, "reference", false));
             // The same error as the noisy-target one, against the reference:
             // what the estimate estimates.
             let linear = format!("{name}-reference-linear");
-            stages.push(evaluation(&linear, model.clone(), "reference", true));
+            stages.push(evaluation(&linear, candidate, "reference", true));
         }
     }
 
     run_stages(stages, quiet)?;
-    let summary = summary(&settings, &layout)?;
+    let (summary, verdict) = summary(&settings, &layout)?;
     files::write(&layout.root.join("summary.md"), &summary)?;
     print!("{summary}");
+    if verdict == Verdict::Worse {
+        bail!(
+            "the specialised model is no better than its noisy input on the held-out frames (summary: {})",
+            layout.root.join("summary.md").display()
+        );
+    }
     Ok(())
 }
 
@@ -587,6 +728,16 @@ fn record_settings(layout: &Layout, settings: &Settings) -> Result<()> {
     Ok(files::write(&path, text)?)
 }
 
+/// The training run of `settings.method`: a refinement of OIDN's output
+/// trained from zero ([`refinement_config`]), or the study's fine-tuning of
+/// the base ([`fine_tuning_config`]).
+fn training_config(settings: &Settings, layout: &Layout, base: &denoise::TrainConfig) -> denoise::TrainConfig {
+    match settings.method {
+        Method::RefineOidn => refinement_config(settings, layout, base),
+        Method::FineTune => fine_tuning_config(settings, layout, base),
+    }
+}
+
 /// The study's fine-tuning of its "LHDR 4000 spp + 1 spp target" model:
 /// L_HDR, the peak rate from the first step (no ramp-up, unless --ramp-up)
 /// then its decay on the study's clock compressed to this run's epochs,
@@ -604,6 +755,7 @@ fn fine_tuning_config(settings: &Settings, layout: &Layout, base: &denoise::Trai
             learning_rate: LEARNING_RATE,
             ramp_up: settings.ramp_up,
             ramp_up_epochs: denoise::schedule::STUDY_RAMP_UP_EPOCHS * f64::from(epochs) / 300.0,
+            decay: denoise::schedule::Decay::InverseSquareRoot,
         },
         network: base.network.clone(),
         batch: denoise::data::BatchShape { crop: CROP, frames: BATCH_FRAMES, size: BATCH_SIZE, ..Default::default() },
@@ -618,6 +770,36 @@ fn fine_tuning_config(settings: &Settings, layout: &Layout, base: &denoise::Trai
             target: layout.data("train-b"),
             target_kind: dataset::TargetKind::Noisy,
         }],
+    }
+}
+
+/// A network of the base's shape that refines OIDN's output, from an output
+/// layer of zeros (OIDN's output as it is) on L_HDR against the second noisy
+/// copy, its rate falling from the peak to zero on a half cosine over the run.
+fn refinement_config(settings: &Settings, layout: &Layout, base: &denoise::TrainConfig) -> denoise::TrainConfig {
+    let fine_tuning = fine_tuning_config(settings, layout, base);
+    denoise::TrainConfig {
+        init_from: None,
+        schedule: denoise::schedule::Schedule {
+            learning_rate: REFINEMENT_LEARNING_RATE,
+            decay: denoise::schedule::Decay::Cosine { epochs: f64::from(fine_tuning.epochs) },
+            ..fine_tuning.schedule
+        },
+        network: denoise::NetworkConfig {
+            features: denoise::Features::PrefilteredColorNormalAlbedo,
+            output_init: denoise::OutputInit::Zero,
+            ..base.network.clone()
+        },
+        validation: fine_tuning.validation.map(|validation| denoise::config::ValidationConfig {
+            input: layout.prefiltered("validation-a"),
+            ..validation
+        }),
+        pairs: vec![denoise::config::PairConfig {
+            input: layout.prefiltered("train-a"),
+            target: layout.data("train-b"),
+            target_kind: dataset::TargetKind::Noisy,
+        }],
+        ..fine_tuning
     }
 }
 
@@ -666,8 +848,19 @@ fn clock(seconds: f64) -> String {
     }
 }
 
-/// The scores of the input, the base and the specialised model, as markdown.
-fn summary(settings: &Settings, layout: &Layout) -> Result<String> {
+/// Whether the specialised model improves on its noisy input, by the
+/// noisy-target errors of the held-out frames.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Verdict {
+    Improves,
+    /// Lower, but by less than the frames' spread resolves.
+    Level,
+    Worse,
+}
+
+/// The scores of the input, the base and the specialised model (and OIDN's,
+/// where it ran), as markdown, and the verdict on the specialised model.
+fn summary(settings: &Settings, layout: &Layout) -> Result<(String, Verdict)> {
     use std::fmt::Write as _;
     let mut text = String::new();
     writeln!(text, "# sppkit specialize: {}\n", settings.scene.display())?;
@@ -695,11 +888,27 @@ fn summary(settings: &Settings, layout: &Layout) -> Result<String> {
     }
     writeln!(text)?;
     writeln!(text, "|---|---:|---:|{}", if with_reference { "---:|---:|---:|---:|" } else { "" })?;
-    for (name, label) in
-        [("input", "No denoising (noisy input)"), ("base", "Base model"), ("specialized", "Specialised model")]
-    {
-        let noisy = eval::NoisyTargetEvaluation::read(&layout.eval(&format!("{name}-noisy-target")))?;
-        let estimate = noisy.clean_error_estimate.map_or("–".into(), |e| format!("{e:.6}"));
+    let mut rows = vec![("input", "No denoising (noisy input)".to_string())];
+    match settings.method {
+        Method::FineTune => {
+            rows.push(("base", "Base model".to_string()));
+            rows.push(("specialized", "Specialised model (the base fine-tuned)".to_string()));
+        }
+        Method::RefineOidn => rows.push(("specialized", "Specialised model (refining OIDN)".to_string())),
+    }
+    let oidn = oidn::DenoisedSequence::read(&layout.prefiltered("validation-a")).ok();
+    if let Some(record) = &oidn {
+        rows.push(("oidn", format!("{} ({}, albedo + normal)", record.denoiser, record.quality)));
+    }
+    let noisy_target = |name: &str| eval::NoisyTargetEvaluation::read(&layout.eval(&format!("{name}-noisy-target")));
+    for (name, label) in &rows {
+        let noisy = noisy_target(name)?;
+        // The estimate subtracts a variance measured from the same noise: a
+        // value below zero says the model's error is below what two copies
+        // can resolve, not that an error is negative.
+        let estimate = noisy
+            .clean_error_estimate
+            .map_or("–".into(), |e| if e > 0.0 { format!("{e:.6}") } else { "below what the copies resolve".into() });
         write!(text, "| {label} | {:.6} | {estimate} |", noisy.error)?;
         if with_reference {
             let path = layout.eval(&format!("{name}-reference"));
@@ -714,13 +923,50 @@ fn summary(settings: &Settings, layout: &Layout) -> Result<String> {
         }
         writeln!(text)?;
     }
+    let specialized = noisy_target("specialized")?;
+    let mut verdict = Verdict::Improves;
+    writeln!(text)?;
+    let mut compare = |other: &str, label: &str| -> Result<()> {
+        let Some(difference) = specialized.lower_than(&noisy_target(other)?) else {
+            return Ok(());
+        };
+        let (word, outcome) = if difference.clearly_lower() {
+            ("lower than", Verdict::Improves)
+        } else if difference.not_lower() {
+            ("not lower than", Verdict::Worse)
+        } else {
+            ("lower than, but within the uncertainty of,", Verdict::Level)
+        };
+        if other == "input" {
+            verdict = outcome;
+        }
+        let uncertainty = difference.uncertainty.map_or(String::new(), |u| format!(" ± {u:.6}"));
+        writeln!(
+            text,
+            "- The specialised model's noisy-target error is {word} {label}'s: by {:.6}{uncertainty} (the mean \
+             of the frames' differences, ± twice its standard error).",
+            difference.lower_by
+        )?;
+        Ok(())
+    };
+    compare("input", "the noisy input")?;
+    if oidn.is_some() {
+        compare("oidn", "OIDN")?;
+    }
+    if verdict == Verdict::Worse {
+        writeln!(
+            text,
+            "\n**The specialised model does not improve on its noisy input on these frames.** Its denoised \
+             sequence is written, but it is no improvement; use the noisy frames, or another denoiser."
+        )?;
+    }
     writeln!(
         text,
         "\nThe denoised sequence: {}; the model: {}.",
         layout.denoised().display(),
         layout.model().display()
     )?;
-    Ok(text)
+    Ok((text, verdict))
 }
 
 #[cfg(test)]
@@ -742,6 +988,7 @@ mod tests {
             reference_spp: None,
             steps: 450,
             ramp_up,
+            method: Method::FineTune,
             base: "base".into(),
             seeds: Seeds::from_first(1),
         }
@@ -776,11 +1023,36 @@ mod tests {
     }
 
     #[test]
-    fn settings_recorded_before_the_ramp_up_flag_read_as_the_studys_fine_tuning() {
+    fn settings_recorded_before_the_ramp_up_and_method_flags_read_as_the_studys_fine_tuning() {
         let text = toml::to_string(&settings(false)).unwrap();
-        let without_flag: String =
-            text.lines().filter(|line| !line.starts_with("ramp_up")).map(|line| format!("{line}\n")).collect();
-        assert_ne!(text, without_flag);
-        assert_eq!(toml::from_str::<Settings>(&without_flag).unwrap(), settings(false));
+        let without_flags: String = text
+            .lines()
+            .filter(|line| !line.starts_with("ramp_up") && !line.starts_with("method"))
+            .map(|line| format!("{line}\n"))
+            .collect();
+        assert_eq!(text.lines().count(), without_flags.lines().count() + 2);
+        assert_eq!(toml::from_str::<Settings>(&without_flags).unwrap(), settings(false));
+    }
+
+    #[test]
+    fn a_refinement_starts_from_oidns_output_and_its_rate_falls_to_zero_over_the_run() {
+        let layout = Layout { root: "out".into() };
+        let refining = Settings { method: Method::RefineOidn, reference_spp: Some(64), ..settings(false) };
+        let config = training_config(&refining, &layout, &base_config());
+        config.validate().unwrap();
+        assert_eq!(config.init_from, None, "the base network sees other inputs");
+        assert!(config.network.features.refines());
+        assert_eq!(config.network.output_init, denoise::OutputInit::Zero);
+        assert_eq!(config.pairs[0].input, layout.data("train-a-oidn"));
+        assert_eq!(config.pairs[0].target, layout.data("train-b"), "the target is the second noisy copy");
+        assert_eq!(config.validation.unwrap().input, layout.data("validation-a-oidn"));
+        let steps = f64::from(config.epochs);
+        assert_eq!(config.schedule.learning_rate(0.0), REFINEMENT_LEARNING_RATE);
+        assert!((config.schedule.learning_rate(steps / 2.0) - REFINEMENT_LEARNING_RATE / 2.0).abs() < 1e-15);
+        assert!(config.schedule.learning_rate(steps) < 1e-20);
+        // The same step budget as fine-tuning.
+        let fine_tuning = training_config(&settings(false), &layout, &base_config());
+        assert_eq!((config.epochs, config.batches_per_epoch), (fine_tuning.epochs, fine_tuning.batches_per_epoch));
+        assert_eq!(fine_tuning.init_from.as_deref(), Some(Path::new("base")));
     }
 }

@@ -39,6 +39,14 @@ fn assert_failure_mentioning(output: &Output, needle: &str) {
     assert!(!message.contains("panicked"), "sppkit panicked: {message}");
 }
 
+/// Says that a check cannot run here; where `SPPKIT_NO_SKIPS` is set (CI,
+/// which installs everything the checks need), fails instead.
+#[track_caller]
+fn skip(reason: &str) {
+    assert!(std::env::var_os("SPPKIT_NO_SKIPS").is_none(), "a check that must run in CI did not: {reason}");
+    eprintln!("skipped: {reason}");
+}
+
 /// Renders frames of `scene` into `out` with small settings.
 fn render(scene: &Path, out: &Path, spp: u32, seed: u64, frames: &str, extra: &[&str]) -> Output {
     render_with_env(scene, out, spp, seed, frames, extra, &[])
@@ -801,11 +809,8 @@ fn eval_scores_another_denoisers_outputs_from_an_npy_array() {
 
 #[test]
 fn oidn_denoises_a_noisy_data_set_better_than_the_input_scores() {
-    let has_oidn =
-        Command::new("python3").args(["-c", "import numpy, pyoidn"]).output().is_ok_and(|o| o.status.success());
-    if !has_oidn {
-        eprintln!("skipped: python3 with numpy and pyoidn is not installed (pip install -r bench/requirements.txt)");
-        return;
+    if !has_pyoidn() {
+        return skip("python3 with numpy and pyoidn is not installed (pip install -r bench/requirements.txt)");
     }
     let dir = tempfile::tempdir().unwrap();
     let guides = dir.path().join("guides-frames");
@@ -1217,11 +1222,10 @@ fn an_exported_model_denoises_in_pytorch_as_in_sppkit() {
         .output()
         .is_ok_and(|o| o.status.success());
     if !has_torch {
-        eprintln!(
-            "skipped: {} with torch and safetensors is not installed (pip install -r bench/requirements-torch.txt)",
+        return skip(&format!(
+            "{} with torch and safetensors is not installed (pip install -r bench/requirements-torch.txt)",
             python()
-        );
-        return;
+        ));
     }
     let dir = tempfile::tempdir().unwrap();
     let input = courtyard_dataset(dir.path(), "noisy", (1, 1), "0..4", None, None);
@@ -1276,13 +1280,31 @@ fn specialize_fine_tunes_on_noisy_copies_resumes_and_scores_without_a_reference(
     let args = |steps: &str| {
         let mut args = vec!["specialize", "--scene", scene, "--out", out_str, "--frames", "0..12", "--steps", steps];
         args.extend(["--width", "64", "--height", "64", "--guides-spp", "2", "--reference-spp", "8"]);
+        args.extend(["--method", "fine-tune"]);
         args.into_iter().map(String::from).collect::<Vec<_>>()
     };
     let run = |args: &[String]| sppkit(&args.iter().map(String::as_str).collect::<Vec<_>>(), &[]);
+    let read = |name: &str| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(out.join("eval").join(name)).unwrap()).unwrap()
+    };
+    // Two steps from the base may or may not beat the noisy input; the
+    // command's verdict must be what the noisy-target errors say, and a model
+    // no better than its input is a failure, after the summary is written.
+    let assert_honest = |output: &Output| {
+        let error = |name: &str| read(&format!("{name}-noisy-target.json"))["error"].as_f64().unwrap();
+        let summary = String::from_utf8_lossy(&output.stdout);
+        if error("specialized") >= error("input") {
+            assert_failure_mentioning(output, "no better than its noisy input");
+            assert!(summary.contains("**The specialised model does not improve on its noisy input"), "{summary}");
+        } else {
+            assert_success(output);
+            assert!(!summary.contains("does not improve"), "{summary}");
+        }
+    };
     let first = run(&args("2"));
-    assert_success(&first);
+    assert_honest(&first);
     let summary = String::from_utf8_lossy(&first.stdout).into_owned();
-    for row in ["| No denoising (noisy input) |", "| Base model |", "| Specialised model |"] {
+    for row in ["| No denoising (noisy input) |", "| Base model |", "| Specialised model (the base fine-tuned) |"] {
         assert!(summary.contains(row), "{row} in {summary}");
     }
     assert_eq!(summary, std::fs::read_to_string(out.join("summary.md")).unwrap());
@@ -1308,9 +1330,6 @@ fn specialize_fine_tunes_on_noisy_copies_resumes_and_scores_without_a_reference(
     // The noisy-target error of the input is twice the noise variance; its
     // estimate of the clean error is the variance, here against the 8 spp
     // reference's error (which adds an eighth of it).
-    let read = |name: &str| -> serde_json::Value {
-        serde_json::from_str(&std::fs::read_to_string(out.join("eval").join(name)).unwrap()).unwrap()
-    };
     let input = read("input-noisy-target.json");
     let variance = input["target_variance"].as_f64().unwrap();
     assert!((input["error"].as_f64().unwrap() - 2.0 * variance).abs() < 1e-9 * variance.max(1.0));
@@ -1324,7 +1343,7 @@ fn specialize_fine_tunes_on_noisy_copies_resumes_and_scores_without_a_reference(
     let checkpoint = out.join("model/checkpoints/epoch-0001.bpk");
     let written = std::fs::metadata(&checkpoint).unwrap().modified().unwrap();
     let second = run(&args("2"));
-    assert_success(&second);
+    assert_honest(&second);
     assert_eq!(std::fs::metadata(&checkpoint).unwrap().modified().unwrap(), written);
     assert_eq!(String::from_utf8_lossy(&second.stdout), summary);
     // Other settings into the same folder are refused, naming the settings file.
@@ -1425,4 +1444,84 @@ fn diffuse_materials_are_the_lambertian_renderer_and_never_mixed_with_full_ones(
     assert_eq!(a.albedo, b.albedo);
     assert_ne!(a.color, b.color);
     assert_failure_mentioning(&render(&classroom, &glossy, 4, 5, "0..1", &["--materials", "shiny"]), "--materials");
+}
+
+fn has_pyoidn() -> bool {
+    Command::new(python()).args(["-c", "import numpy, pyoidn"]).output().is_ok_and(|o| o.status.success())
+}
+
+fn read_npy(path: &Path) -> Vec<f32> {
+    let array = dataset::npy::MappedArray::open(path).unwrap();
+    (0..array.frames()).flat_map(|frame| array.frame(frame)).collect()
+}
+
+#[test]
+fn specialize_scores_oidn_beside_the_models_with_the_outputs_pyoidn_gives() {
+    if !has_pyoidn() {
+        return skip("python3 with numpy and pyoidn is not installed (pip install -r bench/requirements.txt)");
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let scene = repo().join("scenes/courtyard");
+    let specialize = |out: &Path, envs: &[(&str, &str)]| {
+        let (scene, out) = (scene.to_str().unwrap(), out.to_str().unwrap());
+        let mut args = vec!["specialize", "--scene", scene, "--out", out, "--frames", "0..12", "--steps", "2"];
+        args.extend(["--width", "64", "--height", "64", "--guides-spp", "2", "--reference-spp", "8"]);
+        sppkit(&args, envs)
+    };
+    let out = dir.path().join("with-oidn");
+    let run = specialize(&out, &[]);
+    assert_success(&run);
+    assert!(stderr(&run).contains("OIDN 2."), "{}", stderr(&run));
+    let summary = String::from_utf8_lossy(&run.stdout).into_owned();
+    assert!(summary.contains("| OIDN 2.") && summary.contains("than OIDN's"), "{summary}");
+    let record: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("data/validation-a-oidn/oidn.json")).unwrap()).unwrap();
+    assert_eq!(record["clean_guides"], true, "the guides come from their own render");
+
+    // The same frames through pyoidn, as a Python user would run OIDN: the
+    // same radiance, but for the negative values sppkit sets to zero.
+    let theirs = dir.path().join("pyoidn");
+    let script = repo().join("bench/oidn_denoise.py");
+    let validation = out.join("data/validation-a");
+    let python_run = Command::new(python())
+        .args([script.to_str().unwrap(), "--input", validation.to_str().unwrap(), "--out", theirs.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(python_run.status.success(), "{}", String::from_utf8_lossy(&python_run.stderr));
+    let (ours, theirs) =
+        (read_npy(&out.join("data/validation-a-oidn/prefiltered.npy")), read_npy(&theirs.join("outputs.npy")));
+    assert_eq!(ours.len(), theirs.len());
+    let worst = ours.iter().zip(&theirs).map(|(a, b)| (a - b.max(0.0)).abs() / (1.0 + b.abs())).fold(0f32, f32::max);
+    assert!(worst < 1e-5, "sppkit's OIDN output differs from pyoidn's by {worst} (relative)");
+    let oidn_error = serde_json::from_str::<serde_json::Value>(
+        &std::fs::read_to_string(out.join("eval/oidn-noisy-target.json")).unwrap(),
+    )
+    .unwrap()["error"]
+        .as_f64()
+        .unwrap();
+    let input_error = serde_json::from_str::<serde_json::Value>(
+        &std::fs::read_to_string(out.join("eval/input-noisy-target.json")).unwrap(),
+    )
+    .unwrap()["error"]
+        .as_f64()
+        .unwrap();
+    assert!(oidn_error < input_error, "OIDN {oidn_error} vs the input {input_error}");
+
+    // Without OIDN (no python3 on the PATH, none installed) specialize
+    // still runs, and says which path it took.
+    let empty = dir.path().join("empty-path");
+    std::fs::create_dir(&empty).unwrap();
+    let without = dir.path().join("without-oidn");
+    let run = specialize(&without, &[("PATH", empty.to_str().unwrap())]);
+    // (Two steps of fine-tuning need not beat the input; that verdict is
+    // the other specialize test's.)
+    assert!(stderr(&run).contains("scoring sppkit's models only"), "{}", stderr(&run));
+    let summary = std::fs::read_to_string(without.join("summary.md")).unwrap();
+    assert!(summary.contains("| Base model |") && !summary.contains("OIDN"), "{summary}");
+    // A library named by SPPKIT_OIDN that is none is an error naming it.
+    let fake = dir.path().join("libOpenImageDenoise.so.2");
+    std::fs::write(&fake, "not a library").unwrap();
+    let refused = specialize(&dir.path().join("fake"), &[("SPPKIT_OIDN", fake.to_str().unwrap())]);
+    assert_failure_mentioning(&refused, "SPPKIT_OIDN");
+    assert!(!dir.path().join("fake").exists(), "nothing written before the check");
 }

@@ -108,6 +108,7 @@ fn crop_reads(work: &Path, gigabytes: f64) {
         nonfinite_values: 0,
         source: String::new(),
         guides: None,
+        prefiltered: None,
     };
     std::fs::write(folder.join(dataset::MANIFEST), serde_json::to_string(&manifest).unwrap()).unwrap();
     let dataset = Dataset::open(&folder).unwrap();

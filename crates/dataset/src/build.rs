@@ -181,6 +181,7 @@ fn pack(
         nonfinite_values,
         source: frames_dir.display().to_string(),
         guides,
+        prefiltered: None,
     };
     let manifest_path = folder.join(MANIFEST);
     let text = serde_json::to_string_pretty(&manifest).expect("a manifest serialises");

@@ -71,6 +71,20 @@ pub struct Manifest {
     /// frames themselves.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub guides: Option<Guides>,
+    /// Another denoiser's output of each frame, `prefiltered.npy`, which a
+    /// refining network takes as input beside the noisy colour.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub prefiltered: Option<Prefiltered>,
+}
+
+/// What made a data set's `prefiltered.npy`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Prefiltered {
+    /// The denoiser and its version, "OIDN 2.5.1".
+    pub denoiser: String,
+    /// Its settings, in its own words.
+    pub settings: String,
 }
 
 /// A render of the same camera path whose albedo and normal buffers a data set
@@ -89,6 +103,9 @@ pub struct Guides {
 
 pub const FORMAT_VERSION: u32 = 1;
 pub const MANIFEST: &str = "manifest.json";
+/// The arrays of every data set, and the one of a prefiltered data set.
+pub const ARRAYS: [&str; 3] = ["color.npy", "albedo.npy", "normal.npy"];
+pub const PREFILTERED_ARRAY: &str = "prefiltered.npy";
 
 /// The three arrays of a data set.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -98,6 +115,10 @@ pub enum Buffer {
     DemodulatedColor,
     Albedo,
     Normal,
+    /// Another denoiser's output ([`Manifest::prefiltered`]).
+    Prefiltered,
+    /// Prefiltered / (albedo + epsilon).
+    DemodulatedPrefiltered,
 }
 
 /// A box of frames and pixels: frames t0..t1, rows y0..y1, columns x0..x1.
@@ -115,6 +136,7 @@ pub struct Dataset {
     color: MappedArray,
     albedo: MappedArray,
     normal: MappedArray,
+    prefiltered: Option<MappedArray>,
 }
 
 impl Manifest {
@@ -150,11 +172,13 @@ impl Dataset {
             }
             Ok(array)
         };
+        let [color, albedo, normal] = ARRAYS;
         Ok(Self {
             path: path.to_path_buf(),
-            color: open("color.npy")?,
-            albedo: open("albedo.npy")?,
-            normal: open("normal.npy")?,
+            color: open(color)?,
+            albedo: open(albedo)?,
+            normal: open(normal)?,
+            prefiltered: manifest.prefiltered.as_ref().map(|_| open(PREFILTERED_ARRAY)).transpose()?,
             manifest,
         })
     }
@@ -175,6 +199,16 @@ impl Dataset {
                 format!("crop {crop:?} is empty or outside the data set's {frames} x {height} x {width}"),
             ));
         }
+        let prefiltered = match (buffer, &self.prefiltered) {
+            (Buffer::Prefiltered | Buffer::DemodulatedPrefiltered, None) => {
+                return Err(DatasetError::invalid(
+                    &self.path,
+                    "has no prefiltered.npy (another denoiser's output), which a refining network needs: \
+                     make it with `sppkit specialize`, whose OIDN step writes such data sets",
+                ));
+            }
+            (_, prefiltered) => prefiltered.as_ref(),
+        };
         let mut values = Vec::with_capacity(crop.frames.len() * crop.rows.len() * crop.columns.len() * 3);
         let epsilon = self.manifest.demodulation_epsilon;
         for t in crop.frames.clone() {
@@ -186,6 +220,14 @@ impl Dataset {
                     Buffer::Normal => values.extend(self.normal.row(t, y, x, len)),
                     Buffer::DemodulatedColor => values.extend(
                         self.color
+                            .row(t, y, x, len)
+                            .zip(self.albedo.row(t, y, x, len))
+                            .map(|(color, albedo)| modulation::demodulate(color, albedo, epsilon)),
+                    ),
+                    Buffer::Prefiltered => values.extend(prefiltered.expect("checked above").row(t, y, x, len)),
+                    Buffer::DemodulatedPrefiltered => values.extend(
+                        prefiltered
+                            .expect("checked above")
                             .row(t, y, x, len)
                             .zip(self.albedo.row(t, y, x, len))
                             .map(|(color, albedo)| modulation::demodulate(color, albedo, epsilon)),

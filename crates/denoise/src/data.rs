@@ -23,7 +23,7 @@ use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use crate::loss::NONLINEAR_EXPONENT;
-use crate::model::Features;
+use crate::model::{Features, InputTransform};
 
 pub struct TrainingPair {
     pub pair: Pair,
@@ -229,12 +229,12 @@ impl BatchStream {
         for (item, &RunCrop { next_frame, row, column, augmentation }) in run.crops.iter().enumerate() {
             let frames = next_frame..next_frame + t_count;
             let crop = Crop { frames: frames.clone(), rows: row..row + n, columns: column..column + n };
-            let color = pair.input.read_crop(Buffer::DemodulatedColor, &crop)?;
-            let normal = pair.input.read_crop(Buffer::Normal, &crop)?;
-            let albedo = match self.features {
-                Features::ColorNormalAlbedo => Some(pair.input.read_crop(Buffer::Albedo, &crop)?),
-                Features::ColorNormal => None,
-            };
+            let planes = self
+                .features
+                .planes()
+                .iter()
+                .map(|&(buffer, transform)| Ok((pair.input.read_crop(buffer, &crop)?, transform)))
+                .collect::<Result<Vec<_>, DatasetError>>()?;
             let reference = pair.target.read_crop(Buffer::DemodulatedColor, &crop)?;
             for t in 0..t_count {
                 for y in 0..n {
@@ -245,10 +245,12 @@ impl BatchStream {
                         let target_at = |c: usize| (((t * size + item) * 3 + c) * n + y) * n + x;
                         for c in 0..3 {
                             let gain = augmentation.gain[c];
-                            input[input_at(c)] = nonlinear(gain * color[source + c]);
-                            input[input_at(3 + c)] = normal[source + c];
-                            if let Some(albedo) = &albedo {
-                                input[input_at(6 + c)] = albedo[source + c];
+                            for (plane, (values, transform)) in planes.iter().enumerate() {
+                                // The gain scales radiance, not normals or albedo.
+                                input[input_at(3 * plane + c)] = match transform {
+                                    InputTransform::Nonlinear => transform.apply(gain * values[source + c]),
+                                    InputTransform::Identity => values[source + c],
+                                };
                             }
                             target[target_at(c)] = gain * reference[source + c];
                         }

@@ -10,9 +10,8 @@ use eval::Image;
 
 use crate::DenoiseError;
 use crate::config::TrainConfig;
-use crate::data::nonlinear;
 use crate::loss::{Loss, NONLINEAR_EXPONENT};
-use crate::model::{Denoiser, Features, Hidden, NetworkConfig};
+use crate::model::{Denoiser, Hidden, NetworkConfig, prediction};
 use crate::model_dir::ModelDir;
 
 /// A trained model loaded from its folder: the network of its latest
@@ -81,14 +80,14 @@ impl<'a> SequenceDenoiser<'a> {
         let multiple = self.config.size_multiple();
         let (padded_width, padded_height) = (width.div_ceil(multiple) * multiple, height.div_ceil(multiple) * multiple);
         let crop = Crop { frames: index..index + 1, rows: 0..height, columns: 0..width };
-        let color = self.input.read_crop(Buffer::DemodulatedColor, &crop)?;
-        let normal = self.input.read_crop(Buffer::Normal, &crop)?;
+        let planes = self
+            .config
+            .features
+            .planes()
+            .iter()
+            .map(|&(buffer, transform)| Ok((self.input.read_crop(buffer, &crop)?, transform)))
+            .collect::<Result<Vec<_>, DenoiseError>>()?;
         let albedo = self.input.read_crop(Buffer::Albedo, &crop)?;
-
-        let mut planes: Vec<(&[f32], InputTransform)> = vec![(&color, nonlinear), (&normal, identity)];
-        if self.config.features == Features::ColorNormalAlbedo {
-            planes.push((&albedo, identity));
-        }
         let channels = self.config.features.channels();
         let mut values = vec![0f32; channels * padded_height * padded_width];
         for (plane, (buffer, transform)) in planes.iter().enumerate() {
@@ -100,7 +99,7 @@ impl<'a> SequenceDenoiser<'a> {
                     let sy = y.min(height - 1);
                     for x in 0..padded_width {
                         let sx = x.min(width - 1);
-                        channel[y * padded_width + x] = transform(buffer[(sy * width + sx) * 3 + c]);
+                        channel[y * padded_width + x] = transform.apply(buffer[(sy * width + sx) * 3 + c]);
                     }
                 }
             }
@@ -108,8 +107,8 @@ impl<'a> SequenceDenoiser<'a> {
         let tensor =
             Tensor::<4>::from_data(TensorData::new(values, [1, channels, padded_height, padded_width]), &self.device)
                 .cast(self.config.precision.compute_dtype(&self.device));
-        let (output, hidden) = self.network.forward_frame(tensor, self.hidden.take());
-        let output = output.cast(burn::tensor::FloatDType::F32);
+        let (output, hidden) = self.network.forward_frame(tensor.clone(), self.hidden.take());
+        let output = prediction(self.config.features, &tensor, output).cast(burn::tensor::FloatDType::F32);
         self.hidden = Some(hidden);
         let output: Vec<f32> = output.into_data().try_to_vec::<f32>().map_err(|err| DenoiseError::Invalid {
             path: self.input.path.clone(),
@@ -132,13 +131,6 @@ impl<'a> SequenceDenoiser<'a> {
             .collect();
         Ok(Image { width, height, rgb })
     }
-}
-
-/// How a buffer's values become network input.
-type InputTransform = fn(f32) -> f32;
-
-fn identity(value: f32) -> f32 {
-    value
 }
 
 /// A data set's frames through a model, in order, by frame number.

@@ -33,15 +33,74 @@ pub enum Features {
     ColorNormal,
     /// De-modulated colour, normal and albedo: 9 channels.
     ColorNormalAlbedo,
+    /// Another denoiser's de-modulated output (a data set's
+    /// `prefiltered.npy`), then de-modulated colour, normal and albedo: 12
+    /// channels. The network refines that output: its prediction is the
+    /// prefiltered radiance times exp(the network's output), so a network
+    /// whose output layer is zero ([`OutputInit::Zero`]) returns it as it is.
+    PrefilteredColorNormalAlbedo,
+}
+
+/// How a buffer's values become network input.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum InputTransform {
+    /// Radiance^0.2 ([`crate::data::nonlinear`]), after any gain.
+    Nonlinear,
+    Identity,
+}
+
+impl InputTransform {
+    pub fn apply(self, value: f32) -> f32 {
+        match self {
+            InputTransform::Nonlinear => crate::data::nonlinear(value),
+            InputTransform::Identity => value,
+        }
+    }
 }
 
 impl Features {
-    pub fn channels(self) -> usize {
+    /// The buffers the network sees, three channels each, in order.
+    pub fn planes(self) -> &'static [(dataset::Buffer, InputTransform)] {
+        use InputTransform::{Identity, Nonlinear};
+        use dataset::Buffer::{Albedo, DemodulatedColor, DemodulatedPrefiltered, Normal};
         match self {
-            Features::ColorNormal => 6,
-            Features::ColorNormalAlbedo => 9,
+            Features::ColorNormal => &[(DemodulatedColor, Nonlinear), (Normal, Identity)],
+            Features::ColorNormalAlbedo => &[(DemodulatedColor, Nonlinear), (Normal, Identity), (Albedo, Identity)],
+            Features::PrefilteredColorNormalAlbedo => &[
+                (DemodulatedPrefiltered, Nonlinear),
+                (DemodulatedColor, Nonlinear),
+                (Normal, Identity),
+                (Albedo, Identity),
+            ],
         }
     }
+
+    pub fn channels(self) -> usize {
+        3 * self.planes().len()
+    }
+
+    /// Whether the network's output scales another denoiser's (see
+    /// [`Features::PrefilteredColorNormalAlbedo`]).
+    pub fn refines(self) -> bool {
+        self == Features::PrefilteredColorNormalAlbedo
+    }
+}
+
+/// The largest factor a refining network may scale the prefiltered radiance
+/// by, up or down: e^4 = 55.
+const MAX_LOG_REFINEMENT: f32 = 4.0;
+
+/// The prediction from the network's `output` for a frame whose network
+/// input is `input` (both [batch, channels, height, width]): the output
+/// itself, or for a refining network the prefiltered radiance (the first
+/// three input channels, undone from radiance^0.2) times exp(output).
+pub fn prediction(features: Features, input: &Tensor<4>, output: Tensor<4>) -> Tensor<4> {
+    if !features.refines() {
+        return output;
+    }
+    let prefiltered =
+        input.clone().narrow(1, 0, 3).cast(output.dtype()).powf_scalar(1.0 / crate::loss::NONLINEAR_EXPONENT);
+    prefiltered * output.clamp(-MAX_LOG_REFINEMENT, MAX_LOG_REFINEMENT).exp()
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -112,6 +171,9 @@ pub enum OutputInit {
     /// "L_HDR below zero").
     #[default]
     TargetMean,
+    /// Zero weights and bias: a refining network starts as the identity on
+    /// the prefiltered radiance.
+    Zero,
 }
 
 impl OutputInit {
@@ -119,6 +181,7 @@ impl OutputInit {
         match self {
             OutputInit::He => 1.0,
             OutputInit::TargetMean => 0.1,
+            OutputInit::Zero => 0.0,
         }
     }
 }
@@ -193,6 +256,13 @@ impl NetworkConfig {
     }
 
     pub fn validate(&self) -> Result<(), String> {
+        if self.features.refines() != (self.output_init == OutputInit::Zero) {
+            return Err(
+                "network.features = \"prefiltered-color-normal-albedo\" and network.output_init = \"zero\" go \
+                 together: a refining network starts as the identity on the prefiltered radiance, and only it"
+                    .into(),
+            );
+        }
         if self.encoder_widths.len() > MAX_ENCODER_LEVELS {
             return Err(format!(
                 "network.encoder_widths has {} levels; at most {MAX_ENCODER_LEVELS} (each halves the image)",

@@ -19,7 +19,7 @@ use crate::config::TrainConfig;
 use crate::data::{Batch, BatchShape, BatchStream, Prefetcher, TrainingPair, target_mean};
 use crate::inference::SequenceDenoiser;
 use crate::loss::Loss;
-use crate::model::{Denoiser, Hidden, OutputInit};
+use crate::model::{Denoiser, Features, Hidden, OutputInit, prediction};
 use crate::model_dir::{EpochRecord, ModelDir};
 
 /// The optimizer of the study: Adam with beta1 0.9, beta2 0.99, epsilon 1e-8.
@@ -49,6 +49,7 @@ fn frame_tensor(values: &[f32], shape: [usize; 4], device: &Device) -> Tensor<4>
 /// from the graph, for a batch that continues this one.
 fn batch_loss(
     network: &Denoiser,
+    features: Features,
     loss: Loss,
     batch: &Batch,
     hidden: Option<Hidden>,
@@ -56,12 +57,17 @@ fn batch_loss(
     compute_dtype: FloatDType,
 ) -> (Tensor<1>, Option<Hidden>) {
     let BatchShape { crop, frames, size, .. } = batch.shape;
-    let inputs = (0..frames)
-        .map(|t| frame_tensor(batch.input_frame(t), [size, batch.channels, crop, crop], device).cast(compute_dtype));
+    let inputs: Vec<_> = (0..frames)
+        .map(|t| frame_tensor(batch.input_frame(t), [size, batch.channels, crop, crop], device).cast(compute_dtype))
+        .collect();
     let targets: Vec<_> =
         (0..frames).map(|t| frame_tensor(batch.target_frame(t), [size, 3, crop, crop], device)).collect();
-    let (outputs, last) = network.forward_sequence(inputs.collect(), hidden);
-    let outputs: Vec<_> = outputs.into_iter().map(|output| output.cast(FloatDType::F32)).collect();
+    let (outputs, last) = network.forward_sequence(inputs.clone(), hidden);
+    let outputs: Vec<_> = outputs
+        .into_iter()
+        .zip(&inputs)
+        .map(|(output, input)| prediction(features, input, output).cast(FloatDType::F32))
+        .collect();
     let detached = last.map(|state| state.into_iter().map(Tensor::detach).collect());
     (loss.sequence(&outputs, &targets), detached)
 }
@@ -149,7 +155,8 @@ pub fn train(
         while let Some(batch) = batches.next_batch() {
             let batch = batch?;
             let carried = if batch.continues { hidden.take() } else { None };
-            let (loss, last) = batch_loss(&network, config.loss, &batch, carried, device, compute_dtype);
+            let (loss, last) =
+                batch_loss(&network, config.network.features, config.loss, &batch, carried, device, compute_dtype);
             hidden = last;
             let value: f32 = loss.clone().into_scalar();
             if !value.is_finite() {

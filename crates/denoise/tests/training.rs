@@ -295,3 +295,64 @@ fn a_batch_larger_than_the_machines_memory_is_refused_with_the_figure() {
     config.network.encoder_widths = vec![100_000];
     assert!(config.validate().unwrap_err().contains("width 100000 is more than the 65536"));
 }
+
+/// A copy of the data set `source` whose `prefiltered.npy` is `scale` times
+/// the clean target's colour: a prefilter that is off by a known factor.
+fn write_prefiltered(dir: &Path, source: &Path, clean: &Path, scale: f32) {
+    std::fs::create_dir_all(dir).unwrap();
+    for name in dataset::ARRAYS {
+        std::fs::copy(source.join(name), dir.join(name)).unwrap();
+    }
+    let clean = dataset::npy::MappedArray::open(&clean.join("color.npy")).unwrap();
+    let [frames, height, width, _] = clean.shape;
+    let shape = [frames as u64, height as u64, width as u64, 3];
+    let mut writer = dataset::npy::ArrayWriter::create(&dir.join(dataset::PREFILTERED_ARRAY), shape).unwrap();
+    for t in 0..frames {
+        writer.write_frame(&clean.frame(t).iter().map(|v| v * scale).collect::<Vec<_>>()).unwrap();
+    }
+    writer.finish().unwrap();
+    let mut manifest = dataset::Manifest::load(&source.join(dataset::MANIFEST)).unwrap();
+    manifest.prefiltered = Some(dataset::Prefiltered { denoiser: "half the clean image".into(), settings: "".into() });
+    std::fs::write(dir.join(dataset::MANIFEST), serde_json::to_string_pretty(&manifest).unwrap()).unwrap();
+}
+
+#[test]
+fn a_refining_network_starts_as_its_prefilter_and_learns_to_correct_it() {
+    let dir = tempfile::tempdir().unwrap();
+    write_pair(dir.path(), 16, 16, 4);
+    let prefiltered = dir.path().join("prefiltered");
+    write_prefiltered(&prefiltered, &dir.path().join("input"), &dir.path().join("target"), 0.5);
+    let mut config = config(dir.path(), Loss::L2, 20);
+    config.network.features = denoise::Features::PrefilteredColorNormalAlbedo;
+    config.network.output_init = OutputInit::Zero;
+    config.pairs[0].input = prefiltered.clone();
+    config.validation.as_mut().unwrap().input = prefiltered.clone();
+    config.validate().unwrap();
+
+    // Untrained, it returns the prefiltered radiance: exp(0) times it, undone
+    // from the network input's x^0.2 and re-modulated (a few ulps off).
+    let device = Device::flex();
+    let network = config.network.init(config.seed, &device);
+    let data = dataset::Dataset::open(&prefiltered).unwrap();
+    let mut sequence = denoise::SequenceDenoiser::new(&network, &config.network, config.loss, &data, 0..4, &device);
+    let expected = dataset::npy::MappedArray::open(&prefiltered.join(dataset::PREFILTERED_ARRAY)).unwrap();
+    while let Some(frame) = sequence.next_frame() {
+        let (index, image) = frame.unwrap();
+        for (output, expected) in image.rgb.iter().flatten().zip(expected.frame(index)) {
+            assert!((output - expected).abs() <= 1e-5 * expected.abs().max(1e-3), "{output} vs {expected}");
+        }
+    }
+
+    // Trained on clean targets, it undoes the prefilter's factor of a half.
+    let summary =
+        train(&config, &dir.path().join("model"), &device.autodiff(), &quiet(), |_| ControlFlow::Continue(())).unwrap();
+    let (first, last) = (summary.epochs.first().unwrap(), summary.epochs.last().unwrap());
+    let (initial, trained) = (first.validation.unwrap().psnr, last.validation.unwrap().psnr);
+    assert!(last.loss * 4.0 < first.loss, "loss {} -> {}", first.loss, last.loss);
+    assert!(trained > initial + 3.0, "validation PSNR {initial} -> {trained}");
+    // A refining network without its zero start, or a zero start without
+    // refining, is refused.
+    let mut unrefined = config.clone();
+    unrefined.network.output_init = OutputInit::He;
+    assert!(unrefined.validate().unwrap_err().contains("go together"));
+}

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 pub use metrics::{Image, Scores};
-pub use noisy_target::NoisyTargetEvaluation;
+pub use noisy_target::{ErrorDifference, NoisyTargetEvaluation};
 
 #[derive(Debug, thiserror::Error)]
 pub enum EvalError {

@@ -53,6 +53,52 @@ impl NoisyTargetEvaluation {
     }
 }
 
+/// How much lower one denoiser's noisy-target error is than another's on the
+/// same frames against the same target: the target's noise variance is the
+/// same in both and cancels from the difference.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ErrorDifference {
+    /// Mean over frames of (other's error - this one's): positive where this
+    /// one is better.
+    pub lower_by: f64,
+    /// Two standard errors of that mean, from the spread of the per-frame
+    /// differences (frames of one sequence are correlated, so it is a rough
+    /// bound, not an exact interval); `None` from fewer than two frames.
+    pub uncertainty: Option<f64>,
+}
+
+impl ErrorDifference {
+    /// Lower by more than its uncertainty.
+    pub fn clearly_lower(&self) -> bool {
+        self.lower_by > self.uncertainty.unwrap_or(f64::INFINITY)
+    }
+
+    /// Higher, or level: not lower at all.
+    pub fn not_lower(&self) -> bool {
+        self.lower_by <= 0.0
+    }
+}
+
+impl NoisyTargetEvaluation {
+    /// This evaluation's error against `other`'s, frame by frame; `None`
+    /// where the two did not score the same frames against the same target.
+    pub fn lower_than(&self, other: &NoisyTargetEvaluation) -> Option<ErrorDifference> {
+        let same_frames = self.frames.len() == other.frames.len()
+            && self.frames.iter().zip(&other.frames).all(|(a, b)| a.frame == b.frame);
+        if self.target != other.target || !same_frames || self.frames.is_empty() {
+            return None;
+        }
+        let differences: Vec<f64> = self.frames.iter().zip(&other.frames).map(|(a, b)| b.error - a.error).collect();
+        let n = differences.len() as f64;
+        let mean = differences.iter().sum::<f64>() / n;
+        let uncertainty = (differences.len() > 1).then(|| {
+            let variance = differences.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / (n - 1.0);
+            2.0 * (variance / n).sqrt()
+        });
+        Some(ErrorDifference { lower_by: mean, uncertainty })
+    }
+}
+
 /// Sums of squared differences over the frames of a sequence.
 #[derive(Clone, Debug, Default)]
 pub struct NoisyTargetError {
@@ -97,6 +143,42 @@ mod tests {
 
     fn image(values: Vec<[f32; 3]>, width: usize) -> Image {
         Image { width, height: values.len() / width, rgb: values }
+    }
+
+    fn evaluation(target: &str, errors: &[(u32, f64)]) -> NoisyTargetEvaluation {
+        let frames: Vec<FrameError> = errors.iter().map(|&(frame, error)| FrameError { frame, error }).collect();
+        let error = frames.iter().map(|f| f.error).sum::<f64>() / frames.len() as f64;
+        NoisyTargetEvaluation {
+            input: "a".into(),
+            target: target.into(),
+            scored: "x".into(),
+            frames,
+            error,
+            target_variance: None,
+            clean_error_estimate: None,
+        }
+    }
+
+    #[test]
+    fn an_error_difference_is_the_mean_of_the_frames_differences_with_twice_their_standard_error() {
+        let better = evaluation("b", &[(0, 1.0), (1, 2.0), (2, 3.0)]);
+        let worse = evaluation("b", &[(0, 2.0), (1, 4.0), (2, 3.0)]);
+        let difference = better.lower_than(&worse).unwrap();
+        // Differences 1, 2, 0: mean 1, sample variance 1, standard error 1/sqrt(3).
+        assert!((difference.lower_by - 1.0).abs() < 1e-12);
+        assert!((difference.uncertainty.unwrap() - 2.0 / 3f64.sqrt()).abs() < 1e-12);
+        assert!(!difference.clearly_lower() && !difference.not_lower());
+        let reverse = worse.lower_than(&better).unwrap();
+        assert!(reverse.not_lower() && !reverse.clearly_lower());
+        let far = evaluation("b", &[(0, 10.0), (1, 12.0), (2, 13.0)]);
+        assert!(better.lower_than(&far).unwrap().clearly_lower());
+        // Other frames or another target are not comparable.
+        assert_eq!(better.lower_than(&evaluation("c", &[(0, 2.0), (1, 4.0), (2, 3.0)])), None);
+        assert_eq!(better.lower_than(&evaluation("b", &[(0, 2.0), (1, 4.0), (3, 3.0)])), None);
+        // One frame has no spread: never clearly lower.
+        let one = evaluation("b", &[(0, 1.0)]).lower_than(&evaluation("b", &[(0, 5.0)])).unwrap();
+        assert_eq!(one.uncertainty, None);
+        assert!(!one.clearly_lower());
     }
 
     #[test]

@@ -39,6 +39,7 @@ fn write_dataset(dir: &Path, seed: u64, value: impl Fn(usize, usize, usize) -> f
         nonfinite_values: 0,
         source: "synthetic".into(),
         guides: None,
+        prefiltered: None,
     };
     std::fs::write(dir.join(dataset::MANIFEST), serde_json::to_string(&manifest).unwrap()).unwrap();
 }

@@ -62,6 +62,7 @@ pub fn write_dataset(
         nonfinite_values: 0,
         source: "synthetic".into(),
         guides: None,
+        prefiltered: None,
     };
     std::fs::write(dir.join(dataset::MANIFEST), serde_json::to_string_pretty(&manifest).unwrap()).unwrap();
 }
