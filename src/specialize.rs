@@ -119,7 +119,7 @@ const BATCH_SIZE: usize = 4;
 /// The study's fine-tuning rate (its Table 2 models).
 const LEARNING_RATE: f64 = 3e-4;
 /// The peak rate of a refinement of OIDN's output (docs/DESIGN.md,
-/// "Refining OIDN").
+/// "Refining OIDN, measured").
 const REFINEMENT_LEARNING_RATE: f64 = 1e-4;
 const VALIDATION_FRAMES: u32 = 32;
 /// OIDN's setting for final frames, as a user would run it.
@@ -289,6 +289,65 @@ enum Work {
     Nothing,
 }
 
+/// Which part of the run a stage belongs to, for the summary's split of the time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+enum Part {
+    Renders,
+    DataSets,
+    Oidn,
+    Training,
+    Denoising,
+    Scores,
+}
+
+impl Part {
+    fn label(self) -> &'static str {
+        match self {
+            Part::Renders => "renders",
+            Part::DataSets => "data sets",
+            Part::Oidn => "OIDN",
+            Part::Training => "training",
+            Part::Denoising => "denoising",
+            Part::Scores => "scores",
+        }
+    }
+}
+
+/// The seconds each stage took when it last ran, by its target relative to
+/// the folder (`stage-seconds.json`): a resumed run keeps the earlier ones.
+#[derive(Debug, Default, Serialize, Deserialize)]
+struct StageSeconds(std::collections::BTreeMap<String, (Part, f64)>);
+
+impl StageSeconds {
+    fn path(layout: &Layout) -> PathBuf {
+        layout.root.join("stage-seconds.json")
+    }
+
+    /// What was recorded; nothing where the file is missing or unreadable
+    /// (it only feeds the summary's time line).
+    fn read(layout: &Layout) -> Self {
+        files::read_text_if_exists(&Self::path(layout))
+            .ok()
+            .flatten()
+            .and_then(|text| serde_json::from_str(&text).ok())
+            .unwrap_or_default()
+    }
+
+    /// Seconds per part, in the order of the run.
+    fn by_part(&self) -> Vec<(Part, f64)> {
+        let mut parts: Vec<(Part, f64)> = Vec::new();
+        for &(part, seconds) in self.0.values() {
+            match parts.iter_mut().find(|(p, _)| *p == part) {
+                Some((_, sum)) => *sum += seconds,
+                None => parts.push((part, seconds)),
+            }
+        }
+        parts.sort_by_key(|&(part, _)| part);
+        parts
+    }
+}
+
 /// Seconds per unit of work, as measured on 2 cores (README, "Figures"),
 /// until a stage of the kind has run here.
 struct Rates {
@@ -321,6 +380,7 @@ type Action<'a> = Box<dyn FnOnce() -> Result<()> + 'a>;
 
 struct Stage<'a> {
     name: String,
+    part: Part,
     /// Its presence, newer than every input, says the stage is done.
     target: PathBuf,
     inputs: Vec<PathBuf>,
@@ -444,6 +504,7 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
             threads: None,
         };
         Stage {
+            part: Part::Renders,
             name: format!(
                 "render {name} (frames {frames}, {spp} spp, seed {seed}{})",
                 if aovs_only { ", albedo and normal only" } else { "" }
@@ -500,6 +561,7 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
             guides: Some(guides.clone()),
         };
         Stage {
+            part: Part::DataSets,
             name: format!("data set {name} (frames {range} of {render})"),
             target: layout.manifest(name),
             inputs: vec![complete(&frames), complete(&guides)],
@@ -532,6 +594,7 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
         let Ok(oidn) = &oidn else { return };
         let (input, out) = (layout.data(name), layout.prefiltered(name));
         stages.push(Stage {
+            part: Part::Oidn,
             name: format!("denoise data set {name} with OIDN {}", oidn.version()),
             target: layout.manifest(&prefiltered_name(name)),
             inputs: vec![layout.manifest(name)],
@@ -575,6 +638,7 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
     let model_dir = model.clone();
     let (epochs, steps) = (config.epochs, config.batches_per_epoch);
     stages.push(Stage {
+        part: Part::Training,
         name: if refines {
             format!("train {} to refine OIDN's output ({epochs} epochs of {steps} steps)", model.display())
         } else {
@@ -607,6 +671,7 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
     };
     let denoised_dir = denoised.clone();
     stages.push(Stage {
+        part: Part::Denoising,
         name: format!("denoise frames {} into {}", settings.frames, denoised.display()),
         target: complete(&denoised),
         inputs: vec![complete(&model), layout.manifest(&model_input(sequence))],
@@ -651,6 +716,7 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
             outputs,
         };
         Stage {
+            part: Part::Scores,
             name: format!("score {name}"),
             target: layout.eval(name),
             inputs,
@@ -684,7 +750,7 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
         }
     }
 
-    run_stages(stages, quiet)?;
+    run_stages(stages, &layout, quiet)?;
     let (summary, verdict) = summary(&settings, &layout)?;
     files::write(&layout.root.join("summary.md"), &summary)?;
     print!("{summary}");
@@ -805,7 +871,8 @@ fn refinement_config(settings: &Settings, layout: &Layout, base: &denoise::Train
 
 /// Runs the stages not done, in order, saying before each how far along the
 /// whole run is and about how long the rest will take.
-fn run_stages(stages: Vec<Stage>, quiet: bool) -> Result<()> {
+fn run_stages(stages: Vec<Stage>, layout: &Layout, quiet: bool) -> Result<()> {
+    let mut times = StageSeconds::read(layout);
     let done = crate::pipeline::done_on_disk(stages.iter().map(|s| (s.target.as_path(), s.inputs.as_slice())));
     // Measured on this project's 2 cores: the renderer's paths/s on the shipped
     // scenes, a fine-tuning step of the batch above (the study profile's
@@ -832,8 +899,12 @@ fn run_stages(stages: Vec<Stage>, quiet: bool) -> Result<()> {
         );
         let stage_started = Instant::now();
         (stage.run)().with_context(|| format!("stage {number} ({})", stage.name))?;
-        rates.measured(stage.work, stage_started.elapsed().as_secs_f64());
+        let seconds = stage_started.elapsed().as_secs_f64();
+        rates.measured(stage.work, seconds);
         left[index] = Work::Nothing;
+        let key = stage.target.strip_prefix(&layout.root).unwrap_or(&stage.target).display().to_string();
+        times.0.insert(key, (stage.part, seconds));
+        files::write(&StageSeconds::path(layout), serde_json::to_string_pretty(&times)? + "\n")?;
     }
     eprintln!("all {count} stages done ({} this run)", clock(started.elapsed().as_secs_f64()));
     Ok(())
@@ -930,23 +1001,35 @@ fn summary(settings: &Settings, layout: &Layout) -> Result<(String, Verdict)> {
         let Some(difference) = specialized.lower_than(&noisy_target(other)?) else {
             return Ok(());
         };
-        let (word, outcome) = if difference.clearly_lower() {
-            ("lower than", Verdict::Improves)
+        let outcome = if difference.clearly_lower() {
+            Verdict::Improves
         } else if difference.not_lower() {
-            ("not lower than", Verdict::Worse)
+            Verdict::Worse
         } else {
-            ("lower than, but within the uncertainty of,", Verdict::Level)
+            Verdict::Level
         };
         if other == "input" {
             verdict = outcome;
         }
-        let uncertainty = difference.uncertainty.map_or(String::new(), |u| format!(" ± {u:.6}"));
-        writeln!(
-            text,
-            "- The specialised model's noisy-target error is {word} {label}'s: by {:.6}{uncertainty} (the mean \
-             of the frames' differences, ± twice its standard error).",
-            difference.lower_by
-        )?;
+        let by = |value: f64| match difference.uncertainty {
+            Some(u) => format!("{value:.6} ± {u:.6} (the mean of the frames' differences, ± twice its standard error)"),
+            None => format!("{value:.6} (one frame: no uncertainty)"),
+        };
+        let sentence = match outcome {
+            Verdict::Improves => format!("is lower than {label}'s by {}.", by(difference.lower_by)),
+            Verdict::Level => {
+                format!("is lower than {label}'s by {}, within that uncertainty.", by(difference.lower_by))
+            }
+            Verdict::Worse => format!("is not lower than {label}'s: higher by {}.", by(-difference.lower_by)),
+        };
+        writeln!(text, "- The specialised model's noisy-target error {sentence}")?;
+        if other == "oidn" && outcome == Verdict::Worse {
+            writeln!(
+                text,
+                "  By this error (linear radiance, which tonemapped scores such as PSNR weigh otherwise), OIDN alone \
+                 does at least as well on these frames."
+            )?;
+        }
         Ok(())
     };
     compare("input", "the noisy input")?;
@@ -958,6 +1041,19 @@ fn summary(settings: &Settings, layout: &Layout) -> Result<(String, Verdict)> {
             text,
             "\n**The specialised model does not improve on its noisy input on these frames.** Its denoised \
              sequence is written, but it is no improvement; use the noisy frames, or another denoiser."
+        )?;
+    }
+    let parts = StageSeconds::read(layout).by_part();
+    if !parts.is_empty() {
+        let total: f64 = parts.iter().map(|(_, seconds)| seconds).sum();
+        let split: Vec<String> =
+            parts.iter().map(|&(part, seconds)| format!("{} {}", part.label(), clock(seconds))).collect();
+        writeln!(
+            text,
+            "\nTime: {} in all ({}), each stage as it last ran, on {} threads.",
+            clock(total),
+            split.join(", "),
+            rayon::current_num_threads()
         )?;
     }
     writeln!(

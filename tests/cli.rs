@@ -1525,3 +1525,54 @@ fn specialize_scores_oidn_beside_the_models_with_the_outputs_pyoidn_gives() {
     assert_failure_mentioning(&refused, "SPPKIT_OIDN");
     assert!(!dir.path().join("fake").exists(), "nothing written before the check");
 }
+
+#[test]
+fn specialize_beats_the_noisy_input_on_every_shipped_scene() {
+    if !has_pyoidn() {
+        return skip("python3 with numpy and pyoidn is not installed (pip install -r bench/requirements.txt)");
+    }
+    let dir = tempfile::tempdir().unwrap();
+    for scene in ["atrium", "classroom", "cornell-box", "courtyard"] {
+        let out = dir.path().join(scene);
+        let scene_path = repo().join("scenes").join(scene);
+        let (scene_path, out_str) = (scene_path.to_str().unwrap(), out.to_str().unwrap());
+        let mut args = vec!["specialize", "--scene", scene_path, "--out", out_str, "--frames", "0..12"];
+        args.extend(["--steps", "2", "--width", "64", "--height", "64", "--guides-spp", "4"]);
+        let run = sppkit(&args, &[]);
+        // Success is the command's own verdict that the model beats its input.
+        assert_success(&run);
+        let summary = std::fs::read_to_string(out.join("summary.md")).unwrap();
+        assert!(summary.contains("is lower than the noisy input's"), "{scene}: {summary}");
+        let error = |name: &str| -> f64 {
+            let path = out.join("eval").join(format!("{name}-noisy-target.json"));
+            serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(path).unwrap()).unwrap()["error"]
+                .as_f64()
+                .unwrap()
+        };
+        assert!(error("specialized") < error("input"), "{scene}: {summary}");
+    }
+}
+
+#[test]
+fn export_and_pipeline_makefile_never_write_through_a_fifo_a_symlink_or_a_device() {
+    let dir = tempfile::tempdir().unwrap();
+    let users = dir.path().join("users.txt");
+    std::fs::write(&users, "mine").unwrap();
+    let link = dir.path().join("link.safetensors");
+    std::os::unix::fs::symlink(&users, &link).unwrap();
+    let fifo = dir.path().join("fifo");
+    assert!(Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+    let model = repo().join("models/base");
+    let pipeline = repo().join("pipelines/demo.toml");
+    for target in [&link, &fifo, &PathBuf::from("/dev/null")] {
+        let target_str = target.to_str().unwrap();
+        let export = sppkit(&["export", "--model", model.to_str().unwrap(), "--out", target_str], &[]);
+        assert_failure_mentioning(&export, "not a regular file");
+        let makefile =
+            sppkit(&["pipeline", "makefile", "--pipeline", pipeline.to_str().unwrap(), "--out", target_str], &[]);
+        assert_failure_mentioning(&makefile, "not a regular file");
+    }
+    assert!(link.symlink_metadata().unwrap().file_type().is_symlink());
+    assert!(std::os::unix::fs::FileTypeExt::is_fifo(&fifo.symlink_metadata().unwrap().file_type()));
+    assert_eq!(std::fs::read_to_string(&users).unwrap(), "mine");
+}

@@ -43,6 +43,11 @@ pub enum Error {
     InUse { folder: PathBuf, lock: PathBuf, pid: String },
     #[error("{} is being written by another process; wait for it to finish", path.display())]
     BeingWritten { path: PathBuf },
+    #[error(
+        "{} is {what}, not a regular file; sppkit replaces only regular files (choose another path)",
+        path.display()
+    )]
+    NotReplaceable { path: PathBuf, what: &'static str },
 }
 
 impl Error {
@@ -54,7 +59,8 @@ impl Error {
             | Self::NotRegular { path }
             | Self::TooLarge { path, .. }
             | Self::NotText { path }
-            | Self::BeingWritten { path } => path,
+            | Self::BeingWritten { path }
+            | Self::NotReplaceable { path, .. } => path,
             Self::InUse { folder, .. } => folder,
         }
     }
@@ -70,6 +76,24 @@ pub fn write(path: &Path, bytes: impl AsRef<[u8]>) -> Result<(), Error> {
     let staged = StagedFile::new(path)?;
     std::fs::write(staged.path(), bytes).map_err(io_error("write", path))?;
     staged.commit()
+}
+
+/// Refuses a `target` that exists and is not a regular file: a symbolic link
+/// (the rename would replace the link, not what it points to), a folder, a
+/// FIFO, a socket or a device node.
+fn check_replaceable(target: &Path) -> Result<(), Error> {
+    let Ok(metadata) = target.symlink_metadata() else { return Ok(()) };
+    let file_type = metadata.file_type();
+    let what = if file_type.is_file() {
+        return Ok(());
+    } else if file_type.is_symlink() {
+        "a symbolic link"
+    } else if file_type.is_dir() {
+        "a folder"
+    } else {
+        "a FIFO, socket or device"
+    };
+    Err(Error::NotReplaceable { path: target.to_path_buf(), what })
 }
 
 /// The temporary name beside `path`: `.partial` goes before the extension, so
@@ -120,8 +144,10 @@ pub struct StagedFile {
 
 impl StagedFile {
     /// Empties a temporary left by a killed run, if any; refuses one that
-    /// another process is writing.
+    /// another process is writing, and a target that is not a regular file
+    /// (a rename would replace a symlink, a FIFO or a device node with a file).
     pub fn new(target: &Path) -> Result<Self, Error> {
+        check_replaceable(target)?;
         let partial = partial_path(target);
         let claim = OpenOptions::new()
             .write(true)
@@ -368,12 +394,44 @@ thread_local! {
 
 #[cfg(test)]
 mod tests {
+    use std::os::unix::fs::FileTypeExt;
+
     use super::*;
 
     fn traced(work: impl FnOnce()) -> Vec<String> {
         TRACE.with(|trace| trace.borrow_mut().clear());
         work();
         TRACE.with(|trace| trace.take())
+    }
+
+    #[test]
+    fn a_target_that_is_not_a_regular_file_is_never_replaced() {
+        let dir = tempfile::tempdir().unwrap();
+        let users = dir.path().join("users.txt");
+        std::fs::write(&users, "mine").unwrap();
+        let link = dir.path().join("link");
+        std::os::unix::fs::symlink(&users, &link).unwrap();
+        let folder = dir.path().join("folder");
+        std::fs::create_dir(&folder).unwrap();
+        let fifo = dir.path().join("fifo");
+        assert!(std::process::Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+        for (target, what) in [
+            (&link, "a symbolic link"),
+            (&folder, "a folder"),
+            (&fifo, "a FIFO"),
+            (&PathBuf::from("/dev/null"), "device"),
+        ] {
+            let err = write(target, "new").unwrap_err();
+            assert!(matches!(err, Error::NotReplaceable { .. }), "{err}");
+            assert!(err.to_string().contains(what) && err.to_string().contains(&target.display().to_string()), "{err}");
+            assert!(!partial_path(target).exists(), "no temporary left beside {}", target.display());
+        }
+        assert!(link.symlink_metadata().unwrap().file_type().is_symlink());
+        assert_eq!(std::fs::read_to_string(&users).unwrap(), "mine");
+        assert!(Path::new("/dev/null").symlink_metadata().unwrap().file_type().is_char_device());
+        // A regular file is replaced, as before.
+        write(&users, "new").unwrap();
+        assert_eq!(std::fs::read_to_string(&users).unwrap(), "new");
     }
 
     #[test]

@@ -103,10 +103,21 @@ struct Api {
     release_filter: unsafe extern "C" fn(Handle),
 }
 
+/// A filter kept for the next frame of the same size and settings: OIDN
+/// builds its network when a filter is first committed, which costs more
+/// than denoising a small frame.
+struct CachedFilter {
+    handle: Handle,
+    width: usize,
+    height: usize,
+    settings: Settings,
+}
+
 /// A loaded OIDN with its CPU device.
 pub struct Oidn {
     api: Api,
     device: Handle,
+    filter: std::cell::RefCell<Option<CachedFilter>>,
     path: PathBuf,
     version: String,
     /// Kept last: the functions above point into it.
@@ -156,7 +167,14 @@ impl Oidn {
         if device.is_null() {
             return Err(load_error("it created no CPU device (is the CPU device module beside it?)".into()));
         }
-        let mut oidn = Self { api, device, path: path.to_path_buf(), version: String::new(), _library: library };
+        let mut oidn = Self {
+            api,
+            device,
+            filter: std::cell::RefCell::new(None),
+            path: path.to_path_buf(),
+            version: String::new(),
+            _library: library,
+        };
         // SAFETY: `device` is the live device created above.
         unsafe { (oidn.api.commit_device)(oidn.device) };
         oidn.check()?;
@@ -227,12 +245,29 @@ impl Oidn {
             }
         }
         let mut output = vec![0f32; len];
-        // SAFETY: the device is live; the filter is released before returning.
-        let filter = unsafe { (self.api.new_filter)(self.device, c_string("RT").as_ptr()) };
-        self.check()?;
+        let mut cached = self.filter.borrow_mut();
+        let reusable = cached
+            .as_ref()
+            .is_some_and(|f| f.width == frame.width && f.height == frame.height && f.settings == settings);
+        if !reusable {
+            if let Some(old) = cached.take() {
+                // SAFETY: `old.handle` came from oidnNewFilter and is released once.
+                unsafe { (self.api.release_filter)(old.handle) };
+            }
+            // SAFETY: the device is live; the filter is released when replaced or in `drop`.
+            let handle = unsafe { (self.api.new_filter)(self.device, c_string("RT").as_ptr()) };
+            self.check()?;
+            *cached = Some(CachedFilter { handle, width: frame.width, height: frame.height, settings });
+        }
+        let filter = cached.as_ref().expect("set above").handle;
         let result = self.run_filter(filter, frame, settings, &mut output);
-        // SAFETY: `filter` came from oidnNewFilter above and is released once.
-        unsafe { (self.api.release_filter)(filter) };
+        if result.is_err() {
+            // A failed filter is not reused.
+            if let Some(failed) = cached.take() {
+                // SAFETY: as above.
+                unsafe { (self.api.release_filter)(failed.handle) };
+            }
+        }
         result.map(|()| output)
     }
 
@@ -247,7 +282,7 @@ impl Oidn {
         let image = |name: &str, pointer: *mut c_void| {
             // SAFETY: `pointer` addresses width * height float3 pixels (checked
             // by the caller) that outlive the filter's execution below; OIDN
-            // only reads the inputs.
+            // only reads the inputs, and the next frame sets them anew.
             unsafe {
                 (self.api.set_shared_filter_image)(
                     filter,
@@ -282,6 +317,10 @@ impl Oidn {
 
 impl Drop for Oidn {
     fn drop(&mut self) {
+        if let Some(filter) = self.filter.get_mut().take() {
+            // SAFETY: the filter is live and released once, before its device.
+            unsafe { (self.api.release_filter)(filter.handle) };
+        }
         // SAFETY: the device is live and released once, before the library
         // it belongs to is unloaded (`_library` drops after this).
         unsafe { (self.api.release_device)(self.device) };
