@@ -43,10 +43,11 @@ pub struct SpecializeArgs {
     /// Samples per pixel of each noisy copy.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
     spp: u32,
-    /// Training steps of the fine-tuning (each a batch of 4 crops x 7 frames of
-    /// 64x64), rounded up to whole epochs of 15.
-    #[arg(long, default_value_t = 450, value_parser = clap::value_parser!(u32).range(1..))]
-    steps: u32,
+    /// Training steps (each a batch of 4 crops x 7 frames of 64x64), rounded
+    /// up to whole epochs of 15; default 900 for refine-oidn, 450 for
+    /// fine-tune.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    steps: Option<u32>,
     /// Ramp the learning rate up over the first epoch of fine-tuning, as the
     /// study's training from scratch does, instead of the study's fine-tuning
     /// at the peak rate from the first step (README, "Denoise your own scene").
@@ -118,9 +119,15 @@ const BATCH_FRAMES: usize = 7;
 const BATCH_SIZE: usize = 4;
 /// The study's fine-tuning rate (its Table 2 models).
 const LEARNING_RATE: f64 = 3e-4;
-/// The peak rate of a refinement of OIDN's output (docs/DESIGN.md,
-/// "Refining OIDN, measured").
-const REFINEMENT_LEARNING_RATE: f64 = 1e-4;
+/// The study profile's fine-tuning steps.
+const FINE_TUNING_STEPS: u32 = 450;
+/// A refinement of OIDN's output: a network narrower than the base (it
+/// corrects OIDN's output rather than denoising), at three times the rate,
+/// trained for twice the steps in less time (docs/DESIGN.md, "Refining
+/// OIDN, measured").
+const REFINEMENT_LEARNING_RATE: f64 = 3e-4;
+const REFINEMENT_STEPS: u32 = 900;
+const REFINEMENT_WIDTHS: [usize; 5] = [16, 24, 32, 40, 48];
 const VALIDATION_FRAMES: u32 = 32;
 /// OIDN's setting for final frames, as a user would run it.
 const OIDN_QUALITY: oidn::Quality = oidn::Quality::High;
@@ -232,7 +239,10 @@ impl Settings {
             spp: args.spp,
             guides_spp: args.guides_spp,
             reference_spp: args.reference_spp,
-            steps: args.steps,
+            steps: args.steps.unwrap_or(match method {
+                Method::RefineOidn => REFINEMENT_STEPS,
+                Method::FineTune => FINE_TUNING_STEPS,
+            }),
             ramp_up: args.ramp_up,
             method,
             base: args.base.clone(),
@@ -839,9 +849,10 @@ fn fine_tuning_config(settings: &Settings, layout: &Layout, base: &denoise::Trai
     }
 }
 
-/// A network of the base's shape that refines OIDN's output, from an output
-/// layer of zeros (OIDN's output as it is) on L_HDR against the second noisy
-/// copy, its rate falling from the peak to zero on a half cosine over the run.
+/// A network of the base's shape, narrower, that refines OIDN's output, from
+/// an output layer of zeros (OIDN's output as it is) on L_HDR against the
+/// second noisy copy, its rate falling from the peak to zero on a half cosine
+/// over the run.
 fn refinement_config(settings: &Settings, layout: &Layout, base: &denoise::TrainConfig) -> denoise::TrainConfig {
     let fine_tuning = fine_tuning_config(settings, layout, base);
     denoise::TrainConfig {
@@ -854,6 +865,8 @@ fn refinement_config(settings: &Settings, layout: &Layout, base: &denoise::Train
         network: denoise::NetworkConfig {
             features: denoise::Features::PrefilteredColorNormalAlbedo,
             output_init: denoise::OutputInit::Zero,
+            encoder_widths: REFINEMENT_WIDTHS.to_vec(),
+            bottleneck_width: REFINEMENT_WIDTHS[REFINEMENT_WIDTHS.len() - 1],
             ..base.network.clone()
         },
         validation: fine_tuning.validation.map(|validation| denoise::config::ValidationConfig {

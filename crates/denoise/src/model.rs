@@ -87,8 +87,10 @@ impl Features {
 }
 
 /// The largest factor a refining network may scale the prefiltered radiance
-/// by, up or down: e^4 = 55.
-const MAX_LOG_REFINEMENT: f32 = 4.0;
+/// by, up or down: 2. L_HDR weighs relative errors, so a wider range let a
+/// refinement scale a few bright pixels far off while its tonemapped scores
+/// rose (docs/DESIGN.md, "Refining OIDN, measured").
+const MAX_LOG_REFINEMENT: f32 = std::f32::consts::LN_2;
 
 /// The prediction from the network's `output` for a frame whose network
 /// input is `input` (both [batch, channels, height, width]): the output

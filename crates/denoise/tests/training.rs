@@ -312,7 +312,8 @@ fn write_prefiltered(dir: &Path, source: &Path, clean: &Path, scale: f32) {
     }
     writer.finish().unwrap();
     let mut manifest = dataset::Manifest::load(&source.join(dataset::MANIFEST)).unwrap();
-    manifest.prefiltered = Some(dataset::Prefiltered { denoiser: "half the clean image".into(), settings: "".into() });
+    manifest.prefiltered =
+        Some(dataset::Prefiltered { denoiser: "the clean image, scaled".into(), settings: "".into() });
     std::fs::write(dir.join(dataset::MANIFEST), serde_json::to_string_pretty(&manifest).unwrap()).unwrap();
 }
 
@@ -321,10 +322,13 @@ fn a_refining_network_starts_as_its_prefilter_and_learns_to_correct_it() {
     let dir = tempfile::tempdir().unwrap();
     write_pair(dir.path(), 16, 16, 4);
     let prefiltered = dir.path().join("prefiltered");
-    write_prefiltered(&prefiltered, &dir.path().join("input"), &dir.path().join("target"), 0.5);
-    let mut config = config(dir.path(), Loss::L2, 20);
+    write_prefiltered(&prefiltered, &dir.path().join("input"), &dir.path().join("target"), 0.6);
+    let mut config = config(dir.path(), Loss::L2, 40);
     config.network.features = denoise::Features::PrefilteredColorNormalAlbedo;
     config.network.output_init = OutputInit::Zero;
+    // A rate at which no step takes the factor past its bound of 2, where the
+    // clamp would hold it with no gradient.
+    config.schedule = Schedule::study(1e-3, false);
     config.pairs[0].input = prefiltered.clone();
     config.validation.as_mut().unwrap().input = prefiltered.clone();
     config.validate().unwrap();
@@ -343,7 +347,7 @@ fn a_refining_network_starts_as_its_prefilter_and_learns_to_correct_it() {
         }
     }
 
-    // Trained on clean targets, it undoes the prefilter's factor of a half.
+    // Trained on clean targets, it undoes the prefilter's factor of 0.6.
     let summary =
         train(&config, &dir.path().join("model"), &device.autodiff(), &quiet(), |_| ControlFlow::Continue(())).unwrap();
     let (first, last) = (summary.epochs.first().unwrap(), summary.epochs.last().unwrap());
