@@ -103,9 +103,9 @@ struct Api {
     release_filter: unsafe extern "C" fn(Handle),
 }
 
-/// A filter kept for the next frame of the same size and settings: OIDN
-/// builds its network when a filter is first committed, which costs more
-/// than denoising a small frame.
+/// A filter kept for the next frame of the same size and settings, as
+/// OIDN's documentation advises (at 128x128 on 2 threads a frame took 74 ms
+/// either way: the denoising itself dominates there).
 struct CachedFilter {
     handle: Handle,
     width: usize,
