@@ -345,15 +345,11 @@ impl StageSeconds {
     }
 
     /// Seconds per part, in the order of the run.
-    fn by_part(&self) -> Vec<(Part, f64)> {
-        let mut parts: Vec<(Part, f64)> = Vec::new();
+    fn by_part(&self) -> std::collections::BTreeMap<Part, f64> {
+        let mut parts = std::collections::BTreeMap::new();
         for &(part, seconds) in self.0.values() {
-            match parts.iter_mut().find(|(p, _)| *p == part) {
-                Some((_, sum)) => *sum += seconds,
-                None => parts.push((part, seconds)),
-            }
+            *parts.entry(part).or_insert(0.0) += seconds;
         }
-        parts.sort_by_key(|&(part, _)| part);
         parts
     }
 }
@@ -1058,9 +1054,9 @@ fn summary(settings: &Settings, layout: &Layout) -> Result<(String, Verdict)> {
     }
     let parts = StageSeconds::read(layout).by_part();
     if !parts.is_empty() {
-        let total: f64 = parts.iter().map(|(_, seconds)| seconds).sum();
+        let total: f64 = parts.values().sum();
         let split: Vec<String> =
-            parts.iter().map(|&(part, seconds)| format!("{} {}", part.label(), clock(seconds))).collect();
+            parts.iter().map(|(part, &seconds)| format!("{} {}", part.label(), clock(seconds))).collect();
         writeln!(
             text,
             "\nTime: {} in all ({}), each stage as it last ran, on {} threads.",

@@ -1291,7 +1291,7 @@ fn specialize_fine_tunes_on_noisy_copies_resumes_and_scores_without_a_reference(
     // command's verdict must be what the noisy-target errors say, and a model
     // no better than its input is a failure, after the summary is written.
     let assert_honest = |output: &Output| {
-        let error = |name: &str| read(&format!("{name}-noisy-target.json"))["error"].as_f64().unwrap();
+        let error = |name: &str| noisy_target_error(&out, name);
         let summary = String::from_utf8_lossy(&output.stdout);
         if error("specialized") >= error("input") {
             assert_failure_mentioning(output, "no better than its noisy input");
@@ -1446,6 +1446,14 @@ fn diffuse_materials_are_the_lambertian_renderer_and_never_mixed_with_full_ones(
     assert_failure_mentioning(&render(&classroom, &glossy, 4, 5, "0..1", &["--materials", "shiny"]), "--materials");
 }
 
+/// The mean noisy-target error that `specialize` into `out` scored for `name`.
+fn noisy_target_error(out: &Path, name: &str) -> f64 {
+    let path = out.join("eval").join(format!("{name}-noisy-target.json"));
+    serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(path).unwrap()).unwrap()["error"]
+        .as_f64()
+        .unwrap()
+}
+
 fn has_pyoidn() -> bool {
     Command::new(python()).args(["-c", "import numpy, pyoidn"]).output().is_ok_and(|o| o.status.success())
 }
@@ -1493,18 +1501,7 @@ fn specialize_scores_oidn_beside_the_models_with_the_outputs_pyoidn_gives() {
     assert_eq!(ours.len(), theirs.len());
     let worst = ours.iter().zip(&theirs).map(|(a, b)| (a - b.max(0.0)).abs() / (1.0 + b.abs())).fold(0f32, f32::max);
     assert!(worst < 1e-5, "sppkit's OIDN output differs from pyoidn's by {worst} (relative)");
-    let oidn_error = serde_json::from_str::<serde_json::Value>(
-        &std::fs::read_to_string(out.join("eval/oidn-noisy-target.json")).unwrap(),
-    )
-    .unwrap()["error"]
-        .as_f64()
-        .unwrap();
-    let input_error = serde_json::from_str::<serde_json::Value>(
-        &std::fs::read_to_string(out.join("eval/input-noisy-target.json")).unwrap(),
-    )
-    .unwrap()["error"]
-        .as_f64()
-        .unwrap();
+    let (oidn_error, input_error) = (noisy_target_error(&out, "oidn"), noisy_target_error(&out, "input"));
     assert!(oidn_error < input_error, "OIDN {oidn_error} vs the input {input_error}");
 
     // Without OIDN (no python3 on the PATH, none installed) specialize
@@ -1543,12 +1540,7 @@ fn specialize_beats_the_noisy_input_on_every_shipped_scene() {
         assert_success(&run);
         let summary = std::fs::read_to_string(out.join("summary.md")).unwrap();
         assert!(summary.contains("is lower than the noisy input's"), "{scene}: {summary}");
-        let error = |name: &str| -> f64 {
-            let path = out.join("eval").join(format!("{name}-noisy-target.json"));
-            serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(path).unwrap()).unwrap()["error"]
-                .as_f64()
-                .unwrap()
-        };
+        let error = |name: &str| noisy_target_error(&out, name);
         assert!(error("specialized") < error("input"), "{scene}: {summary}");
     }
 }
