@@ -22,7 +22,7 @@ OUT ?= out
 RUST_SOURCES := $(shell find src crates -name '*.rs') Cargo.toml Cargo.lock $(wildcard crates/*/Cargo.toml)
 
 .DEFAULT_GOAL := reproduce
-.PHONY: reproduce demo test bench bench-rays crosscheck scenes clean
+.PHONY: reproduce demo install test docs-check bench bench-rays crosscheck scenes clean
 
 # The study's pipeline at one scale: pipelines/$(PROFILE).toml (demo, quick or
 # paper). `make` runs the demo; `make PROFILE=quick reproduce` the quick one.
@@ -43,12 +43,23 @@ $(SPPKIT): $(RUST_SOURCES)
 
 # The pipeline's rules (one per render, data set, model, evaluation and the
 # report) are generated from its TOML, and regenerated when it changes.
-ifeq ($(filter test clean bench bench-rays crosscheck scenes,$(MAKECMDGOALS)),)
+ifeq ($(filter install test docs-check clean bench bench-rays crosscheck scenes,$(MAKECMDGOALS)),)
 include $(PIPELINE_MK)
 endif
 
 $(PIPELINE_MK): $(PIPELINE) $(SPPKIT)
 	$(SPPKIT) pipeline makefile --pipeline $(PIPELINE) --out $@
+
+# `make install` puts `make`'s binary on the PATH as $(PREFIX)/bin/sppkit; it
+# carries its base model, so it runs from any folder.
+PREFIX ?= $(HOME)/.local
+install: $(SPPKIT)
+	install -D -m 755 $(SPPKIT) $(DESTDIR)$(PREFIX)/bin/sppkit
+
+# The documents name no issue or past round of work outside CHANGELOG.md, and
+# their links resolve.
+docs-check:
+	$(PYTHON) bench/check_docs.py
 
 # The Rust tests, then the renderer against Mitsuba 3 on the Cornell box (as it
 # is, and with blocks of GGX metal at alpha 0.1 and 0.5), and the
@@ -56,7 +67,7 @@ $(PIPELINE_MK): $(PIPELINE) $(SPPKIT)
 # the Python packages are missing; .ci/run installs them), after a static check
 # that the bench scripts' imports from one another resolve and the speed
 # bench's reading of its paired ratios (its doctests).
-test:
+test: docs-check
 	$(PYTHON) bench/check_local_imports.py
 	$(PYTHON) -m doctest bench/paths_per_second.py
 	$(CARGO) test --workspace --release --locked

@@ -1,7 +1,7 @@
 """Checks that every name a bench script imports from another bench script
 exists there: `make test` runs the cross-checks, but most bench scripts only
-run by hand, and a renamed function once left bench/trace_rays.py failing at
-its import for three sessions. Static (the scripts are parsed, not run), so it
+run by hand, and a renamed function would leave a script failing at its
+import unnoticed. Static (the scripts are parsed, not run), so it
 needs none of their packages.
 
     python3 bench/check_local_imports.py

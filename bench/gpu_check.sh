@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The GPU measurements of issue #16, in one run on a GPU machine that has no
+# The GPU measurements, in one run on a GPU machine that has no
 # network: the training step at the study's batch in f32 and f16, one
 # 1024x1024 inference frame, and 200 training steps of the quick profile's
 # L_HDR model on real renders, with the GPU's memory sampled throughout.

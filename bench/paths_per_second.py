@@ -15,7 +15,7 @@ with its textures and alpha-masked plants; Mitsuba renders the same triangles
 exported to OBJ by `cargo run --release -p scene --example export_obj` (base
 colours only, no cut-outs, and every material Lambertian), which favours
 Mitsuba; three more rows render that OBJ with both renderers, like for like
-(not part of #17's floor, which names the glTF): cut to Kd and Ke (the same
+(not part of the speed floor, which names the glTF): cut to Kd and Ke (the same
 Lambertian surfaces); cut to Kd, Ke and `map_Kd` (the same textured
 Lambertian surfaces, Mitsuba's `bitmap` bilinear as sppkit's lookups; no
 cut-outs), which says what the textures cost each renderer; and cut to Kd,
@@ -38,7 +38,7 @@ Each repeat renders with sppkit (its materials) beside Mitsuba llvm, then
 sppkit diffuse beside Mitsuba scalar, the order within each pair swapped
 every repeat, so that each compared pair meets the machine in the same few
 seconds and neither renderer always runs first. It ends by saying whether
-#17's floor holds: sppkit's paths/s (with its materials) at least Mitsuba's
+the speed floor holds: sppkit's paths/s (with its materials) at least Mitsuba's
 on every scene, and on the Cornell box sppkit's whole process (load, BVH,
 render, EXR write: the wall time of `sppkit render`) no slower than
 Mitsuba's warm render alone. It reads the floor two ways. The issue's rule:
@@ -124,7 +124,7 @@ def material_copy(folder, copy, keep):
     return copy
 
 
-# What a row is to #17's floor: one of the issue's rows, the row read beside
+# What a row is to the speed floor: one of the issue's rows, the row read beside
 # them where both renderers do the same work, or neither.
 ISSUE_FLOOR, LIKE_FOR_LIKE = "the issue's floor", "like for like"
 
@@ -191,7 +191,7 @@ def main():
     parser.add_argument("--spp", type=int, default=64)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=5,
-                        help="repeats of each pair of renders, at least 3, as #17's floor asks (default 5: the "
+                        help="repeats of each pair of renders, at least 3, as the speed floor asks (default 5: the "
                              "paired ratios' range then bounds their median with 94%% confidence)")
     parser.add_argument("--sppkit", default=os.path.join(REPO, "target", "release", "sppkit"))
     parser.add_argument("--sponza", default=SHARED_SPONZA if os.path.exists(SHARED_SPONZA) else None,
@@ -199,7 +199,7 @@ def main():
                              "it exists)")
     args = parser.parse_args()
     if args.repeats < 3:
-        parser.error(f"--repeats must be at least 3 (#17's floor takes the median of at least 3), got {args.repeats}")
+        parser.error(f"--repeats must be at least 3 (the speed floor takes the median of at least 3), got {args.repeats}")
     if args.sponza and not os.path.isfile(args.sponza):
         parser.error(f"--sponza {args.sponza}: no such file (the Sponza glTF, e.g. {SHARED_SPONZA})")
     if not args.sponza:
@@ -214,7 +214,7 @@ def main():
         heavy = os.path.join(work, "heavy")
         subprocess.run([sys.executable, os.path.join(REPO, "bench", "make_heavy_scene.py"), heavy], check=True,
                        capture_output=True)
-        # (name, sppkit's scene, Mitsuba's where it differs, sppkit's flags, what it is to #17's floor,
+        # (name, sppkit's scene, Mitsuba's where it differs, sppkit's flags, what it is to the speed floor,
         # how Mitsuba reads the MTL materials: bench/mitsuba_scene.py)
         scenes = [("cornell-box (36 triangles)", os.path.join(REPO, "scenes", "cornell-box"), None, (),
                    ISSUE_FLOOR, "diffuse"),
@@ -301,7 +301,7 @@ def main():
     floors.append((f"Cornell box, Mitsuba's warm render {cornell['theirs_seconds']:.2f} s over sppkit's whole "
                    f"process {cornell['ours_wall']:.2f} s", cornell["theirs_seconds"] / cornell["ours_wall"],
                    cornell["paired_wall_ratios"]))
-    print(f"#17's floor, at least 1.0x Mitsuba llvm warm; by the issue's rule (the ratio of the medians) and by "
+    print(f"The speed floor, at least 1.0x Mitsuba llvm warm; by the issue's rule (the ratio of the medians) and by "
           f"the paired ratios' range, which bounds their median with {confidence:.0%} confidence at "
           f"{args.repeats} repeats:")
     for text, ratio, ratios in floors:
@@ -316,7 +316,7 @@ def main():
     readings = {interval_reading(ratios) for _, _, ratios in floors}
     by_interval = ("fails" if "fails" in readings else "not read: Sponza not measured" if not args.sponza
                    else "level" if "level" in readings else "holds")
-    print(f"\nThe floor of #17: {'holds' if by_rule else 'does not hold'} by the issue's rule; by the paired "
+    print(f"\nThe speed floor: {'holds' if by_rule else 'does not hold'} by the issue's rule; by the paired "
           f"ratios ({confidence:.0%} confidence): {by_interval}")
 
 

@@ -13,6 +13,7 @@ mod frame_range;
 mod oidn_library;
 mod pipeline;
 mod pipeline_report;
+mod shipped_base;
 mod slurm;
 mod specialize;
 

@@ -34,10 +34,12 @@ pub struct SpecializeArgs {
     /// The folder it all goes into (rerunning with the same flags continues).
     #[arg(long)]
     out: PathBuf,
-    /// The pretrained model folder to start from.
-    #[arg(long, default_value_os_t = default_base_model())]
-    base: PathBuf,
-    /// Frames of the camera path to denoise, A..B; default the whole path.
+    /// The pretrained model folder to start from; default the base model
+    /// built into sppkit (written into the --out folder as `base-model/`).
+    #[arg(long)]
+    base: Option<PathBuf>,
+    /// Frames of the camera path to denoise, A..B; default the whole path, or
+    /// 48 frames where the camera does not move.
     #[arg(long, value_parser = frame_range::parse)]
     frames: Option<std::ops::Range<u32>>,
     /// Samples per pixel of each noisy copy.
@@ -107,11 +109,9 @@ enum Method {
     FineTune,
 }
 
-/// The shipped base model: the study's L_HDR clean-target recipe trained on
-/// the shipped classroom and atrium (models/README.md).
-fn default_base_model() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("models").join("base")
-}
+/// The frames of a camera that does not move (a single key): 39 to train on
+/// once the validation frames are held out.
+const STILL_CAMERA_FRAMES: u32 = 48;
 
 /// The study profile's batch of fine-tuning (pipelines/study.toml).
 const CROP: usize = 64;
@@ -157,7 +157,8 @@ struct Settings {
     /// Absent from folders specialised before OIDN was an option: fine-tuning.
     #[serde(default)]
     method: Method,
-    base: PathBuf,
+    /// `None`: the base model built into sppkit.
+    base: Option<PathBuf>,
     seeds: Seeds,
 }
 
@@ -210,7 +211,9 @@ impl Settings {
                 None => scene::Scene::load(&args.scene).context("cannot load the scene")?.camera_path(),
             };
             let (first, last) = (path.keys[0].frame, path.keys[path.keys.len() - 1].frame);
-            Ok(first..last + 1)
+            // A camera that holds still still gets frames to train on: each
+            // frame's noise is its own.
+            Ok(if first == last { first..first + STILL_CAMERA_FRAMES } else { first..last + 1 })
         };
         let frames = match &args.frames {
             Some(frames) => frames.clone(),
@@ -250,6 +253,11 @@ impl Settings {
         };
         settings.check()?;
         Ok(settings)
+    }
+
+    /// The base model's folder: --base, or where the built-in one is written.
+    fn base(&self, layout: &Layout) -> PathBuf {
+        self.base.clone().unwrap_or_else(|| layout.shipped_base())
     }
 
     fn check(&self) -> Result<()> {
@@ -421,6 +429,10 @@ impl Layout {
     fn settings(&self) -> PathBuf {
         self.root.join("specialize.toml")
     }
+    /// Where the base model built into sppkit is written when no --base is given.
+    fn shipped_base(&self) -> PathBuf {
+        self.root.join("base-model")
+    }
     /// The data set `name` with OIDN's output of its frames.
     fn prefiltered(&self, name: &str) -> PathBuf {
         self.data(&prefiltered_name(name))
@@ -452,11 +464,6 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
     let oidn = crate::oidn_library::find()?;
     let settings = Settings::resolve(&args, oidn.is_ok())?;
     let layout = Layout { root: args.out.clone() };
-    let base = denoise::ModelDir::new(&settings.base);
-    let base_config = base
-        .read_config()?
-        .with_context(|| format!("{}: no base model there (pass --base MODEL_FOLDER)", settings.base.display()))?;
-    let base_latest = base.latest()?.with_context(|| format!("{}: has no finished epoch", settings.base.display()))?;
     match (&oidn, settings.method) {
         (Ok(oidn), Method::RefineOidn) => eprintln!(
             "denoising with a network that refines OIDN {}'s output ({}), trained on this scene's noisy renders",
@@ -474,6 +481,16 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
         ),
     }
     record_settings(&layout, &settings)?;
+    // Written once the folder is known to be this command's.
+    let base_folder = settings.base(&layout);
+    if settings.base.is_none() {
+        crate::shipped_base::write_into(&base_folder)?;
+    }
+    let base = denoise::ModelDir::new(&base_folder);
+    let base_config = base
+        .read_config()?
+        .with_context(|| format!("{}: no base model there (pass --base MODEL_FOLDER)", base_folder.display()))?;
+    let base_latest = base.latest()?.with_context(|| format!("{}: has no finished epoch", base_folder.display()))?;
     let device_name = args.device.device.clone();
 
     let scene_inputs = crate::pipeline::scene_files(&settings.scene)?;
@@ -630,7 +647,7 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
     let mut model_inputs =
         vec![config_path.clone(), layout.manifest(&model_input("train-a")), layout.manifest("train-b")];
     if !refines {
-        model_inputs.push(settings.base.join("latest"));
+        model_inputs.push(base_folder.join("latest"));
     }
     if let Some(validation) = &config.validation {
         model_inputs.extend([validation.input.join("manifest.json"), validation.target.join("manifest.json")]);
@@ -651,7 +668,7 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
             format!(
                 "fine-tune {} ({epochs} epochs of {steps} steps from {}, epoch {base_latest})",
                 model.display(),
-                settings.base.display()
+                base_folder.display()
             )
         },
         target: complete(&model),
@@ -737,7 +754,7 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
     };
     let mut candidates = vec![("input", Candidate::Input)];
     if !refines {
-        candidates.push(("base", Candidate::Model(settings.base.clone())));
+        candidates.push(("base", Candidate::Model(base_folder.clone())));
     }
     candidates.push(("specialized", Candidate::Model(model.clone())));
     if oidn.is_ok() {
@@ -822,7 +839,7 @@ fn fine_tuning_config(settings: &Settings, layout: &Layout, base: &denoise::Trai
         loss: denoise::Loss::Hdr,
         epochs,
         batches_per_epoch,
-        init_from: Some(settings.base.clone()),
+        init_from: Some(settings.base(layout)),
         schedule: denoise::schedule::Schedule {
             learning_rate: LEARNING_RATE,
             ramp_up: settings.ramp_up,
@@ -883,10 +900,9 @@ fn refinement_config(settings: &Settings, layout: &Layout, base: &denoise::Train
 fn run_stages(stages: Vec<Stage>, layout: &Layout, quiet: bool) -> Result<()> {
     let mut times = StageSeconds::read(layout);
     let done = crate::pipeline::done_on_disk(stages.iter().map(|s| (s.target.as_path(), s.inputs.as_slice())));
-    // Measured on this project's 2 cores: the renderer's paths/s on the shipped
-    // scenes, a fine-tuning step of the batch above (the study profile's
-    // epochs of 15 steps took 11-18 s with validation after #15's kernels),
-    // and inference at 128x128.
+    // Measured on 2 cores: the renderer's paths/s on the shipped scenes, a
+    // fine-tuning step of the batch above (the study profile's epochs of 15
+    // steps take 11-18 s with validation), and inference at 128x128.
     let mut rates = Rates { per_path: 1.0 / 2.0e6, per_step: 0.8, per_pixel: 8e-6 };
     let started = Instant::now();
     let count = stages.len();
@@ -1094,7 +1110,7 @@ mod tests {
             steps: 450,
             ramp_up,
             method: Method::FineTune,
-            base: "base".into(),
+            base: Some("base".into()),
             seeds: Seeds::from_first(1),
         }
     }

@@ -1275,6 +1275,11 @@ fn an_exported_model_denoises_in_pytorch_as_in_sppkit() {
 fn specialize_fine_tunes_on_noisy_copies_resumes_and_scores_without_a_reference() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("specialized");
+    // Run as an installed binary is: a copy, from another folder, with no
+    // --base, so that it must find its base model without the checkout.
+    let installed = dir.path().join("bin").join("sppkit");
+    std::fs::create_dir_all(installed.parent().unwrap()).unwrap();
+    std::fs::copy(env!("CARGO_BIN_EXE_sppkit"), &installed).unwrap();
     let scene = repo().join("scenes/courtyard");
     let (scene, out_str) = (scene.to_str().unwrap(), out.to_str().unwrap());
     let args = |steps: &str| {
@@ -1283,7 +1288,9 @@ fn specialize_fine_tunes_on_noisy_copies_resumes_and_scores_without_a_reference(
         args.extend(["--method", "fine-tune"]);
         args.into_iter().map(String::from).collect::<Vec<_>>()
     };
-    let run = |args: &[String]| sppkit(&args.iter().map(String::as_str).collect::<Vec<_>>(), &[]);
+    let run = |args: &[String]| {
+        Command::new(&installed).args(args).arg("--quiet").current_dir(dir.path()).output().expect("sppkit runs")
+    };
     let read = |name: &str| -> serde_json::Value {
         serde_json::from_str(&std::fs::read_to_string(out.join("eval").join(name)).unwrap()).unwrap()
     };
@@ -1322,7 +1329,12 @@ fn specialize_fine_tunes_on_noisy_copies_resumes_and_scores_without_a_reference(
     // The last fifth of the frames is held out of training and scored.
     assert_eq!(settings["validation_frames"].as_str(), Some("10..12"));
     let config = denoise::TrainConfig::load(&out.join("train.toml")).unwrap();
-    assert_eq!(config.init_from.as_deref(), Some(repo().join("models/base").as_path()));
+    assert_eq!(config.init_from.as_deref(), Some(out.join("base-model").as_path()));
+    let shipped = repo().join("models/base/checkpoints/epoch-0030.bpk");
+    assert!(
+        std::fs::read(shipped).unwrap() == std::fs::read(out.join("base-model/checkpoints/epoch-0030.bpk")).unwrap(),
+        "the base model it started from is the shipped one"
+    );
     assert_eq!(config.pairs[0].target_kind, dataset::TargetKind::Noisy);
     assert_eq!(dataset::Dataset::open(&out.join("data/train-a")).unwrap().manifest.frames, 0..10);
     assert_eq!(frames::list(&out.join("denoised")).unwrap().len(), 12, "the whole sequence is denoised");
@@ -1365,6 +1377,51 @@ fn specialize_fine_tunes_on_noisy_copies_resumes_and_scores_without_a_reference(
     short[6] = "0..7".into();
     short[4] = dir.path().join("short").display().to_string();
     assert_failure_mentioning(&run(&short), "--frames 0..7 leaves 6 frames to train on");
+}
+
+/// A camera of one key does not move: specialize takes 48 frames of it
+/// (each frame's noise is its own) and holds the last of them out.
+#[test]
+fn specialize_gives_a_camera_that_does_not_move_frames_to_train_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let camera = dir.path().join("still.toml");
+    std::fs::write(
+        &camera,
+        "fov_y_deg = 39.3\n[[key]]\nframe = 0\nposition = [0.278, 0.273, -0.8]\nlook_at = [0.278, 0.273, 0.0]\n",
+    )
+    .unwrap();
+    let out = dir.path().join("specialized");
+    let scene = repo().join("scenes/cornell-box");
+    let output = sppkit(
+        &[
+            "specialize",
+            "--scene",
+            scene.to_str().unwrap(),
+            "--camera",
+            camera.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--steps",
+            "1",
+            "--width",
+            "64",
+            "--height",
+            "64",
+            "--guides-spp",
+            "1",
+            "--method",
+            "fine-tune",
+        ],
+        &[],
+    );
+    // One step may or may not improve on the input; the command says which.
+    if !output.status.success() {
+        assert_failure_mentioning(&output, "no better than its noisy input");
+    }
+    let settings: toml::Value = toml::from_str(&std::fs::read_to_string(out.join("specialize.toml")).unwrap()).unwrap();
+    assert_eq!(settings["frames"].as_str(), Some("0..48"));
+    assert_eq!(settings["validation_frames"].as_str(), Some("39..48"));
+    assert_eq!(frames::list(&out.join("denoised")).unwrap().len(), 48);
 }
 
 #[test]

@@ -280,7 +280,7 @@ pub fn write(input: &ReportInput, out: &Path) -> Result<PathBuf, ReportError> {
 
     let page = format!(
         "<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>{}</title><style>\
-         body{{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}}\
+         body{{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222222}}\
          table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #bbb;padding:3px 8px;text-align:right}}\
          td:first-child,th:first-child{{text-align:left}}th{{background:#eee}}\
          figure{{display:inline-block;margin:6px;text-align:center}}img{{max-width:100%}}\
