@@ -22,7 +22,7 @@ OUT ?= out
 RUST_SOURCES := $(shell find src crates -name '*.rs') Cargo.toml Cargo.lock $(wildcard crates/*/Cargo.toml)
 
 .DEFAULT_GOAL := reproduce
-.PHONY: reproduce demo install test docs-check bench bench-rays crosscheck scenes clean
+.PHONY: reproduce demo install test docs-check measurements bench bench-rays crosscheck scenes clean
 
 # The study's pipeline at one scale: pipelines/$(PROFILE).toml (demo, quick or
 # paper). `make` runs the demo; `make PROFILE=quick reproduce` the quick one.
@@ -43,7 +43,7 @@ $(SPPKIT): $(RUST_SOURCES)
 
 # The pipeline's rules (one per render, data set, model, evaluation and the
 # report) are generated from its TOML, and regenerated when it changes.
-ifeq ($(filter install test docs-check clean bench bench-rays crosscheck scenes,$(MAKECMDGOALS)),)
+ifeq ($(filter install test docs-check measurements clean bench bench-rays crosscheck scenes,$(MAKECMDGOALS)),)
 include $(PIPELINE_MK)
 endif
 
@@ -56,7 +56,7 @@ PREFIX ?= $(HOME)/.local
 install: $(SPPKIT)
 	install -D -m 755 $(SPPKIT) $(DESTDIR)$(PREFIX)/bin/sppkit
 
-# The documents name no issue or past round of work outside CHANGELOG.md, and
+# Issue numbers and accounts of earlier work appear only in CHANGELOG.md, and
 # their links resolve.
 docs-check:
 	$(PYTHON) bench/check_docs.py
@@ -80,6 +80,14 @@ test: docs-check
 	$(PYTHON) bench/compare_ssim_skimage.py --sppkit $(TARGET_DIR)/release/sppkit --skip-without-skimage
 	$(PYTHON) bench/crosscheck_gltf_obj.py --size 64 --spp 64 --sppkit $(TARGET_DIR)/release/sppkit --max-error 0.005 \
 		--skip-if-missing
+
+# The benchmarks of bench/measure.py into bench/measurements/DATE-COMMIT/, then
+# docs/measurements.md from every such folder. Run it with nothing else on the
+# cores; `bench/measure.py run --only NAME` runs one (slow ones: build,
+# specialize-courtyard).
+measurements: $(SPPKIT)
+	$(PYTHON) bench/measure.py run --sppkit $(SPPKIT) --build $(BUILD)
+	$(PYTHON) bench/measure.py page
 
 # Speed against Mitsuba's llvm variant (needs Mitsuba and Debian's libllvm19).
 bench: $(SPPKIT)

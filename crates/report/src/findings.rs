@@ -105,7 +105,7 @@ fn study_findings(scores: &HashMap<&str, f64>, late_spread: &HashMap<&str, f64>)
     if let (Some(short), Some(long)) = (psnr("lhdr-1spp"), psnr("lhdr-1000-1spp")) {
         let s = spread(&["lhdr-1spp", "lhdr-1000-1spp"]);
         findings.push(format!(
-            "3. More frames (the #1000 model) add little: {} ({long:.2} dB vs {short:.2} dB: {:+.2} dB; spread {s:.2} dB; \
+            "3. More frames (the 1000-frame model) add little: {} ({long:.2} dB vs {short:.2} dB: {:+.2} dB; spread {s:.2} dB; \
              it holds when the gain plus the spread is under {SMALL_DB} dB).",
             little(long - short, s),
             long - short
