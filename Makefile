@@ -63,10 +63,12 @@ docs-check:
 
 # The Rust tests, then the renderer against Mitsuba 3 on the Cornell box (as it
 # is, and with blocks of GGX metal at alpha 0.1 and 0.5), and the
-# metrics against scikit-image on rendered frames (these skip with a message where
-# the Python packages are missing; .ci/run installs them), after a static check
-# that the bench scripts' imports from one another resolve and the speed
-# bench's reading of its paired ratios (its doctests).
+# metrics against scikit-image on rendered frames, the glTF loader against
+# trimesh's OBJ of the same scene (these skip with a message where the Python
+# packages are missing; .ci/run installs them), and every command of the
+# README's and the guide's code blocks at small sizes; after the documents'
+# check, a static check that the bench scripts' imports from one another
+# resolve, and the speed bench's reading of its paired ratios (its doctests).
 test: docs-check
 	$(PYTHON) bench/check_local_imports.py
 	$(PYTHON) -m doctest bench/paths_per_second.py
@@ -80,6 +82,7 @@ test: docs-check
 	$(PYTHON) bench/compare_ssim_skimage.py --sppkit $(TARGET_DIR)/release/sppkit --skip-without-skimage
 	$(PYTHON) bench/crosscheck_gltf_obj.py --size 64 --spp 64 --sppkit $(TARGET_DIR)/release/sppkit --max-error 0.005 \
 		--skip-if-missing
+	$(PYTHON) bench/check_doc_commands.py --sppkit $(TARGET_DIR)/release/sppkit
 
 # The benchmarks of bench/measure.py into bench/measurements/DATE-COMMIT/, then
 # docs/measurements.md from every such folder. Run it with nothing else on the

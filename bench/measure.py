@@ -137,7 +137,13 @@ def training_step(_args):
 def demo(args):
     """`make` from a built binary: the demo profile, every step."""
     with tempfile.TemporaryDirectory() as out:
-        command = ["make", f"OUT={out}", "PROFILE=demo", f"BUILD={args.build}"]
+        # The pipeline's `out` key decides where its files go: a copy of it
+        # that writes into the temporary folder.
+        with open(os.path.join(ROOT, "pipelines", "demo.toml")) as file:
+            pipeline = re.sub(r'^out = ".*"$', f'out = "{out}/demo"', file.read(), count=1, flags=re.M)
+        with open(os.path.join(out, "demo.toml"), "w") as file:
+            file.write(pipeline)
+        command = ["make", f"OUT={out}", f"PIPELINE={out}/demo.toml", "PROFILE=demo", f"BUILD={args.build}"]
         seconds, _ = timed(command)
     return {
         "figure": f"{seconds / 60:.1f} min (renders, data sets, eight trainings, evaluations, report)",
