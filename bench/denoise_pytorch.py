@@ -3,7 +3,7 @@
 the way `sppkit denoise` does: colour de-modulated by the albedo and raised
 to the input exponent, normals as they are, frames in order with the
 recurrent state carried, edges padded by repeating the last row and column,
-the output re-modulated by the albedo.
+the output re-modulated by the albedo, negative radiance raised to zero.
 
     pip install -r bench/requirements-torch.txt
     sppkit export --model MODEL --out model.safetensors
@@ -70,7 +70,8 @@ def main():
             out = out[0].numpy().transpose(1, 2, 0)[:height, :width]
             if predicts_nonlinear:
                 out = np.maximum(out, 0) ** np.float32(1 / exponent)
-            outputs[t] = out * (a + np.float32(epsilon))
+            # Radiance is not negative: sppkit raises a linear layer's negative outputs to zero.
+            outputs[t] = np.maximum(out * (a + np.float32(epsilon)), np.float32(0))
     outputs.flush()
     del outputs
     os.replace(tmp, args.out)

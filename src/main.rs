@@ -523,6 +523,9 @@ fn pipeline_makefile(args: PipelineMakefileArgs) -> Result<()> {
 fn pipeline_slurm(args: PipelineSlurmArgs) -> Result<()> {
     let pipeline = pipeline::Pipeline::load(&args.pipeline)?;
     let cluster = args.cluster.as_deref().map(slurm::Cluster::load).transpose()?.unwrap_or_default();
+    if !args.dry_run {
+        pipeline.write_configs()?;
+    }
     let steps = pipeline.steps(&args.pipeline)?;
     check_recipes(&pipeline.makefile_of(&steps, &args.pipeline)?)
         .with_context(|| format!("{}: a generated command is wrong", args.pipeline.display()))?;

@@ -326,8 +326,18 @@ impl Pipeline {
         }
     }
 
-    /// Writes each model's training configuration (only where it changed) and
-    /// returns every step of the pipeline, each after the steps it needs.
+    /// Writes each model's training configuration, only where it changed:
+    /// what the steps' training commands read.
+    pub fn write_configs(&self) -> Result<()> {
+        for model in &self.models {
+            let text = toml::to_string(&self.train_config(model)).context("serialising a training configuration")?;
+            write_if_changed(&self.config_file(&model.name), &text)?;
+        }
+        Ok(())
+    }
+
+    /// Every step of the pipeline, each after the steps it needs; writes
+    /// nothing (the training configurations: [`Self::write_configs`]).
     pub fn steps(&self, pipeline_path: &Path) -> Result<Vec<Step>> {
         let mut steps = Vec::new();
         let manifest = |name: &str| self.data_dir(name).join("manifest.json");
@@ -388,8 +398,6 @@ impl Pipeline {
         let mut evaluations = Vec::new();
         for model in &self.models {
             let config_path = self.config_file(&model.name);
-            let text = toml::to_string(&self.train_config(model)).context("serialising a training configuration")?;
-            write_if_changed(&config_path, &text)?;
             let dir = self.model_dir(&model.name);
             let mut pairs: BTreeSet<PathBuf> =
                 model.pairs.iter().flat_map(|p| [manifest(&p.input), manifest(&p.target)]).collect();
@@ -504,6 +512,7 @@ impl Pipeline {
     /// Writes each model's training configuration (only where it changed) and
     /// returns the Makefile rules of the whole pipeline.
     pub fn makefile(&self, pipeline_path: &Path) -> Result<String> {
+        self.write_configs()?;
         self.makefile_of(&self.steps(pipeline_path)?, pipeline_path)
     }
 
@@ -615,6 +624,20 @@ pub(crate) fn write_if_changed(path: &Path, text: &str) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// What `pipeline status` reads must write nothing: the steps are listed
+    /// without their training configurations being written.
+    #[test]
+    fn listing_the_steps_writes_nothing() {
+        let mut pipeline = load("demo");
+        let dir = tempfile::tempdir().unwrap();
+        pipeline.out = dir.path().join("demo");
+        let steps = pipeline.steps(Path::new("pipelines/demo.toml")).unwrap();
+        assert!(!steps.is_empty());
+        assert!(!pipeline.out.exists(), "listing the steps wrote into {}", pipeline.out.display());
+        pipeline.write_configs().unwrap();
+        assert!(pipeline.config_file(&pipeline.models[0].name).is_file());
+    }
 
     fn load(profile: &str) -> Pipeline {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines").join(format!("{profile}.toml"));

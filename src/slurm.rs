@@ -50,7 +50,35 @@ impl Cluster {
         if cluster.frames_per_task == Some(0) {
             bail!("{}: frames_per_task must be at least 1", path.display());
         }
+        cluster.check().with_context(|| format!("{}: not a valid cluster file", path.display()))?;
         Ok(cluster)
+    }
+
+    /// Every value becomes part of an `#SBATCH` line of a job script: one
+    /// option each, so no value may hold a line break (which would start a
+    /// shell line of its own) or, but for `extra`, a space.
+    fn check(&self) -> Result<()> {
+        let single = [
+            ("partition", &self.partition),
+            ("gpu_partition", &self.gpu_partition),
+            ("gpus", &self.gpus),
+            ("memory", &self.memory),
+            ("time", &self.time),
+            ("account", &self.account),
+        ];
+        for (key, value) in single {
+            if let Some(value) = value {
+                if value.is_empty() || value.chars().any(|c| c.is_control() || c.is_whitespace()) {
+                    bail!("{key} = {value:?}: a value must be one word, with no spaces or control characters");
+                }
+            }
+        }
+        for option in &self.extra {
+            if !option.starts_with('-') || option.chars().any(char::is_control) {
+                bail!("extra = {option:?}: each entry must be an sbatch option (starting with -) on one line");
+            }
+        }
+        Ok(())
     }
 }
 
@@ -312,6 +340,26 @@ fn squeue_states() -> Option<BTreeMap<String, String>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A line break in a value would become a shell line of the job script.
+    #[test]
+    fn cluster_values_that_would_leave_their_sbatch_line_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let load = |text: &str| {
+            let path = dir.path().join("cluster.toml");
+            std::fs::write(&path, text).unwrap();
+            Cluster::load(&path).map_err(|err| format!("{err:#}"))
+        };
+        let injected = load("memory = \"16G\\nrm -rf $HOME\"\n").unwrap_err();
+        assert!(injected.contains("memory") && injected.contains("one word"), "{injected}");
+        let spaced = load("partition = \"cpu --wrap=id\"\n").unwrap_err();
+        assert!(spaced.contains("partition"), "{spaced}");
+        let extra = load("extra = [\"--qos=normal\\necho owned\"]\n").unwrap_err();
+        assert!(extra.contains("extra") && extra.contains("one line"), "{extra}");
+        assert!(load("extra = [\"echo owned\"]\n").unwrap_err().contains("sbatch option"));
+        let fine = load("partition = \"cpu\"\nmemory = \"16G\"\nextra = [\"--qos=long --exclusive\"]\n").unwrap();
+        assert_eq!(fine.memory.as_deref(), Some("16G"));
+    }
 
     #[test]
     fn done_steps_are_not_submitted_and_jobs_wait_only_for_jobs_before_them() {

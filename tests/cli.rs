@@ -1625,3 +1625,89 @@ fn export_and_pipeline_makefile_never_write_through_a_fifo_a_symlink_or_a_device
     assert!(std::os::unix::fs::FileTypeExt::is_fifo(&fifo.symlink_metadata().unwrap().file_type()));
     assert_eq!(std::fs::read_to_string(&users).unwrap(), "mine");
 }
+
+/// `denoise --out` and `eval --frames-out` write only into a new or empty
+/// folder, or one they wrote before: never over a render's frames or a
+/// user's files. What they write is radiance, so never negative.
+#[test]
+fn denoised_frames_replace_nothing_they_did_not_make_and_are_never_negative() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = courtyard_dataset(dir.path(), "input", (1, 3), "0..2", None, None);
+    let target = courtyard_dataset(dir.path(), "target", (1, 4), "0..2", None, None);
+    let model = repo().join("models/base");
+    let (model, input_str, target_str) = (model.to_str().unwrap(), input.to_str().unwrap(), target.to_str().unwrap());
+    let render_frames = dir.path().join("input-frames");
+    let rendered = std::fs::read(render_frames.join("frame_00000.exr")).unwrap();
+    let into_render = sppkit(&["denoise", "--model", model, "--input", input_str, "--out", render_frames.to_str().unwrap()], &[]);
+    assert_failure_mentioning(&into_render, "was not written by `sppkit denoise`");
+    let scores = dir.path().join("scores.json");
+    let frames_out = sppkit(
+        &["eval", "--model", model, "--input", input_str, "--target", target_str, "--out", scores.to_str().unwrap(),
+          "--frames-out", render_frames.to_str().unwrap()],
+        &[],
+    );
+    assert_failure_mentioning(&frames_out, "was not written by `sppkit denoise`");
+    assert_eq!(std::fs::read(render_frames.join("frame_00000.exr")).unwrap(), rendered, "the render's frame is kept");
+    let users = dir.path().join("users");
+    std::fs::create_dir(&users).unwrap();
+    std::fs::write(users.join("frame_00000.exr"), "mine").unwrap();
+    assert_failure_mentioning(
+        &sppkit(&["denoise", "--model", model, "--input", input_str, "--out", users.to_str().unwrap()], &[]),
+        "was not written by `sppkit denoise`",
+    );
+    assert_eq!(std::fs::read_to_string(users.join("frame_00000.exr")).unwrap(), "mine");
+    // Its own folder it may write again.
+    let denoised = dir.path().join("denoised");
+    for _ in 0..2 {
+        assert_success(&sppkit(&["denoise", "--model", model, "--input", input_str, "--out", denoised.to_str().unwrap()], &[]));
+    }
+    for (_, frame) in frames::list(&denoised).unwrap() {
+        let exr = frames::ExrChannels::read(&frame).unwrap();
+        for channel in ["R", "G", "B"] {
+            assert!(exr.channel(channel).unwrap().iter().all(|v| *v >= 0.0), "negative radiance in {}", frame.display());
+        }
+    }
+}
+
+/// `train --out` a user's non-empty folder is refused, and a restart after a
+/// changed configuration removes only what training wrote.
+#[test]
+fn training_writes_into_no_users_folder_and_a_restart_removes_only_its_own_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = courtyard_dataset(dir.path(), "input", (1, 3), "0..7", None, None);
+    let target = courtyard_dataset(dir.path(), "target", (1, 4), "0..7", None, None);
+    let config = |seed: u32| {
+        let path = dir.path().join(format!("train-{seed}.toml"));
+        std::fs::write(
+            &path,
+            format!(
+                "seed = {seed}\nloss = \"hdr\"\nepochs = 1\nbatches_per_epoch = 1\n[schedule]\nlearning_rate = 0.0003\n\
+                 ramp_up = true\n[batch]\ncrop = 64\nframes = 7\nsize = 1\n\
+                 [[pairs]]\ninput = {input:?}\ntarget = {target:?}\ntarget_kind = \"noisy\"\n"
+            ),
+        )
+        .unwrap();
+        path
+    };
+    let users = dir.path().join("users");
+    std::fs::create_dir(&users).unwrap();
+    std::fs::write(users.join("notes.txt"), "mine").unwrap();
+    let train = |config: &Path, out: &Path, restart: bool| {
+        let mut args = vec!["train", "--config", config.to_str().unwrap(), "--out", out.to_str().unwrap()];
+        if restart {
+            args.push("--restart-if-changed");
+        }
+        sppkit(&args, &[])
+    };
+    assert_failure_mentioning(&train(&config(1), &users, false), "training did not write (notes.txt)");
+    assert!(!users.join("config.toml").exists());
+    let model = dir.path().join("model");
+    assert_success(&train(&config(1), &model, false));
+    std::fs::write(model.join("notes.txt"), "mine too").unwrap();
+    assert_failure_mentioning(&train(&config(2), &model, true), "still holds files training did not write (notes.txt)");
+    assert_eq!(std::fs::read_to_string(model.join("notes.txt")).unwrap(), "mine too", "a user's file is kept");
+    assert!(!model.join("config.toml").exists() && !model.join("checkpoints").exists());
+    std::fs::remove_file(model.join("notes.txt")).unwrap();
+    assert_success(&train(&config(2), &model, true));
+    assert!(std::fs::read_to_string(model.join("config.toml")).unwrap().contains("seed = 2"));
+}

@@ -147,10 +147,19 @@ impl<'a> DenoisedFrames<'a> {
         Ok(Self { sequence: model.sequence(input, 0..count, device), first_frame: input.manifest.frames.start })
     }
 
-    /// The next frame's number and output; `None` after the last.
+    /// The next frame's number and output, negative radiance (which a
+    /// network's linear output layer can give) raised to zero and NaN kept
+    /// for the caller to refuse; `None` after the last.
     pub fn next_frame(&mut self) -> Option<Result<(u32, Image), DenoiseError>> {
         let frame = self.sequence.next_frame()?;
-        Some(frame.map(|(index, image)| (self.first_frame + index as u32, image)))
+        Some(frame.map(|(index, mut image)| {
+            for value in image.rgb.iter_mut().flatten() {
+                if *value < 0.0 {
+                    *value = 0.0;
+                }
+            }
+            (self.first_frame + index as u32, image)
+        }))
     }
 }
 
@@ -160,10 +169,29 @@ pub struct OutputFolder {
     _lock: files::FolderLock,
 }
 
+/// The file that says a folder holds sppkit's denoised frames, so that a
+/// rerun may replace them and nothing else.
+const DENOISED_MARK: &str = ".sppkit-denoised";
+
 impl OutputFolder {
+    /// A new or empty folder, or one this type made before; a folder holding
+    /// anything else (a render's frames, a user's files) is refused.
     pub fn create(dir: &Path) -> Result<Self, DenoiseError> {
         let lock = files::lock(dir)?;
+        let mark = dir.join(DENOISED_MARK);
+        let holds_other_files = std::fs::read_dir(dir).is_ok_and(|mut entries| entries.next().is_some());
+        if holds_other_files && !mark.is_file() {
+            return Err(DenoiseError::Invalid {
+                path: dir.to_path_buf(),
+                message: "exists, is not empty and was not written by `sppkit denoise` or `eval --frames-out`; \
+                          its files are left alone (choose another folder)"
+                    .into(),
+            });
+        }
         std::fs::create_dir_all(dir).map_err(|err| DenoiseError::io(dir, err))?;
+        if !mark.is_file() {
+            files::write(&mark, "frames denoised by sppkit\n")?;
+        }
         Ok(Self { dir: dir.to_path_buf(), _lock: lock })
     }
 

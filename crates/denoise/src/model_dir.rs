@@ -27,6 +27,9 @@ pub struct ModelDir {
 }
 
 const CHECKSUMS: &str = "SHA256SUMS";
+/// What training writes at the folder's top level (`complete` is the mark the
+/// pipelines and specialize leave on a trained model); `checkpoints/` besides.
+const OWN_FILES: [&str; 4] = ["latest", "curves.csv", "complete", "config.toml"];
 /// The largest checkpoint read: hundreds of times the study's network (a few MB).
 const MAX_CHECKPOINT_BYTES: u64 = 1 << 30;
 const CURVES_HEADER: &str = "epoch,loss,learning_rate,val_psnr,val_rmse,val_ssim,val_ssim_global,seconds";
@@ -62,13 +65,55 @@ impl ModelDir {
 
     /// Removes a model folder trained with a configuration other than
     /// `config`, under the folder's lock; says whether it did.
+    /// Only what training writes is removed: a file someone else put in the
+    /// folder is kept, and with it the folder.
     pub fn remove_if_trained_otherwise(&self, config: &TrainConfig) -> Result<bool, DenoiseError> {
         let _lock = files::lock(&self.root)?;
         if !self.read_config()?.is_some_and(|saved| saved != *config) {
             return Ok(false);
         }
-        std::fs::remove_dir_all(&self.root).map_err(|err| DenoiseError::io(&self.root, err))?;
+        let remove = |path: &Path| match std::fs::remove_file(path) {
+            Err(err) if err.kind() != std::io::ErrorKind::NotFound => Err(DenoiseError::io(path, err)),
+            _ => Ok(()),
+        };
+        let checkpoints = self.root.join("checkpoints");
+        if let Ok(entries) = std::fs::read_dir(&checkpoints) {
+            for entry in entries.flatten() {
+                let name = entry.file_name().to_string_lossy().into_owned();
+                if name == CHECKSUMS || name.ends_with(".bpk") || name.ends_with(".partial") {
+                    remove(&entry.path())?;
+                }
+            }
+            let _kept_if_not_empty = std::fs::remove_dir(&checkpoints);
+        }
+        for name in OWN_FILES {
+            remove(&self.root.join(name))?;
+        }
+        let others = self.others();
+        if !others.is_empty() {
+            return Err(DenoiseError::Invalid {
+                path: self.root.clone(),
+                message: format!(
+                    "the earlier training's files are removed, but it still holds files training did not write \
+                     ({}); move them, or train into another folder",
+                    others.join(", ")
+                ),
+            });
+        }
+        let _kept_if_not_empty = std::fs::remove_dir(&self.root);
         Ok(true)
+    }
+
+    /// The folder's entries that training did not write.
+    fn others(&self) -> Vec<String> {
+        let Ok(entries) = std::fs::read_dir(&self.root) else { return Vec::new() };
+        let mut others: Vec<String> = entries
+            .flatten()
+            .map(|entry| entry.file_name().to_string_lossy().into_owned())
+            .filter(|name| !OWN_FILES.contains(&name.as_str()) && name != "checkpoints" && !name.contains(".partial"))
+            .collect();
+        others.sort();
+        others
     }
 
     /// Where a run with `config` starts in this folder: after the latest
@@ -88,6 +133,14 @@ impl ModelDir {
                 ),
             }),
             Some(_) => self.latest(),
+            None if !self.others().is_empty() => Err(DenoiseError::Invalid {
+                path: self.root.clone(),
+                message: format!(
+                    "exists, holds files training did not write ({}) and is not a model folder (it has no \
+                     config.toml); train into a new folder",
+                    self.others().join(", ")
+                ),
+            }),
             None => {
                 // A comment, so that resuming on another device is allowed.
                 let backend = backend_name(device);
