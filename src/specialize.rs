@@ -642,6 +642,7 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
 
     let config = training_config(&settings, &layout, &base_config);
     let config_path = layout.root.join("train.toml");
+    refuse_changed_training_config(&config_path, &config)?;
     crate::pipeline::write_if_changed(&config_path, &toml::to_string(&config)?)?;
     let model = layout.model();
     let mut model_inputs =
@@ -787,6 +788,26 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
 }
 
 /// Refuses a folder specialised with other settings; writes them into a new one.
+/// A train.toml that differs from what the settings give (edited by hand, or
+/// naming the data sets by another path after the folder moved) is refused,
+/// naming what differs: retraining over it would replace the model without
+/// a word.
+fn refuse_changed_training_config(path: &Path, config: &denoise::TrainConfig) -> Result<()> {
+    let Some(text) = files::read_text_if_exists(path)? else { return Ok(()) };
+    let saved: denoise::TrainConfig =
+        toml::from_str(&text).with_context(|| format!("{}: not a training configuration", path.display()))?;
+    if saved == *config {
+        return Ok(());
+    }
+    bail!(
+        "{}: differs from the training configuration this folder's specialize.toml gives, so its model would \
+         be retrained; restore it (or move the folder back), or delete it and the model folder to retrain. \
+         What differs:\n{}",
+        path.display(),
+        denoise::config::differences(&saved, config).join("\n")
+    )
+}
+
 fn record_settings(layout: &Layout, settings: &Settings) -> Result<()> {
     let path = layout.settings();
     let text = toml::to_string(settings).context("serialising the settings")?;

@@ -1358,6 +1358,15 @@ fn specialize_fine_tunes_on_noisy_copies_resumes_and_scores_without_a_reference(
     assert_honest(&second);
     assert_eq!(std::fs::metadata(&checkpoint).unwrap().modified().unwrap(), written);
     assert_eq!(String::from_utf8_lossy(&second.stdout), summary);
+    // A train.toml edited by hand is not trained over without a word.
+    let train_toml = out.join("train.toml");
+    let original = std::fs::read_to_string(&train_toml).unwrap();
+    std::fs::write(&train_toml, original.replace("learning_rate = 0.0003", "learning_rate = 0.001")).unwrap();
+    let edited = run(&args("2"));
+    assert_failure_mentioning(&edited, "differs from the training configuration");
+    assert_failure_mentioning(&edited, "schedule.learning_rate");
+    assert_eq!(std::fs::metadata(&checkpoint).unwrap().modified().unwrap(), written, "the model is kept");
+    std::fs::write(&train_toml, original).unwrap();
     // Other settings into the same folder are refused, naming the settings file.
     assert_failure_mentioning(&run(&args("3")), "specialize.toml");
     let mut ramped = args("2");

@@ -111,7 +111,7 @@ impl TrainConfig {
 /// The keys whose values differ between two configurations, one line each:
 /// `key: saved VALUE, given VALUE` (dotted paths into tables; arrays of
 /// tables by index).
-pub(crate) fn differences(saved: &TrainConfig, given: &TrainConfig) -> Vec<String> {
+pub fn differences(saved: &TrainConfig, given: &TrainConfig) -> Vec<String> {
     fn walk(path: &str, saved: Option<&toml::Value>, given: Option<&toml::Value>, out: &mut Vec<String>) {
         let show = |value: Option<&toml::Value>| value.map_or("absent".to_string(), |v| v.to_string());
         match (saved, given) {
