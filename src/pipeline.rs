@@ -572,6 +572,15 @@ impl Step {
 /// run, is done on disk: its target is there, newer than each of its inputs,
 /// and the steps that make its inputs are done (make's rule).
 pub(crate) fn done_on_disk<'a>(steps: impl IntoIterator<Item = (&'a Path, &'a [PathBuf])>) -> Vec<bool> {
+    done_and_intact_on_disk(steps, |_| true)
+}
+
+/// [`done_on_disk`], where a step also counts as done only if `intact` says
+/// its target's files are all there.
+pub(crate) fn done_and_intact_on_disk<'a>(
+    steps: impl IntoIterator<Item = (&'a Path, &'a [PathBuf])>,
+    intact: impl Fn(&Path) -> bool,
+) -> Vec<bool> {
     let modified = |path: &Path| path.metadata().and_then(|m| m.modified()).ok();
     let mut done: std::collections::BTreeMap<&Path, bool> = std::collections::BTreeMap::new();
     steps
@@ -580,7 +589,7 @@ pub(crate) fn done_on_disk<'a>(steps: impl IntoIterator<Item = (&'a Path, &'a [P
             let target = modified(target_path);
             let inputs_done = inputs.iter().all(|input| done.get(input.as_path()).copied().unwrap_or(true));
             let newer = |input: &PathBuf| modified(input).is_none_or(|time| target.is_some_and(|t| t >= time));
-            let is_done = target.is_some() && inputs_done && inputs.iter().all(newer);
+            let is_done = target.is_some() && inputs_done && inputs.iter().all(newer) && intact(target_path);
             done.insert(target_path, is_done);
             is_done
         })

@@ -456,8 +456,48 @@ fn complete(dir: &Path) -> PathBuf {
     dir.join("complete")
 }
 
+/// Marks `dir` complete, listing the size of every file it holds, so that a
+/// later run can tell a folder that lost or cut short a file from a finished one.
 fn mark_complete(dir: &Path) -> Result<()> {
-    Ok(files::write(&complete(dir), "")?)
+    let listing: String = folder_files(dir)?.iter().map(|(name, size)| format!("{size} {name}\n")).collect();
+    Ok(files::write(&complete(dir), listing)?)
+}
+
+/// The files under `dir` (but its `complete` mark), by path relative to it, with their sizes.
+fn folder_files(dir: &Path) -> Result<Vec<(String, u64)>> {
+    let mut found = Vec::new();
+    let mut folders = vec![dir.to_path_buf()];
+    while let Some(folder) = folders.pop() {
+        for entry in std::fs::read_dir(&folder).with_context(|| format!("cannot read {}", folder.display()))? {
+            let entry = entry.with_context(|| format!("cannot read {}", folder.display()))?;
+            let (path, kind) = (entry.path(), entry.file_type()?);
+            if kind.is_dir() {
+                folders.push(path);
+            } else if path != complete(dir) {
+                let name = path.strip_prefix(dir).unwrap_or(&path).to_string_lossy().into_owned();
+                found.push((name, entry.metadata()?.len()));
+            }
+        }
+    }
+    found.sort();
+    Ok(found)
+}
+
+/// Whether a stage's target still stands for its outputs: every file a
+/// `complete` mark lists is there with its size, a data set opens.
+fn intact(target: &Path) -> bool {
+    let (Some(dir), Some(name)) = (target.parent(), target.file_name()) else { return true };
+    if name == "complete" {
+        let Ok(listing) = std::fs::read_to_string(target) else { return false };
+        listing.lines().all(|line| {
+            line.split_once(' ')
+                .is_some_and(|(size, file)| dir.join(file).metadata().is_ok_and(|m| size.parse() == Ok(m.len())))
+        })
+    } else if name == "manifest.json" {
+        dataset::Dataset::open(dir).is_ok()
+    } else {
+        true
+    }
 }
 
 pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
@@ -920,7 +960,10 @@ fn refinement_config(settings: &Settings, layout: &Layout, base: &denoise::Train
 /// whole run is and about how long the rest will take.
 fn run_stages(stages: Vec<Stage>, layout: &Layout, quiet: bool) -> Result<()> {
     let mut times = StageSeconds::read(layout);
-    let done = crate::pipeline::done_on_disk(stages.iter().map(|s| (s.target.as_path(), s.inputs.as_slice())));
+    let done = crate::pipeline::done_and_intact_on_disk(
+        stages.iter().map(|s| (s.target.as_path(), s.inputs.as_slice())),
+        intact,
+    );
     // Measured on 2 cores: the renderer's paths/s on the shipped scenes, a
     // fine-tuning step of the batch above (the study profile's epochs of 15
     // steps take 11-18 s with validation), and inference at 128x128.
@@ -935,6 +978,12 @@ fn run_stages(stages: Vec<Stage>, layout: &Layout, quiet: bool) -> Result<()> {
                 eprintln!("[{number}/{count}] {}: done", stage.name);
             }
             continue;
+        }
+        if stage.target.exists() && !intact(&stage.target) {
+            eprintln!(
+                "[{number}/{count}] {}: marked done, but its files are not all there; running it again",
+                stage.name
+            );
         }
         let remaining: f64 = left.iter().map(|&w| rates.seconds(w)).sum();
         eprintln!(

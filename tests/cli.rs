@@ -1367,6 +1367,13 @@ fn specialize_fine_tunes_on_noisy_copies_resumes_and_scores_without_a_reference(
     assert_failure_mentioning(&edited, "schedule.learning_rate");
     assert_eq!(std::fs::metadata(&checkpoint).unwrap().modified().unwrap(), written, "the model is kept");
     std::fs::write(&train_toml, original).unwrap();
+    // A stage marked done whose files are not all there runs again.
+    let lost = out.join("denoised").join(frames::file_name(3));
+    std::fs::remove_file(&lost).unwrap();
+    let repaired = run(&args("2"));
+    assert_honest(&repaired);
+    assert!(stderr(&repaired).contains("its files are not all there; running it again"), "{}", stderr(&repaired));
+    assert!(lost.is_file(), "the lost frame is denoised again");
     // Other settings into the same folder are refused, naming the settings file.
     assert_failure_mentioning(&run(&args("3")), "specialize.toml");
     let mut ramped = args("2");
@@ -1647,12 +1654,24 @@ fn denoised_frames_replace_nothing_they_did_not_make_and_are_never_negative() {
     let (model, input_str, target_str) = (model.to_str().unwrap(), input.to_str().unwrap(), target.to_str().unwrap());
     let render_frames = dir.path().join("input-frames");
     let rendered = std::fs::read(render_frames.join("frame_00000.exr")).unwrap();
-    let into_render = sppkit(&["denoise", "--model", model, "--input", input_str, "--out", render_frames.to_str().unwrap()], &[]);
+    let into_render =
+        sppkit(&["denoise", "--model", model, "--input", input_str, "--out", render_frames.to_str().unwrap()], &[]);
     assert_failure_mentioning(&into_render, "was not written by `sppkit denoise`");
     let scores = dir.path().join("scores.json");
     let frames_out = sppkit(
-        &["eval", "--model", model, "--input", input_str, "--target", target_str, "--out", scores.to_str().unwrap(),
-          "--frames-out", render_frames.to_str().unwrap()],
+        &[
+            "eval",
+            "--model",
+            model,
+            "--input",
+            input_str,
+            "--target",
+            target_str,
+            "--out",
+            scores.to_str().unwrap(),
+            "--frames-out",
+            render_frames.to_str().unwrap(),
+        ],
         &[],
     );
     assert_failure_mentioning(&frames_out, "was not written by `sppkit denoise`");
@@ -1668,12 +1687,19 @@ fn denoised_frames_replace_nothing_they_did_not_make_and_are_never_negative() {
     // Its own folder it may write again.
     let denoised = dir.path().join("denoised");
     for _ in 0..2 {
-        assert_success(&sppkit(&["denoise", "--model", model, "--input", input_str, "--out", denoised.to_str().unwrap()], &[]));
+        assert_success(&sppkit(
+            &["denoise", "--model", model, "--input", input_str, "--out", denoised.to_str().unwrap()],
+            &[],
+        ));
     }
     for (_, frame) in frames::list(&denoised).unwrap() {
         let exr = frames::ExrChannels::read(&frame).unwrap();
         for channel in ["R", "G", "B"] {
-            assert!(exr.channel(channel).unwrap().iter().all(|v| *v >= 0.0), "negative radiance in {}", frame.display());
+            assert!(
+                exr.channel(channel).unwrap().iter().all(|v| *v >= 0.0),
+                "negative radiance in {}",
+                frame.display()
+            );
         }
     }
 }
