@@ -213,7 +213,9 @@ impl Settings {
             let (first, last) = (path.keys[0].frame, path.keys[path.keys.len() - 1].frame);
             // A camera that holds still still gets frames to train on: each
             // frame's noise is its own.
-            Ok(if first == last { first..first + STILL_CAMERA_FRAMES } else { first..last + 1 })
+            let end = if first == last { first.saturating_add(STILL_CAMERA_FRAMES) } else { last.saturating_add(1) };
+            crate::frame_range::bounded(first..end)
+                .map_err(|message| anyhow::anyhow!("the camera path's keys: {message}; give --frames"))
         };
         let frames = match &args.frames {
             Some(frames) => frames.clone(),

@@ -1438,6 +1438,29 @@ fn specialize_gives_a_camera_that_does_not_move_frames_to_train_on() {
     assert_eq!(settings["frames"].as_str(), Some("0..48"));
     assert_eq!(settings["validation_frames"].as_str(), Some("39..48"));
     assert_eq!(frames::list(&out.join("denoised")).unwrap().len(), 48);
+    // A key at the last frame number a u32 holds is refused before anything runs.
+    let far = dir.path().join("far.toml");
+    std::fs::write(
+        &far,
+        "fov_y_deg = 39.3\n[[key]]\nframe = 0\nposition = [0.278, 0.273, -0.8]\nlook_at = [0.278, 0.273, 0.0]\n\
+        [[key]]\nframe = 4294967295\nposition = [0.3, 0.28, -0.75]\nlook_at = [0.27, 0.26, 0.0]\n",
+    )
+    .unwrap();
+    let far_out = dir.path().join("far");
+    let refused = sppkit(
+        &[
+            "specialize",
+            "--scene",
+            scene.to_str().unwrap(),
+            "--camera",
+            far.to_str().unwrap(),
+            "--out",
+            far_out.to_str().unwrap(),
+        ],
+        &[],
+    );
+    assert_failure_mentioning(&refused, "reach past frame 999999");
+    assert!(!far_out.exists(), "nothing was written");
 }
 
 #[test]
