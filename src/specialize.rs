@@ -522,6 +522,7 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
             crate::oidn_library::HOW_TO_INSTALL
         ),
     }
+    check_inputs(&settings, &args.device.device)?;
     record_settings(&layout, &settings)?;
     // Written once the folder is known to be this command's.
     let base_folder = settings.base(&layout);
@@ -830,6 +831,25 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
 }
 
 /// Refuses a folder specialised with other settings; writes them into a new one.
+/// Every input a stage will read, checked before anything is written: the
+/// scene with its light, the camera paths, the base model and the device.
+fn check_inputs(settings: &Settings, device: &str) -> Result<()> {
+    let mut scene = scene::Scene::load(&settings.scene).context("cannot load the scene")?;
+    if let Some(environment) = &settings.environment {
+        scene.set_environment_file(environment).context("cannot load --environment")?;
+    }
+    for camera in [&settings.camera, &settings.validation_camera].into_iter().flatten() {
+        scene::CameraPath::load(camera).with_context(|| format!("cannot load the camera path {}", camera.display()))?;
+    }
+    if let Some(base) = &settings.base {
+        denoise::ModelDir::new(base)
+            .read_config()?
+            .with_context(|| format!("{}: no base model there (pass --base MODEL_FOLDER)", base.display()))?;
+    }
+    denoise::device(device).map_err(|message| anyhow::anyhow!("--device: {message}"))?;
+    Ok(())
+}
+
 /// A train.toml that differs from what the settings give (edited by hand, or
 /// naming the data sets by another path after the folder moved) is refused,
 /// naming what differs: retraining over it would replace the model without

@@ -1461,6 +1461,18 @@ fn specialize_gives_a_camera_that_does_not_move_frames_to_train_on() {
     );
     assert_failure_mentioning(&refused, "reach past frame 999999");
     assert!(!far_out.exists(), "nothing was written");
+    // So is a bad light, base model or device: the corrected command then runs in that folder.
+    let (scene_arg, out_arg) = (scene.to_str().unwrap(), far_out.to_str().unwrap());
+    let missing = dir.path().join("missing.toml");
+    for (flag, value, says) in [
+        ("--environment", missing.to_str().unwrap(), "--environment"),
+        ("--base", missing.to_str().unwrap(), "no base model there"),
+        ("--device", "abacus", "--device"),
+    ] {
+        let refused = sppkit(&["specialize", "--scene", scene_arg, "--out", out_arg, flag, value], &[]);
+        assert_failure_mentioning(&refused, says);
+        assert!(!far_out.exists(), "{flag}: nothing was written");
+    }
 }
 
 #[test]
