@@ -17,6 +17,8 @@ CPU ?= $(shell rustc --print cfg | grep -qx 'target_arch="x86_64"' && \
 	! rustc --print cfg -C target-cpu=x86-64-v3 | grep '^target_feature=' | \
 	grep -qvxF "$$(rustc --print cfg -C target-cpu=native)" && echo x86-64-v3)
 SPPKIT := $(TARGET_DIR)/$(BUILD)/sppkit
+# Where the pipeline's generated rules go; the pipeline's own files go where
+# its TOML's `out` key says (out/PROFILE for the shipped ones).
 OUT ?= out
 
 RUST_SOURCES := $(shell find src crates -name '*.rs') Cargo.toml Cargo.lock $(wildcard crates/*/Cargo.toml)
