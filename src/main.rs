@@ -644,6 +644,17 @@ fn evaluate(args: EvalArgs, quiet: bool) -> Result<()> {
 
 fn export(args: ExportArgs) -> Result<()> {
     let model = denoise::TrainedModel::load(&args.model, &denoise::Device::flex())?;
+    // The model's own files (a checkpoint, its config) are never written over.
+    let out_folder = args.out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+    if let (Ok(folder), Ok(model_root)) = (out_folder.canonicalize(), args.model.canonicalize()) {
+        if folder.starts_with(&model_root) {
+            bail!(
+                "{}: --out lies inside the model folder {}; write it elsewhere",
+                args.out.display(),
+                args.model.display()
+            );
+        }
+    }
     let count = denoise::export::export_safetensors(&model, &args.out)?;
     eprintln!("{count} tensors of {} (epoch {}) written to {}", args.model.display(), model.epoch, args.out.display());
     Ok(())

@@ -71,10 +71,11 @@ pub struct SpecializeArgs {
     /// network's guides, as the study's albedo renders; first hits only).
     #[arg(long, default_value_t = 16, value_parser = clap::value_parser!(u32).range(1..))]
     guides_spp: u32,
-    /// Render width and height (the base model was trained at 128x128).
-    #[arg(long, default_value_t = 128, value_parser = clap::value_parser!(u32).range(32..))]
+    /// Render width and height, at least 64 (the training crops' side; the
+    /// base model was trained at 128x128).
+    #[arg(long, default_value_t = 128, value_parser = clap::value_parser!(u32).range(64..))]
     width: u32,
-    #[arg(long, default_value_t = 128, value_parser = clap::value_parser!(u32).range(32..))]
+    #[arg(long, default_value_t = 128, value_parser = clap::value_parser!(u32).range(64..))]
     height: u32,
     /// How the sequence is denoised: `refine-oidn` trains a network that
     /// refines Intel Open Image Denoise's output of each frame; `fine-tune`
@@ -871,6 +872,9 @@ fn refuse_changed_training_config(path: &Path, config: &denoise::TrainConfig) ->
 }
 
 fn record_settings(layout: &Layout, settings: &Settings) -> Result<()> {
+    if layout.root.exists() && !layout.root.is_dir() {
+        bail!("{}: --out is a file, not a folder", layout.root.display());
+    }
     let path = layout.settings();
     let text = toml::to_string(settings).context("serialising the settings")?;
     if let Some(saved) = files::read_text_if_exists(&path)? {

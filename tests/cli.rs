@@ -1781,3 +1781,40 @@ fn training_writes_into_no_users_folder_and_a_restart_removes_only_its_own_files
     assert_success(&train(&config(2), &model, true));
     assert!(std::fs::read_to_string(model.join("config.toml")).unwrap().contains("seed = 2"));
 }
+
+/// `export --out` inside its own model folder would replace a checkpoint;
+/// a specialize folder given as the model is named as such; `specialize
+/// --out` a file says so.
+#[test]
+fn export_writes_over_no_file_of_its_model_and_commands_name_the_folder_they_need() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("model");
+    std::fs::create_dir_all(model.join("checkpoints")).unwrap();
+    for file in ["config.toml", "latest", "checkpoints/SHA256SUMS", "checkpoints/epoch-0030.bpk"] {
+        std::fs::copy(repo().join("models/base").join(file), model.join(file)).unwrap();
+    }
+    let checkpoint = model.join("checkpoints/epoch-0030.bpk");
+    let before = std::fs::read(&checkpoint).unwrap();
+    let (model_arg, checkpoint_arg) = (model.to_str().unwrap(), checkpoint.to_str().unwrap());
+    assert_failure_mentioning(
+        &sppkit(&["export", "--model", model_arg, "--out", checkpoint_arg], &[]),
+        "inside the model folder",
+    );
+    assert!(std::fs::read(&checkpoint).unwrap() == before, "the checkpoint is kept");
+    let specialized = dir.path().join("specialized");
+    std::fs::create_dir(&specialized).unwrap();
+    std::fs::write(specialized.join("specialize.toml"), "").unwrap();
+    let out = dir.path().join("out.safetensors");
+    assert_failure_mentioning(
+        &sppkit(&["export", "--model", specialized.to_str().unwrap(), "--out", out.to_str().unwrap()], &[]),
+        "its model is",
+    );
+    let file = dir.path().join("a-file");
+    std::fs::write(&file, "mine").unwrap();
+    let scene = repo().join("scenes/cornell-box");
+    assert_failure_mentioning(
+        &sppkit(&["specialize", "--scene", scene.to_str().unwrap(), "--out", file.to_str().unwrap()], &[]),
+        "is a file, not a folder",
+    );
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "mine");
+}

@@ -29,7 +29,14 @@ impl TrainedModel {
         let model_dir = ModelDir::new(dir);
         let config = model_dir.read_config()?.ok_or_else(|| DenoiseError::Invalid {
             path: dir.to_path_buf(),
-            message: "is not a model folder: it has no config.toml (train one with `sppkit train`)".into(),
+            message: if dir.join("specialize.toml").is_file() {
+                format!(
+                    "is a `sppkit specialize` folder, not a model folder: its model is {}",
+                    dir.join("model").display()
+                )
+            } else {
+                "is not a model folder: it has no config.toml (train one with `sppkit train`)".into()
+            },
         })?;
         let epoch = model_dir.latest()?.ok_or_else(|| DenoiseError::Invalid {
             path: dir.to_path_buf(),
