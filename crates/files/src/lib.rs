@@ -305,6 +305,35 @@ pub fn lock_part(folder: &Path, part: &str) -> Result<[FolderLock; 2], Error> {
     Ok([lock_file(folder, None, Access::Shared)?, lock_file(folder, Some(part), Access::Exclusive)?])
 }
 
+/// Locks frames `frames` of `folder` ([`lock_part`] on `frames-A-B`), and
+/// refuses where another process holds a range that overlaps it: two renders
+/// of overlapping ranges with other settings would each replace the other's
+/// frames. (Two that lock at once may both be refused; neither loses a frame.)
+pub fn lock_frames(folder: &Path, frames: std::ops::Range<u32>) -> Result<[FolderLock; 2], Error> {
+    let part = |range: &std::ops::Range<u32>| format!("frames-{}-{}", range.start, range.end);
+    let locks = lock_part(folder, &part(&frames))?;
+    let own = lock_path(folder, Some(&part(&frames)));
+    let prefix = format!(".{}.frames-", folder.file_name().unwrap_or_default().to_string_lossy());
+    let beside = own.parent().filter(|parent| !parent.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    for entry in std::fs::read_dir(beside).map_err(io_error("read", beside))?.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let Some((start, end)) = name
+            .strip_prefix(&prefix)
+            .and_then(|rest| rest.strip_suffix(".lock"))
+            .and_then(|rest| rest.split_once('-'))
+            .and_then(|(start, end)| Some((start.parse::<u32>().ok()?, end.parse::<u32>().ok()?)))
+        else {
+            continue;
+        };
+        let other = start..end;
+        if other != frames && other.start < frames.end && frames.start < other.end {
+            // Held by a running render: refused; free: a finished one's, let go at once.
+            lock_file(folder, Some(&part(&other)), Access::Exclusive)?;
+        }
+    }
+    Ok(locks)
+}
+
 #[derive(Clone, Copy)]
 enum Access {
     Exclusive,
@@ -397,6 +426,21 @@ mod tests {
     use std::os::unix::fs::FileTypeExt;
 
     use super::*;
+
+    /// Overlapping frame ranges of one folder exclude each other; disjoint
+    /// ones, and a range whose render has finished, do not.
+    #[test]
+    fn overlapping_frame_ranges_are_refused_while_held() {
+        let dir = tempfile::tempdir().unwrap();
+        let folder = dir.path().join("frames");
+        let first = lock_frames(&folder, 0..8).unwrap();
+        let overlapping = lock_frames(&folder, 2..6).unwrap_err().to_string();
+        assert!(overlapping.contains("in use by process") && overlapping.contains("frames-0-8"), "{overlapping}");
+        let disjoint = lock_frames(&folder, 8..10).unwrap();
+        drop(first);
+        let after = lock_frames(&folder, 2..6).unwrap();
+        drop((disjoint, after));
+    }
 
     fn traced(work: impl FnOnce()) -> Vec<String> {
         TRACE.with(|trace| trace.borrow_mut().clear());

@@ -67,7 +67,7 @@ pub fn render_sequence(job: &SequenceJob) -> Result<SequenceReport, RenderError>
         .map_err(|problem| RenderError::Settings(format!("camera {}: {problem}", job.camera_name)))?;
     // Other frame ranges of the same render may be rendered into the folder at
     // the same time (a cluster job's shards).
-    let _locks = files::lock_part(&job.out_dir, &format!("frames-{}-{}", job.frames.start, job.frames.end))?;
+    let _locks = files::lock_frames(&job.out_dir, job.frames.clone())?;
     std::fs::create_dir_all(&job.out_dir).map_err(|err| RenderError::io(&job.out_dir, err))?;
     let scene_name = job.scene.source.display().to_string();
     let scene_digest = job.scene.digest()?;
