@@ -44,7 +44,9 @@ def is_text(path):
 
 def history_problems(path, text):
     """Lines of `path` that name an issue or a past round of work."""
-    if path in (HISTORY, "bench/check_docs.py") or path.startswith(("results/", "scenes/", "tests/fuzz-regressions")):
+    # Generated reports and data are what their run wrote; a folder's README is prose.
+    generated = path.startswith(("results/", "scenes/")) and not path.endswith("README.md")
+    if path in (HISTORY, "bench/check_docs.py") or generated or path.startswith("tests/fuzz-regressions"):
         return []
     problems = []
     for number, line in enumerate(text.splitlines(), 1):

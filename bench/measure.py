@@ -84,7 +84,7 @@ def paths_per_second(output):
 def render(sppkit, scene, size, spp, frames, extra=()):
     """`sppkit render` of `scene` into a temporary folder: its wall seconds and M paths/s."""
     with tempfile.TemporaryDirectory() as out:
-        command = [sppkit, "render", "--scene", scene, "--width", str(size), "--height", str(size), "--spp", str(spp),
+        command = [sppkit, "render", "--scene", scene, "--width", str(size), "--height", str(size), "--spp", str(spp), "--seed", "1",
                    "--frames", frames, "--threads", str(THREADS), "--quiet", "--out", os.path.join(out, "frames"),
                    *extra]
         seconds, output = timed(command)
