@@ -118,19 +118,33 @@ def guides_speed(args):
     }
 
 
-def training_step(_args):
-    command = ["cargo", "bench", "--offline", "-p", "denoise", "--bench", "step", "--", "--steps", "4",
-               "--threads", str(THREADS)]
-    _, output = timed(command)
+def step_times(output, who):
     step = re.search(r"training step (\S+): ([0-9.]+) s", output)
     frame = re.search(r"inference (\S+) frame .*: ([0-9.]+) s", output)
     if not step or not frame:
-        sys.exit(f"measure: the step bench printed no step time:\n{output[-1000:]}")
+        sys.exit(f"measure: {who} printed no step time:\n{output[-1000:]}")
+    return float(step.group(2)), float(frame.group(2))
+
+
+def training_step(_args):
+    """sppkit's training step and inference frame against PyTorch's on the
+    CPU, the same network and shapes, in interleaved rounds."""
+    sppkit = ["cargo", "bench", "--offline", "-p", "denoise", "--bench", "step", "--", "--steps", "3",
+              "--threads", str(THREADS)]
+    pytorch = [sys.executable, os.path.join(ROOT, "bench", "denoiser_step_pytorch.py"), "--steps", "3",
+               "--threads", str(THREADS)]
+    rounds = {"sppkit": [], "pytorch": []}
+    for _ in range(2):
+        rounds["sppkit"].append(step_times(timed(sppkit)[1], "the step bench"))
+        rounds["pytorch"].append(step_times(timed(pytorch)[1], "denoiser_step_pytorch.py"))
+    def span(who, index):
+        values = [r[index] for r in rounds[who]]
+        return f"{min(values):.2f}-{max(values):.2f} s"
     return {
-        "figure": f"{float(step.group(2)):.2f} s a training step ({step.group(1)}), "
-                  f"{float(frame.group(2)):.2f} s an inference frame ({frame.group(1)})",
-        "values": {"step_seconds": float(step.group(2)), "inference_seconds": float(frame.group(2))},
-        "command": " ".join(command),
+        "figure": f"sppkit {span('sppkit', 0)} a training step (4x7x128x128) against PyTorch {span('pytorch', 0)}; "
+                  f"a 1024x1024 inference frame {span('sppkit', 1)} against {span('pytorch', 1)} (2 interleaved rounds)",
+        "values": {who: [{"step_seconds": s, "inference_seconds": i} for s, i in r] for who, r in rounds.items()},
+        "command": " ".join(sppkit) + " ; python3 bench/denoiser_step_pytorch.py --steps 3 --threads 2",
     }
 
 
@@ -197,7 +211,8 @@ BENCHMARKS = {
                          render_speed("scenes/courtyard", 256, 64), ["crates/render", "crates/scene", "src"], False),
     "guides": ("The guides render against full paths, courtyard, 40 frames of 128x128 at 16 spp",
                guides_speed, ["crates/render", "crates/scene", "src"], False),
-    "training-step": ("A training step of the study's network and batch (4 x 7 x 128x128), and inference at 1024x1024",
+    "training-step": ("A training step of the study's network and batch (4 x 7 x 128x128), and inference at 1024x1024, "
+                      "against PyTorch on the CPU",
                       training_step, ["crates/denoise"], False),
     "demo": ("`make`'s demo pipeline, the binary built", demo, ["crates", "src", "pipelines"], False),
     "build": ("Building sppkit from nothing", build, ["Cargo.lock", "Cargo.toml"], True),
