@@ -88,7 +88,8 @@ def render(sppkit, scene, size, spp, frames, extra=()):
                    "--frames", frames, "--threads", str(THREADS), "--quiet", "--out", os.path.join(out, "frames"),
                    *extra]
         seconds, output = timed(command)
-    return seconds, paths_per_second(output), command
+    # The temporary folder is no part of the command a reader reruns.
+    return seconds, paths_per_second(output), [*command[:-1], "OUT"]
 
 
 def render_speed(scene, size, spp, repeats=3):
