@@ -50,11 +50,13 @@ pub struct SpecializeArgs {
     /// fine-tune.
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     steps: Option<u32>,
-    /// Ramp the learning rate up over the first epoch of fine-tuning, as the
-    /// study's training from scratch does, instead of the study's fine-tuning
-    /// at the peak rate from the first step (README, "Denoise your own scene").
+    /// With `fine-tune`: the study's fine-tuning, at the peak rate from the
+    /// first step. By default the rate ramps up over the first epoch, as the
+    /// study's training from scratch does, which fine-tuned the shipped base
+    /// better with both seeds measured (docs/DESIGN.md, "specialize
+    /// --ramp-up").
     #[arg(long)]
-    ramp_up: bool,
+    no_ramp_up: bool,
     /// A separate camera path to score on; by default the last frames of
     /// --frames are held out of training and scored.
     #[arg(long)]
@@ -249,7 +251,7 @@ impl Settings {
                 Method::RefineOidn => REFINEMENT_STEPS,
                 Method::FineTune => FINE_TUNING_STEPS,
             }),
-            ramp_up: args.ramp_up,
+            ramp_up: !args.no_ramp_up,
             method,
             base: args.base.clone(),
             seeds: Seeds::from_first(args.seed),
@@ -885,8 +887,9 @@ fn record_settings(layout: &Layout, settings: &Settings) -> Result<()> {
         if &recorded != settings {
             bail!(
                 "{}: this folder was specialised with other settings; use another --out, or delete it \
-                 to start over.\nSaved:\n{saved}\nGiven:\n{text}",
-                path.display()
+                 to start over. What differs:\n{}",
+                path.display(),
+                denoise::config::differences(&recorded, settings).join("\n")
             );
         }
         return Ok(());
@@ -915,7 +918,7 @@ fn training_config(settings: &Settings, layout: &Layout, base: &denoise::TrainCo
 }
 
 /// The study's fine-tuning of its "LHDR 4000 spp + 1 spp target" model:
-/// L_HDR, the peak rate from the first step (no ramp-up, unless --ramp-up)
+/// L_HDR, ramped up over the first epoch (the peak rate from the first step with --no-ramp-up)
 /// then its decay on the study's clock compressed to this run's epochs,
 /// noisy targets.
 fn fine_tuning_config(settings: &Settings, layout: &Layout, base: &denoise::TrainConfig) -> denoise::TrainConfig {

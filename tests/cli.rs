@@ -1375,10 +1375,12 @@ fn specialize_fine_tunes_on_noisy_copies_resumes_and_scores_without_a_reference(
     assert!(stderr(&repaired).contains("its files are not all there; running it again"), "{}", stderr(&repaired));
     assert!(lost.is_file(), "the lost frame is denoised again");
     // Other settings into the same folder are refused, naming the settings file.
-    assert_failure_mentioning(&run(&args("3")), "specialize.toml");
+    let other_steps = run(&args("3"));
+    assert_failure_mentioning(&other_steps, "specialize.toml");
+    assert_failure_mentioning(&other_steps, "steps: saved 2, given 3");
     let mut ramped = args("2");
-    ramped.push("--ramp-up".into());
-    assert_failure_mentioning(&run(&ramped), "ramp_up = true");
+    ramped.push("--no-ramp-up".into());
+    assert_failure_mentioning(&run(&ramped), "ramp_up: saved true, given false");
     assert!(checkpoint.exists());
     // A folder of the user's is never written into.
     let users = dir.path().join("users");

@@ -108,10 +108,11 @@ impl TrainConfig {
     }
 }
 
-/// The keys whose values differ between two configurations, one line each:
+/// The keys whose values differ between two configurations (training
+/// configurations, or any other that serialises to TOML), one line each:
 /// `key: saved VALUE, given VALUE` (dotted paths into tables; arrays of
 /// tables by index).
-pub fn differences(saved: &TrainConfig, given: &TrainConfig) -> Vec<String> {
+pub fn differences<T: serde::Serialize>(saved: &T, given: &T) -> Vec<String> {
     fn walk(path: &str, saved: Option<&toml::Value>, given: Option<&toml::Value>, out: &mut Vec<String>) {
         let show = |value: Option<&toml::Value>| value.map_or("absent".to_string(), |v| v.to_string());
         match (saved, given) {
@@ -131,7 +132,7 @@ pub fn differences(saved: &TrainConfig, given: &TrainConfig) -> Vec<String> {
             _ => {}
         }
     }
-    let value = |config: &TrainConfig| toml::Value::try_from(config).expect("a training configuration serialises");
+    let value = |config: &T| toml::Value::try_from(config).expect("a configuration serialises to TOML");
     let mut out = Vec::new();
     walk("", Some(&value(saved)), Some(&value(given)), &mut out);
     out
