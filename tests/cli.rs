@@ -1402,36 +1402,21 @@ fn specialize_fine_tunes_on_noisy_copies_resumes_and_scores_without_a_reference(
 #[test]
 fn specialize_gives_a_camera_that_does_not_move_frames_to_train_on() {
     let dir = tempfile::tempdir().unwrap();
+    let key = |frame: u64| {
+        format!("[[key]]\nframe = {frame}\nposition = [0.278, 0.273, -0.8]\nlook_at = [0.278, 0.273, 0.0]\n")
+    };
     let camera = dir.path().join("still.toml");
-    std::fs::write(
-        &camera,
-        "fov_y_deg = 39.3\n[[key]]\nframe = 0\nposition = [0.278, 0.273, -0.8]\nlook_at = [0.278, 0.273, 0.0]\n",
-    )
-    .unwrap();
-    let out = dir.path().join("specialized");
+    std::fs::write(&camera, format!("fov_y_deg = 39.3\n{}", key(0))).unwrap();
     let scene = repo().join("scenes/cornell-box");
-    let output = sppkit(
-        &[
-            "specialize",
-            "--scene",
-            scene.to_str().unwrap(),
-            "--camera",
-            camera.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--steps",
-            "1",
-            "--width",
-            "64",
-            "--height",
-            "64",
-            "--guides-spp",
-            "1",
-            "--method",
-            "fine-tune",
-        ],
-        &[],
-    );
+    let specialize = |camera: &Path, out: &Path, extra: &[&str]| {
+        let (scene, camera, out) = (scene.to_str().unwrap(), camera.to_str().unwrap(), out.to_str().unwrap());
+        let mut args = vec!["specialize", "--scene", scene, "--camera", camera, "--out", out];
+        args.extend_from_slice(extra);
+        sppkit(&args, &[])
+    };
+    let out = dir.path().join("specialized");
+    let small = ["--steps", "1", "--width", "64", "--height", "64", "--guides-spp", "1", "--method", "fine-tune"];
+    let output = specialize(&camera, &out, &small);
     // One step may or may not improve on the input; the command says which.
     if !output.status.success() {
         assert_failure_mentioning(&output, "no better than its noisy input");
@@ -1442,37 +1427,19 @@ fn specialize_gives_a_camera_that_does_not_move_frames_to_train_on() {
     assert_eq!(frames::list(&out.join("denoised")).unwrap().len(), 48);
     // A key at the last frame number a u32 holds is refused before anything runs.
     let far = dir.path().join("far.toml");
-    std::fs::write(
-        &far,
-        "fov_y_deg = 39.3\n[[key]]\nframe = 0\nposition = [0.278, 0.273, -0.8]\nlook_at = [0.278, 0.273, 0.0]\n\
-        [[key]]\nframe = 4294967295\nposition = [0.3, 0.28, -0.75]\nlook_at = [0.27, 0.26, 0.0]\n",
-    )
-    .unwrap();
+    std::fs::write(&far, format!("fov_y_deg = 39.3\n{}{}", key(0), key(u64::from(u32::MAX)))).unwrap();
     let far_out = dir.path().join("far");
-    let refused = sppkit(
-        &[
-            "specialize",
-            "--scene",
-            scene.to_str().unwrap(),
-            "--camera",
-            far.to_str().unwrap(),
-            "--out",
-            far_out.to_str().unwrap(),
-        ],
-        &[],
-    );
-    assert_failure_mentioning(&refused, "reach past frame 999999");
+    assert_failure_mentioning(&specialize(&far, &far_out, &[]), "reach past frame 999999");
     assert!(!far_out.exists(), "nothing was written");
     // So is a bad light, base model or device: the corrected command then runs in that folder.
-    let (scene_arg, out_arg) = (scene.to_str().unwrap(), far_out.to_str().unwrap());
     let missing = dir.path().join("missing.toml");
+    let missing = missing.to_str().unwrap();
     for (flag, value, says) in [
-        ("--environment", missing.to_str().unwrap(), "--environment"),
-        ("--base", missing.to_str().unwrap(), "no base model there"),
+        ("--environment", missing, "--environment"),
+        ("--base", missing, "no base model there"),
         ("--device", "abacus", "--device"),
     ] {
-        let refused = sppkit(&["specialize", "--scene", scene_arg, "--out", out_arg, flag, value], &[]);
-        assert_failure_mentioning(&refused, says);
+        assert_failure_mentioning(&specialize(&camera, &far_out, &[flag, value]), says);
         assert!(!far_out.exists(), "{flag}: nothing was written");
     }
 }
