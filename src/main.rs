@@ -578,6 +578,19 @@ fn check_recipes(makefile: &str) -> Result<()> {
 
 fn report(args: ReportArgs) -> Result<()> {
     let pipeline = pipeline::Pipeline::load(&args.pipeline)?;
+    let steps = pipeline.steps(&args.pipeline)?;
+    let missing: Vec<&str> =
+        steps.iter().filter(|step| step.name != "report" && !step.target.exists()).map(|s| s.name.as_str()).collect();
+    if !missing.is_empty() {
+        bail!(
+            "{}: the report reads every step's results, and {} of {} steps have none yet ({}); run the pipeline \
+             first (`make PROFILE=NAME`, or `sppkit pipeline slurm`)",
+            args.pipeline.display(),
+            missing.len(),
+            steps.len() - 1,
+            missing.join(", ")
+        );
+    }
     let written = pipeline_report::write(&pipeline, &args.out)?;
     eprintln!("report written to {}", written.display());
     Ok(())

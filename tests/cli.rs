@@ -1787,3 +1787,20 @@ fn export_writes_over_no_file_of_its_model_and_commands_name_the_folder_they_nee
     );
     assert_eq!(std::fs::read_to_string(&file).unwrap(), "mine");
 }
+
+/// `report` on a pipeline never run names the steps it still needs, not a
+/// file it could not read.
+#[test]
+fn a_report_of_a_pipeline_never_run_names_the_steps_not_done() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(repo().join("pipelines/demo.toml")).unwrap();
+    let pipeline = dir.path().join("demo.toml");
+    let out = dir.path().join("demo");
+    let relocated = text.replacen("out = \"out/demo\"", &format!("out = {:?}", out.to_str().unwrap()), 1);
+    assert_ne!(relocated, text, "the demo pipeline names its out folder");
+    std::fs::write(&pipeline, relocated).unwrap();
+    let report = dir.path().join("report");
+    let output = sppkit(&["report", "--pipeline", pipeline.to_str().unwrap(), "--out", report.to_str().unwrap()], &[]);
+    assert_failure_mentioning(&output, "have none yet (render ");
+    assert!(!report.exists(), "nothing was written");
+}
