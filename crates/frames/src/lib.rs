@@ -26,6 +26,17 @@ pub enum FrameError {
     Files(#[from] files::Error),
 }
 
+/// What the exr crate says of a file, in the words of someone who gave the
+/// wrong one: a file that is not OpenEXR at all is said so.
+fn exr_message(err: &exr::error::Error) -> String {
+    let message = err.to_string();
+    if message.contains("file identifier missing") {
+        "not an OpenEXR file (it does not begin with EXR's magic number)".into()
+    } else {
+        message
+    }
+}
+
 /// The pixels of one rendered frame; each buffer row-major, RGB or XYZ triples.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Frame {
@@ -149,7 +160,7 @@ fn write_channels(
     Image::from_layer(layer)
         .write()
         .to_file(staged.path())
-        .map_err(|err| FrameError::Exr { path: path.to_path_buf(), message: err.to_string() })?;
+        .map_err(|err| FrameError::Exr { path: path.to_path_buf(), message: exr_message(&err) })?;
     sort_header_attributes(staged.path()).map_err(|error| FrameError::Io { path: path.to_path_buf(), error })?;
     Ok(staged.commit()?)
 }
@@ -270,7 +281,7 @@ impl ExrChannels {
             .first_valid_layer()
             .all_attributes()
             .from_file(path)
-            .map_err(|err| FrameError::Exr { path: path.to_path_buf(), message: err.to_string() })?;
+            .map_err(|err| FrameError::Exr { path: path.to_path_buf(), message: exr_message(&err) })?;
         let layer = image.layer_data;
         let channels = layer
             .channel_data
@@ -308,7 +319,7 @@ impl ExrChannels {
 /// declare a 2^31 x 2^31 image (found by `bench/fuzz.sh`).
 fn check_declared_size(path: &Path) -> Result<(), FrameError> {
     let meta = exr::meta::MetaData::read_from_file(path, false)
-        .map_err(|err| FrameError::Exr { path: path.to_path_buf(), message: err.to_string() })?;
+        .map_err(|err| FrameError::Exr { path: path.to_path_buf(), message: exr_message(&err) })?;
     let available = files::available_memory_bytes().unwrap_or(u64::MAX);
     for header in meta.headers.iter() {
         let (width, height) = (header.layer_size.width() as u64, header.layer_size.height() as u64);
@@ -372,7 +383,7 @@ impl FrameInfo {
     /// Reads only the header of a frame file: what it records and the image size.
     pub fn read(path: &Path) -> Result<(Self, [usize; 2]), FrameError> {
         let exr_error = |message: String| FrameError::Exr { path: path.to_path_buf(), message };
-        let meta = exr::meta::MetaData::read_from_file(path, false).map_err(|err| exr_error(err.to_string()))?;
+        let meta = exr::meta::MetaData::read_from_file(path, false).map_err(|err| exr_error(exr_message(&err)))?;
         let header = meta.headers.first().ok_or_else(|| exr_error("no header".into()))?;
         let info = Self::from_attributes(&header.own_attributes.other).map_err(exr_error)?;
         Ok((info, [header.layer_size.width(), header.layer_size.height()]))
@@ -547,5 +558,8 @@ mod tests {
         std::fs::write(&path, b"nope").unwrap();
         let err = Frame::read(&path).unwrap_err();
         assert!(err.to_string().contains("frame_00000.exr"), "{err}");
+        assert!(err.to_string().contains("not an OpenEXR file"), "{err}");
+        let err = FrameInfo::read(&path).unwrap_err();
+        assert!(err.to_string().contains("not an OpenEXR file"), "{err}");
     }
 }
