@@ -322,6 +322,16 @@ impl Scene {
     /// they are would drop most samples as non-finite or reflect more light
     /// than arrives, and exit as if nothing were wrong.
     fn validate_materials(&mut self, geometry_path: &Path) -> Result<(), SceneError> {
+        // An OBJ's materials are written in its material libraries: the
+        // message names them, where a user fixes the value.
+        let libraries: Vec<String> = self
+            .files
+            .iter()
+            .filter(|file| file.extension().is_some_and(|extension| extension.eq_ignore_ascii_case("mtl")))
+            .map(|file| file.display().to_string())
+            .collect();
+        let defined_in =
+            if libraries.is_empty() { String::new() } else { format!(" (defined in {})", libraries.join(" or ")) };
         for material in &mut self.materials {
             let name = &material.name;
             let values = [material.base_color.to_array(), material.emission.to_array(), [material.opacity; 3]];
@@ -329,7 +339,7 @@ impl Scene {
                 return Err(SceneError::invalid(
                     geometry_path,
                     format!(
-                        "material `{name}` has a value that is not a finite number (base colour {:?}, emission {:?}, opacity {})",
+                        "material `{name}`{defined_in} has a value that is not a finite number (base colour {:?}, emission {:?}, opacity {})",
                         material.base_color.to_array(),
                         material.emission.to_array(),
                         material.opacity
@@ -342,7 +352,7 @@ impl Scene {
                 return Err(SceneError::invalid(
                     geometry_path,
                     format!(
-                        "material `{name}` has a value that is not a finite number (metallic {}, roughness {}, \
+                        "material `{name}`{defined_in} has a value that is not a finite number (metallic {}, roughness {}, \
                          specular f0 {:?}, specular weight {}, normal scale {scale})",
                         material.metallic,
                         material.roughness,
@@ -355,7 +365,7 @@ impl Scene {
                 return Err(SceneError::invalid(
                     geometry_path,
                     format!(
-                        "material `{name}` emits {:?}: emission must lie in [0, {MAX_EMISSION:e}]",
+                        "material `{name}`{defined_in} emits {:?}: emission must lie in [0, {MAX_EMISSION:e}]",
                         material.emission.to_array()
                     ),
                 ));
@@ -364,7 +374,7 @@ impl Scene {
             let opacity = material.opacity.clamp(0.0, 1.0);
             if base_color != material.base_color || opacity != material.opacity {
                 self.warnings.push(format!(
-                    "{}: material `{name}` has base colour {:?} and opacity {}; clamped to [0, 1]",
+                    "{}: material `{name}`{defined_in} has base colour {:?} and opacity {}; clamped to [0, 1]",
                     geometry_path.display(),
                     material.base_color.to_array(),
                     material.opacity

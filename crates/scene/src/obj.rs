@@ -292,7 +292,10 @@ mod tests {
             write(dir.path(), "quad.mtl", &format!("newmtl lamp\n{mtl}\n"));
             let err = crate::Scene::load(&obj).err().unwrap_or_else(|| panic!("{mtl:?} accepted")).to_string();
             assert!(
-                err.contains("quad.obj") && err.contains("material `lamp`") && err.contains(needle),
+                err.contains("quad.obj")
+                    && err.contains("material `lamp` (defined in ")
+                    && err.contains("quad.mtl)")
+                    && err.contains(needle),
                 "{mtl:?}: {err}"
             );
         }
