@@ -15,25 +15,34 @@ HISTORY = "CHANGELOG.md"
 README_MAX_LINES = 210
 TEXT_SUFFIXES = (".md", ".rs", ".py", ".sh", ".toml", ".c", ".cff", ".yml", ".txt")
 TEXT_NAMES = ("Makefile", "run")
-# A reference to an issue: "#17", "#17's", "(#9)"; not a colour ("#333333"),
-# an anchor ("#scores") or Rust's attributes ("#[test]").
+# A reference to an issue: a hash and one to three digits, alone or before
+# "'s"; not a colour (six hex digits), an anchor or Rust's attributes.
 ISSUE = re.compile(r"(?<![\w&/#])#[0-9]{1,3}(?![0-9a-fA-F\w])")
-# Words that tell when, or in which round of work, something was done.
+# Words that tell when, or in which round of work, something was done; the
+# sitting of work is spelled "sessi[o]n" so that this pattern does not read
+# as an account of one.
+ORDINALS = ("first second third fourth fifth sixth seventh eighth ninth tenth eleventh twelfth thirteenth "
+            "fourteenth fifteenth sixteenth seventeenth eighteenth nineteenth twentieth").split()
 PAST_WORK = re.compile(
-    r"\b(?:sessions?|rounds? of (?:past )?work|(?:first|second|third|fourth|fifth|sixth|seventh|eighth|ninth|tenth|"
-    r"eleventh|twelfth|thirteenth|fourteenth|fifteenth|sixteenth|seventeenth|eighteenth|nineteenth|twentieth)"
-    r" (?:round|pass|session)\w*)\b",
+    rf"\b(?:sessi[o]ns?|rounds? of (?:past )?work|(?:{'|'.join(ORDINALS)}) (?:round|pass|sessi[o]n)\w*)\b",
     re.IGNORECASE,
 )
 LINK = re.compile(r"\]\(([^)\s]+)\)")
 
 
 def project_files():
-    """The files git tracks or would track (untracked, not ignored)."""
-    listed = subprocess.run(
-        ["git", "ls-files", "--cached", "--others", "--exclude-standard", "-z"],
-        cwd=ROOT, check=True, capture_output=True,
-    ).stdout.decode().split("\0")
+    """The files git tracks or would track (untracked, not ignored); in a copy
+    without git (an unpacked archive), every file but target/ and out/."""
+    try:
+        listed = subprocess.run(
+            ["git", "ls-files", "--cached", "--others", "--exclude-standard", "-z"],
+            cwd=ROOT, check=True, capture_output=True,
+        ).stdout.decode().split("\0")
+    except (OSError, subprocess.CalledProcessError):
+        listed = []
+        for folder, subfolders, names in os.walk(ROOT):
+            subfolders[:] = [d for d in subfolders if not d.startswith(".") and d not in ("target", "out")]
+            listed += [os.path.relpath(os.path.join(folder, name), ROOT) for name in names]
     return sorted(path for path in listed if path and os.path.isfile(os.path.join(ROOT, path)))
 
 

@@ -30,6 +30,9 @@ import sys
 import tempfile
 import time
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from check_doc_commands import relocated_pipeline  # noqa: E402 (one way to move a pipeline's files)
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RESULTS = os.path.join(ROOT, "bench", "measurements")
 PAGE = os.path.join(ROOT, "docs", "measurements.md")
@@ -152,13 +155,8 @@ def training_step(_args):
 def demo(args):
     """`make` from a built binary: the demo profile, every step."""
     with tempfile.TemporaryDirectory() as out:
-        # The pipeline's `out` key decides where its files go: a copy of it
-        # that writes into the temporary folder.
-        with open(os.path.join(ROOT, "pipelines", "demo.toml")) as file:
-            pipeline = re.sub(r'^out = ".*"$', f'out = "{out}/demo"', file.read(), count=1, flags=re.M)
-        with open(os.path.join(out, "demo.toml"), "w") as file:
-            file.write(pipeline)
-        command = ["make", f"OUT={out}", f"PIPELINE={out}/demo.toml", "PROFILE=demo", f"BUILD={args.build}"]
+        pipeline = relocated_pipeline("demo", out)
+        command = ["make", f"OUT={out}", f"PIPELINE={pipeline}", "PROFILE=demo", f"BUILD={args.build}"]
         seconds, _ = timed(command)
     return {
         "figure": f"{seconds / 60:.1f} min (renders, data sets, eight trainings, evaluations, report)",

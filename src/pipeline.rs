@@ -601,8 +601,17 @@ pub(crate) fn scene_files(scene: &Path) -> Result<Vec<PathBuf>> {
     if scene.is_file() {
         return Ok(vec![scene.to_path_buf()]);
     }
+    let files = files_under(scene)?;
+    if files.is_empty() {
+        bail!("{}: the scene folder is empty", scene.display());
+    }
+    Ok(files)
+}
+
+/// Every file under `folder`, in its subfolders too, sorted.
+pub(crate) fn files_under(folder: &Path) -> Result<Vec<PathBuf>> {
     let mut files = Vec::new();
-    let mut folders = vec![scene.to_path_buf()];
+    let mut folders = vec![folder.to_path_buf()];
     while let Some(folder) = folders.pop() {
         for entry in std::fs::read_dir(&folder).with_context(|| format!("cannot list {}", folder.display()))? {
             let path = entry?.path();
@@ -614,9 +623,6 @@ pub(crate) fn scene_files(scene: &Path) -> Result<Vec<PathBuf>> {
         }
     }
     files.sort();
-    if files.is_empty() {
-        bail!("{}: the scene folder is empty", scene.display());
-    }
     Ok(files)
 }
 

@@ -75,9 +75,9 @@ pub struct SpecializeArgs {
     guides_spp: u32,
     /// Render width and height, at least 64 (the training crops' side; the
     /// base model was trained at 128x128).
-    #[arg(long, default_value_t = 128, value_parser = clap::value_parser!(u32).range(64..))]
+    #[arg(long, default_value_t = 128, value_parser = clap::value_parser!(u32).range(CROP as i64..))]
     width: u32,
-    #[arg(long, default_value_t = 128, value_parser = clap::value_parser!(u32).range(64..))]
+    #[arg(long, default_value_t = 128, value_parser = clap::value_parser!(u32).range(CROP as i64..))]
     height: u32,
     /// How the sequence is denoised: `refine-oidn` trains a network that
     /// refines Intel Open Image Denoise's output of each frame; `fine-tune`
@@ -281,9 +281,6 @@ impl Settings {
                 self.validation_frames
             );
         }
-        if (self.width.min(self.height) as usize) < CROP {
-            bail!("--width and --height must be at least {CROP}, the side of the training crops");
-        }
         Ok(())
     }
 
@@ -470,21 +467,12 @@ fn mark_complete(dir: &Path) -> Result<()> {
 
 /// The files under `dir` (but its `complete` mark), by path relative to it, with their sizes.
 fn folder_files(dir: &Path) -> Result<Vec<(String, u64)>> {
+    let mark = complete(dir);
     let mut found = Vec::new();
-    let mut folders = vec![dir.to_path_buf()];
-    while let Some(folder) = folders.pop() {
-        for entry in std::fs::read_dir(&folder).with_context(|| format!("cannot read {}", folder.display()))? {
-            let entry = entry.with_context(|| format!("cannot read {}", folder.display()))?;
-            let (path, kind) = (entry.path(), entry.file_type()?);
-            if kind.is_dir() {
-                folders.push(path);
-            } else if path != complete(dir) {
-                let name = path.strip_prefix(dir).unwrap_or(&path).to_string_lossy().into_owned();
-                found.push((name, entry.metadata()?.len()));
-            }
-        }
+    for path in crate::pipeline::files_under(dir)?.into_iter().filter(|path| *path != mark) {
+        let size = path.metadata().with_context(|| format!("cannot read {}", path.display()))?.len();
+        found.push((path.strip_prefix(dir).unwrap_or(&path).to_string_lossy().into_owned(), size));
     }
-    found.sort();
     Ok(found)
 }
 

@@ -1656,45 +1656,26 @@ fn denoised_frames_replace_nothing_they_did_not_make_and_are_never_negative() {
     let target = courtyard_dataset(dir.path(), "target", (1, 4), "0..2", None, None);
     let model = repo().join("models/base");
     let (model, input_str, target_str) = (model.to_str().unwrap(), input.to_str().unwrap(), target.to_str().unwrap());
+    let denoise_into =
+        |out: &Path| sppkit(&["denoise", "--model", model, "--input", input_str, "--out", out.to_str().unwrap()], &[]);
     let render_frames = dir.path().join("input-frames");
     let rendered = std::fs::read(render_frames.join("frame_00000.exr")).unwrap();
-    let into_render =
-        sppkit(&["denoise", "--model", model, "--input", input_str, "--out", render_frames.to_str().unwrap()], &[]);
-    assert_failure_mentioning(&into_render, "was not written by `sppkit denoise`");
+    assert_failure_mentioning(&denoise_into(&render_frames), "was not written by `sppkit denoise`");
     let scores = dir.path().join("scores.json");
-    let frames_out = sppkit(
-        &[
-            "eval",
-            "--model",
-            model,
-            "--input",
-            input_str,
-            "--target",
-            target_str,
-            "--out",
-            scores.to_str().unwrap(),
-            "--frames-out",
-            render_frames.to_str().unwrap(),
-        ],
-        &[],
-    );
-    assert_failure_mentioning(&frames_out, "was not written by `sppkit denoise`");
+    let (scores, frames_out) = (scores.to_str().unwrap(), render_frames.to_str().unwrap());
+    let eval_args = ["eval", "--model", model, "--input", input_str, "--target", target_str, "--out", scores];
+    let evaluated = sppkit(&[&eval_args[..], &["--frames-out", frames_out]].concat(), &[]);
+    assert_failure_mentioning(&evaluated, "was not written by `sppkit denoise`");
     assert_eq!(std::fs::read(render_frames.join("frame_00000.exr")).unwrap(), rendered, "the render's frame is kept");
     let users = dir.path().join("users");
     std::fs::create_dir(&users).unwrap();
     std::fs::write(users.join("frame_00000.exr"), "mine").unwrap();
-    assert_failure_mentioning(
-        &sppkit(&["denoise", "--model", model, "--input", input_str, "--out", users.to_str().unwrap()], &[]),
-        "was not written by `sppkit denoise`",
-    );
+    assert_failure_mentioning(&denoise_into(&users), "was not written by `sppkit denoise`");
     assert_eq!(std::fs::read_to_string(users.join("frame_00000.exr")).unwrap(), "mine");
     // Its own folder it may write again.
     let denoised = dir.path().join("denoised");
     for _ in 0..2 {
-        assert_success(&sppkit(
-            &["denoise", "--model", model, "--input", input_str, "--out", denoised.to_str().unwrap()],
-            &[],
-        ));
+        assert_success(&denoise_into(&denoised));
     }
     for (_, frame) in frames::list(&denoised).unwrap() {
         let exr = frames::ExrChannels::read(&frame).unwrap();
