@@ -63,7 +63,9 @@ install: $(SPPKIT)
 docs-check:
 	$(PYTHON) bench/check_docs.py
 
-# The Rust tests, then the renderer against Mitsuba 3 on the Cornell box (as it
+# The formatting and lint checks; the tests that kill a command mid-write,
+# in the build with fault injection (no other build has it, and the normal
+# test run after it relinks the binary without); the Rust tests, then the renderer against Mitsuba 3 on the Cornell box (as it
 # is, and with blocks of GGX metal at alpha 0.1 and 0.5), and the
 # metrics against scikit-image on rendered frames, the glTF loader against
 # trimesh's OBJ of the same scene (these skip with a message where the Python
@@ -74,6 +76,9 @@ docs-check:
 test: docs-check
 	$(PYTHON) bench/check_local_imports.py
 	$(PYTHON) -m doctest bench/paths_per_second.py
+	$(CARGO) fmt --all --check
+	$(CARGO) clippy --workspace --all-targets --release --locked -- -D warnings
+	$(CARGO) test --release --locked --features fault-injection --test cli -- killed_at_any_step
 	$(CARGO) test --workspace --release --locked
 	$(PYTHON) bench/crosscheck_mitsuba.py scenes/cornell-box --size 64 --spp 1024 --variant scalar_rgb \
 		--sppkit $(TARGET_DIR)/release/sppkit --max-error 0.005 --skip-without-mitsuba

@@ -22,6 +22,8 @@ except ImportError:  # reported in main(), where --skip-without-* decides
     np = None
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from skips import skip  # noqa: E402
 
 
 def run(*args):
@@ -42,7 +44,7 @@ def main():
         from skimage.metrics import structural_similarity
     except ImportError as err:
         if args.skip_without_skimage:
-            print(f"skipping the scikit-image comparison: {err} (pip install -r bench/requirements.txt)")
+            skip(f"the scikit-image comparison: {err} (pip install -r bench/requirements.txt)")
             return
         raise
 

@@ -29,6 +29,7 @@ import tempfile
 sys.path.insert(0, os.path.dirname(__file__))
 from crosscheck_mitsuba import compare, read_rgb, render_sppkit  # noqa: E402
 from mitsuba_scene import import_mitsuba  # noqa: E402
+from skips import SHARED_SCENES, skip  # noqa: E402
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCENE = os.path.join(REPO, "..", "shared", "scenes-ext", "cornell-box-gltf-nvidia", "cornellBox.gltf")
@@ -127,7 +128,8 @@ def main():
             raise ImportError(f"{args.scene} is absent (../shared is not here)")
     except ImportError as err:
         if args.skip_if_missing:
-            print(f"skipping the glTF/OBJ Cornell box comparison: {err}")
+            skip(f"the glTF/OBJ Cornell box comparison: {err}",
+                 lack=SHARED_SCENES if not os.path.exists(args.scene) else None)
             return
         raise
     with tempfile.TemporaryDirectory() as work:

@@ -31,6 +31,7 @@ except ImportError:  # reported in main(), where --skip-without-* decides
 
 sys.path.insert(0, os.path.dirname(__file__))
 from mitsuba_scene import import_mitsuba, scene_dict  # noqa: E402
+from skips import skip  # noqa: E402
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -107,7 +108,7 @@ def main():
         mi = import_mitsuba(args.variant)
     except ImportError as err:
         if args.skip_without_mitsuba:
-            print(f"skipping the Mitsuba cross-check: {err} (pip install -r bench/requirements.txt)")
+            skip(f"the Mitsuba cross-check: {err} (pip install -r bench/requirements.txt)")
             return
         raise
     with tempfile.TemporaryDirectory() as work:

@@ -39,13 +39,7 @@ fn assert_failure_mentioning(output: &Output, needle: &str) {
     assert!(!message.contains("panicked"), "sppkit panicked: {message}");
 }
 
-/// Says that a check cannot run here; where `SPPKIT_NO_SKIPS` is set (CI,
-/// which installs everything the checks need), fails instead.
-#[track_caller]
-fn skip(reason: &str) {
-    assert!(std::env::var_os("SPPKIT_NO_SKIPS").is_none(), "a check that must run in CI did not: {reason}");
-    eprintln!("skipped: {reason}");
-}
+use testing::skip;
 
 /// Renders frames of `scene` into `out` with small settings.
 fn render(scene: &Path, out: &Path, spp: u32, seed: u64, frames: &str, extra: &[&str]) -> Output {
@@ -313,7 +307,10 @@ fn shared_scene(name: &str) -> Option<PathBuf> {
     if path.is_dir() {
         Some(path)
     } else {
-        eprintln!("skipping: {} is absent (../shared is not checked out here)", path.display());
+        testing::skip_lacking(
+            testing::SHARED_SCENES,
+            &format!("{} is absent (../shared is not checked out here)", path.display()),
+        );
         None
     }
 }
@@ -904,6 +901,8 @@ fn dataset_build_never_replaces_a_folder_it_did_not_make() {
     assert_success(&build(&data));
 }
 
+/// Needs the `fault-injection` build (`make test` runs it).
+#[cfg(feature = "fault-injection")]
 #[test]
 fn a_data_set_replacement_killed_at_any_step_leaves_the_old_or_the_new_one() {
     let dir = tempfile::tempdir().unwrap();
@@ -1107,6 +1106,8 @@ fn configurations_and_manifests_that_are_devices_are_refused_without_reading_the
     );
 }
 
+/// Needs the `fault-injection` build (`make test` runs it).
+#[cfg(feature = "fault-injection")]
 #[test]
 fn a_training_killed_at_any_step_resumes_to_the_same_weights() {
     let dir = tempfile::tempdir().unwrap();

@@ -98,7 +98,7 @@ fn comparable(path: &Path, bytes: Vec<u8>, out: &Path) -> Vec<u8> {
 #[test]
 fn the_demo_pipeline_on_slurm_cancelled_midway_and_resubmitted_makes_what_make_makes() {
     if !slurm_answers() {
-        eprintln!("skipped: no Slurm answers (`sinfo`); bench/slurm-local.sh starts one, as .ci/run does");
+        testing::skip("no Slurm answers (`sinfo`); bench/slurm-local.sh starts one, as .ci/run does");
         return;
     }
     let dir = tempfile::tempdir().unwrap();

@@ -55,18 +55,11 @@ fn build_throughput(work: &Path) {
         frames: 0..100,
         out_dir: frames.clone(),
         existing: ExistingFrames::Keep,
-        show_progress: false,
     };
-    render::render_sequence(&job).unwrap();
-    let options = BuildOptions {
-        demodulation_epsilon: 0.01,
-        allow_nonfinite: false,
-        show_progress: false,
-        frame_range: None,
-        guides: None,
-    };
+    render::render_sequence(&job, &progress::Silent).unwrap();
+    let options = BuildOptions { demodulation_epsilon: 0.01, allow_nonfinite: false, frame_range: None, guides: None };
     let start = Instant::now();
-    let report = dataset::build(&frames, &work.join("built"), &options).unwrap();
+    let report = dataset::build(&frames, &work.join("built"), &options, &progress::Silent).unwrap();
     let seconds = start.elapsed().as_secs_f64();
     println!(
         "build: 100 frames 256x256 -> {:.1} MB of npy in {seconds:.2} s: {:.0} MB/s ({:.1} frames/s)",

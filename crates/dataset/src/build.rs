@@ -12,7 +12,6 @@ pub struct BuildOptions {
     pub demodulation_epsilon: f32,
     /// Pack frames with NaN or infinite values instead of refusing them.
     pub allow_nonfinite: bool,
-    pub show_progress: bool,
     /// Pack only these frame numbers (all of them must be present); by
     /// default every frame in the folder.
     pub frame_range: Option<std::ops::Range<u32>>,
@@ -40,8 +39,13 @@ const EXAMPLES: usize = 5;
 /// The frames must be contiguous, of one resolution, and made with one scene,
 /// camera, spp, seed and bounce count. The data set is written to a temporary
 /// folder beside `out` and renamed when complete; an existing `out` is
-/// replaced only then.
-pub fn build(frames_dir: &Path, out: &Path, options: &BuildOptions) -> Result<BuildReport, DatasetError> {
+/// replaced only then. `progress` follows the frames packed.
+pub fn build(
+    frames_dir: &Path,
+    out: &Path,
+    options: &BuildOptions,
+    progress: &dyn progress::Progress,
+) -> Result<BuildReport, DatasetError> {
     if !(options.demodulation_epsilon > 0.0 && options.demodulation_epsilon.is_finite()) {
         return Err(DatasetError::invalid(
             out,
@@ -80,7 +84,7 @@ pub fn build(frames_dir: &Path, out: &Path, options: &BuildOptions) -> Result<Bu
     }
 
     let staged = files::StagedFolder::new(out)?;
-    let mut report = pack(&files, &first_info, width, height, frames_dir, staged.path(), options)?;
+    let mut report = pack(&files, &first_info, width, height, frames_dir, staged.path(), options, progress)?;
     // Frames with the same headers are the same renders (rendering is
     // deterministic), so a data set whose manifest would not change is left as
     // it is, files and modification times: make then sees nothing new
@@ -102,6 +106,7 @@ fn pack(
     frames_dir: &Path,
     folder: &Path,
     options: &BuildOptions,
+    progress: &dyn progress::Progress,
 ) -> Result<BuildReport, DatasetError> {
     let shape = [files.len() as u64, height as u64, width as u64, 3];
     let mut guides = None;
@@ -110,11 +115,7 @@ fn pack(
     let mut normal = ArrayWriter::create(&folder.join("normal.npy"), shape)?;
     let mut nonfinite_values = 0u64;
     let mut nonfinite_examples = Vec::new();
-    let progress = if options.show_progress {
-        indicatif::ProgressBar::new(files.len() as u64)
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
+    let packed = progress::Counter::start(progress, files.len() as u64, "frames");
     for (number, path) in files {
         let (mut frame, info) = Frame::read(path)?;
         check_same_origin(path, first, &info, (width, height), (frame.width, frame.height))?;
@@ -156,9 +157,9 @@ fn pack(
         color.write_frame(frame.color.as_flattened())?;
         albedo.write_frame(frame.albedo.as_flattened())?;
         normal.write_frame(frame.normal.as_flattened())?;
-        progress.inc(1);
+        packed.advance();
     }
-    progress.finish_and_clear();
+    drop(packed);
     color.finish()?;
     albedo.finish()?;
     normal.finish()?;

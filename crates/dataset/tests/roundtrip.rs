@@ -32,19 +32,12 @@ fn render_frames(out: &Path, width: u32, height: u32, seed: u64, count: u32) {
         frames: 3..3 + count,
         out_dir: out.to_path_buf(),
         existing: ExistingFrames::Replace,
-        show_progress: false,
     };
-    render::render_sequence(&job).unwrap();
+    render::render_sequence(&job, &progress::Silent).unwrap();
 }
 
 fn options() -> BuildOptions {
-    BuildOptions {
-        demodulation_epsilon: 0.01,
-        allow_nonfinite: false,
-        show_progress: false,
-        frame_range: None,
-        guides: None,
-    }
+    BuildOptions { demodulation_epsilon: 0.01, allow_nonfinite: false, frame_range: None, guides: None }
 }
 
 fn bits(values: &[f32]) -> Vec<u32> {
@@ -56,7 +49,7 @@ fn packed_frames_read_back_bit_for_bit_whole_and_cropped() {
     let dir = tempfile::tempdir().unwrap();
     let (frames, out) = (dir.path().join("frames"), dir.path().join("ds"));
     render_frames(&frames, 20, 12, 7, 4);
-    let report = dataset::build(&frames, &out, &options()).unwrap();
+    let report = dataset::build(&frames, &out, &options(), &progress::Silent).unwrap();
     assert_eq!(report.manifest.frames, 3..7);
     assert_eq!((report.manifest.spp, report.manifest.seed), (2, 7));
     assert!(!dir.path().join("ds.partial").exists());
@@ -101,13 +94,13 @@ fn packed_frames_read_back_bit_for_bit_whole_and_cropped() {
 fn numpy_reads_the_arrays_with_their_shape_and_values() {
     let python = Command::new("python3").args(["-c", "import numpy"]).status();
     if !matches!(python, Ok(status) if status.success()) {
-        eprintln!("skipping: python3 with numpy is not installed (pip install numpy)");
+        testing::skip("python3 with numpy is not installed (pip install numpy)");
         return;
     }
     let dir = tempfile::tempdir().unwrap();
     let (frames, out) = (dir.path().join("frames"), dir.path().join("ds"));
     render_frames(&frames, 9, 5, 1, 2);
-    dataset::build(&frames, &out, &options()).unwrap();
+    dataset::build(&frames, &out, &options(), &progress::Silent).unwrap();
     let script = "import json, sys, numpy as np\n\
                   result = {}\n\
                   for name in ('color', 'albedo', 'normal'):\n\
@@ -134,11 +127,11 @@ fn frame_folders_with_gaps_mixed_sizes_or_settings_are_refused_and_nothing_is_le
     let (frames, out) = (dir.path().join("frames"), dir.path().join("ds"));
     render_frames(&frames, 8, 6, 1, 3);
     // An existing data set survives a failed rebuild.
-    dataset::build(&frames, &out, &options()).unwrap();
+    dataset::build(&frames, &out, &options(), &progress::Silent).unwrap();
     let manifest_before = std::fs::read(out.join("manifest.json")).unwrap();
 
     std::fs::remove_file(frames.join("frame_00004.exr")).unwrap();
-    let err = dataset::build(&frames, &out, &options()).unwrap_err().to_string();
+    let err = dataset::build(&frames, &out, &options(), &progress::Silent).unwrap_err().to_string();
     assert!(err.contains("frame_00005.exr") && err.contains("frame 4 is missing"), "{err}");
     assert_eq!(std::fs::read(out.join("manifest.json")).unwrap(), manifest_before);
 
@@ -147,7 +140,7 @@ fn frame_folders_with_gaps_mixed_sizes_or_settings_are_refused_and_nothing_is_le
     let other = dir.path().join("other");
     render_frames(&other, 10, 6, 1, 2);
     std::fs::copy(other.join("frame_00004.exr"), mixed.join("frame_00004.exr")).unwrap();
-    let err = dataset::build(&mixed, &dir.path().join("ds2"), &options()).unwrap_err().to_string();
+    let err = dataset::build(&mixed, &dir.path().join("ds2"), &options(), &progress::Silent).unwrap_err().to_string();
     assert!(err.contains("frame_00004.exr") && err.contains("resolution 10x6 vs 8x6"), "{err}");
 
     let seeds = dir.path().join("seeds");
@@ -155,12 +148,12 @@ fn frame_folders_with_gaps_mixed_sizes_or_settings_are_refused_and_nothing_is_le
     let reseeded = dir.path().join("reseeded");
     render_frames(&reseeded, 8, 6, 2, 2);
     std::fs::copy(reseeded.join("frame_00004.exr"), seeds.join("frame_00004.exr")).unwrap();
-    let err = dataset::build(&seeds, &dir.path().join("ds3"), &options()).unwrap_err().to_string();
+    let err = dataset::build(&seeds, &dir.path().join("ds3"), &options(), &progress::Silent).unwrap_err().to_string();
     assert!(err.contains("seed 2 vs 1"), "{err}");
     for name in ["ds2", "ds2.partial", "ds3", "ds3.partial"] {
         assert!(!dir.path().join(name).exists(), "{name} was left behind");
     }
-    let err = dataset::build(&dir.path().join("nowhere"), &out, &options()).unwrap_err().to_string();
+    let err = dataset::build(&dir.path().join("nowhere"), &out, &options(), &progress::Silent).unwrap_err().to_string();
     assert!(err.contains("nowhere"), "{err}");
 }
 
@@ -174,10 +167,11 @@ fn non_finite_colour_is_refused_with_its_position_unless_allowed() {
     frame.color[2 * 8 + 5][1] = f32::NAN;
     frame.color[3 * 8][0] = f32::INFINITY;
     frame.write(&path, &info).unwrap();
-    let err = dataset::build(&frames, &out, &options()).unwrap_err().to_string();
+    let err = dataset::build(&frames, &out, &options(), &progress::Silent).unwrap_err().to_string();
     assert!(err.contains("2 NaN or infinite") && err.contains("frame 4 pixel (5, 2) channel 1"), "{err}");
     assert!(!out.exists());
-    let report = dataset::build(&frames, &out, &BuildOptions { allow_nonfinite: true, ..options() }).unwrap();
+    let report =
+        dataset::build(&frames, &out, &BuildOptions { allow_nonfinite: true, ..options() }, &progress::Silent).unwrap();
     assert_eq!(report.manifest.nonfinite_values, 2);
     let stats = dataset::stats::color_statistics(&Dataset::open(&out).unwrap());
     assert_eq!(stats.nonfinite, 2);
@@ -189,7 +183,7 @@ fn damaged_arrays_and_manifests_are_errors_naming_the_file() {
     let dir = tempfile::tempdir().unwrap();
     let (frames, out) = (dir.path().join("frames"), dir.path().join("ds"));
     render_frames(&frames, 8, 6, 1, 2);
-    dataset::build(&frames, &out, &options()).unwrap();
+    dataset::build(&frames, &out, &options(), &progress::Silent).unwrap();
 
     let albedo = out.join("albedo.npy");
     let bytes = std::fs::read(&albedo).unwrap();
@@ -226,7 +220,7 @@ fn pairs_must_show_the_same_frames_and_noisy_pairs_need_independent_seeds() {
         let frames = dir.path().join(format!("{name}-frames"));
         render_frames(&frames, width, 6, seed, 2);
         let out = dir.path().join(name);
-        dataset::build(&frames, &out, &options()).unwrap();
+        dataset::build(&frames, &out, &options(), &progress::Silent).unwrap();
         out
     };
     let (a, b, same_seed, wide) = (build("a", 8, 1), build("b", 8, 2), build("c", 8, 1), build("d", 10, 2));
@@ -244,18 +238,18 @@ fn rebuilding_from_the_same_frames_leaves_the_data_set_untouched() {
     let dir = tempfile::tempdir().unwrap();
     let (frames, out) = (dir.path().join("frames"), dir.path().join("data"));
     render_frames(&frames, 8, 8, 1, 2);
-    let first = dataset::build(&frames, &out, &options()).unwrap();
+    let first = dataset::build(&frames, &out, &options(), &progress::Silent).unwrap();
     assert!(!first.unchanged);
     let manifest = out.join("manifest.json");
     let written = std::fs::metadata(&manifest).unwrap().modified().unwrap();
     std::thread::sleep(std::time::Duration::from_millis(20));
-    let again = dataset::build(&frames, &out, &options()).unwrap();
+    let again = dataset::build(&frames, &out, &options(), &progress::Silent).unwrap();
     assert!(again.unchanged);
     assert_eq!(std::fs::metadata(&manifest).unwrap().modified().unwrap(), written);
     assert!(!dir.path().join("data.partial").exists());
     // Other frames (another seed) do replace it.
     render_frames(&frames, 8, 8, 2, 2);
-    let other = dataset::build(&frames, &out, &options()).unwrap();
+    let other = dataset::build(&frames, &out, &options(), &progress::Silent).unwrap();
     assert!(!other.unchanged);
     assert_eq!(dataset::Dataset::open(&out).unwrap().manifest.seed, 2);
 }

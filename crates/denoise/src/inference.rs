@@ -215,13 +215,13 @@ pub fn denoise_dataset(
     input: &Path,
     out: &Path,
     device: &Device,
-    progress: &indicatif::ProgressBar,
+    progress: &dyn progress::Progress,
 ) -> Result<usize, DenoiseError> {
     let data = Dataset::open(input)?;
     let mut outputs = DenoisedFrames::new(model, &data, device)?;
     let folder = OutputFolder::create(out)?;
     let count = data.manifest.frame_count();
-    progress.set_length(count as u64);
+    let denoised = progress::Counter::start(progress, count as u64, "frames");
     while let Some(frame) = outputs.next_frame() {
         let (number, image) = frame?;
         if let Some(bad) = image.rgb.iter().flatten().find(|v| !v.is_finite()) {
@@ -231,7 +231,7 @@ pub fn denoise_dataset(
             });
         }
         folder.write(number, &image)?;
-        progress.inc(1);
+        denoised.advance();
     }
     Ok(count)
 }
@@ -246,15 +246,15 @@ pub fn evaluate_model(
     scoring: eval::Scoring,
     frames_out: Option<&Path>,
     device: &Device,
-    progress: &indicatif::ProgressBar,
+    progress: &dyn progress::Progress,
 ) -> Result<eval::Scored, DenoiseError> {
     let mut outputs = DenoisedFrames::new(model, &pair.input, device)?;
     let folder = frames_out.map(OutputFolder::create).transpose()?;
     let count = pair.input.manifest.frame_count();
-    progress.set_length(count as u64);
+    let scored_frames = progress::Counter::start(progress, count as u64, "frames");
     let scored = format!("model {} (epoch {})", model.dir.display(), model.epoch);
     eval::evaluate_outputs(pair, count, scoring, &scored, &model.dir, |_| -> Result<Image, DenoiseError> {
-        progress.inc(1);
+        scored_frames.advance();
         let (number, image) = outputs.next_frame().expect("one output per frame asked for")?;
         if let Some(folder) = &folder {
             folder.write(number, &image)?;

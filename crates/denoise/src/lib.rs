@@ -24,7 +24,7 @@ pub use inference::{SequenceDenoiser, TrainedModel, denoise_dataset, evaluate_mo
 pub use loss::Loss;
 pub use model::{Denoiser, Features, NetworkConfig, OutputInit, Precision};
 pub use model_dir::ModelDir;
-pub use training::train;
+pub use training::{TrainSummary, train};
 
 #[derive(Debug, thiserror::Error)]
 pub enum DenoiseError {
@@ -110,18 +110,21 @@ fn auto_device() -> (&'static str, Device) {
         .unwrap_or(("cpu", Device::flex()))
 }
 
-/// The device, if a first operation on it runs: burn's GPU backends panic
-/// where no adapter or driver is found. The panic is kept off the terminal.
+/// The name of the thread on which `auto` tries each GPU backend. burn's GPU
+/// backends panic where no adapter or driver is found; the probe's thread
+/// ends there and the next backend is tried. A program that keeps such
+/// panics off its terminal recognises them by this name (the command line's
+/// panic hook does), so that this crate never touches the process's hook.
+pub const DEVICE_PROBE_THREAD: &str = "sppkit-device-probe";
+
+/// The device, if a first operation on it runs.
 fn device_that_runs(make: MakeDevice) -> Option<Device> {
-    let hook = std::panic::take_hook();
-    std::panic::set_hook(Box::new(|_| {}));
-    let device = std::panic::catch_unwind(|| {
+    let probe = std::thread::Builder::new().name(DEVICE_PROBE_THREAD.into()).spawn(move || {
         let device = make();
         let probe = burn::tensor::Tensor::<1>::from_data([1.0f32, 2.0], &device);
         (probe.sum().into_scalar::<f32>() == 3.0).then_some(device)
     });
-    std::panic::set_hook(hook);
-    device.ok().flatten()
+    probe.ok()?.join().ok().flatten()
 }
 
 #[cfg(test)]
@@ -135,5 +138,13 @@ mod tests {
         }
         let message = super::device("tpu").unwrap_err();
         assert!(message.contains("auto, cpu"), "{message}");
+    }
+
+    /// A backend that panics where it finds no device is passed over, and the
+    /// panic stays on the probe's thread.
+    #[test]
+    fn a_backend_that_panics_is_passed_over() {
+        assert!(super::device_that_runs(|| panic!("no adapter found")).is_none());
+        assert!(super::device_that_runs(super::Device::flex).is_some());
     }
 }

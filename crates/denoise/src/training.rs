@@ -79,7 +79,7 @@ pub fn train(
     config: &TrainConfig,
     out: &Path,
     device: &Device,
-    progress: &indicatif::ProgressBar,
+    progress: &dyn progress::Progress,
     mut on_epoch: impl FnMut(&EpochRecord) -> ControlFlow<()>,
 ) -> Result<TrainSummary, DenoiseError> {
     config.validate().map_err(|message| DenoiseError::Invalid { path: out.to_path_buf(), message })?;
@@ -146,9 +146,8 @@ pub fn train(
             epoch_seed(config.seed, epoch),
         )?;
         let mut batches = Prefetcher::spawn(stream, config.batches_per_epoch as usize);
-        progress.set_length(u64::from(config.batches_per_epoch));
-        progress.set_position(0);
-        progress.set_message(format!("epoch {}/{}", epoch + 1, config.epochs));
+        progress.start(u64::from(config.batches_per_epoch), "batches");
+        progress.status(&format!("epoch {}/{}", epoch + 1, config.epochs));
         let mut loss_sum = 0.0;
         let mut hidden: Option<Hidden> = None;
         let mut step = 0u32;
@@ -170,7 +169,7 @@ pub fn train(
             let progress_in_epochs = f64::from(epoch) + f64::from(step) / f64::from(config.batches_per_epoch);
             network = optimizer.step(config.schedule.learning_rate(progress_in_epochs), network, gradients);
             step += 1;
-            progress.inc(1);
+            progress.set_position(u64::from(step));
         }
         drop(batches);
         let validation_scores = match &validation {
@@ -191,6 +190,7 @@ pub fn train(
             break;
         }
     }
+    progress.finish();
     Ok(TrainSummary { resumed_from, epochs })
 }
 

@@ -50,8 +50,8 @@ fn config(dir: &Path, loss: Loss, epochs: u32) -> TrainConfig {
     }
 }
 
-fn quiet() -> indicatif::ProgressBar {
-    indicatif::ProgressBar::hidden()
+fn quiet() -> progress::Silent {
+    progress::Silent
 }
 
 #[test]
@@ -268,7 +268,7 @@ fn a_damaged_checkpoint_is_refused_by_name() {
 #[test]
 fn a_batch_larger_than_the_machines_memory_is_refused_with_the_figure() {
     if !cfg!(target_os = "linux") {
-        eprintln!("skipped: the available memory is read from Linux's /proc/meminfo");
+        testing::skip("the available memory is read from Linux's /proc/meminfo");
         return;
     }
     let dir = tempfile::tempdir().unwrap();

@@ -10,13 +10,16 @@
 //! from on the next start. Output folders are locked so that two processes
 //! never write into one.
 //!
-//! For tests, `SPPKIT_ABORT_BEFORE_STEP=N` aborts the process (no destructors
-//! run, as under kill -9) just before its Nth filesystem step here.
+//! Built with the `fault-injection` feature (the kill tests do; no release
+//! build does), `SPPKIT_ABORT_BEFORE_STEP=N` aborts the process (no
+//! destructors run, as under kill -9) just before its Nth filesystem step here.
 
 use std::fs::{File, OpenOptions};
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
+#[cfg(feature = "fault-injection")]
 use std::sync::OnceLock;
+#[cfg(feature = "fault-injection")]
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 mod reading;
@@ -24,7 +27,9 @@ pub use reading::{
     GIB, MAX_TEXT_BYTES, available_memory_bytes, check_regular_file, read, read_prefix, read_text, read_text_if_exists,
 };
 
-/// An environment variable that makes the process abort before its Nth step.
+/// An environment variable that makes the process abort before its Nth step,
+/// in builds with the `fault-injection` feature.
+#[cfg(feature = "fault-injection")]
 pub const ABORT_BEFORE_STEP: &str = "SPPKIT_ABORT_BEFORE_STEP";
 
 #[derive(Debug, thiserror::Error)]
@@ -399,21 +404,28 @@ fn sync_tree(folder: &Path) -> Result<(), Error> {
     sync_file(folder)
 }
 
+#[cfg(feature = "fault-injection")]
 fn abort_before_step() -> Option<usize> {
     static STEP: OnceLock<Option<usize>> = OnceLock::new();
     *STEP.get_or_init(|| std::env::var(ABORT_BEFORE_STEP).ok()?.parse().ok())
 }
 
-/// Counts a filesystem step, and aborts before it where the test hook asks.
+/// Marks a filesystem step: traced in this crate's tests, counted and
+/// aborted before where fault injection asks.
 fn step(name: &str, path: &Path) {
-    static STEPS: AtomicUsize = AtomicUsize::new(0);
-    let number = STEPS.fetch_add(1, Ordering::Relaxed) + 1;
     #[cfg(test)]
     TRACE.with(|trace| trace.borrow_mut().push(format!("{name} {}", path.file_name().unwrap_or_default().display())));
-    if abort_before_step() == Some(number) {
-        eprintln!("{ABORT_BEFORE_STEP}: aborting before step {number}: {name} {}", path.display());
-        std::process::abort();
+    #[cfg(feature = "fault-injection")]
+    {
+        static STEPS: AtomicUsize = AtomicUsize::new(0);
+        let number = STEPS.fetch_add(1, Ordering::Relaxed) + 1;
+        if abort_before_step() == Some(number) {
+            eprintln!("{ABORT_BEFORE_STEP}: aborting before step {number}: {name} {}", path.display());
+            std::process::abort();
+        }
     }
+    #[cfg(not(any(test, feature = "fault-injection")))]
+    let _ = (name, path);
 }
 
 #[cfg(test)]

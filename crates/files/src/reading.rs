@@ -88,7 +88,7 @@ mod tests {
             if made {
                 assert!(read_text(&fifo).unwrap_err().to_string().contains("is not a regular file"));
             } else {
-                eprintln!("skipped the FIFO case: mkfifo is not available");
+                testing::skip("the FIFO case: mkfifo is not available");
             }
         }
     }

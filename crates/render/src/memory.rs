@@ -121,7 +121,10 @@ mod tests {
         let (start, end) = (values.as_ptr() as usize, values.as_ptr() as usize + size_of_val(&values[..]));
         if !prefer_huge_pages(&values) {
             let mode = std::fs::read_to_string(THP_POLICY).unwrap_or_default();
-            eprintln!("skipped: the kernel collapsed no huge pages (transparent_hugepage: {})", mode.trim());
+            testing::skip_lacking(
+                testing::HUGE_PAGES,
+                &format!("the kernel collapsed no huge pages (transparent_hugepage: {})", mode.trim()),
+            );
             return;
         }
         assert_eq!(values, copy);

@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use frames::FrameInfo;
-use indicatif::{ProgressBar, ProgressStyle};
+use progress::Progress;
 use scene::{CameraPath, Scene};
 
 use crate::RenderError;
@@ -37,7 +37,6 @@ pub struct SequenceJob<'a> {
     pub frames: Range<u32>,
     pub out_dir: PathBuf,
     pub existing: ExistingFrames,
-    pub show_progress: bool,
 }
 
 #[derive(Clone, Debug, Default)]
@@ -54,7 +53,9 @@ pub struct SequenceReport {
 pub const RENDERER_NAME: &str = concat!("sppkit ", env!("CARGO_PKG_VERSION"));
 
 /// Renders every frame of the range that is not already on disk with the same settings.
-pub fn render_sequence(job: &SequenceJob) -> Result<SequenceReport, RenderError> {
+/// `progress` follows the paths traced, and is told of frames with NaN or
+/// infinite samples.
+pub fn render_sequence(job: &SequenceJob, progress: &dyn Progress) -> Result<SequenceReport, RenderError> {
     job.settings.validate()?;
     if job.frames.is_empty() {
         return Err(RenderError::Settings(format!(
@@ -113,17 +114,14 @@ pub fn render_sequence(job: &SequenceJob) -> Result<SequenceReport, RenderError>
     report.bvh_build_time = renderer.bvh.build_time;
     let settings = &job.settings;
     let total_paths = pending.len() as u64 * settings.width as u64 * settings.height as u64 * settings.spp as u64;
-    let progress = Progress {
-        bar: progress_bar(total_paths, job.show_progress),
-        paths_done: AtomicU64::new(0),
-        start: Instant::now(),
-    };
+    progress.start(total_paths, "paths");
+    let progress = PathsDone { progress, paths_done: AtomicU64::new(0), start: Instant::now() };
     let rendering = AtomicBool::new(true);
     let result = std::thread::scope(|scope| {
         // The bar follows paths as tiles finish, so a long frame shows progress and an ETA.
         let ticker = scope.spawn(|| {
             while rendering.load(Ordering::Relaxed) {
-                progress.bar.set_position(progress.paths_done.load(Ordering::Relaxed));
+                progress.progress.set_position(progress.paths_done.load(Ordering::Relaxed));
                 std::thread::park_timeout(Duration::from_millis(200));
             }
         });
@@ -137,14 +135,14 @@ pub fn render_sequence(job: &SequenceJob) -> Result<SequenceReport, RenderError>
         result
     });
     result?;
-    progress.bar.finish();
+    progress.progress.finish();
     report.paths = progress.paths_done.into_inner();
     Ok(report)
 }
 
-/// Paths traced so far, shown on a bar.
-struct Progress {
-    bar: ProgressBar,
+/// Paths traced so far, reported to the caller's progress.
+struct PathsDone<'a> {
+    progress: &'a dyn Progress,
     paths_done: AtomicU64,
     start: Instant,
 }
@@ -154,20 +152,20 @@ fn render_pending(
     renderer: &Renderer,
     pending: &[u32],
     info_for: &dyn Fn(u32) -> FrameInfo,
-    progress: &Progress,
+    progress: &PathsDone,
     report: &mut SequenceReport,
 ) -> Result<(), RenderError> {
     for (index, &frame) in pending.iter().enumerate() {
         let rate =
             progress.paths_done.load(Ordering::Relaxed) as f64 / progress.start.elapsed().as_secs_f64().max(1e-9) / 1e6;
-        progress.bar.set_message(format!("frame {}/{}, {rate:.2} M paths/s", index + 1, pending.len()));
+        progress.progress.status(&format!("frame {}/{}, {rate:.2} M paths/s", index + 1, pending.len()));
         let camera = Camera::new(job.camera_path.at(frame), job.settings.width, job.settings.height);
         let rendered = renderer.render_frame(&camera, frame, &job.settings, &progress.paths_done);
         let info = FrameInfo { nonfinite_samples: rendered.nonfinite_samples, ..info_for(frame) };
         let path = job.out_dir.join(frames::file_name(frame));
         rendered.frame.write(&path, &info)?;
         if rendered.nonfinite_samples > 0 {
-            progress.bar.println(format!(
+            progress.progress.say(&format!(
                 "warning: {}: {} NaN or infinite samples were left out of the pixel averages",
                 path.display(),
                 rendered.nonfinite_samples
@@ -176,22 +174,9 @@ fn render_pending(
         report.nonfinite_samples += rendered.nonfinite_samples;
         report.rays += rendered.rays;
         report.rendered.push(frame);
-        progress.bar.set_position(progress.paths_done.load(Ordering::Relaxed));
+        progress.progress.set_position(progress.paths_done.load(Ordering::Relaxed));
     }
     Ok(())
-}
-
-fn progress_bar(paths: u64, visible: bool) -> ProgressBar {
-    if !visible {
-        return ProgressBar::hidden();
-    }
-    let bar = ProgressBar::new(paths);
-    bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {percent}% of paths, {msg}, ETA {eta}")
-            .expect("the template is valid")
-            .progress_chars("=> "),
-    );
-    bar
 }
 
 /// A frame already on disk is kept only if it was made the way this job would make it.

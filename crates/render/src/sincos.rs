@@ -190,7 +190,7 @@ mod tests {
         #[cfg(not(all(target_arch = "x86_64", target_os = "linux", target_env = "gnu")))]
         let glibc_with_fma = false;
         if !glibc_with_fma {
-            eprintln!("skipped: libm here is not glibc's FMA sincosf, whose bits these are");
+            testing::skip_lacking(testing::AVX2, "libm here is not glibc's FMA sincosf, whose bits these are");
             return;
         }
         let mut checked = 0;

@@ -130,7 +130,7 @@ fn the_avx2_and_portable_traversals_give_the_same_bits() {
     let scene = scene(random.triangles(5000, 0.8));
     let fastest = Bvh::build(&scene);
     if !fastest.uses_avx2() {
-        eprintln!("skipped: this CPU has no AVX2, so only the portable traversal runs here");
+        testing::skip_lacking(testing::AVX2, "this CPU has no AVX2, so only the portable traversal runs here");
         return;
     }
     let portable = Bvh::build(&scene).with_portable_traversal();

@@ -475,7 +475,10 @@ fn broken_gltf_files_are_errors_naming_the_element() {
 fn every_shared_asset_loads_and_renders() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/scenes-ext");
     if !root.is_dir() {
-        eprintln!("skipping: {} is absent (../shared is not checked out here)", root.display());
+        testing::skip_lacking(
+            testing::SHARED_SCENES,
+            &format!("{} is absent (../shared is not checked out here)", root.display()),
+        );
         return;
     }
     let mut files = Vec::new();

@@ -760,7 +760,7 @@ mod tests {
                 fused.push((RowKernel::Avx2, convolution(RowKernel::Avx2)));
             }
             if fused.len() < 2 {
-                eprintln!("skipped the AVX2/AVX-512 comparison: this CPU lacks one of them");
+                testing::skip_lacking(testing::AVX512, "the AVX2/AVX-512 comparison: this CPU lacks one of them");
             }
             for pair in fused.windows(2) {
                 assert!(pair[0].1 == pair[1].1, "{:?} and {:?} differ", pair[0].0, pair[1].0);

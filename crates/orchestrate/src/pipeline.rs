@@ -9,13 +9,15 @@
 
 use std::collections::BTreeSet;
 use std::fmt::Write as _;
-use std::ops::Range;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
+use render::ExistingFrames;
 use serde::Deserialize;
 
+use crate::commands::{self, Command};
 use crate::frame_range::FrameRange;
+use crate::stage::{self, Action, Shell, Step};
 
 /// One scale of the study's pipeline.
 #[derive(Clone, Debug, Deserialize)]
@@ -284,11 +286,11 @@ impl Pipeline {
         self.out.join("table1")
     }
 
-    fn frames_dir(&self, render: &str) -> PathBuf {
+    pub fn frames_dir(&self, render: &str) -> PathBuf {
         self.out.join("frames").join(render)
     }
 
-    fn config_file(&self, model: &str) -> PathBuf {
+    pub fn config_file(&self, model: &str) -> PathBuf {
         self.out.join("configs").join(format!("{model}.toml"))
     }
 
@@ -331,7 +333,7 @@ impl Pipeline {
     pub fn write_configs(&self) -> Result<()> {
         for model in &self.models {
             let text = toml::to_string(&self.train_config(model)).context("serialising a training configuration")?;
-            write_if_changed(&self.config_file(&model.name), &text)?;
+            stage::write_if_changed(&self.config_file(&model.name), &text)?;
         }
         Ok(())
     }
@@ -340,300 +342,247 @@ impl Pipeline {
     /// nothing (the training configurations: [`Self::write_configs`]).
     pub fn steps(&self, pipeline_path: &Path) -> Result<Vec<Step>> {
         let mut steps = Vec::new();
-        let manifest = |name: &str| self.data_dir(name).join("manifest.json");
-        let complete = |dir: PathBuf| dir.join("complete");
-
         for render in &self.renders {
-            let dir = self.frames_dir(&render.name);
-            let mut inputs = scene_files(&render.scene)?;
-            if let Some(camera) = &render.camera {
-                inputs.push(camera.clone());
-            }
-            let camera = render.camera.as_ref().map(|c| format!(" --camera {}", c.display())).unwrap_or_default();
-            let aovs_only = if render.aovs_only { " --aovs-only" } else { "" };
-            steps.push(Step {
-                name: format!("render {}", render.name),
-                target: complete(dir.clone()),
-                inputs,
-                commands: vec![
-                    format!(
-                        "{{sppkit}} render --quiet --update --scene {}{camera}{aovs_only} --width {} --height {} --max-bounces {} --spp {} --seed {} --frames {{frames}} --out {}",
-                        render.scene.display(),
-                        self.render.width,
-                        self.render.height,
-                        self.render.max_bounces,
-                        render.spp,
-                        render.seed,
-                        dir.display()
-                    ),
-                    "@touch {target}".into(),
-                ],
-                frames: Some(render.frames.0.clone()),
-            });
+            steps.push(self.render_step(render)?);
         }
-
-        for data in &self.datasets {
-            let frames = self.frames_dir(&data.render);
-            let range = data.frames.as_ref().map(|r| format!(" --range {r}")).unwrap_or_default();
-            let guides = data.guides.as_ref().map(|g| self.frames_dir(g));
-            let mut inputs = vec![complete(frames.clone())];
-            inputs.extend(guides.iter().map(|g| complete(g.clone())));
-            let guides_flag = guides.as_ref().map(|g| format!(" --guides {}", g.display())).unwrap_or_default();
-            steps.push(Step {
-                name: format!("data set {}", data.name),
-                target: manifest(&data.name),
-                inputs,
-                commands: vec![format!(
-                    "{{sppkit}} dataset build --quiet --frames {}{range}{guides_flag} --out {}",
-                    frames.display(),
-                    self.data_dir(&data.name).display()
-                )],
-                frames: None,
-            });
-        }
-
-        let validation = [manifest(&self.evaluation.input), manifest(&self.evaluation.target)];
-        let (validation_input, validation_target) =
-            (self.data_dir(&self.evaluation.input), self.data_dir(&self.evaluation.target));
+        steps.extend(self.datasets.iter().map(|data| self.dataset_step(data)));
         let mut evaluations = Vec::new();
         for model in &self.models {
-            let config_path = self.config_file(&model.name);
-            let dir = self.model_dir(&model.name);
-            let mut pairs: BTreeSet<PathBuf> =
-                model.pairs.iter().flat_map(|p| [manifest(&p.input), manifest(&p.target)]).collect();
-            if let Some(source) = &model.init_from {
-                pairs.insert(complete(self.model_dir(source)));
-            }
-            let mut inputs = vec![config_path.clone()];
-            inputs.extend(validation.iter().cloned());
-            inputs.extend(pairs);
-            steps.push(Step {
-                name: format!("model {}", model.name),
-                target: complete(dir.clone()),
-                inputs,
-                commands: vec![
-                    // With `complete` there, the step runs again only because a data
-                    // set or the model it starts from changed: train afresh.
-                    // Without it, training was interrupted (or never started): resume.
-                    "@if [ -e {target} ]; then rm -rf {target_dir}; fi".into(),
-                    format!(
-                        "{{sppkit}} train --quiet --restart-if-changed --config {} --out {}",
-                        config_path.display(),
-                        dir.display()
-                    ),
-                    "@touch {target}".into(),
-                ],
-                frames: None,
-            });
-
-            let eval = self.eval_file(&model.name);
-            let mut inputs = vec![complete(dir.clone())];
-            inputs.extend(validation.iter().cloned());
-            steps.push(Step {
-                name: format!("evaluation {}", model.name),
-                target: eval.clone(),
-                inputs,
-                commands: vec![
-                    "@mkdir -p {target_dir}".into(),
-                    format!(
-                        "{{sppkit}} eval --quiet --model {} --input {} --target {} --frames-out {} --out {{target}}",
-                        dir.display(),
-                        validation_input.display(),
-                        validation_target.display(),
-                        self.denoised_dir(&model.name).display()
-                    ),
-                ],
-                frames: None,
-            });
-            evaluations.push(eval);
+            steps.push(self.model_step(model));
+            let evaluation = self.model_evaluation_step(model);
+            evaluations.push(evaluation.target.clone());
+            steps.push(evaluation);
         }
-        let no_denoising = self.eval_file("no-denoising");
-        steps.push(Step {
-            name: "evaluation no-denoising".into(),
-            target: no_denoising.clone(),
-            inputs: validation.to_vec(),
-            commands: vec![
-                "@mkdir -p {target_dir}".into(),
-                format!(
-                    "{{sppkit}} eval --input {} --target {} --out {{target}}",
-                    validation_input.display(),
-                    validation_target.display()
-                ),
-            ],
-            frames: None,
-        });
-        evaluations.push(no_denoising);
-
-        // OIDN, where the pyoidn package is installed (exit 75 otherwise: the
-        // row is recorded as skipped, with the reason).
-        let oidn = self.oidn_eval_file();
-        steps.push(Step {
-            name: "evaluation oidn".into(),
-            target: oidn.clone(),
-            inputs: validation.to_vec(),
-            commands: vec![
-                "@mkdir -p {target_dir}".into(),
-                format!(
-                    "@status=0; {{python}} bench/oidn_denoise.py --input {input} --out {dir} || status=$?; \\\n\
-                     \tif [ $status -eq 75 ]; then echo '{{\"skipped\": \"numpy or pyoidn is not installed\"}}' > {{target}}.partial && mv {{target}}.partial {{target}}; \\\n\
-                     \telif [ $status -ne 0 ]; then exit $status; \\\n\
-                     \telse {{sppkit}} eval --input {input} --target {target} --outputs {dir}/outputs.npy --out {{target}}; fi",
-                    input = validation_input.display(),
-                    target = validation_target.display(),
-                    dir = self.denoised_dir("oidn").display(),
-                ),
-            ],
-            frames: None,
-        });
-        evaluations.push(oidn);
-
-        let stats = self.table1_dir().join("stats.csv");
-        let stats_dirs: Vec<String> = self.statistics.iter().map(|d| self.data_dir(d).display().to_string()).collect();
-        steps.push(Step {
-            name: "table 1".into(),
-            target: stats.clone(),
-            inputs: self.statistics.iter().map(|d| manifest(d)).collect(),
-            commands: vec![format!("{{sppkit}} dataset stats {} --out {{target_dir}}", stats_dirs.join(" "))],
-            frames: None,
-        });
-
-        let mut inputs = vec![pipeline_path.to_path_buf(), stats];
+        for step in [self.no_denoising_step(), self.oidn_step()] {
+            evaluations.push(step.target.clone());
+            steps.push(step);
+        }
+        let table1 = self.table1_step();
+        let mut inputs = vec![pipeline_path.to_path_buf(), table1.target.clone()];
         inputs.extend(evaluations);
+        steps.push(table1);
         steps.push(Step {
             name: "report".into(),
             target: self.out.join("report").join("report.md"),
             inputs,
-            commands: vec![format!("{{sppkit}} report --pipeline {} --out {{target_dir}}", pipeline_path.display())],
+            actions: vec![Action::Sppkit(Command::Report(commands::Report {
+                pipeline: pipeline_path.to_path_buf(),
+                out: self.out.join("report"),
+            }))],
             frames: None,
         });
         Ok(steps)
+    }
+
+    fn manifest(&self, data: &str) -> PathBuf {
+        self.data_dir(data).join(dataset::MANIFEST)
+    }
+
+    /// A render's frames, kept where already rendered this way (a resumed or
+    /// requeued render continues), then marked complete.
+    fn render_step(&self, render: &RenderSpec) -> Result<Step> {
+        let dir = self.frames_dir(&render.name);
+        let mut inputs = stage::scene_files(&render.scene)?;
+        inputs.extend(render.camera.iter().cloned());
+        let command = commands::Render {
+            camera: render.camera.clone(),
+            max_bounces: self.render.max_bounces,
+            aovs_only: render.aovs_only,
+            existing: ExistingFrames::Update,
+            ..commands::Render::new(
+                &render.scene,
+                (self.render.width, self.render.height),
+                render.spp,
+                render.seed,
+                render.frames.0.clone(),
+                &dir,
+            )
+        };
+        Ok(Step {
+            name: format!("render {}", render.name),
+            target: stage::complete(&dir),
+            inputs,
+            actions: vec![
+                Action::Sppkit(Command::Render(command)),
+                Action::Sppkit(Command::MarkComplete(commands::MarkComplete { folder: dir })),
+            ],
+            frames: Some(render.frames.0.clone()),
+        })
+    }
+
+    fn dataset_step(&self, data: &DatasetSpec) -> Step {
+        let frames = self.frames_dir(&data.render);
+        let guides = data.guides.as_ref().map(|g| self.frames_dir(g));
+        let mut inputs = vec![stage::complete(&frames)];
+        inputs.extend(guides.iter().map(|g| stage::complete(g)));
+        let command = commands::DatasetBuild {
+            frame_range: data.frames.as_ref().map(|r| r.0.clone()),
+            guides,
+            ..commands::DatasetBuild::new(&frames, &self.data_dir(&data.name))
+        };
+        Step {
+            name: format!("data set {}", data.name),
+            target: self.manifest(&data.name),
+            inputs,
+            actions: vec![Action::Sppkit(Command::DatasetBuild(command))],
+            frames: None,
+        }
+    }
+
+    fn validation_manifests(&self) -> [PathBuf; 2] {
+        [self.manifest(&self.evaluation.input), self.manifest(&self.evaluation.target)]
+    }
+
+    /// A model's training: with `complete` there, the step runs again only
+    /// because a data set or the model it starts from changed, and trains
+    /// afresh; without it, training was interrupted (or never started), and
+    /// resumes.
+    fn model_step(&self, model: &ModelSpec) -> Step {
+        let config = self.config_file(&model.name);
+        let dir = self.model_dir(&model.name);
+        let mut needs: BTreeSet<PathBuf> =
+            model.pairs.iter().flat_map(|p| [self.manifest(&p.input), self.manifest(&p.target)]).collect();
+        if let Some(source) = &model.init_from {
+            needs.insert(stage::complete(&self.model_dir(source)));
+        }
+        let mut inputs = vec![config.clone()];
+        inputs.extend(self.validation_manifests());
+        inputs.extend(needs);
+        let train = commands::Train {
+            config,
+            out: dir.clone(),
+            device: commands::DEFAULT_DEVICE.into(),
+            restart_if_changed: true,
+        };
+        Step {
+            name: format!("model {}", model.name),
+            target: stage::complete(&dir),
+            inputs,
+            actions: vec![
+                Action::RestartIfDone,
+                Action::Sppkit(Command::Train(train)),
+                Action::Sppkit(Command::MarkComplete(commands::MarkComplete { folder: dir })),
+            ],
+            frames: None,
+        }
+    }
+
+    /// An evaluation on the validation set of what `scored` names.
+    fn evaluation(&self, name: &str, scored: commands::Scored) -> commands::Evaluate {
+        commands::Evaluate {
+            scored,
+            input: self.data_dir(&self.evaluation.input),
+            target: self.data_dir(&self.evaluation.target),
+            noisy_target: false,
+            out: self.eval_file(name),
+            device: commands::DEFAULT_DEVICE.into(),
+        }
+    }
+
+    fn model_evaluation_step(&self, model: &ModelSpec) -> Step {
+        let dir = self.model_dir(&model.name);
+        let scored = commands::Scored::Model { dir: dir.clone(), frames_out: Some(self.denoised_dir(&model.name)) };
+        let mut inputs = vec![stage::complete(&dir)];
+        inputs.extend(self.validation_manifests());
+        Step {
+            name: format!("evaluation {}", model.name),
+            target: self.eval_file(&model.name),
+            inputs,
+            actions: vec![
+                Action::CreateTargetFolder,
+                Action::Sppkit(Command::Evaluate(self.evaluation(&model.name, scored))),
+            ],
+            frames: None,
+        }
+    }
+
+    fn no_denoising_step(&self) -> Step {
+        let name = "no-denoising";
+        Step {
+            name: format!("evaluation {name}"),
+            target: self.eval_file(name),
+            inputs: self.validation_manifests().to_vec(),
+            actions: vec![
+                Action::CreateTargetFolder,
+                Action::Sppkit(Command::Evaluate(self.evaluation(name, commands::Scored::Input))),
+            ],
+            frames: None,
+        }
+    }
+
+    /// OIDN, where the pyoidn package is installed (the row is recorded as
+    /// skipped, with the reason, otherwise).
+    fn oidn_step(&self) -> Step {
+        let dir = self.denoised_dir("oidn");
+        let score = self.evaluation("oidn", commands::Scored::Outputs(dir.join("outputs.npy")));
+        Step {
+            name: "evaluation oidn".into(),
+            target: self.oidn_eval_file(),
+            inputs: self.validation_manifests().to_vec(),
+            actions: vec![
+                Action::CreateTargetFolder,
+                Action::OidnScript {
+                    input: self.data_dir(&self.evaluation.input),
+                    out: dir,
+                    score: Command::Evaluate(score),
+                },
+            ],
+            frames: None,
+        }
+    }
+
+    fn table1_step(&self) -> Step {
+        let stats = commands::DatasetStats {
+            datasets: self.statistics.iter().map(|d| self.data_dir(d)).collect(),
+            out: Some(self.table1_dir()),
+        };
+        Step {
+            name: "table 1".into(),
+            target: self.table1_dir().join("stats.csv"),
+            inputs: self.statistics.iter().map(|d| self.manifest(d)).collect(),
+            actions: vec![Action::Sppkit(Command::DatasetStats(stats))],
+            frames: None,
+        }
     }
 
     /// Writes each model's training configuration (only where it changed) and
     /// returns the Makefile rules of the whole pipeline.
     pub fn makefile(&self, pipeline_path: &Path) -> Result<String> {
         self.write_configs()?;
-        self.makefile_of(&self.steps(pipeline_path)?, pipeline_path)
+        Ok(self.makefile_of(&self.steps(pipeline_path)?, pipeline_path))
     }
 
     /// The Makefile rules of steps already made by [`Self::steps`].
-    pub fn makefile_of(&self, steps: &[Step], pipeline_path: &Path) -> Result<String> {
+    pub fn makefile_of(&self, steps: &[Step], pipeline_path: &Path) -> String {
         let mut mk = String::new();
-        writeln!(mk, "# Generated by `sppkit pipeline makefile {}`; do not edit.", pipeline_path.display())?;
-        writeln!(mk, "# The rules of the {} pipeline: {}", self.name, self.description)?;
+        let _ = writeln!(mk, "# Generated by `sppkit pipeline makefile {}`; do not edit.", pipeline_path.display());
+        let _ = writeln!(mk, "# The rules of the {} pipeline: {}", self.name, self.description);
         for step in steps {
-            let inputs: Vec<String> = step.inputs.iter().map(|p| p.display().to_string()).collect();
+            let inputs: Vec<String> = step.inputs.iter().map(|p| make_word(&p.display().to_string())).collect();
             // Order-only: the program must exist, but a rebuilt one does not
             // invalidate results (see docs/DESIGN.md, "Pipelines").
-            writeln!(mk, "\n{}: {} | $(SPPKIT)", step.target.display(), inputs.join(" "))?;
-            for command in &step.commands {
-                writeln!(mk, "\t{}", step.make_recipe(command))?;
+            let _ =
+                writeln!(mk, "\n{}: {} | $(SPPKIT)", make_word(&step.target.display().to_string()), inputs.join(" "));
+            for action in &step.actions {
+                let line: String = action
+                    .shell(step, None)
+                    .into_iter()
+                    .map(|part| match part {
+                        Shell::Text(text) => text.replace('$', "$$"),
+                        Shell::Sppkit => "$(SPPKIT)".into(),
+                        Shell::Python => "$(PYTHON)".into(),
+                    })
+                    .collect();
+                let _ = writeln!(mk, "\t{}{line}", if action.quiet_in_make() { "@" } else { "" });
             }
         }
-        Ok(mk)
+        mk
     }
 }
 
-/// One step of a pipeline: the file it makes, the files it needs, and the
-/// shell commands that make it. The Makefile rules and the Slurm jobs are both
-/// written from these.
-#[derive(Clone, Debug)]
-pub struct Step {
-    /// What it is, for people and job names: "render classroom-1spp".
-    pub name: String,
-    /// The file whose presence, newer than every input, says the step is done.
-    pub target: PathBuf,
-    pub inputs: Vec<PathBuf>,
-    /// Shell lines, run in order in the repository root, in which `{sppkit}`,
-    /// `{python}`, `{target}`, `{target_dir}` and `{frames}` (a render's frame
-    /// range) stand for what they name; a line starting with `@` is not echoed.
-    pub commands: Vec<String>,
-    /// A render's frames, which a cluster job splits into shards: the lines
-    /// with `{frames}` run once per shard, the others once after all shards.
-    pub frames: Option<Range<u32>>,
-}
-
-impl Step {
-    /// A command as a Makefile recipe line: the shell's `$` doubled, the
-    /// placeholders as make's variables.
-    fn make_recipe(&self, command: &str) -> String {
-        let frames = self.frames.clone().map(|range| FrameRange(range).to_string()).unwrap_or_default();
-        command
-            .replace('$', "$$")
-            .replace("{sppkit}", "$(SPPKIT)")
-            .replace("{python}", "$(PYTHON)")
-            .replace("{target_dir}", "$(@D)")
-            .replace("{target}", "$@")
-            .replace("{frames}", &frames)
-    }
-}
-
-/// Whether each step, given as its target and its inputs in the order they
-/// run, is done on disk: its target is there, newer than each of its inputs,
-/// and the steps that make its inputs are done (make's rule).
-pub(crate) fn done_on_disk<'a>(steps: impl IntoIterator<Item = (&'a Path, &'a [PathBuf])>) -> Vec<bool> {
-    done_and_intact_on_disk(steps, |_| true)
-}
-
-/// [`done_on_disk`], where a step also counts as done only if `intact` says
-/// its target's files are all there.
-pub(crate) fn done_and_intact_on_disk<'a>(
-    steps: impl IntoIterator<Item = (&'a Path, &'a [PathBuf])>,
-    intact: impl Fn(&Path) -> bool,
-) -> Vec<bool> {
-    let modified = |path: &Path| path.metadata().and_then(|m| m.modified()).ok();
-    let mut done: std::collections::BTreeMap<&Path, bool> = std::collections::BTreeMap::new();
-    steps
-        .into_iter()
-        .map(|(target_path, inputs)| {
-            let target = modified(target_path);
-            let inputs_done = inputs.iter().all(|input| done.get(input.as_path()).copied().unwrap_or(true));
-            let newer = |input: &PathBuf| modified(input).is_none_or(|time| target.is_some_and(|t| t >= time));
-            let is_done = target.is_some() && inputs_done && inputs.iter().all(newer) && intact(target_path);
-            done.insert(target_path, is_done);
-            is_done
-        })
-        .collect()
-}
-
-/// The files a scene is made of: the scene file or every file of its folder.
-pub(crate) fn scene_files(scene: &Path) -> Result<Vec<PathBuf>> {
-    if scene.is_file() {
-        return Ok(vec![scene.to_path_buf()]);
-    }
-    let files = files_under(scene)?;
-    if files.is_empty() {
-        bail!("{}: the scene folder is empty", scene.display());
-    }
-    Ok(files)
-}
-
-/// Every file under `folder`, in its subfolders too, sorted.
-pub(crate) fn files_under(folder: &Path) -> Result<Vec<PathBuf>> {
-    let mut files = Vec::new();
-    let mut folders = vec![folder.to_path_buf()];
-    while let Some(folder) = folders.pop() {
-        for entry in std::fs::read_dir(&folder).with_context(|| format!("cannot list {}", folder.display()))? {
-            let path = entry?.path();
-            if path.is_dir() {
-                folders.push(path);
-            } else {
-                files.push(path);
-            }
-        }
-    }
-    files.sort();
-    Ok(files)
-}
-
-pub(crate) fn write_if_changed(path: &Path, text: &str) -> Result<()> {
-    if std::fs::read_to_string(path).is_ok_and(|old| old == text) {
-        return Ok(());
-    }
-    if let Some(parent) = path.parent() {
-        std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
-    }
-    Ok(files::write(path, text)?)
+/// A file name as a word of a make rule's target or prerequisites.
+fn make_word(text: &str) -> String {
+    text.replace('$', "$$").replace(' ', "\\ ")
 }
 
 #[cfg(test)]
@@ -644,9 +593,8 @@ mod tests {
     /// without their training configurations being written.
     #[test]
     fn listing_the_steps_writes_nothing() {
-        let mut pipeline = load("demo");
         let dir = tempfile::tempdir().unwrap();
-        pipeline.out = dir.path().join("demo");
+        let pipeline = crate::tests::shipped("demo", dir.path());
         let steps = pipeline.steps(Path::new("pipelines/demo.toml")).unwrap();
         assert!(!steps.is_empty());
         assert!(!pipeline.out.exists(), "listing the steps wrote into {}", pipeline.out.display());
@@ -655,7 +603,7 @@ mod tests {
     }
 
     fn load(profile: &str) -> Pipeline {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines").join(format!("{profile}.toml"));
+        let path = crate::tests::repository().join("pipelines").join(format!("{profile}.toml"));
         Pipeline::load(&path).unwrap()
     }
 
@@ -703,8 +651,7 @@ mod tests {
     #[test]
     fn the_makefile_has_a_rule_per_step_and_configs_are_rewritten_only_when_they_change() {
         let dir = tempfile::tempdir().unwrap();
-        let mut pipeline = load("demo");
-        pipeline.out = dir.path().join("demo");
+        let mut pipeline = crate::tests::shipped("demo", dir.path());
         let rules = pipeline.makefile(Path::new("pipelines/demo.toml")).unwrap();
         for render in &pipeline.renders {
             assert!(rules.contains(&format!("frames/{}/complete:", render.name)), "{}", render.name);
@@ -741,7 +688,7 @@ mod tests {
     #[test]
     fn a_pipeline_naming_a_missing_data_set_is_refused() {
         let dir = tempfile::tempdir().unwrap();
-        let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines/demo.toml")).unwrap();
+        let text = std::fs::read_to_string(crate::tests::repository().join("pipelines/demo.toml")).unwrap();
         let path = dir.path().join("bad.toml");
         std::fs::write(&path, text.replace("target = \"courtyard-8spp\"", "target = \"courtyard-16spp\"")).unwrap();
         let err = format!("{:#}", Pipeline::load(&path).unwrap_err());
@@ -754,7 +701,7 @@ mod tests {
     #[test]
     fn a_pipeline_whose_trainings_cannot_run_is_refused_before_anything_is_rendered() {
         let dir = tempfile::tempdir().unwrap();
-        let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines/demo.toml")).unwrap();
+        let text = std::fs::read_to_string(crate::tests::repository().join("pipelines/demo.toml")).unwrap();
         let path = dir.path().join("bad.toml");
         let refusal = |from: &str, to: &str| {
             assert!(text.contains(from), "{from}");

@@ -18,7 +18,9 @@ use std::process::Command;
 use anyhow::{Context, Result, bail};
 use serde::Deserialize;
 
-use crate::pipeline::{Pipeline, Step};
+use crate::commands;
+use crate::pipeline::Pipeline;
+use crate::stage::{self, Action, Shell, Step, shell_quote};
 
 /// What differs between clusters (`--cluster FILE.toml`); every field optional.
 #[derive(Clone, Debug, Default, Deserialize)]
@@ -91,15 +93,10 @@ pub struct Job {
     pub after: Vec<usize>,
 }
 
-/// Whether each step is done on disk, in the pipeline's order.
-fn done_on_disk(steps: &[Step]) -> Vec<bool> {
-    crate::pipeline::done_on_disk(steps.iter().map(|step| (step.target.as_path(), step.inputs.as_slice())))
-}
-
 /// The jobs that make every step not done on disk.
 pub fn plan(pipeline: &Pipeline, steps: &[Step], cluster: &Cluster, sppkit: &Path, root: &Path) -> Vec<Job> {
     let folder = pipeline.out.join("slurm");
-    let done = done_on_disk(steps);
+    let done = stage::done_on_disk(steps);
     let mut jobs: Vec<Job> = Vec::new();
     // The job that finishes each step's target, by target.
     let mut finisher: BTreeMap<&Path, usize> = BTreeMap::new();
@@ -150,8 +147,8 @@ pub fn plan(pipeline: &Pipeline, steps: &[Step], cluster: &Cluster, sppkit: &Pat
             text
         };
         let script_path = |number: usize, suffix: &str| folder.join(format!("{number:02}-{slug}{suffix}.sh"));
-        let (sharded, rest): (Vec<&String>, Vec<&String>) =
-            step.commands.iter().partition(|command| command.contains("{frames}"));
+        let (sharded, rest): (Vec<&Action>, Vec<&Action>) =
+            step.actions.iter().partition(|action| matches!(action, Action::Sppkit(commands::Command::Render(_))));
         let mut last = None;
         if let Some(frames) = step.frames.clone().filter(|_| !sharded.is_empty()) {
             let size = cluster.frames_per_task.unwrap_or(frames.len() as u32).max(1);
@@ -165,8 +162,8 @@ pub fn plan(pipeline: &Pipeline, steps: &[Step], cluster: &Cluster, sppkit: &Pat
                 end = frames.end
             )
             .ok();
-            for command in sharded {
-                writeln!(script, "{}", shell_command(step, command)).ok();
+            for action in sharded {
+                writeln!(script, "{}", shell_command(step, action, Some("$start..$end"))).ok();
             }
             let path = script_path(jobs.len() + 1, "-frames");
             jobs.push(Job { name, step: step.name.clone(), script_path: path, script, after: after.clone() });
@@ -175,8 +172,8 @@ pub fn plan(pipeline: &Pipeline, steps: &[Step], cluster: &Cluster, sppkit: &Pat
         if !rest.is_empty() {
             let name = format!("sppkit-{slug}");
             let mut script = header(&name, None);
-            for command in rest {
-                writeln!(script, "{}", shell_command(step, command)).ok();
+            for action in rest {
+                writeln!(script, "{}", shell_command(step, action, None)).ok();
             }
             let path = script_path(jobs.len() + 1, "");
             let after = last.map_or(after, |array| vec![array]);
@@ -190,27 +187,18 @@ pub fn plan(pipeline: &Pipeline, steps: &[Step], cluster: &Cluster, sppkit: &Pat
     jobs
 }
 
-/// A step's command as a line of its job script.
-fn shell_command(step: &Step, command: &str) -> String {
-    let target = shell_quote(&step.target);
-    let target_dir = shell_quote(step.target.parent().unwrap_or(Path::new(".")));
-    command
-        .strip_prefix('@')
-        .unwrap_or(command)
-        .replace("{sppkit}", "\"$SPPKIT\"")
-        .replace("{python}", "\"$PYTHON\"")
-        .replace("{target_dir}", &target_dir)
-        .replace("{target}", &target)
-        .replace("{frames}", "$start..$end")
-}
-
-fn shell_quote(path: &Path) -> String {
-    let text = path.display().to_string();
-    if text.chars().all(|c| c.is_ascii_alphanumeric() || "/._-+".contains(c)) {
-        text
-    } else {
-        format!("'{}'", text.replace('\'', "'\\''"))
-    }
+/// A step's action as a line of its job script, a render's frames written
+/// as `frames` where given.
+fn shell_command(step: &Step, action: &Action, frames: Option<&str>) -> String {
+    action
+        .shell(step, frames)
+        .into_iter()
+        .map(|part| match part {
+            Shell::Text(text) => text,
+            Shell::Sppkit => "\"$SPPKIT\"".into(),
+            Shell::Python => "\"$PYTHON\"".into(),
+        })
+        .collect()
 }
 
 /// The `sbatch` command line of job `index`, with earlier jobs' ids as `$jobN`.
@@ -225,15 +213,17 @@ fn sbatch_line(jobs: &[Job], index: usize) -> String {
     format!("job{}=$(sbatch --parsable{dependency} {})", index + 1, shell_quote(&job.script_path))
 }
 
-/// Prints the job scripts and the commands that would submit them.
-pub fn print_dry_run(jobs: &[Job]) {
+/// The job scripts and the commands that would submit them.
+pub fn dry_run(jobs: &[Job]) -> String {
+    let mut text = String::new();
     for job in jobs {
-        println!("# {}\n{}", job.script_path.display(), job.script);
+        writeln!(text, "# {}\n{}", job.script_path.display(), job.script).ok();
     }
-    println!("# Submitted in this order:");
+    writeln!(text, "# Submitted in this order:").ok();
     for index in 0..jobs.len() {
-        println!("{}", sbatch_line(jobs, index));
+        writeln!(text, "{}", sbatch_line(jobs, index)).ok();
     }
+    text
 }
 
 /// Writes the job scripts and submits them; returns the job ids, in order.
@@ -290,7 +280,7 @@ fn read_record(pipeline: &Pipeline) -> BTreeMap<String, Vec<String>> {
 pub fn status(pipeline: &Pipeline, steps: &[Step]) -> Vec<(String, String)> {
     let record = read_record(pipeline);
     let queue = squeue_states();
-    let done = done_on_disk(steps);
+    let done = stage::done_on_disk(steps);
     steps
         .iter()
         .zip(done)
@@ -363,17 +353,15 @@ mod tests {
 
     #[test]
     fn done_steps_are_not_submitted_and_jobs_wait_only_for_jobs_before_them() {
-        let path = Path::new("pipelines/demo.toml");
-        let mut pipeline = Pipeline::load(path).unwrap();
         let dir = tempfile::tempdir().unwrap();
-        pipeline.out = dir.path().join("demo");
-        let steps = pipeline.steps(path).unwrap();
+        let pipeline = crate::tests::shipped("demo", dir.path());
+        let steps = pipeline.steps(Path::new("pipelines/demo.toml")).unwrap();
         let cluster = Cluster { frames_per_task: Some(4), gpus: Some("gpu:1".into()), ..Cluster::default() };
         let jobs = plan(&pipeline, &steps, &cluster, Path::new("/bin/sppkit"), Path::new("/repo"));
         // Every render is an array and a job that marks it complete; every other step one job.
         assert_eq!(jobs.len(), steps.len() + pipeline.renders.len());
         assert!(jobs[0].script.contains("#SBATCH --array=0-3") && jobs[0].script.contains("--frames $start..$end"));
-        assert!(jobs[1].script.contains("touch ") && jobs[1].after == [0]);
+        assert!(jobs[1].script.contains("pipeline mark-complete --folder ") && jobs[1].after == [0]);
         for (index, job) in jobs.iter().enumerate() {
             assert!(job.after.iter().all(|&before| before < index), "{}", job.name);
             assert_eq!(job.script.contains("--gres=gpu:1"), job.step.starts_with("model "), "{}", job.name);

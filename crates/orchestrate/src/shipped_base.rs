@@ -8,10 +8,10 @@ use anyhow::{Context, Result};
 /// The model folder's files, by path relative to it: what `denoise::ModelDir`
 /// reads to start from its latest epoch.
 const FILES: [(&str, &[u8]); 4] = [
-    ("config.toml", include_bytes!("../models/base/config.toml")),
-    ("latest", include_bytes!("../models/base/latest")),
-    ("checkpoints/SHA256SUMS", include_bytes!("../models/base/checkpoints/SHA256SUMS")),
-    ("checkpoints/epoch-0030.bpk", include_bytes!("../models/base/checkpoints/epoch-0030.bpk")),
+    ("config.toml", include_bytes!("../../../models/base/config.toml")),
+    ("latest", include_bytes!("../../../models/base/latest")),
+    ("checkpoints/SHA256SUMS", include_bytes!("../../../models/base/checkpoints/SHA256SUMS")),
+    ("checkpoints/epoch-0030.bpk", include_bytes!("../../../models/base/checkpoints/epoch-0030.bpk")),
 ];
 
 /// Writes the built-in base model into `folder` where a file is missing or
@@ -40,13 +40,13 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         write_into(dir.path()).unwrap();
         let written = denoise::ModelDir::new(dir.path());
-        let shipped = denoise::ModelDir::new(&Path::new(env!("CARGO_MANIFEST_DIR")).join("models/base"));
+        let shipped = denoise::ModelDir::new(&crate::tests::repository().join("models/base"));
         assert_eq!(written.latest().unwrap(), shipped.latest().unwrap());
         assert_eq!(written.read_config().unwrap(), shipped.read_config().unwrap());
         let checkpoints = std::fs::read_dir(dir.path().join("checkpoints")).unwrap().count();
         assert_eq!(
             checkpoints,
-            std::fs::read_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join("models/base/checkpoints")).unwrap().count()
+            std::fs::read_dir(crate::tests::repository().join("models/base/checkpoints")).unwrap().count()
         );
         let modified = dir.path().join("latest").metadata().unwrap().modified().unwrap();
         write_into(dir.path()).unwrap();

@@ -12,89 +12,88 @@
 //! interrupted one stopped (and the render and training stages themselves
 //! resume inside).
 
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
+use progress::Progress;
 use serde::{Deserialize, Serialize};
 
-use crate::frame_range::{self, FrameRange};
+use crate::commands::{self, Command};
+use crate::frame_range::FrameRange;
+use crate::stage::{self, Action, Step, complete};
 
-#[derive(clap::Args)]
-pub struct SpecializeArgs {
-    /// Scene file (.obj, .gltf, .glb) or folder holding one.
-    #[arg(long)]
-    scene: PathBuf,
-    /// Camera path (camera.toml format); default the scene's own.
-    #[arg(long)]
-    camera: Option<PathBuf>,
-    /// Sky and sun (scene.toml format), for a scene that brings no light of its own.
-    #[arg(long)]
-    environment: Option<PathBuf>,
-    /// The folder it all goes into (rerunning with the same flags continues).
-    #[arg(long)]
-    out: PathBuf,
-    /// The pretrained model folder to start from; default the base model
-    /// built into sppkit (written into the --out folder as `base-model/`).
-    #[arg(long)]
-    base: Option<PathBuf>,
-    /// Frames of the camera path to denoise, A..B; default the whole path, or
-    /// 48 frames where the camera does not move.
-    #[arg(long, value_parser = frame_range::parse)]
-    frames: Option<std::ops::Range<u32>>,
-    /// Samples per pixel of each noisy copy.
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
-    spp: u32,
-    /// Training steps (each a batch of 4 crops x 7 frames of 64x64), rounded
-    /// up to whole epochs of 15; default 900 for refine-oidn, 450 for
-    /// fine-tune.
-    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
-    steps: Option<u32>,
-    /// With `fine-tune`: the study's fine-tuning, at the peak rate from the
-    /// first step. By default the rate ramps up over the first epoch, as the
-    /// study's training from scratch does, which fine-tuned the shipped base
-    /// better with both seeds measured (docs/DESIGN.md, "specialize
-    /// --ramp-up").
-    #[arg(long)]
-    no_ramp_up: bool,
-    /// A separate camera path to score on; by default the last frames of
-    /// --frames are held out of training and scored.
-    #[arg(long)]
-    validation_camera: Option<PathBuf>,
-    /// Frames scored, A..B: of --validation-camera, or held out of --frames
-    /// (default 32 frames, at most a fifth of the sequence).
-    #[arg(long, value_parser = frame_range::parse)]
-    validation_frames: Option<std::ops::Range<u32>>,
-    /// Also render a clean reference of the validation frames at this many
-    /// samples per pixel, and score PSNR, SSIM and tPSNR against it.
-    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
-    reference_spp: Option<u32>,
-    /// Samples per pixel of the albedo and normal buffers' render (the
-    /// network's guides, as the study's albedo renders; first hits only).
-    #[arg(long, default_value_t = 16, value_parser = clap::value_parser!(u32).range(1..))]
-    guides_spp: u32,
-    /// Render width and height, at least 64 (the training crops' side; the
-    /// base model was trained at 128x128).
-    #[arg(long, default_value_t = 128, value_parser = clap::value_parser!(u32).range(CROP as i64..))]
-    width: u32,
-    #[arg(long, default_value_t = 128, value_parser = clap::value_parser!(u32).range(CROP as i64..))]
-    height: u32,
-    /// How the sequence is denoised: `refine-oidn` trains a network that
-    /// refines Intel Open Image Denoise's output of each frame; `fine-tune`
-    /// fine-tunes sppkit's own --base network. The default, `auto`, refines
-    /// OIDN where it is found (SPPKIT_OIDN, an installed OIDN 2.x, or
-    /// `pip install pyoidn`) and fine-tunes otherwise.
-    #[arg(long, value_enum, default_value_t = MethodArg::Auto)]
-    method: MethodArg,
-    /// First of the seeds of the renders and of training (each render gets its own).
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
-    #[command(flatten)]
-    device: crate::DeviceArg,
+/// What `sppkit specialize` is asked, its flags typed (the command line's
+/// help says what each means).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Options {
+    pub scene: PathBuf,
+    pub camera: Option<PathBuf>,
+    pub environment: Option<PathBuf>,
+    /// The folder it all goes into (rerunning with the same options continues).
+    pub out: PathBuf,
+    /// The pretrained model folder to start from; `None`: the base model
+    /// built into sppkit (written into `out` as `base-model/`).
+    pub base: Option<PathBuf>,
+    /// Default the whole camera path, or [`STILL_CAMERA_FRAMES`] frames
+    /// where the camera does not move.
+    pub frames: Option<Range<u32>>,
+    pub spp: u32,
+    /// Default [`REFINEMENT_STEPS`] for refine-oidn, [`FINE_TUNING_STEPS`] for fine-tune.
+    pub steps: Option<u32>,
+    /// Fine-tuning's rate ramps up over the first epoch (`false`: the study's
+    /// fine-tuning, at the peak rate from the first step).
+    pub ramp_up: bool,
+    pub validation_camera: Option<PathBuf>,
+    pub validation_frames: Option<Range<u32>>,
+    pub reference_spp: Option<u32>,
+    pub guides_spp: u32,
+    pub width: u32,
+    pub height: u32,
+    pub method: MethodChoice,
+    pub seed: u64,
+    pub device: String,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-enum MethodArg {
+/// The defaults of the options that have one.
+pub const DEFAULT_SPP: u32 = 1;
+pub const DEFAULT_GUIDES_SPP: u32 = 16;
+/// Width and height; the base model was trained at 128x128.
+pub const DEFAULT_SIZE: u32 = 128;
+/// The least width and height: the training crops' side.
+pub const MIN_SIZE: u32 = CROP as u32;
+
+impl Options {
+    /// Every option at its default, for `scene` into `out`.
+    pub fn new(scene: &Path, out: &Path) -> Self {
+        Self {
+            scene: scene.to_path_buf(),
+            camera: None,
+            environment: None,
+            out: out.to_path_buf(),
+            base: None,
+            frames: None,
+            spp: DEFAULT_SPP,
+            steps: None,
+            ramp_up: true,
+            validation_camera: None,
+            validation_frames: None,
+            reference_spp: None,
+            guides_spp: DEFAULT_GUIDES_SPP,
+            width: DEFAULT_SIZE,
+            height: DEFAULT_SIZE,
+            method: MethodChoice::Auto,
+            seed: 1,
+            device: crate::commands::DEFAULT_DEVICE.into(),
+        }
+    }
+}
+
+/// How the sequence is to be denoised: `Auto` refines OIDN where it is
+/// found and fine-tunes otherwise.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MethodChoice {
     Auto,
     RefineOidn,
     FineTune,
@@ -114,7 +113,7 @@ enum Method {
 
 /// The frames of a camera that does not move (a single key): 39 to train on
 /// once the validation frames are held out.
-const STILL_CAMERA_FRAMES: u32 = 48;
+pub const STILL_CAMERA_FRAMES: u32 = 48;
 
 /// The study profile's batch of fine-tuning (pipelines/study.toml).
 const CROP: usize = 64;
@@ -123,17 +122,15 @@ const BATCH_SIZE: usize = 4;
 /// The study's fine-tuning rate (its Table 2 models).
 const LEARNING_RATE: f64 = 3e-4;
 /// The study profile's fine-tuning steps.
-const FINE_TUNING_STEPS: u32 = 450;
+pub const FINE_TUNING_STEPS: u32 = 450;
 /// A refinement of OIDN's output: a network narrower than the base (it
 /// corrects OIDN's output rather than denoising), at three times the rate,
 /// trained for twice the steps in less time (docs/DESIGN.md, "Refining
 /// OIDN, measured").
 const REFINEMENT_LEARNING_RATE: f64 = 3e-4;
-const REFINEMENT_STEPS: u32 = 900;
+pub const REFINEMENT_STEPS: u32 = 900;
 const REFINEMENT_WIDTHS: [usize; 5] = [16, 24, 32, 40, 48];
 const VALIDATION_FRAMES: u32 = 32;
-/// OIDN's setting for final frames, as a user would run it.
-const OIDN_QUALITY: oidn::Quality = oidn::Quality::High;
 const STEPS_PER_EPOCH: u32 = 15;
 /// Indirect bounces, as the shipped profiles render.
 const MAX_BOUNCES: u32 = 1;
@@ -196,19 +193,19 @@ impl Seeds {
 }
 
 impl Settings {
-    fn resolve(args: &SpecializeArgs, oidn_found: bool) -> Result<Self> {
+    fn resolve(args: &Options, oidn_found: bool) -> Result<Self> {
         let method = match args.method {
-            MethodArg::Auto if oidn_found => Method::RefineOidn,
-            MethodArg::Auto | MethodArg::FineTune => Method::FineTune,
-            MethodArg::RefineOidn if oidn_found => Method::RefineOidn,
-            MethodArg::RefineOidn => {
+            MethodChoice::Auto if oidn_found => Method::RefineOidn,
+            MethodChoice::Auto | MethodChoice::FineTune => Method::FineTune,
+            MethodChoice::RefineOidn if oidn_found => Method::RefineOidn,
+            MethodChoice::RefineOidn => {
                 bail!(
                     "--method refine-oidn needs Open Image Denoise, which was not found ({})",
                     crate::oidn_library::HOW_TO_INSTALL
                 )
             }
         };
-        let path_frames = |camera: Option<&Path>| -> Result<std::ops::Range<u32>> {
+        let path_frames = |camera: Option<&Path>| -> Result<Range<u32>> {
             let path = match camera {
                 Some(file) => scene::CameraPath::load(file).context("cannot load the camera path")?,
                 None => scene::Scene::load(&args.scene).context("cannot load the scene")?.camera_path(),
@@ -251,7 +248,7 @@ impl Settings {
                 Method::RefineOidn => REFINEMENT_STEPS,
                 Method::FineTune => FINE_TUNING_STEPS,
             }),
-            ramp_up: !args.no_ramp_up,
+            ramp_up: args.ramp_up,
             method,
             base: args.base.clone(),
             seeds: Seeds::from_first(args.seed),
@@ -287,7 +284,7 @@ impl Settings {
     /// The frames trained on: --frames less the held-out validation frames,
     /// the longer of the runs before and after them (a data set is one run of
     /// frames).
-    fn training_frames(&self) -> std::ops::Range<u32> {
+    fn training_frames(&self) -> Range<u32> {
         let (frames, validation) = (&self.frames.0, &self.validation_frames.0);
         if self.validation_camera.is_some() {
             return frames.clone();
@@ -392,16 +389,12 @@ impl Rates {
     }
 }
 
-type Action<'a> = Box<dyn FnOnce() -> Result<()> + 'a>;
-
-struct Stage<'a> {
-    name: String,
+/// A stage of a specialisation: a step, with what it is part of and how much
+/// work it is, for the estimate of the time left and the summary's split.
+struct Stage {
+    step: Step,
     part: Part,
-    /// Its presence, newer than every input, says the stage is done.
-    target: PathBuf,
-    inputs: Vec<PathBuf>,
     work: Work,
-    run: Action<'a>,
 }
 
 /// The folders and files of a specialisation.
@@ -417,7 +410,7 @@ impl Layout {
         self.root.join("data").join(name)
     }
     fn manifest(&self, name: &str) -> PathBuf {
-        self.data(name).join("manifest.json")
+        self.data(name).join(dataset::MANIFEST)
     }
     fn eval(&self, name: &str) -> PathBuf {
         self.root.join("eval").join(format!("{name}.json"))
@@ -430,6 +423,9 @@ impl Layout {
     }
     fn settings(&self) -> PathBuf {
         self.root.join("specialize.toml")
+    }
+    fn training_config(&self) -> PathBuf {
+        self.root.join("train.toml")
     }
     /// Where the base model built into sppkit is written when no --base is given.
     fn shipped_base(&self) -> PathBuf {
@@ -454,66 +450,38 @@ enum Candidate {
     Prefiltered(PathBuf),
 }
 
-fn complete(dir: &Path) -> PathBuf {
-    dir.join("complete")
+/// What a finished specialisation says.
+#[derive(Clone, Debug)]
+pub struct Outcome {
+    /// The scores as markdown (also in `OUT/summary.md`).
+    pub summary: String,
+    pub verdict: Verdict,
+    pub summary_path: PathBuf,
 }
 
-/// Marks `dir` complete, listing the size of every file it holds, so that a
-/// later run can tell a folder that lost or cut short a file from a finished one.
-fn mark_complete(dir: &Path) -> Result<()> {
-    let listing: String = folder_files(dir)?.iter().map(|(name, size)| format!("{size} {name}\n")).collect();
-    Ok(files::write(&complete(dir), listing)?)
-}
-
-/// The files under `dir` (but its `complete` mark), by path relative to it, with their sizes.
-fn folder_files(dir: &Path) -> Result<Vec<(String, u64)>> {
-    let mark = complete(dir);
-    let mut found = Vec::new();
-    for path in crate::pipeline::files_under(dir)?.into_iter().filter(|path| *path != mark) {
-        let size = path.metadata().with_context(|| format!("cannot read {}", path.display()))?.len();
-        found.push((path.strip_prefix(dir).unwrap_or(&path).to_string_lossy().into_owned(), size));
-    }
-    Ok(found)
-}
-
-/// Whether a stage's target still stands for its outputs: every file a
-/// `complete` mark lists is there with its size, a data set opens.
-fn intact(target: &Path) -> bool {
-    let (Some(dir), Some(name)) = (target.parent(), target.file_name()) else { return true };
-    if name == "complete" {
-        let Ok(listing) = std::fs::read_to_string(target) else { return false };
-        listing.lines().all(|line| {
-            line.split_once(' ')
-                .is_some_and(|(size, file)| dir.join(file).metadata().is_ok_and(|m| size.parse() == Ok(m.len())))
-        })
-    } else if name == "manifest.json" {
-        dataset::Dataset::open(dir).is_ok()
-    } else {
-        true
-    }
-}
-
-pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
+/// Specialises as `options` say, continuing a folder made with the same
+/// options, and scores the result.
+pub fn run(options: &Options, progress: &dyn Progress) -> Result<Outcome> {
     let oidn = crate::oidn_library::find()?;
-    let settings = Settings::resolve(&args, oidn.is_ok())?;
-    let layout = Layout { root: args.out.clone() };
-    match (&oidn, settings.method) {
-        (Ok(oidn), Method::RefineOidn) => eprintln!(
+    let settings = Settings::resolve(options, oidn.is_ok())?;
+    let layout = Layout { root: options.out.clone() };
+    progress.say(&match (&oidn, settings.method) {
+        (Ok(oidn), Method::RefineOidn) => format!(
             "denoising with a network that refines OIDN {}'s output ({}), trained on this scene's noisy renders",
             oidn.version(),
             oidn.path().display()
         ),
-        (Ok(oidn), Method::FineTune) => eprintln!(
+        (Ok(oidn), Method::FineTune) => format!(
             "fine-tuning sppkit's base network; OIDN {} ({}) is scored beside it",
             oidn.version(),
             oidn.path().display()
         ),
-        (Err(why), _) => eprintln!(
+        (Err(why), _) => format!(
             "OIDN {why}: fine-tuning sppkit's base network, scoring sppkit's models only ({})",
             crate::oidn_library::HOW_TO_INSTALL
         ),
-    }
-    check_inputs(&settings, &args.device.device)?;
+    });
+    check_inputs(&settings, &options.device)?;
     record_settings(&layout, &settings)?;
     // Written once the folder is known to be this command's.
     let base_folder = settings.base(&layout);
@@ -525,303 +493,358 @@ pub fn run(args: SpecializeArgs, quiet: bool) -> Result<()> {
         .read_config()?
         .with_context(|| format!("{}: no base model there (pass --base MODEL_FOLDER)", base_folder.display()))?;
     let base_latest = base.latest()?.with_context(|| format!("{}: has no finished epoch", base_folder.display()))?;
-    let device_name = args.device.device.clone();
+    let config = training_config(&settings, &layout, &base_config);
+    refuse_changed_training_config(&layout.training_config(), &config)?;
+    stage::write_if_changed(&layout.training_config(), &toml::to_string(&config)?)?;
 
-    let scene_inputs = crate::pipeline::scene_files(&settings.scene)?;
-    let camera_inputs = |camera: &Option<PathBuf>| -> Vec<PathBuf> {
-        let mut inputs = scene_inputs.clone();
-        inputs.extend(camera.iter().chain(&settings.environment).cloned());
-        inputs.push(layout.settings());
-        inputs
+    let plan = Plan {
+        settings: &settings,
+        layout: &layout,
+        scene_files: stage::scene_files(&settings.scene)?,
+        oidn: oidn.as_ref().ok().map(|oidn| oidn.version().to_string()),
+        device: options.device.clone(),
     };
-    let (width, height) = (settings.width, settings.height);
-    let pixels = f64::from(width) * f64::from(height);
-    let mut stages: Vec<Stage> = Vec::new();
-    let render = |name: &str, camera: &Option<PathBuf>, frames: &FrameRange, spp: u32, seed: u64, aovs_only: bool| {
-        let dir = layout.frames(name);
-        let render_args = crate::RenderArgs {
-            scene: settings.scene.clone(),
-            camera: camera.clone(),
-            width,
-            height,
-            spp,
-            seed,
-            frames: frames.0.clone(),
-            out: dir.clone(),
-            max_bounces: MAX_BOUNCES,
-            aovs_only,
-            materials: frames::Materials::Full,
-            masking: frames::Masking::HeightCorrelated,
-            environment: settings.environment.clone(),
-            camera_name: None,
-            fps: 24.0,
-            dataset: None,
-            force: false,
-            update: true,
-            threads: None,
-        };
-        Stage {
-            part: Part::Renders,
-            name: format!(
-                "render {name} (frames {frames}, {spp} spp, seed {seed}{})",
-                if aovs_only { ", albedo and normal only" } else { "" }
-            ),
-            target: complete(&dir),
-            inputs: camera_inputs(camera),
-            // A guides render traces one ray a sample: 5.5 times as many samples
-            // a second as full paths on the courtyard (README, "Rendering").
-            work: Work::Paths(pixels * f64::from(spp) * frames.0.len() as f64 / if aovs_only { 5.0 } else { 1.0 }),
-            run: Box::new(move || {
-                crate::render(render_args, quiet)?;
-                mark_complete(&dir)
-            }),
-        }
-    };
-    let seeds = &settings.seeds;
-    let main_camera = &settings.camera;
-    stages.push(render("noisy-a", main_camera, &settings.frames, settings.spp, seeds.noisy_a, false));
-    stages.push(render("noisy-b", main_camera, &settings.frames, settings.spp, seeds.noisy_b, false));
-    stages.push(render("guides", main_camera, &settings.frames, settings.guides_spp, seeds.guides, true));
-    // The validation copies: renders of their own path, or the held-out frames
-    // of the main renders.
-    let (validation_a, validation_b, validation_guides) = match &settings.validation_camera {
-        Some(camera) => {
-            let camera = Some(camera.clone());
-            let frames = &settings.validation_frames;
-            stages.push(render("validation-a", &camera, frames, settings.spp, seeds.validation_a, false));
-            stages.push(render("validation-b", &camera, frames, settings.spp, seeds.validation_b, false));
-            stages.push(render(
-                "validation-guides",
-                &camera,
-                frames,
-                settings.guides_spp,
-                seeds.validation_guides,
-                true,
-            ));
-            ("validation-a", "validation-b", "validation-guides")
-        }
-        None => ("noisy-a", "noisy-b", "guides"),
-    };
-    let validation_camera = settings.validation_camera.clone().or(settings.camera.clone());
-    if let Some(spp) = settings.reference_spp {
-        stages.push(render("reference", &validation_camera, &settings.validation_frames, spp, seeds.reference, false));
+    let stages = plan.stages(&config, &base_folder, base_latest);
+    run_stages(stages, &layout, progress)?;
+    let (summary, verdict) = summary(&settings, &layout)?;
+    let summary_path = layout.root.join("summary.md");
+    files::write(&summary_path, &summary)?;
+    Ok(Outcome { summary, verdict, summary_path })
+}
+
+/// What the stages are built from.
+struct Plan<'a> {
+    settings: &'a Settings,
+    layout: &'a Layout,
+    scene_files: Vec<PathBuf>,
+    /// OIDN's version, where it was found.
+    oidn: Option<String>,
+    device: String,
+}
+
+impl Plan<'_> {
+    /// Every stage, in the order they run.
+    fn stages(&self, config: &denoise::TrainConfig, base: &Path, base_epoch: u32) -> Vec<Stage> {
+        let mut stages = self.renders();
+        let sequence = self.datasets(&mut stages);
+        self.oidn_outputs(&mut stages, sequence);
+        stages.push(self.training(config, base, base_epoch));
+        stages.push(self.denoising(sequence));
+        self.scores(&mut stages, base);
+        stages
     }
 
-    let dataset = |name: &str, render: &str, range: &FrameRange, guides: &str| {
-        let (frames, guides) = (layout.frames(render), layout.frames(guides));
-        let args = crate::DatasetBuildArgs {
-            frames: frames.clone(),
-            out: layout.data(name),
-            epsilon: dataset::modulation::DEFAULT_EPSILON,
-            allow_nonfinite: false,
-            range: Some(range.0.clone()),
+    fn pixels(&self) -> f64 {
+        f64::from(self.settings.width) * f64::from(self.settings.height)
+    }
+
+    fn refines(&self) -> bool {
+        self.settings.method == Method::RefineOidn
+    }
+
+    /// What the specialised model reads: the noisy data set `name`, or its OIDN copy.
+    fn model_input(&self, name: &str) -> String {
+        if self.refines() { prefiltered_name(name) } else { name.to_string() }
+    }
+
+    fn render(&self, name: &str, camera: &Option<PathBuf>, frames: &FrameRange, spp: u32, seed: u64) -> Stage {
+        self.render_of(name, camera, frames, spp, seed, false)
+    }
+
+    fn render_of(
+        &self,
+        name: &str,
+        camera: &Option<PathBuf>,
+        frames: &FrameRange,
+        spp: u32,
+        seed: u64,
+        aovs_only: bool,
+    ) -> Stage {
+        let settings = self.settings;
+        let dir = self.layout.frames(name);
+        let render = commands::Render {
+            camera: camera.clone(),
+            aovs_only,
+            environment: settings.environment.clone(),
+            max_bounces: MAX_BOUNCES,
+            existing: render::ExistingFrames::Update,
+            ..commands::Render::new(
+                &settings.scene,
+                (settings.width, settings.height),
+                spp,
+                seed,
+                frames.0.clone(),
+                &dir,
+            )
+        };
+        let mut inputs = self.scene_files.clone();
+        inputs.extend(camera.iter().chain(&settings.environment).cloned());
+        inputs.push(self.layout.settings());
+        Stage {
+            part: Part::Renders,
+            // A guides render traces one ray a sample: 5.5 times as many samples
+            // a second as full paths on the courtyard.
+            work: Work::Paths(
+                self.pixels() * f64::from(spp) * frames.0.len() as f64 / if aovs_only { 5.0 } else { 1.0 },
+            ),
+            step: Step {
+                name: format!(
+                    "render {name} (frames {frames}, {spp} spp, seed {seed}{})",
+                    if aovs_only { ", albedo and normal only" } else { "" }
+                ),
+                target: complete(&dir),
+                inputs,
+                actions: vec![
+                    Action::Sppkit(Command::Render(render)),
+                    Action::Sppkit(Command::MarkComplete(commands::MarkComplete { folder: dir })),
+                ],
+                frames: None,
+            },
+        }
+    }
+
+    /// The noisy copies and the guides of the sequence, then of the
+    /// validation frames (renders of their own path, or the held-out frames
+    /// of the sequence's), and the reference where one is asked for.
+    fn renders(&self) -> Vec<Stage> {
+        let settings = self.settings;
+        let (seeds, camera, frames) = (&settings.seeds, &settings.camera, &settings.frames);
+        let mut stages = vec![
+            self.render("noisy-a", camera, frames, settings.spp, seeds.noisy_a),
+            self.render("noisy-b", camera, frames, settings.spp, seeds.noisy_b),
+            self.render_of("guides", camera, frames, settings.guides_spp, seeds.guides, true),
+        ];
+        if let Some(validation_camera) = &settings.validation_camera {
+            let (camera, frames) = (Some(validation_camera.clone()), &settings.validation_frames);
+            stages.push(self.render("validation-a", &camera, frames, settings.spp, seeds.validation_a));
+            stages.push(self.render("validation-b", &camera, frames, settings.spp, seeds.validation_b));
+            let guides_seed = seeds.validation_guides;
+            stages.push(self.render_of("validation-guides", &camera, frames, settings.guides_spp, guides_seed, true));
+        }
+        if let Some(spp) = settings.reference_spp {
+            let camera = settings.validation_camera.clone().or(settings.camera.clone());
+            stages.push(self.render("reference", &camera, &settings.validation_frames, spp, seeds.reference));
+        }
+        stages
+    }
+
+    fn dataset(&self, name: &str, render: &str, range: &FrameRange, guides: &str) -> Stage {
+        let (frames, guides) = (self.layout.frames(render), self.layout.frames(guides));
+        let build = commands::DatasetBuild {
+            frame_range: Some(range.0.clone()),
             guides: Some(guides.clone()),
+            ..commands::DatasetBuild::new(&frames, &self.layout.data(name))
         };
         Stage {
             part: Part::DataSets,
-            name: format!("data set {name} (frames {range} of {render})"),
-            target: layout.manifest(name),
-            inputs: vec![complete(&frames), complete(&guides)],
             work: Work::Nothing,
-            run: Box::new(move || crate::dataset_build(args, quiet)),
-        }
-    };
-    let training_frames = FrameRange(settings.training_frames());
-    stages.push(dataset("train-a", "noisy-a", &training_frames, "guides"));
-    stages.push(dataset("train-b", "noisy-b", &training_frames, "guides"));
-    // The whole sequence, for denoising: the training copy itself where no
-    // frames are held out of it (at 1024x1024, 12 GB per 1000 frames not
-    // written twice).
-    let sequence = if training_frames == settings.frames {
-        "train-a"
-    } else {
-        stages.push(dataset("sequence", "noisy-a", &settings.frames, "guides"));
-        "sequence"
-    };
-    let validation_frames = &settings.validation_frames;
-    stages.push(dataset("validation-a", validation_a, validation_frames, validation_guides));
-    stages.push(dataset("validation-b", validation_b, validation_frames, validation_guides));
-    if settings.reference_spp.is_some() {
-        stages.push(dataset("reference", "reference", validation_frames, "reference"));
-    }
-
-    // OIDN's output of the frames the models see: of the validation frames to
-    // score it, and of the training frames and the sequence to refine it.
-    let mut prefilter = |name: &str| {
-        let Ok(oidn) = &oidn else { return };
-        let (input, out) = (layout.data(name), layout.prefiltered(name));
-        stages.push(Stage {
-            part: Part::Oidn,
-            name: format!("denoise data set {name} with OIDN {}", oidn.version()),
-            target: layout.manifest(&prefiltered_name(name)),
-            inputs: vec![layout.manifest(name)],
-            work: Work::Nothing,
-            run: Box::new(move || {
-                let input = dataset::Dataset::open(&input)?;
-                oidn::prefilter_dataset(oidn, &input, &out, OIDN_QUALITY, |_| {})?;
-                Ok(())
-            }),
-        });
-    };
-    prefilter("validation-a");
-    if settings.method == Method::RefineOidn {
-        prefilter("train-a");
-        if sequence != "train-a" {
-            prefilter(sequence);
+            step: Step {
+                name: format!("data set {name} (frames {range} of {render})"),
+                target: self.layout.manifest(name),
+                inputs: vec![complete(&frames), complete(&guides)],
+                actions: vec![Action::Sppkit(Command::DatasetBuild(build))],
+                frames: None,
+            },
         }
     }
-    let refines = settings.method == Method::RefineOidn;
-    // What the specialised model reads: the noisy data sets, or their OIDN copies.
-    let model_input = |name: &str| if refines { prefiltered_name(name) } else { name.to_string() };
 
-    let config = training_config(&settings, &layout, &base_config);
-    let config_path = layout.root.join("train.toml");
-    refuse_changed_training_config(&config_path, &config)?;
-    crate::pipeline::write_if_changed(&config_path, &toml::to_string(&config)?)?;
-    let model = layout.model();
-    let mut model_inputs =
-        vec![config_path.clone(), layout.manifest(&model_input("train-a")), layout.manifest("train-b")];
-    if !refines {
-        model_inputs.push(base_folder.join("latest"));
-    }
-    if let Some(validation) = &config.validation {
-        model_inputs.extend([validation.input.join("manifest.json"), validation.target.join("manifest.json")]);
-    }
-    let train_args = crate::TrainArgs {
-        config: config_path,
-        out: model.clone(),
-        device: crate::DeviceArg { device: device_name.clone() },
-        restart_if_changed: true,
-    };
-    let model_dir = model.clone();
-    let (epochs, steps) = (config.epochs, config.batches_per_epoch);
-    stages.push(Stage {
-        part: Part::Training,
-        name: if refines {
-            format!("train {} to refine OIDN's output ({epochs} epochs of {steps} steps)", model.display())
+    /// The training pairs, the sequence to denoise and the validation
+    /// copies; returns the sequence's data set.
+    fn datasets(&self, stages: &mut Vec<Stage>) -> &'static str {
+        let settings = self.settings;
+        let training_frames = FrameRange(settings.training_frames());
+        stages.push(self.dataset("train-a", "noisy-a", &training_frames, "guides"));
+        stages.push(self.dataset("train-b", "noisy-b", &training_frames, "guides"));
+        // The whole sequence, for denoising: the training copy itself where no
+        // frames are held out of it (at 1024x1024, 12 GB per 1000 frames not
+        // written twice).
+        let sequence = if training_frames == settings.frames {
+            "train-a"
         } else {
-            format!(
-                "fine-tune {} ({epochs} epochs of {steps} steps from {}, epoch {base_latest})",
-                model.display(),
-                base_folder.display()
-            )
-        },
-        target: complete(&model),
-        inputs: model_inputs,
-        work: Work::Steps(f64::from(config.epochs * config.batches_per_epoch)),
-        run: Box::new(move || {
-            // A finished model retrained (its data changed) starts afresh.
-            if complete(&model_dir).exists() {
-                std::fs::remove_dir_all(&model_dir)
-                    .with_context(|| format!("cannot remove {} to retrain it", model_dir.display()))?;
+            stages.push(self.dataset("sequence", "noisy-a", &settings.frames, "guides"));
+            "sequence"
+        };
+        let (validation_a, validation_b, guides) = match &settings.validation_camera {
+            Some(_) => ("validation-a", "validation-b", "validation-guides"),
+            None => ("noisy-a", "noisy-b", "guides"),
+        };
+        let validation_frames = &settings.validation_frames;
+        stages.push(self.dataset("validation-a", validation_a, validation_frames, guides));
+        stages.push(self.dataset("validation-b", validation_b, validation_frames, guides));
+        if settings.reference_spp.is_some() {
+            stages.push(self.dataset("reference", "reference", validation_frames, "reference"));
+        }
+        sequence
+    }
+
+    /// OIDN's output of the frames the models see: of the validation frames
+    /// to score it, and of the training frames and the sequence to refine it.
+    fn oidn_outputs(&self, stages: &mut Vec<Stage>, sequence: &str) {
+        let Some(version) = &self.oidn else { return };
+        let mut names = vec!["validation-a"];
+        if self.refines() {
+            names.push("train-a");
+            if sequence != "train-a" {
+                names.push(sequence);
             }
-            crate::train(train_args, quiet)?;
-            mark_complete(&model_dir)
-        }),
-    });
+        }
+        for name in names {
+            let prefilter = commands::Prefilter { input: self.layout.data(name), out: self.layout.prefiltered(name) };
+            stages.push(Stage {
+                part: Part::Oidn,
+                work: Work::Nothing,
+                step: Step {
+                    name: format!("denoise data set {name} with OIDN {version}"),
+                    target: self.layout.manifest(&prefiltered_name(name)),
+                    inputs: vec![self.layout.manifest(name)],
+                    actions: vec![Action::Sppkit(Command::Prefilter(prefilter))],
+                    frames: None,
+                },
+            });
+        }
+    }
 
-    let denoised = layout.denoised();
-    let denoise_args = crate::DenoiseArgs {
-        model: model.clone(),
-        input: layout.data(&model_input(sequence)),
-        out: denoised.clone(),
-        device: crate::DeviceArg { device: device_name.clone() },
-    };
-    let denoised_dir = denoised.clone();
-    stages.push(Stage {
-        part: Part::Denoising,
-        name: format!("denoise frames {} into {}", settings.frames, denoised.display()),
-        target: complete(&denoised),
-        inputs: vec![complete(&model), layout.manifest(&model_input(sequence))],
-        work: Work::Pixels(pixels * settings.frames.0.len() as f64),
-        run: Box::new(move || {
-            crate::denoise(denoise_args, quiet)?;
-            mark_complete(&denoised_dir)
-        }),
-    });
+    /// The specialised model; a finished model retrained (its data changed)
+    /// starts afresh.
+    fn training(&self, config: &denoise::TrainConfig, base: &Path, base_epoch: u32) -> Stage {
+        let (layout, model) = (self.layout, self.layout.model());
+        let mut inputs =
+            vec![layout.training_config(), layout.manifest(&self.model_input("train-a")), layout.manifest("train-b")];
+        if !self.refines() {
+            inputs.push(base.join("latest"));
+        }
+        if let Some(validation) = &config.validation {
+            inputs.extend([validation.input.join(dataset::MANIFEST), validation.target.join(dataset::MANIFEST)]);
+        }
+        let train = commands::Train {
+            config: layout.training_config(),
+            out: model.clone(),
+            device: self.device.clone(),
+            restart_if_changed: true,
+        };
+        let (epochs, steps) = (config.epochs, config.batches_per_epoch);
+        Stage {
+            part: Part::Training,
+            work: Work::Steps(f64::from(epochs * steps)),
+            step: Step {
+                name: if self.refines() {
+                    format!("train {} to refine OIDN's output ({epochs} epochs of {steps} steps)", model.display())
+                } else {
+                    format!(
+                        "fine-tune {} ({epochs} epochs of {steps} steps from {}, epoch {base_epoch})",
+                        model.display(),
+                        base.display()
+                    )
+                },
+                target: complete(&model),
+                inputs,
+                actions: vec![
+                    Action::RestartIfDone,
+                    Action::Sppkit(Command::Train(train)),
+                    Action::Sppkit(Command::MarkComplete(commands::MarkComplete { folder: model })),
+                ],
+                frames: None,
+            },
+        }
+    }
 
-    let evaluation = |name: &str, candidate: &Candidate, target: &str, noisy_target: bool| {
+    fn denoising(&self, sequence: &str) -> Stage {
+        let (layout, denoised) = (self.layout, self.layout.denoised());
+        let input = self.model_input(sequence);
+        let denoise = commands::Denoise {
+            model: layout.model(),
+            input: layout.data(&input),
+            out: denoised.clone(),
+            device: self.device.clone(),
+        };
+        Stage {
+            part: Part::Denoising,
+            work: Work::Pixels(self.pixels() * self.settings.frames.0.len() as f64),
+            step: Step {
+                name: format!("denoise frames {} into {}", self.settings.frames, denoised.display()),
+                target: complete(&denoised),
+                inputs: vec![complete(&layout.model()), layout.manifest(&input)],
+                actions: vec![
+                    Action::Sppkit(Command::Denoise(denoise)),
+                    Action::Sppkit(Command::MarkComplete(commands::MarkComplete { folder: denoised })),
+                ],
+                frames: None,
+            },
+        }
+    }
+
+    fn evaluation(&self, name: &str, candidate: &Candidate, target: &str, noisy_target: bool) -> Stage {
+        let layout = self.layout;
         let mut input = layout.data("validation-a");
-        let (mut model, mut outputs) = (None, None);
         let mut inputs = vec![layout.manifest(target)];
-        match candidate {
-            Candidate::Input => {}
+        let scored = match candidate {
+            Candidate::Input => commands::Scored::Input,
             Candidate::Model(dir) if dir == &layout.model() => {
-                input = layout.data(&model_input("validation-a"));
+                input = layout.data(&self.model_input("validation-a"));
                 inputs.push(complete(dir));
-                model = Some(dir.clone());
+                commands::Scored::Model { dir: dir.clone(), frames_out: None }
             }
             Candidate::Model(dir) => {
                 inputs.push(dir.join("latest"));
-                model = Some(dir.clone());
+                commands::Scored::Model { dir: dir.clone(), frames_out: None }
             }
             Candidate::Prefiltered(data) => {
                 inputs.push(data.join(dataset::MANIFEST));
-                outputs = Some(data.join(dataset::PREFILTERED_ARRAY));
+                commands::Scored::Outputs(data.join(dataset::PREFILTERED_ARRAY))
             }
-        }
+        };
         inputs.push(input.join(dataset::MANIFEST));
-        let work =
-            if model.is_some() { Work::Pixels(pixels * validation_frames.0.len() as f64) } else { Work::Nothing };
-        let args = crate::EvalArgs {
-            model,
+        let work = match scored {
+            commands::Scored::Model { .. } => {
+                Work::Pixels(self.pixels() * self.settings.validation_frames.0.len() as f64)
+            }
+            _ => Work::Nothing,
+        };
+        let evaluate = commands::Evaluate {
+            scored,
             input,
             target: layout.data(target),
             noisy_target,
             out: layout.eval(name),
-            device: crate::DeviceArg { device: device_name.clone() },
-            frames_out: None,
-            outputs,
+            device: self.device.clone(),
         };
         Stage {
             part: Part::Scores,
-            name: format!("score {name}"),
-            target: layout.eval(name),
-            inputs,
             work,
-            run: Box::new(move || {
-                if let Some(parent) = args.out.parent() {
-                    std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
-                }
-                crate::evaluate(args, quiet)
-            }),
-        }
-    };
-    let mut candidates = vec![("input", Candidate::Input)];
-    if !refines {
-        candidates.push(("base", Candidate::Model(base_folder.clone())));
-    }
-    candidates.push(("specialized", Candidate::Model(model.clone())));
-    if oidn.is_ok() {
-        candidates.push(("oidn", Candidate::Prefiltered(layout.prefiltered("validation-a"))));
-    }
-    for (name, candidate) in &candidates {
-        let file = format!("{name}-noisy-target");
-        stages.push(evaluation(&file, candidate, "validation-b", true));
-        if settings.reference_spp.is_some() {
-            let file = format!("{name}-reference");
-            stages.push(evaluation(&file, candidate, "reference", false));
-            // The same error as the noisy-target one, against the reference:
-            // what the estimate estimates.
-            let linear = format!("{name}-reference-linear");
-            stages.push(evaluation(&linear, candidate, "reference", true));
+            step: Step {
+                name: format!("score {name}"),
+                target: layout.eval(name),
+                inputs,
+                actions: vec![Action::Sppkit(Command::Evaluate(evaluate))],
+                frames: None,
+            },
         }
     }
 
-    run_stages(stages, &layout, quiet)?;
-    let (summary, verdict) = summary(&settings, &layout)?;
-    files::write(&layout.root.join("summary.md"), &summary)?;
-    print!("{summary}");
-    if verdict == Verdict::Worse {
-        bail!(
-            "the specialised model is no better than its noisy input on the held-out frames (summary: {})",
-            layout.root.join("summary.md").display()
-        );
+    /// The input, the base (when fine-tuning), the specialised model and
+    /// OIDN (where found), each against the second noisy copy, and against
+    /// the reference where there is one.
+    fn scores(&self, stages: &mut Vec<Stage>, base: &Path) {
+        let mut candidates = vec![("input", Candidate::Input)];
+        if !self.refines() {
+            candidates.push(("base", Candidate::Model(base.to_path_buf())));
+        }
+        candidates.push(("specialized", Candidate::Model(self.layout.model())));
+        if self.oidn.is_some() {
+            candidates.push(("oidn", Candidate::Prefiltered(self.layout.prefiltered("validation-a"))));
+        }
+        for (name, candidate) in &candidates {
+            stages.push(self.evaluation(&format!("{name}-noisy-target"), candidate, "validation-b", true));
+            if self.settings.reference_spp.is_some() {
+                stages.push(self.evaluation(&format!("{name}-reference"), candidate, "reference", false));
+                // The same error as the noisy-target one, against the
+                // reference: what the estimate estimates.
+                stages.push(self.evaluation(&format!("{name}-reference-linear"), candidate, "reference", true));
+            }
+        }
     }
-    Ok(())
 }
 
-/// Refuses a folder specialised with other settings; writes them into a new one.
 /// Every input a stage will read, checked before anything is written: the
 /// scene with its light, the camera paths, the base model and the device.
 fn check_inputs(settings: &Settings, device: &str) -> Result<()> {
@@ -975,12 +998,10 @@ fn refinement_config(settings: &Settings, layout: &Layout, base: &denoise::Train
 
 /// Runs the stages not done, in order, saying before each how far along the
 /// whole run is and about how long the rest will take.
-fn run_stages(stages: Vec<Stage>, layout: &Layout, quiet: bool) -> Result<()> {
+fn run_stages(stages: Vec<Stage>, layout: &Layout, progress: &dyn Progress) -> Result<()> {
     let mut times = StageSeconds::read(layout);
-    let done = crate::pipeline::done_and_intact_on_disk(
-        stages.iter().map(|s| (s.target.as_path(), s.inputs.as_slice())),
-        intact,
-    );
+    let steps: Vec<Step> = stages.iter().map(|stage| stage.step.clone()).collect();
+    let done = stage::done_on_disk(&steps);
     // Measured on 2 cores: the renderer's paths/s on the shipped scenes, a
     // fine-tuning step of the batch above (the study profile's epochs of 15
     // steps take 11-18 s with validation), and inference at 128x128.
@@ -989,36 +1010,34 @@ fn run_stages(stages: Vec<Stage>, layout: &Layout, quiet: bool) -> Result<()> {
     let count = stages.len();
     let mut left: Vec<Work> = stages.iter().zip(&done).map(|(s, &d)| if d { Work::Nothing } else { s.work }).collect();
     for (index, (stage, is_done)) in stages.into_iter().zip(done).enumerate() {
-        let number = index + 1;
+        let (number, step) = (index + 1, &stage.step);
         if is_done {
-            if !quiet {
-                eprintln!("[{number}/{count}] {}: done", stage.name);
-            }
+            progress.detail(&format!("[{number}/{count}] {}: done", step.name));
             continue;
         }
-        if stage.target.exists() && !intact(&stage.target) {
-            eprintln!(
+        if step.target.exists() && !stage::intact(&step.target) {
+            progress.say(&format!(
                 "[{number}/{count}] {}: marked done, but its files are not all there; running it again",
-                stage.name
-            );
+                step.name
+            ));
         }
         let remaining: f64 = left.iter().map(|&w| rates.seconds(w)).sum();
-        eprintln!(
+        progress.say(&format!(
             "[{number}/{count}] {} ({} elapsed, about {} left in all)",
-            stage.name,
+            step.name,
             clock(started.elapsed().as_secs_f64()),
             clock(remaining)
-        );
+        ));
         let stage_started = Instant::now();
-        (stage.run)().with_context(|| format!("stage {number} ({})", stage.name))?;
+        stage::run_step(step, progress).with_context(|| format!("stage {number} ({})", step.name))?;
         let seconds = stage_started.elapsed().as_secs_f64();
         rates.measured(stage.work, seconds);
         left[index] = Work::Nothing;
-        let key = stage.target.strip_prefix(&layout.root).unwrap_or(&stage.target).display().to_string();
+        let key = step.target.strip_prefix(&layout.root).unwrap_or(&step.target).display().to_string();
         times.0.insert(key, (stage.part, seconds));
         files::write(&StageSeconds::path(layout), serde_json::to_string_pretty(&times)? + "\n")?;
     }
-    eprintln!("all {count} stages done ({} this run)", clock(started.elapsed().as_secs_f64()));
+    progress.say(&format!("all {count} stages done ({} this run)", clock(started.elapsed().as_secs_f64())));
     Ok(())
 }
 
@@ -1034,7 +1053,7 @@ fn clock(seconds: f64) -> String {
 /// Whether the specialised model improves on its noisy input, by the
 /// noisy-target errors of the held-out frames.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Verdict {
+pub enum Verdict {
     Improves,
     /// Lower, but by less than the frames' spread resolves.
     Level,
