@@ -84,7 +84,7 @@ pub fn build(
     }
 
     let staged = files::StagedFolder::new(out)?;
-    let mut report = pack(&files, &first_info, width, height, frames_dir, staged.path(), options, progress)?;
+    let mut report = pack(&files, &first_info, (width, height), frames_dir, staged.path(), options, progress)?;
     // Frames with the same headers are the same renders (rendering is
     // deterministic), so a data set whose manifest would not change is left as
     // it is, files and modification times: make then sees nothing new
@@ -101,8 +101,7 @@ pub fn build(
 fn pack(
     files: &[(u32, PathBuf)],
     first: &FrameInfo,
-    width: usize,
-    height: usize,
+    (width, height): (usize, usize),
     frames_dir: &Path,
     folder: &Path,
     options: &BuildOptions,

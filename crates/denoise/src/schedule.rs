@@ -67,10 +67,10 @@ impl Schedule {
         if !(self.ramp_up_epochs.is_finite() && self.ramp_up_epochs > 0.0) {
             return Err(format!("schedule.ramp_up_epochs {} must be positive", self.ramp_up_epochs));
         }
-        if let Decay::Cosine { epochs } = self.decay {
-            if !(epochs.is_finite() && epochs > 0.0) {
-                return Err(format!("schedule.decay.cosine.epochs {epochs} must be positive"));
-            }
+        if let Decay::Cosine { epochs } = self.decay
+            && !(epochs.is_finite() && epochs > 0.0)
+        {
+            return Err(format!("schedule.decay.cosine.epochs {epochs} must be positive"));
         }
         Ok(())
     }

@@ -503,14 +503,14 @@ impl Export {
         let model = denoise::TrainedModel::load(&self.model, &denoise::Device::flex())?;
         // The model's own files (a checkpoint, its config) are never written over.
         let out_folder = self.out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-        if let (Ok(folder), Ok(model_root)) = (out_folder.canonicalize(), self.model.canonicalize()) {
-            if folder.starts_with(&model_root) {
-                bail!(
-                    "{}: --out lies inside the model folder {}; write it elsewhere",
-                    self.out.display(),
-                    self.model.display()
-                );
-            }
+        if let (Ok(folder), Ok(model_root)) = (out_folder.canonicalize(), self.model.canonicalize())
+            && folder.starts_with(&model_root)
+        {
+            bail!(
+                "{}: --out lies inside the model folder {}; write it elsewhere",
+                self.out.display(),
+                self.model.display()
+            );
         }
         let count = denoise::export::export_safetensors(&model, &self.out)?;
         progress.say(&format!(

@@ -69,10 +69,10 @@ impl Cluster {
             ("account", &self.account),
         ];
         for (key, value) in single {
-            if let Some(value) = value {
-                if value.is_empty() || value.chars().any(|c| c.is_control() || c.is_whitespace()) {
-                    bail!("{key} = {value:?}: a value must be one word, with no spaces or control characters");
-                }
+            if let Some(value) = value
+                && (value.is_empty() || value.chars().any(|c| c.is_control() || c.is_whitespace()))
+            {
+                bail!("{key} = {value:?}: a value must be one word, with no spaces or control characters");
             }
         }
         for option in &self.extra {

@@ -202,8 +202,8 @@ impl Lanes for f32x8 {
 #[derive(Clone, Copy)]
 struct Avx(std::arch::x86_64::__m256);
 
-/// SAFETY of every `unsafe` block below: an `Avx` is only made inside the
-/// AVX2 traversal, which runs only on a CPU found to have AVX2.
+/// An `Avx` is only made inside the AVX2 traversal, which runs only on a CPU
+/// found to have AVX2: what each `unsafe` block below rests on.
 #[cfg(target_arch = "x86_64")]
 mod avx {
     use std::arch::x86_64::*;
@@ -217,6 +217,7 @@ mod avx {
                 type Output = Avx;
                 #[inline(always)]
                 fn $method(self, other: Avx) -> Avx {
+                    // SAFETY: an `Avx` exists only in the AVX2 traversal, which runs only where the CPU has AVX2.
                     Avx(unsafe { $intrinsic(self.0, other.0) })
                 }
             }
@@ -230,33 +231,45 @@ mod avx {
     impl Lanes for Avx {
         #[inline(always)]
         fn splat(value: f32) -> Self {
+            // SAFETY: an `Avx` exists only in the AVX2 traversal, which runs only where the CPU has AVX2.
             Avx(unsafe { _mm256_set1_ps(value) })
         }
         #[inline(always)]
         fn load(values: &[f32; LANES]) -> Self {
+            // SAFETY: an `Avx` exists only in the AVX2 traversal, which runs only where the CPU has AVX2.
             Avx(unsafe { _mm256_loadu_ps(values.as_ptr()) })
         }
         #[inline(always)]
         fn to_array(self) -> [f32; LANES] {
             let mut values = [0.0; LANES];
+            // SAFETY: an `Avx` exists only in the AVX2 traversal, which runs only where the CPU has AVX2.
             unsafe { _mm256_storeu_ps(values.as_mut_ptr(), self.0) };
             values
         }
         binary_lanes! {
+            // SAFETY: an `Avx` exists only in the AVX2 traversal, which runs only where the CPU has AVX2.
             min => |a: Avx, b: Avx| Avx(unsafe { _mm256_min_ps(a.0, b.0) }),
+            // SAFETY: an `Avx` exists only in the AVX2 traversal, which runs only where the CPU has AVX2.
             max => |a: Avx, b: Avx| Avx(unsafe { _mm256_max_ps(a.0, b.0) }),
+            // SAFETY: an `Avx` exists only in the AVX2 traversal, which runs only where the CPU has AVX2.
             and => |a: Avx, b: Avx| Avx(unsafe { _mm256_and_ps(a.0, b.0) }),
+            // SAFETY: an `Avx` exists only in the AVX2 traversal, which runs only where the CPU has AVX2.
             ge => |a: Avx, b: Avx| Avx(unsafe { _mm256_cmp_ps::<_CMP_GE_OQ>(a.0, b.0) }),
+            // SAFETY: an `Avx` exists only in the AVX2 traversal, which runs only where the CPU has AVX2.
             gt => |a: Avx, b: Avx| Avx(unsafe { _mm256_cmp_ps::<_CMP_GT_OQ>(a.0, b.0) }),
+            // SAFETY: an `Avx` exists only in the AVX2 traversal, which runs only where the CPU has AVX2.
             le => |a: Avx, b: Avx| Avx(unsafe { _mm256_cmp_ps::<_CMP_LE_OQ>(a.0, b.0) }),
+            // SAFETY: an `Avx` exists only in the AVX2 traversal, which runs only where the CPU has AVX2.
             lt => |a: Avx, b: Avx| Avx(unsafe { _mm256_cmp_ps::<_CMP_LT_OQ>(a.0, b.0) }),
         }
         #[inline(always)]
         fn abs(self) -> Self {
+            // SAFETY: an `Avx` exists only in the AVX2 traversal, which runs only where the CPU has AVX2.
             Avx(unsafe { _mm256_and_ps(self.0, _mm256_castsi256_ps(_mm256_set1_epi32(i32::MAX))) })
         }
         #[inline(always)]
         fn bits(self) -> i32 {
+            // SAFETY: an `Avx` exists only in the AVX2 traversal, which runs only where the CPU has AVX2.
             unsafe { _mm256_movemask_ps(self.0) }
         }
     }

@@ -324,6 +324,7 @@ impl RowKernel {
             #[cfg(target_arch = "x86_64")]
             RowKernel::Avx512 => unsafe { x86::forward_row_avx512(parts, rows, bias, slope, out) },
             #[cfg(target_arch = "x86_64")]
+            // SAFETY: the CPU has the features the function is compiled for.
             RowKernel::Avx2 => unsafe { x86::forward_row_avx2(parts, rows, bias, slope, out) },
             RowKernel::Portable => forward_row_body::<Portable, BLOCK_AVX2>(parts, rows, bias, slope, out),
         }
@@ -335,6 +336,7 @@ impl RowKernel {
             #[cfg(target_arch = "x86_64")]
             RowKernel::Avx512 => unsafe { x86::weight_grad_rows_avx512(rows, in_channels, ky, kernel) },
             #[cfg(target_arch = "x86_64")]
+            // SAFETY: the CPU has the features the function is compiled for.
             RowKernel::Avx2 => unsafe { x86::weight_grad_rows_avx2(rows, in_channels, ky, kernel) },
             RowKernel::Portable => weight_grad_rows_body::<Portable, BLOCK_AVX2>(rows, in_channels, ky, kernel),
         }
