@@ -281,11 +281,11 @@ pub struct RenderArgs {
     /// `full`: the files' materials (glTF metallic-roughness, normal maps, MTL
     /// specular); `diffuse`: every surface Lambertian in its base colour.
     #[arg(long, default_value = "full", value_parser = parse_materials)]
-    pub materials: frames::Materials,
+    pub materials: render::Materials,
     /// Smith masking-shadowing of the GGX lobes: `height-correlated` (glTF's
     /// and Cycles' form) or `separable` (Mitsuba 3's, for cross-checks).
     #[arg(long, default_value = "height-correlated", value_parser = parse_masking)]
-    pub masking: frames::Masking,
+    pub masking: render::Masking,
     /// Sky and sun (scene.toml format); overrides the scene folder's own scene.toml.
     #[arg(long)]
     pub environment: Option<PathBuf>,
@@ -390,18 +390,18 @@ pub enum MethodArg {
     FineTune,
 }
 
-fn parse_materials(value: &str) -> Result<frames::Materials, String> {
+fn parse_materials(value: &str) -> Result<render::Materials, String> {
     match value {
-        "full" => Ok(frames::Materials::Full),
-        "diffuse" => Ok(frames::Materials::Diffuse),
+        "full" => Ok(render::Materials::Full),
+        "diffuse" => Ok(render::Materials::Diffuse),
         _ => Err(format!("`{value}` is not a material reading: use full or diffuse")),
     }
 }
 
-fn parse_masking(value: &str) -> Result<frames::Masking, String> {
+fn parse_masking(value: &str) -> Result<render::Masking, String> {
     match value {
-        "height-correlated" => Ok(frames::Masking::HeightCorrelated),
-        "separable" => Ok(frames::Masking::Separable),
+        "height-correlated" => Ok(render::Masking::HeightCorrelated),
+        "separable" => Ok(render::Masking::Separable),
         _ => Err(format!("`{value}` is not a masking form: use height-correlated or separable")),
     }
 }

@@ -851,6 +851,17 @@ fn oidn_denoises_a_noisy_data_set_better_than_the_input_scores() {
     assert!(!refused.status.success() && String::from_utf8_lossy(&refused.stderr).contains("refusing to replace it"));
     assert_eq!(std::fs::read_to_string(users.join("outputs.npy")).unwrap(), "mine");
     assert!(denoised > noisy + 3.0, "OIDN {denoised:.2} dB vs the 2 spp input {noisy:.2} dB");
+
+    // `sppkit dataset oidn` loads the same library itself and gives what the
+    // pyoidn script gives.
+    let prefiltered = dir.path().join("noisy-oidn");
+    assert_success(&sppkit(
+        &["dataset", "oidn", "--input", sets[0].to_str().unwrap(), "--out", prefiltered.to_str().unwrap()],
+        &[],
+    ));
+    let array = prefiltered.join(dataset::PREFILTERED_ARRAY);
+    let own = eval_psnr(&sets[0], &sets[1], &["--outputs", array.to_str().unwrap()], &scores);
+    assert!((own - denoised).abs() < 0.05, "dataset oidn {own:.3} dB vs the script's {denoised:.3} dB");
 }
 
 #[test]

@@ -26,8 +26,8 @@ pub struct Render {
     pub out: PathBuf,
     pub max_bounces: u32,
     pub aovs_only: bool,
-    pub materials: frames::Materials,
-    pub masking: frames::Masking,
+    pub materials: render::Materials,
+    pub masking: render::Masking,
     /// Overrides the scene folder's own scene.toml.
     pub environment: Option<PathBuf>,
     pub camera_name: Option<String>,
@@ -55,8 +55,8 @@ impl Render {
             out: out.to_path_buf(),
             max_bounces: DEFAULT_MAX_BOUNCES,
             aovs_only: false,
-            materials: frames::Materials::Full,
-            masking: frames::Masking::HeightCorrelated,
+            materials: render::Materials::Full,
+            masking: render::Masking::HeightCorrelated,
             environment: None,
             camera_name: None,
             fps: DEFAULT_FPS,
@@ -162,10 +162,10 @@ impl Render {
         push(&mut argv, "--seed", self.seed);
         push(&mut argv, "--frames", frames);
         push_path(&mut argv, "--out", &self.out);
-        if self.materials != frames::Materials::Full {
+        if self.materials != render::Materials::Full {
             push(&mut argv, "--materials", self.materials.as_str());
         }
-        if self.masking != frames::Masking::HeightCorrelated {
+        if self.masking != render::Masking::HeightCorrelated {
             push(&mut argv, "--masking", self.masking.as_str());
         }
         if let Some(environment) = &self.environment {

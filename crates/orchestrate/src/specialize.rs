@@ -210,7 +210,7 @@ impl Settings {
                 Some(file) => scene::CameraPath::load(file).context("cannot load the camera path")?,
                 None => scene::Scene::load(&args.scene).context("cannot load the scene")?.camera_path(),
             };
-            let (first, last) = (path.keys[0].frame, path.keys[path.keys.len() - 1].frame);
+            let (first, last) = path.key_frames();
             // A camera that holds still still gets frames to train on: each
             // frame's noise is its own.
             let end = if first == last { first.saturating_add(STILL_CAMERA_FRAMES) } else { last.saturating_add(1) };

@@ -204,6 +204,11 @@ impl Frame {
 /// The largest f32 below 1, where a rescaled uniform number must stay.
 const ONE_MINUS_EPSILON: f32 = 1.0 - f32::EPSILON / 2.0;
 
+/// The least share of light the dielectric layer lets through to the
+/// diffuse base, on average over directions, by which the base's energy
+/// compensation divides (the scalar and the 8-lane BSDFs alike).
+const LEAST_DIFFUSE_SHARE: f32 = 1e-4;
+
 /// The diffuse-plus-GGX BSDF for one outgoing direction, in the local frame
 /// (z along the shading normal).
 struct Glossy<'a> {
@@ -227,7 +232,7 @@ impl<'a> Glossy<'a> {
         let metallic = reflectance.metallic;
         let layer_at_wo = layer.at(cos_o);
         let diffuse = reflectance.base_color * (Vec3::ONE - layer_at_wo) * (1.0 - metallic);
-        let diffuse_scale = diffuse / (Vec3::ONE - layer.mean()).max(Vec3::splat(1e-4));
+        let diffuse_scale = diffuse / (Vec3::ONE - layer.mean()).max(Vec3::splat(LEAST_DIFFUSE_SHARE));
         let specular_probability = if wo.z > 0.0 {
             // Each lobe's share of what the surface reflects towards wo.
             let conductor = if metallic > 0.0 {

@@ -248,7 +248,7 @@ impl<'a> Integrator<'a> {
             let target = offset(point + light.direction * light.distance, light.emitter_normal);
             let to_target = target - origin;
             let length = to_target.length();
-            (to_target / length, length * (1.0 - 1e-4))
+            (to_target / length, length * (1.0 - SHADOW_SHORTENING))
         } else {
             (light.direction, f32::INFINITY)
         };
@@ -393,10 +393,18 @@ fn tangent_from_uvs(triangle: &Triangle, set: usize) -> Option<(Vec3, f32)> {
     Some((tangent, sign))
 }
 
-/// How far ray origins move off their surface: relative to the coordinates'
-/// magnitude, so that it outgrows f32 rounding at any scale.
+/// How far ray origins move off their surface, per unit of one plus the
+/// coordinates' largest magnitude, so that it outgrows f32 rounding at any
+/// scale. The one source of the offset for the scalar and the 8-lane paths.
+const RAY_OFFSET: f32 = 2e-5;
+
+/// The fraction of a shadow ray's length between the two offset points cut
+/// from its end, so that it stops short of the emitter it aims at. Shared by
+/// the scalar and the 8-lane paths.
+const SHADOW_SHORTENING: f32 = 1e-4;
+
 fn ray_epsilon(point: Vec3) -> f32 {
-    2e-5 * (1.0 + point.abs().max_element())
+    RAY_OFFSET * (1.0 + point.abs().max_element())
 }
 
 fn offset(point: Vec3, normal: Vec3) -> Vec3 {

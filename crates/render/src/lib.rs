@@ -20,5 +20,8 @@ pub mod sequence;
 mod sincos;
 
 pub use error::RenderError;
+/// The render options a frame's header records: defined by the frame
+/// format, which must read them back without the renderer.
+pub use frames::{Masking, Materials};
 pub use renderer::{FRAME_BYTES_PER_PIXEL, RenderSettings, RenderedFrame, Renderer};
 pub use sequence::{ExistingFrames, RENDERER_NAME, SequenceJob, SequenceReport, render_sequence};

@@ -388,7 +388,7 @@ fn an_animated_camera_is_at_its_keyframes_at_their_times_and_interpolated_betwee
     let options = GltfOptions { fps: 10.0, camera_name: Some("moving".into()) };
     let (_dir, path) = animated_camera("LINEAR");
     let camera = Scene::load_with(&path, &options).unwrap().camera.unwrap();
-    assert_eq!(camera.keys.len(), 21, "2 s at 10 fps, both ends included");
+    assert_eq!(camera.keys().len(), 21, "2 s at 10 fps, both ends included");
     assert!((camera.fov_y_deg - 0.5f32.to_degrees()).abs() < 1e-4);
     let at = |frame| camera.at(frame).position;
     assert!((at(0) - Vec3::new(0.0, 0.0, 5.0)).length() < 1e-5);

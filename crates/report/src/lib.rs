@@ -5,13 +5,13 @@
 //! and `report.html` with the same content and the figures embedded, so that
 //! it can be mailed or opened anywhere.
 
+mod document;
 mod findings;
 
-use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use base64::Engine as _;
 use denoise::model_dir::{EpochRecord, read_curves};
+use document::{Block, Document};
 use eval::metrics::reinhard;
 use eval::{Evaluation, Image, read_exr_rgb};
 use plotters::prelude::*;
@@ -117,19 +117,52 @@ fn optional(value: Option<f64>, digits: usize) -> String {
 /// Writes the report into `out`; returns the path of report.md.
 pub fn write(input: &ReportInput, out: &Path) -> Result<PathBuf, ReportError> {
     std::fs::create_dir_all(out).map_err(|err| invalid(out, err.to_string()))?;
-    let mut md = String::new();
-    let mut html = String::new();
-    let mut figures: Vec<(String, String)> = Vec::new(); // (file name, caption)
-    writeln!(md, "# {}\n\n{}\n", input.title, input.description).ok();
-    writeln!(html, "<h1>{}</h1>\n<p>{}</p>", escape(&input.title), escape(&input.description)).ok();
+    let mut document =
+        Document { title: input.title.clone(), description: input.description.clone(), blocks: Vec::new() };
+    table2(input, &mut document)?;
+    if !input.findings.is_empty() {
+        document.section("The study's findings, here", "");
+        document.blocks.push(Block::Lines(input.findings.clone()));
+    }
+    let histograms = table1(input, out, &mut document)?;
+    curves(input, out, &mut document)?;
+    document.section("Histograms", "The study's Figures 9-12: how many colour values fall at each magnitude.");
+    document.blocks.extend(histograms.into_iter().map(|(file, caption)| Block::Figure { file, caption }));
+    document.section(
+        "Reconstructions",
+        &format!(
+            "Frame {} of the validation sequence, crop {}x{} at ({}, {}), tonemapped (the study's Figure 18).",
+            input.figure_frame, input.figure_crop[2], input.figure_crop[2], input.figure_crop[0], input.figure_crop[1]
+        ),
+    );
+    document.blocks.push(Block::Strip(crop_strip(input, out)?));
 
-    // Table 2 first: it is what the study concludes from. Entries not yet
-    // evaluated are listed, not fatal: a report can be made mid-way.
+    let md_path = out.join("report.md");
+    files::write(&out.join("report.html"), document.html(out)?.as_bytes())?;
+    files::write(&md_path, document.markdown().as_bytes())?;
+    Ok(md_path)
+}
+
+/// Table 2 first: it is what the study concludes from. Entries not yet
+/// evaluated are listed, not fatal: a report can be made mid-way.
+fn table2(input: &ReportInput, document: &mut Document) -> Result<(), ReportError> {
     let mut rows = Vec::new();
     let mut missing = Vec::new();
     for entry in &input.entries {
         if entry.evaluation.exists() {
-            rows.push((entry, Evaluation::read(&entry.evaluation)?));
+            let evaluation = Evaluation::read(&entry.evaluation)?;
+            let s = &evaluation.mean;
+            rows.push(vec![
+                entry.label.clone(),
+                fmt(s.psnr, 2),
+                fmt(s.rmse, 5),
+                fmt(s.ssim_global, 4),
+                optional(s.ssim, 4),
+                optional(evaluation.tpsnr, 2),
+                optional(entry.study.map(|t| t.psnr), 2),
+                optional(entry.study.map(|t| t.rmse), 5),
+                optional(entry.study.map(|t| t.ssim), 4),
+            ]);
         } else {
             missing.push(entry.label.as_str());
         }
@@ -145,26 +178,7 @@ pub fn write(input: &ReportInput, out: &Path) -> Result<PathBuf, ReportError> {
         "study RMSE",
         "study SSIM",
     ];
-    let table: Vec<Vec<String>> = rows
-        .iter()
-        .map(|(entry, evaluation)| {
-            let s = &evaluation.mean;
-            vec![
-                entry.label.clone(),
-                fmt(s.psnr, 2),
-                fmt(s.rmse, 5),
-                fmt(s.ssim_global, 4),
-                optional(s.ssim, 4),
-                optional(evaluation.tpsnr, 2),
-                optional(entry.study.map(|t| t.psnr), 2),
-                optional(entry.study.map(|t| t.rmse), 5),
-                optional(entry.study.map(|t| t.ssim), 4),
-            ]
-        })
-        .collect();
-    section(
-        &mut md,
-        &mut html,
+    document.section(
         "Table 2: validation scores",
         &format!(
             "Means over the frames of {} against {}, after re-modulation by the input data set's albedo and Reinhard tonemapping. \
@@ -173,36 +187,25 @@ pub fn write(input: &ReportInput, out: &Path) -> Result<PathBuf, ReportError> {
             input.validation_target.display()
         ),
     );
-    table_out(&mut md, &mut html, &header, &table);
+    document.blocks.push(Block::Table { header: header.map(String::from).to_vec(), rows });
     if !missing.is_empty() {
-        let text = format!("Not evaluated yet: {}.", missing.join(", "));
-        writeln!(md, "{text}\n").ok();
-        writeln!(html, "<p>{}</p>", escape(&text)).ok();
+        document.blocks.push(Block::Paragraph(format!("Not evaluated yet: {}.", missing.join(", "))));
     }
-    for note in &input.table_notes {
-        writeln!(md, "{note}\n").ok();
-        writeln!(html, "<p>{}</p>", escape(note)).ok();
-    }
+    document.blocks.extend(input.table_notes.iter().cloned().map(Block::Paragraph));
+    Ok(())
+}
 
-    if !input.findings.is_empty() {
-        section(&mut md, &mut html, "The study's findings, here", "");
-        for finding in &input.findings {
-            writeln!(md, "{finding}").ok();
-        }
-        writeln!(html, "{}", input.findings.iter().map(|f| format!("<p>{}</p>", escape(f))).collect::<String>()).ok();
-        md.push('\n');
-    }
-
-    // Table 1 and the histograms.
+/// Table 1; returns the histograms it copied into `out`, with their captions.
+fn table1(input: &ReportInput, out: &Path, document: &mut Document) -> Result<Vec<(String, String)>, ReportError> {
     let stats_csv = input.table1_dir.join("stats.csv");
-    let mut stats_rows = Vec::new();
+    let mut rows = Vec::new();
     let mut histograms = Vec::new();
     for row in dataset::stats::Table::read_csv(&stats_csv)?.rows {
         let name =
             Path::new(&row.dataset).file_name().map_or(row.dataset.clone(), |n| n.to_string_lossy().into_owned());
         let mut cells = vec![name.clone(), row.spp.to_string(), row.frames.to_string()];
         cells.extend(row.values().iter().map(|v| format!("{v:.4}")));
-        stats_rows.push(cells);
+        rows.push(cells);
         let histogram = input.table1_dir.join(format!("histogram-{name}.png"));
         if histogram.exists() {
             let file = format!("histogram-{name}.png");
@@ -210,21 +213,18 @@ pub fn write(input: &ReportInput, out: &Path) -> Result<PathBuf, ReportError> {
             histograms.push((file, format!("Colour values of {name}")));
         }
     }
-    section(
-        &mut md,
-        &mut html,
+    document.section(
         "Table 1: colour statistics of the data sets",
         "Radiance of every pixel and channel of each data set's colour buffer.",
     );
-    table_out(
-        &mut md,
-        &mut html,
-        &["Data set", "spp", "frames", "min", "max", "mean", "variance", "99.9th percentile"],
-        &stats_rows,
-    );
+    let header = ["Data set", "spp", "frames", "min", "max", "mean", "variance", "99.9th percentile"];
+    document.blocks.push(Block::Table { header: header.map(String::from).to_vec(), rows });
+    Ok(histograms)
+}
 
-    // Curves.
-    section(&mut md, &mut html, "Training curves", "Validation scores after each epoch (the study's Figures 14-17).");
+/// The validation curves of each figure's models, drawn into `out`.
+fn curves(input: &ReportInput, out: &Path, document: &mut Document) -> Result<(), ReportError> {
+    document.section("Training curves", "Validation scores after each epoch (the study's Figures 14-17).");
     for (index, (title, models)) in input.figures.iter().enumerate() {
         let mut series = Vec::new();
         for name in models {
@@ -239,111 +239,9 @@ pub fn write(input: &ReportInput, out: &Path) -> Result<PathBuf, ReportError> {
         }
         let file = format!("curves-{}.png", index + 1);
         curves_png(&out.join(&file), title, &series)?;
-        figures.push((file.clone(), title.clone()));
-        image_out(&mut md, &mut html, out, &file, title)?;
+        document.blocks.push(Block::Figure { file, caption: title.clone() });
     }
-
-    section(
-        &mut md,
-        &mut html,
-        "Histograms",
-        "The study's Figures 9-12: how many colour values fall at each magnitude.",
-    );
-    for (file, caption) in &histograms {
-        image_out(&mut md, &mut html, out, file, caption)?;
-    }
-
-    // The crop strip.
-    let strip = crop_strip(input, out)?;
-    section(
-        &mut md,
-        &mut html,
-        "Reconstructions",
-        &format!(
-            "Frame {} of the validation sequence, crop {}x{} at ({}, {}), tonemapped (the study's Figure 18).",
-            input.figure_frame, input.figure_crop[2], input.figure_crop[2], input.figure_crop[0], input.figure_crop[1]
-        ),
-    );
-    writeln!(
-        md,
-        "| {} |\n|{}|\n| {} |\n",
-        strip.iter().map(|(_, c)| c.as_str()).collect::<Vec<_>>().join(" | "),
-        strip.iter().map(|_| "---").collect::<Vec<_>>().join("|"),
-        strip.iter().map(|(f, c)| format!("![{c}]({f})")).collect::<Vec<_>>().join(" | ")
-    )
-    .ok();
-    writeln!(html, "<div class=\"strip\">").ok();
-    for (file, caption) in &strip {
-        writeln!(html, "{}", html_figure(out, file, caption)?).ok();
-    }
-    writeln!(html, "</div>").ok();
-
-    let page = format!(
-        "<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>{}</title><style>\
-         body{{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222222}}\
-         table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #bbb;padding:3px 8px;text-align:right}}\
-         td:first-child,th:first-child{{text-align:left}}th{{background:#eee}}\
-         figure{{display:inline-block;margin:6px;text-align:center}}img{{max-width:100%}}\
-         .strip img{{image-rendering:pixelated;width:192px}}</style></head><body>\n{html}</body></html>\n",
-        escape(&input.title)
-    );
-    let md_path = out.join("report.md");
-    files::write(&out.join("report.html"), page.as_bytes())?;
-    files::write(&md_path, md.as_bytes())?;
-    Ok(md_path)
-}
-
-fn section(md: &mut String, html: &mut String, title: &str, text: &str) {
-    writeln!(md, "## {title}\n").ok();
-    writeln!(html, "<h2>{}</h2>", escape(title)).ok();
-    if !text.is_empty() {
-        writeln!(md, "{text}\n").ok();
-        writeln!(html, "<p>{}</p>", escape(text)).ok();
-    }
-}
-
-fn table_out(md: &mut String, html: &mut String, header: &[&str], rows: &[Vec<String>]) {
-    writeln!(md, "| {} |", header.join(" | ")).ok();
-    writeln!(
-        md,
-        "|{}|",
-        header.iter().enumerate().map(|(i, _)| if i == 0 { "---" } else { "---:" }).collect::<Vec<_>>().join("|")
-    )
-    .ok();
-    for row in rows {
-        writeln!(md, "| {} |", row.join(" | ")).ok();
-    }
-    md.push('\n');
-    writeln!(html, "<table><tr>{}</tr>", header.iter().map(|h| format!("<th>{}</th>", escape(h))).collect::<String>())
-        .ok();
-    for row in rows {
-        writeln!(html, "<tr>{}</tr>", row.iter().map(|c| format!("<td>{}</td>", escape(c))).collect::<String>()).ok();
-    }
-    writeln!(html, "</table>").ok();
-}
-
-fn image_out(md: &mut String, html: &mut String, out: &Path, file: &str, caption: &str) -> Result<(), ReportError> {
-    writeln!(md, "![{caption}]({file})\n").ok();
-    writeln!(html, "{}", html_figure(out, file, caption)?).ok();
     Ok(())
-}
-
-/// A captioned figure with the PNG embedded.
-fn html_figure(out: &Path, file: &str, caption: &str) -> Result<String, ReportError> {
-    let caption = escape(caption);
-    Ok(format!(
-        "<figure><img src=\"{}\" alt=\"{caption}\"><figcaption>{caption}</figcaption></figure>",
-        data_uri(&out.join(file))?
-    ))
-}
-
-fn escape(text: &str) -> String {
-    text.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
-}
-
-fn data_uri(path: &Path) -> Result<String, ReportError> {
-    let bytes = std::fs::read(path).map_err(|err| invalid(path, err.to_string()))?;
-    Ok(format!("data:image/png;base64,{}", base64::engine::general_purpose::STANDARD.encode(bytes)))
 }
 
 const COLORS: [RGBColor; 7] = [

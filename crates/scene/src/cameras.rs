@@ -20,8 +20,9 @@ use crate::{Bounds, SceneError};
 #[derive(Clone, Debug, PartialEq)]
 pub struct CameraPath {
     pub fov_y_deg: f32,
-    /// Sorted by frame, frames distinct; at least one.
-    pub keys: Vec<CameraKey>,
+    /// Sorted by frame, frames distinct; at least one ([`CameraPath::new`]
+    /// is the only way in).
+    keys: Vec<CameraKey>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
@@ -87,6 +88,16 @@ impl CameraPath {
             }
         }
         Ok(Self { fov_y_deg, keys })
+    }
+
+    /// The keys, sorted by frame; never empty.
+    pub fn keys(&self) -> &[CameraKey] {
+        &self.keys
+    }
+
+    /// The frames of the first and the last key (the same for a still camera).
+    pub fn key_frames(&self) -> (u32, u32) {
+        (self.keys[0].frame, self.keys[self.keys.len() - 1].frame)
     }
 
     /// Checks the pose of every frame of `frames`: a path valid at its keys can

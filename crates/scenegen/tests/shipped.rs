@@ -41,9 +41,9 @@ fn shipped_scenes_load_with_their_sizes_lights_and_camera_paths() {
         assert!(folder_size(name) < 20_000_000, "{name}: {} bytes", folder_size(name));
         let camera = scene.camera.clone().expect("a camera path");
         assert!(
-            camera.keys.last().unwrap().frame >= 199,
+            camera.keys().last().unwrap().frame >= 199,
             "{name}: camera path of {} frames",
-            camera.keys.last().unwrap().frame + 1
+            camera.keys().last().unwrap().frame + 1
         );
         // It renders: a lit, finite frame.
         let renderer = render::Renderer::new(&scene);
@@ -64,7 +64,7 @@ fn shipped_scenes_load_with_their_sizes_lights_and_camera_paths() {
     }
     let courtyard = scene::Scene::load(&repo_scenes().join("courtyard")).unwrap();
     assert!(courtyard.materials.iter().any(|m| m.is_cut_out()), "alpha-masked leaves");
-    assert!(courtyard.camera.unwrap().keys.last().unwrap().frame >= 999, "a 1000-frame training path");
+    assert!(courtyard.camera.unwrap().keys().last().unwrap().frame >= 999, "a 1000-frame training path");
     let validation = scene::CameraPath::load(&repo_scenes().join("courtyard/camera-validation.toml")).unwrap();
-    assert!(validation.keys.last().unwrap().frame >= 99, "a 100-frame validation path");
+    assert!(validation.keys().last().unwrap().frame >= 99, "a 100-frame validation path");
 }

@@ -171,7 +171,7 @@ impl GlossyLanes {
         let layer_mean = dielectric_f0 * mean_a + Vec3x8::splat_lanes(dielectric_f90 * mean_b);
         let one = Vec3x8::splat(Vec3::ONE);
         let diffuse = base_color * (one - layer_at_wo) * (f32x8::ONE - metallic);
-        let diffuse_scale = diffuse / (one - layer_mean).max(Vec3x8::splat(Vec3::splat(1e-4)));
+        let diffuse_scale = diffuse / (one - layer_mean).max(Vec3x8::splat(Vec3::splat(super::LEAST_DIFFUSE_SHARE)));
         // Each lobe's share of what the surface reflects towards wo; the
         // conductor's albedo is the dielectric layer's table read at f0 =
         // base colour and f90 = 1.

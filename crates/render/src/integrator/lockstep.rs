@@ -570,7 +570,7 @@ impl TriangleLightGeometry {
             weight_over_pdf: power_heuristic_lanes(pdf, bsdf_pdf) / pdf,
             shadow_origin,
             shadow_direction: shadow / shadow_length,
-            shadow_length: shadow_length * (1.0 - 1e-4),
+            shadow_length: shadow_length * (1.0 - super::SHADOW_SHORTENING),
         }
     }
 }
@@ -613,5 +613,5 @@ fn power_heuristic_lanes(pdf: f32x8, other_pdf: f32x8) -> f32x8 {
 #[inline(always)]
 fn offset_lanes(point: Vec3x8, normal: Vec3x8) -> Vec3x8 {
     let largest = point.x.abs().max(point.y.abs().max(point.z.abs()));
-    point + normal * (f32x8::splat(2e-5) * (f32x8::ONE + largest))
+    point + normal * (f32x8::splat(super::RAY_OFFSET) * (f32x8::ONE + largest))
 }
