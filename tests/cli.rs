@@ -1065,6 +1065,32 @@ fn nan_in_a_data_set_is_counted_in_stats_and_refused_by_eval_and_denoise_naming_
         &[],
     );
     assert_failure_mentioning(&with_model, listing);
+
+    // Training on it as a target is refused before a step, naming it.
+    let config = dir.path().join("on-nan.toml");
+    std::fs::write(
+        &config,
+        body.replacen(&format!("target = {clean:?}"), &format!("target = {target:?}", target = nan_set), 1),
+    )
+    .unwrap();
+    let on_nan = dir.path().join("on-nan");
+    let train = sppkit(&["train", "--config", config.to_str().unwrap(), "--out", on_nan.to_str().unwrap()], &[]);
+    assert_failure_mentioning(&train, &format!("{}: holds 4 NaN or infinite colour values", nan_set.display()));
+    assert!(!stderr(&train).contains("diverged"), "{}", stderr(&train));
+}
+
+/// An output folder that is a link to nothing is named as such.
+#[cfg(unix)]
+#[test]
+fn an_output_folder_that_is_a_symlink_loop_is_refused_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    std::os::unix::fs::symlink(&b, &a).unwrap();
+    std::os::unix::fs::symlink(&a, &b).unwrap();
+    assert_failure_mentioning(
+        &render(&cornell_box(), &a, 1, 1, "0..1", &[]),
+        &format!("{} is a symbolic link that leads to no folder (a loop", a.display()),
+    );
 }
 
 #[test]

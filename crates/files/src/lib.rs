@@ -53,6 +53,8 @@ pub enum Error {
         path.display()
     )]
     NotReplaceable { path: PathBuf, what: &'static str },
+    #[error("{} is a symbolic link that leads to no folder (a loop, or its target is missing)", path.display())]
+    BrokenLink { path: PathBuf },
 }
 
 impl Error {
@@ -65,7 +67,8 @@ impl Error {
             | Self::TooLarge { path, .. }
             | Self::NotText { path }
             | Self::BeingWritten { path }
-            | Self::NotReplaceable { path, .. } => path,
+            | Self::NotReplaceable { path, .. }
+            | Self::BrokenLink { path } => path,
             Self::InUse { folder, .. } => folder,
         }
     }
@@ -288,11 +291,42 @@ fn recover_aside(target: &Path) -> Result<(), Error> {
 }
 
 /// An advisory lock on an output folder, released when dropped. The lock file
-/// (`.NAME.lock` beside the folder, holding the owner's process id) stays:
-/// removing it would let a third process lock a file the second still waits on.
+/// (`.NAME.lock` beside the folder, holding the owner's process id) is
+/// removed by its last holder, while it still holds it, so lock files do not
+/// pile up beside a folder. No process waits on a lock (they are tried, not
+/// waited for), and one that locks a file just removed sees that the path no
+/// longer names it and locks afresh, so two processes never both hold one.
 #[derive(Debug)]
 pub struct FolderLock {
-    _file: File,
+    file: File,
+    path: PathBuf,
+}
+
+impl Drop for FolderLock {
+    fn drop(&mut self) {
+        // A shared lock's other holders keep the file: only a holder that can
+        // make its lock exclusive is the last one.
+        if self.file.try_lock().is_ok() && same_file(&self.file, &self.path) {
+            let _ = std::fs::remove_file(&self.path);
+        }
+    }
+}
+
+/// Whether `path` still names the open `file` (it was not removed and made anew).
+fn same_file(file: &File, path: &Path) -> bool {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        match (file.metadata(), std::fs::metadata(path)) {
+            (Ok(open), Ok(named)) => (open.dev(), open.ino()) == (named.dev(), named.ino()),
+            _ => false,
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = (file, path);
+        true
+    }
 }
 
 /// Locks `folder` (which need not exist yet) for this process, or says which
@@ -346,29 +380,39 @@ enum Access {
 }
 
 fn lock_file(folder: &Path, part: Option<&str>, access: Access) -> Result<FolderLock, Error> {
-    if folder.metadata().is_ok_and(|metadata| !metadata.is_dir()) {
-        return Err(Error::NotAFolder { path: folder.to_path_buf() });
+    match folder.metadata() {
+        Ok(metadata) if !metadata.is_dir() => return Err(Error::NotAFolder { path: folder.to_path_buf() }),
+        Err(_) if folder.symlink_metadata().is_ok_and(|link| link.file_type().is_symlink()) => {
+            return Err(Error::BrokenLink { path: folder.to_path_buf() });
+        }
+        _ => {}
     }
     let path = lock_path(folder, part);
     if let Some(parent) = path.parent().filter(|parent| !parent.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent).map_err(io_error("create", parent))?;
     }
-    let mut file = OpenOptions::new()
-        .read(true)
-        .write(true)
-        .create(true)
-        .truncate(false)
-        .open(&path)
-        .map_err(io_error("open the lock file", &path))?;
-    let locked = match access {
-        Access::Exclusive => file.try_lock(),
-        Access::Shared => file.try_lock_shared(),
+    let (mut file, locked) = loop {
+        let file = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(io_error("open the lock file", &path))?;
+        let locked = match access {
+            Access::Exclusive => file.try_lock(),
+            Access::Shared => file.try_lock_shared(),
+        };
+        // Locked, but its last holder removed it in between: lock the new one.
+        if locked.is_err() || same_file(&file, &path) {
+            break (file, locked);
+        }
     };
     match locked {
         Ok(()) => {
             file.set_len(0).map_err(io_error("write", &path))?;
             file.write_all(std::process::id().to_string().as_bytes()).map_err(io_error("write", &path))?;
-            Ok(FolderLock { _file: file })
+            Ok(FolderLock { file, path })
         }
         Err(std::fs::TryLockError::WouldBlock) => {
             let mut pid = String::new();
@@ -568,6 +612,38 @@ mod tests {
         drop(whole);
     }
 
+    /// The last holder removes the lock file; a shared holder leaves it to
+    /// the others still holding it.
+    #[test]
+    fn lock_files_are_removed_by_their_last_holder() {
+        let dir = tempfile::tempdir().unwrap();
+        let folder = dir.path().join("frames");
+        let locks = |dir: &Path| -> Vec<String> {
+            let mut names: Vec<String> = std::fs::read_dir(dir)
+                .unwrap()
+                .map(|entry| entry.unwrap().file_name().to_string_lossy().into_owned())
+                .filter(|name| name.ends_with(".lock"))
+                .collect();
+            names.sort();
+            names
+        };
+        let first = lock_part(&folder, "frames-0-10").unwrap();
+        let second = lock_part(&folder, "frames-10-20").unwrap();
+        assert_eq!(locks(dir.path()), [".frames.frames-0-10.lock", ".frames.frames-10-20.lock", ".frames.lock"]);
+        drop(first);
+        assert_eq!(locks(dir.path()), [".frames.frames-10-20.lock", ".frames.lock"], "the other part still holds");
+        assert!(lock(&folder).is_err(), "and still excludes the whole folder");
+        drop(second);
+        assert!(locks(dir.path()).is_empty());
+        for _ in 0..3 {
+            drop(lock_frames(&folder, 0..8).unwrap());
+        }
+        assert!(locks(dir.path()).is_empty(), "no lock files pile up");
+        let whole = lock(&folder).unwrap();
+        assert!(lock(&folder).is_err());
+        drop(whole);
+    }
+
     #[test]
     fn a_folder_is_flushed_whole_then_swapped_in() {
         let dir = tempfile::tempdir().unwrap();
@@ -620,6 +696,19 @@ mod tests {
         drop(StagedFolder::new(&target).unwrap());
         assert_eq!(std::fs::read_to_string(target.join("a.npy")).unwrap(), "new");
         assert!(!aside_path(&target).exists());
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn an_output_folder_that_is_a_link_to_nothing_is_refused_as_such() {
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+        std::os::unix::fs::symlink(&b, &a).unwrap();
+        let missing = lock(&a).unwrap_err().to_string();
+        assert!(missing.contains("a symbolic link that leads to no folder"), "{missing}");
+        std::os::unix::fs::symlink(&a, &b).unwrap();
+        let looping = lock(&a).unwrap_err().to_string();
+        assert!(looping.contains("a symbolic link that leads to no folder (a loop"), "{looping}");
     }
 
     #[test]

@@ -162,6 +162,14 @@ struct Settings {
     seeds: Seeds,
 }
 
+/// `path` made absolute with its links resolved where it exists (a missing
+/// file is reported by the stage that reads it), so that the same scene named
+/// from another folder, or by a relative and an absolute path, is the same
+/// setting.
+fn canonical(path: &Path) -> PathBuf {
+    path.canonicalize().unwrap_or_else(|_| path.to_path_buf())
+}
+
 /// One seed per render, so that every noisy copy is independent of the others.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -233,11 +241,11 @@ impl Settings {
             }
         };
         let settings = Self {
-            scene: args.scene.clone(),
-            camera: args.camera.clone(),
-            environment: args.environment.clone(),
+            scene: canonical(&args.scene),
+            camera: args.camera.as_deref().map(canonical),
+            environment: args.environment.as_deref().map(canonical),
             frames: FrameRange(frames),
-            validation_camera: args.validation_camera.clone(),
+            validation_camera: args.validation_camera.as_deref().map(canonical),
             validation_frames: FrameRange(validation_frames),
             width: args.width,
             height: args.height,
@@ -250,11 +258,26 @@ impl Settings {
             }),
             ramp_up: args.ramp_up,
             method,
-            base: args.base.clone(),
+            base: args.base.as_deref().map(canonical),
             seeds: Seeds::from_first(args.seed),
         };
         settings.check()?;
         Ok(settings)
+    }
+
+    /// The same settings with every input named by its canonical path, so
+    /// that a folder recorded with relative paths continues when they name
+    /// the same files (from the folder it was made in).
+    fn with_canonical_paths(self) -> Self {
+        let optional = |path: Option<PathBuf>| path.as_deref().map(canonical);
+        Self {
+            scene: canonical(&self.scene),
+            camera: optional(self.camera),
+            environment: optional(self.environment),
+            validation_camera: optional(self.validation_camera),
+            base: optional(self.base),
+            ..self
+        }
     }
 
     /// The base model's folder: --base, or where the built-in one is written.
@@ -279,6 +302,18 @@ impl Settings {
             );
         }
         Ok(())
+    }
+
+    /// The frames of --frames neither trained on nor scored: those on the
+    /// shorter side of validation frames held out mid-sequence.
+    fn frames_left_out(&self) -> Option<Range<u32>> {
+        if self.validation_camera.is_some() {
+            return None;
+        }
+        let (frames, validation, training) = (&self.frames.0, &self.validation_frames.0, self.training_frames());
+        let left_out =
+            if training.start == validation.end { frames.start..validation.start } else { validation.end..frames.end };
+        (!left_out.is_empty()).then_some(left_out)
     }
 
     /// The frames trained on: --frames less the held-out validation frames,
@@ -482,6 +517,15 @@ pub fn run(options: &Options, progress: &dyn Progress) -> Result<Outcome> {
         ),
     });
     check_inputs(&settings, &options.device)?;
+    if let Some(left_out) = settings.frames_left_out() {
+        progress.say(&format!(
+            "warning: --validation-frames {} lie inside --frames {}, and a data set is one run of frames, so \
+             frames {} are neither trained on nor scored; hold out the last frames, or give --validation-camera",
+            settings.validation_frames,
+            settings.frames,
+            FrameRange(left_out)
+        ));
+    }
     record_settings(&layout, &settings)?;
     // Written once the folder is known to be this command's.
     let base_folder = settings.base(&layout);
@@ -893,8 +937,9 @@ fn record_settings(layout: &Layout, settings: &Settings) -> Result<()> {
     if let Some(saved) = files::read_text_if_exists(&path)? {
         // Compared as settings, not text, so that a folder made before a
         // setting was added (and so recorded without it) still continues.
-        let recorded: Settings =
-            toml::from_str(&saved).with_context(|| format!("{}: not a specialize.toml", path.display()))?;
+        let recorded = toml::from_str::<Settings>(&saved)
+            .with_context(|| format!("{}: not a specialize.toml", path.display()))?
+            .with_canonical_paths();
         if &recorded != settings {
             bail!(
                 "{}: this folder was specialised with other settings; use another --out, or delete it \
@@ -1234,6 +1279,38 @@ mod tests {
             validation: None,
             pairs: Vec::new(),
         }
+    }
+
+    #[test]
+    fn validation_frames_held_out_mid_sequence_leave_the_shorter_side_out() {
+        let held_out = |frames: Range<u32>, validation: Range<u32>| Settings {
+            frames: FrameRange(frames),
+            validation_frames: FrameRange(validation),
+            ..settings(true)
+        };
+        let middle = held_out(0..100, 30..40);
+        assert_eq!((middle.training_frames(), middle.frames_left_out()), (40..100, Some(0..30)));
+        let early = held_out(0..100, 60..70);
+        assert_eq!((early.training_frames(), early.frames_left_out()), (0..60, Some(70..100)));
+        let last = held_out(0..100, 80..100);
+        assert_eq!((last.training_frames(), last.frames_left_out()), (0..80, None));
+        let first = held_out(0..100, 0..20);
+        assert_eq!((first.training_frames(), first.frames_left_out()), (20..100, None));
+    }
+
+    /// A scene named by a relative and by an absolute path is one setting.
+    #[test]
+    fn inputs_are_recorded_by_their_canonical_paths() {
+        let scene = crate::tests::repository().join("scenes/cornell-box");
+        let relative = Path::new("../../scenes/cornell-box");
+        assert!(relative.is_dir(), "the tests run in the crate's folder");
+        let options = |scene: &Path| Options { frames: Some(0..48), ..Options::new(scene, Path::new("out")) };
+        let from_relative = Settings::resolve(&options(relative), false).unwrap();
+        let from_absolute = Settings::resolve(&options(&scene), false).unwrap();
+        assert_eq!(from_relative, from_absolute);
+        assert_eq!(from_relative.scene, scene);
+        let recorded = Settings { scene: relative.to_path_buf(), ..from_absolute.clone() };
+        assert_eq!(recorded.with_canonical_paths(), from_absolute, "a folder recorded with a relative path continues");
     }
 
     #[test]

@@ -57,6 +57,27 @@ fn uri_file(folder: &Path, uri: &str) -> Option<(String, PathBuf)> {
     Some((reference, file))
 }
 
+/// The buffers and the geometry read out of them are in memory at once: a
+/// scene whose buffers declare more than half the memory `available` is
+/// refused before any is read.
+fn check_buffers_fit(document: &gltf::Document, path: &Path, available: Option<u64>) -> Result<(), SceneError> {
+    let declared: u64 = document.buffers().map(|buffer| buffer.length() as u64).sum();
+    let needed = declared.saturating_mul(2);
+    match available {
+        Some(available) if needed > available => Err(SceneError::invalid(
+            path,
+            format!(
+                "its buffers declare {:.1} GiB (byteLength), and loading them with the geometry they hold needs \
+                 about {:.1} GiB; this machine has {:.1} GiB available",
+                declared as f64 / files::GIB,
+                needed as f64 / files::GIB,
+                available as f64 / files::GIB
+            ),
+        )),
+        _ => Ok(()),
+    }
+}
+
 /// Every buffer's bytes: a file's first `byteLength` bytes (only a regular
 /// file, and never more than the buffer declares), a `data:` URI, or the
 /// GLB's binary chunk.
@@ -67,6 +88,7 @@ fn load_buffers(
     mut blob: Option<Vec<u8>>,
     warnings: &mut Vec<String>,
 ) -> Result<Vec<gltf::buffer::Data>, SceneError> {
+    check_buffers_fit(document, path, files::available_memory_bytes())?;
     let mut buffers = Vec::new();
     for buffer in document.buffers() {
         let declared = buffer.length() as u64;
@@ -910,5 +932,29 @@ impl Channel {
                 if property == Property::Rotation { Quat::from_array(result).normalize().to_array() } else { result }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two buffers that declare 6 GiB each need about 24 GiB loaded: refused
+    /// on a machine with 16 GiB free before a byte is read, accepted with 32.
+    #[test]
+    fn buffers_declaring_more_than_half_the_free_memory_are_refused_with_the_figures() {
+        let gib = 1u64 << 30;
+        let json = format!(
+            r#"{{"asset": {{"version": "2.0"}}, "buffers": [{{"uri": "a.bin", "byteLength": {0}}}, {{"uri": "b.bin", "byteLength": {0}}}]}}"#,
+            6 * gib
+        );
+        let document = gltf::Gltf::from_slice(json.as_bytes()).unwrap().document;
+        let path = Path::new("big.gltf");
+        let message = check_buffers_fit(&document, path, Some(16 * gib)).unwrap_err().to_string();
+        assert!(message.contains("big.gltf"), "{message}");
+        assert!(message.contains("declare 12.0 GiB") && message.contains("needs about 24.0 GiB"), "{message}");
+        assert!(message.contains("16.0 GiB available"), "{message}");
+        check_buffers_fit(&document, path, Some(32 * gib)).unwrap();
+        check_buffers_fit(&document, path, None).unwrap();
     }
 }
