@@ -52,10 +52,21 @@ pub fn prefer_huge_pages<T>(items: &[T]) -> bool {
         // writers wait on. Both calls may fail (no huge pages to be had, parts
         // of the range unmapped); the memory is then as it was, which is
         // correct, only slower.
-        unsafe {
+        let collapsed = unsafe {
             libc::madvise(address, last - first, libc::MADV_HUGEPAGE);
             libc::madvise(address, last - first, libc::MADV_COLLAPSE) == 0
-        }
+        };
+        // The widened range reaches past the allocation's own mapping (a
+        // large heap allocation is a mapping of its own, which begins and
+        // ends inside a huge page): the whole huge pages inside the slice.
+        let end = start + bytes;
+        let (inner_first, inner_last) = (start.next_multiple_of(HUGE_PAGE_BYTES), end - end % HUGE_PAGE_BYTES);
+        // SAFETY: as above; the range lies inside `items`.
+        collapsed
+            || (inner_last > inner_first
+                && unsafe {
+                    libc::madvise(inner_first as *mut libc::c_void, inner_last - inner_first, libc::MADV_COLLAPSE) == 0
+                })
     }
 }
 

@@ -16,7 +16,8 @@ pub const MACHINE_LACKS: &str = "SPPKIT_MACHINE_LACKS";
 pub const AVX512: &str = "avx512f";
 /// The processor has no AVX2 and FMA.
 pub const AVX2: &str = "avx2";
-/// The kernel's transparent huge pages are off (`[never]`).
+/// The kernel does not collapse memory into transparent huge pages on
+/// request (`bench/huge_pages_available.py` probes it).
 pub const HUGE_PAGES: &str = "huge-pages";
 /// `../shared/scenes-ext`, the third-party scenes, is not beside the checkout.
 pub const SHARED_SCENES: &str = "shared-scenes";
