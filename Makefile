@@ -70,7 +70,8 @@ docs-check:
 # metrics against scikit-image on rendered frames, the glTF loader against
 # trimesh's OBJ of the same scene (these skip with a message where the Python
 # packages are missing; .ci/run installs them), and every command of the
-# README's and the guide's code blocks at small sizes; after the documents'
+# README's and the guide's code blocks at small sizes, and the Python
+# package against the command line (built into a scratch folder); after the documents'
 # check, a static check that the bench scripts' imports from one another
 # resolve, and the speed bench's reading of its paired ratios (its doctests).
 test: docs-check
@@ -89,6 +90,7 @@ test: docs-check
 	$(PYTHON) bench/compare_ssim_skimage.py --sppkit $(TARGET_DIR)/release/sppkit --skip-without-skimage
 	$(PYTHON) bench/crosscheck_gltf_obj.py --size 64 --spp 64 --sppkit $(TARGET_DIR)/release/sppkit --max-error 0.005 \
 		--skip-if-missing
+	$(PYTHON) bench/test_python_package.py --sppkit $(TARGET_DIR)/release/sppkit
 	$(PYTHON) bench/check_doc_commands.py --sppkit $(TARGET_DIR)/release/sppkit
 
 # The benchmarks of bench/measure.py into bench/measurements/DATE-COMMIT/, then

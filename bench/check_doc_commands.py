@@ -19,7 +19,8 @@ the output:
   pipeline's Makefile with sppkit), and `sppkit pipeline slurm` as
   `--dry-run` (tests/slurm.rs submits the demo pipeline to a real Slurm).
   `make test` is the command running this check; `make install` installs
-  into the scratch folder; `pip install` checks that the packages import.
+  into the scratch folder; `pip install` checks that the packages import (a
+  project of the clone, ./python, is built and tested by test_python_package.py).
 - What a reader brings: `my-scene.glb` is Khronos's EmissiveStrengthTest and
   `CapsaicinTestMedia/sponza` AMD's Sponza, both from ../shared/scenes-ext;
   without ../shared the blocks that use them are skipped with a message (a
@@ -44,7 +45,7 @@ FIXTURES = {
     "my-scene.glb": "emissive-strength-test/glTF-Binary/EmissiveStrengthTest.glb",
     "CapsaicinTestMedia/sponza": "sponza-amd-capsaicin",
 }
-LINKED = ["scenes", "pipelines", "bench"]
+LINKED = ["scenes", "pipelines", "bench", "python"]
 MAX_SIZE, MAX_SPP, MAX_FRAMES, STEPS = 64, 4, 12, 2
 # The exit status of a bench script whose Python packages are missing.
 MISSING_PACKAGES = 75
@@ -165,6 +166,9 @@ def pip_shim(args):
             with open(rest[i + 1]) as file:
                 names += [re.split(r"[<>=~\[; ]", line.strip())[0] for line in file
                           if line.strip() and not line.startswith("#")]
+        elif os.path.isfile(os.path.join(arg, "pyproject.toml")):
+            # A project of the clone (./python): bench/test_python_package.py builds and tests it.
+            continue
         elif not arg.startswith("-") and (i == 0 or rest[i - 1] != "-r"):
             names.append(arg)
     modules = {"scikit-image": "skimage", "pyoidn": "pyoidn", "OpenEXR": "OpenEXR"}

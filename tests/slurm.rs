@@ -81,6 +81,13 @@ fn files_under(root: &Path) -> Vec<PathBuf> {
 /// without OIDN's timing.
 fn comparable(path: &Path, bytes: Vec<u8>, out: &Path) -> Vec<u8> {
     let name = path.file_name().unwrap().to_string_lossy();
+    if name == "complete" {
+        // The files a folder holds; their sizes vary with what the comparison
+        // leaves out (a checkpoint's parameter ids, curves.csv's timings).
+        let listing = String::from_utf8(bytes).unwrap();
+        let files: Vec<&str> = listing.lines().filter_map(|line| line.split_once(' ').map(|(_, file)| file)).collect();
+        return files.join("\n").into_bytes();
+    }
     let text_like = ["json", "toml", "md", "html", "csv"].iter().any(|ext| name.ends_with(&format!(".{ext}")));
     if !text_like {
         return bytes;

@@ -1,0 +1,49 @@
+"""Types of the native module; sppkit/__init__.py and sppkit/metrics.py
+document each function."""
+from typing import Callable, Optional, Tuple, TypedDict
+
+import numpy as np
+import numpy.typing as npt
+
+DEMODULATION_EPSILON: float
+
+class SppkitError(Exception): ...
+
+Array = npt.NDArray[np.float32]
+
+class Layers(TypedDict):
+    color: Array
+    albedo: Array
+    normal: Array
+    depth: Array
+
+class Header(TypedDict):
+    spp: int
+    seed: int
+    frame: int
+    max_bounces: int
+    aovs_only: bool
+    materials: str
+    masking: str
+    scene: str
+    scene_digest: str
+    camera: str
+    camera_digest: str
+    nonfinite_samples: int
+    renderer: str
+
+class Scores(TypedDict):
+    psnr: float
+    rmse: float
+    ssim: Optional[float]
+    ssim_global: float
+
+def render(scene: str, *, width: int, height: int, spp: int, seed: int, frames: Tuple[int, int],
+           camera: Optional[str] = None, environment: Optional[str] = None, max_bounces: int = 1,
+           aovs_only: bool = False, progress: Optional[Callable[[int, int], object]] = None) -> Layers: ...
+def read_frame(path: str) -> Tuple[Layers, Header]: ...
+def write_frame(path: str, color: Array, albedo: Array, normal: Array, depth: Array, header: Header) -> None: ...
+def score(image: Array, reference: Array) -> Scores: ...
+def tpsnr(images_: Array, references: Array) -> Optional[float]: ...
+def demodulate(colour: Array, albedo: Array, epsilon: float = ...) -> Array: ...
+def remodulate(demodulated: Array, albedo: Array, epsilon: float = ...) -> Array: ...

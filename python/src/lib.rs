@@ -1,0 +1,323 @@
+//! `sppkit._sppkit`, the native module of the `sppkit` Python package: the
+//! renderer, the frame format and the study's metrics, from the crates the
+//! command line uses (no second implementation of any of them). The Python
+//! side (`sppkit/__init__.py`) documents and types the API.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicU64;
+
+use numpy::{IntoPyArray, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use pyo3::create_exception;
+use pyo3::exceptions::PyException;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+create_exception!(_sppkit, SppkitError, PyException, "A file sppkit cannot use, or settings it refuses.");
+
+fn error(message: impl std::fmt::Display) -> PyErr {
+    SppkitError::new_err(message.to_string())
+}
+
+/// The layers of frames, each `[frames, height, width, channels]` float32
+/// (`depth` without its channel axis).
+struct Layers {
+    shape: (usize, usize, usize),
+    color: Vec<f32>,
+    albedo: Vec<f32>,
+    normal: Vec<f32>,
+    depth: Vec<f32>,
+}
+
+impl Layers {
+    fn new(frames: usize, width: usize, height: usize) -> Self {
+        let rgb = frames * width * height * 3;
+        Self {
+            shape: (frames, height, width),
+            color: Vec::with_capacity(rgb),
+            albedo: Vec::with_capacity(rgb),
+            normal: Vec::with_capacity(rgb),
+            depth: Vec::with_capacity(rgb / 3),
+        }
+    }
+
+    fn push(&mut self, frame: &frames::Frame) {
+        self.color.extend(frame.color.as_flattened());
+        self.albedo.extend(frame.albedo.as_flattened());
+        self.normal.extend(frame.normal.as_flattened());
+        self.depth.extend(&frame.depth);
+    }
+
+    fn into_dict(self, py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
+        let (frames, height, width) = self.shape;
+        let layers = PyDict::new(py);
+        for (name, values) in [("color", self.color), ("albedo", self.albedo), ("normal", self.normal)] {
+            layers.set_item(name, values.into_pyarray(py).reshape(vec![frames, height, width, 3])?)?;
+        }
+        layers.set_item("depth", self.depth.into_pyarray(py).reshape(vec![frames, height, width])?)?;
+        Ok(layers)
+    }
+}
+
+/// Renders frames `start..end` of a scene's camera path (or `camera`'s) into
+/// memory, with the GIL released; `progress(done, total)` after each frame.
+#[pyfunction(name = "render")]
+#[pyo3(signature = (scene, *, width, height, spp, seed, frames, camera=None, environment=None, max_bounces=1, aovs_only=false, progress=None))]
+#[allow(clippy::too_many_arguments)] // Python's keyword arguments, one each
+fn render_frames<'py>(
+    py: Python<'py>,
+    scene: PathBuf,
+    width: u32,
+    height: u32,
+    spp: u32,
+    seed: u64,
+    frames: (u32, u32),
+    camera: Option<PathBuf>,
+    environment: Option<PathBuf>,
+    max_bounces: u32,
+    aovs_only: bool,
+    progress: Option<Py<PyAny>>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let settings = render::RenderSettings {
+        width,
+        height,
+        spp,
+        seed,
+        max_bounces,
+        aovs_only,
+        materials: render::Materials::Full,
+        masking: render::Masking::HeightCorrelated,
+    };
+    let layers = py.detach(|| -> PyResult<Layers> {
+        settings.validate().map_err(error)?;
+        let range = frames.0..frames.1;
+        if range.is_empty() {
+            return Err(error(format!("frames {}..{} is empty: the range is half-open", range.start, range.end)));
+        }
+        let mut loaded = scene::Scene::load_with(&scene, &scene::GltfOptions::default()).map_err(error)?;
+        if let Some(environment) = &environment {
+            loaded.set_environment_file(environment).map_err(error)?;
+        }
+        let path = match &camera {
+            Some(file) => scene::CameraPath::load(file).map_err(error)?,
+            None => loaded.camera_path(),
+        };
+        path.check_frames(range.clone()).map_err(error)?;
+        let renderer = render::Renderer::new(&loaded);
+        let mut layers = Layers::new(range.len(), width as usize, height as usize);
+        let paths = AtomicU64::new(0);
+        for (done, frame) in range.clone().enumerate() {
+            let view = render::camera::Camera::new(path.at(frame), width, height);
+            layers.push(&renderer.render_frame(&view, frame, &settings, &paths).frame);
+            if let Some(callback) = &progress {
+                Python::attach(|py| callback.bind(py).call1((done + 1, range.len())).map(drop))?;
+            }
+        }
+        Ok(layers)
+    })?;
+    layers.into_dict(py)
+}
+
+/// A frame file's layers (each with a leading axis of one frame) and its header.
+#[pyfunction]
+fn read_frame<'py>(py: Python<'py>, path: PathBuf) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>)> {
+    let (frame, info) = py.detach(|| frames::Frame::read(&path)).map_err(error)?;
+    let mut layers = Layers::new(1, frame.width, frame.height);
+    layers.push(&frame);
+    let header = PyDict::new(py);
+    header.set_item("spp", info.spp)?;
+    header.set_item("seed", info.seed)?;
+    header.set_item("frame", info.frame)?;
+    header.set_item("max_bounces", info.max_bounces)?;
+    header.set_item("aovs_only", info.aovs_only)?;
+    header.set_item("materials", info.materials.as_str())?;
+    header.set_item("masking", info.masking.as_str())?;
+    header.set_item("scene", info.scene)?;
+    header.set_item("scene_digest", info.scene_digest)?;
+    header.set_item("camera", info.camera)?;
+    header.set_item("camera_digest", info.camera_digest)?;
+    header.set_item("nonfinite_samples", info.nonfinite_samples)?;
+    header.set_item("renderer", info.renderer)?;
+    Ok((layers.into_dict(py)?, header))
+}
+
+/// `values` as `count` pixels of `channels`, from an array of `[height, width(, channels)]`.
+fn pixels(
+    values: &PyReadonlyArrayDyn<'_, f32>,
+    name: &str,
+    size: (usize, usize),
+    channels: usize,
+) -> PyResult<Vec<f32>> {
+    let expected: Vec<usize> = if channels == 1 { vec![size.1, size.0] } else { vec![size.1, size.0, channels] };
+    if values.shape() != expected.as_slice() {
+        return Err(error(format!("{name} has shape {:?}; this frame needs {expected:?}", values.shape())));
+    }
+    Ok(values.as_array().iter().copied().collect())
+}
+
+fn rgb(values: Vec<f32>) -> Vec<[f32; 3]> {
+    values.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
+}
+
+/// Writes a frame file: `color`, `albedo` and `normal` of `[height, width, 3]`,
+/// `depth` of `[height, width]`, and the header `read_frame` gives.
+#[pyfunction]
+fn write_frame(
+    path: PathBuf,
+    color: PyReadonlyArrayDyn<'_, f32>,
+    albedo: PyReadonlyArrayDyn<'_, f32>,
+    normal: PyReadonlyArrayDyn<'_, f32>,
+    depth: PyReadonlyArrayDyn<'_, f32>,
+    header: &Bound<'_, PyDict>,
+) -> PyResult<()> {
+    let shape = color.shape();
+    if shape.len() != 3 || shape[2] != 3 {
+        return Err(error(format!("color has shape {shape:?}; a frame's colour is [height, width, 3]")));
+    }
+    let size = (shape[1], shape[0]);
+    let frame = frames::Frame {
+        width: size.0,
+        height: size.1,
+        color: rgb(pixels(&color, "color", size, 3)?),
+        albedo: rgb(pixels(&albedo, "albedo", size, 3)?),
+        normal: rgb(pixels(&normal, "normal", size, 3)?),
+        depth: pixels(&depth, "depth", size, 1)?,
+    };
+    let item = |key: &str| -> PyResult<Bound<'_, PyAny>> {
+        header.get_item(key)?.ok_or_else(|| error(format!("the header has no {key:?} (read_frame gives every key)")))
+    };
+    let info = frames::FrameInfo {
+        spp: item("spp")?.extract()?,
+        seed: item("seed")?.extract()?,
+        frame: item("frame")?.extract()?,
+        max_bounces: item("max_bounces")?.extract()?,
+        aovs_only: item("aovs_only")?.extract()?,
+        materials: match item("materials")?.extract::<String>()?.as_str() {
+            "full" => render::Materials::Full,
+            "diffuse" => render::Materials::Diffuse,
+            other => return Err(error(format!("materials {other:?} is not full or diffuse"))),
+        },
+        masking: match item("masking")?.extract::<String>()?.as_str() {
+            "height-correlated" => render::Masking::HeightCorrelated,
+            "separable" => render::Masking::Separable,
+            other => return Err(error(format!("masking {other:?} is not height-correlated or separable"))),
+        },
+        scene: item("scene")?.extract()?,
+        scene_digest: item("scene_digest")?.extract()?,
+        camera: item("camera")?.extract()?,
+        camera_digest: item("camera_digest")?.extract()?,
+        nonfinite_samples: item("nonfinite_samples")?.extract()?,
+        renderer: item("renderer")?.extract()?,
+    };
+    frame.write(Path::new(&path), &info).map_err(error)
+}
+
+/// Images of `[..., height, width, 3]` as the eval crate's images, one per
+/// leading index.
+fn images(values: &PyReadonlyArrayDyn<'_, f32>, name: &str) -> PyResult<Vec<eval::Image>> {
+    let shape = values.shape();
+    if shape.len() < 3 || shape[shape.len() - 1] != 3 {
+        return Err(error(format!("{name} has shape {shape:?}; images are [..., height, width, 3]")));
+    }
+    let (height, width) = (shape[shape.len() - 3], shape[shape.len() - 2]);
+    let flat: Vec<f32> = values.as_array().iter().copied().collect();
+    Ok(flat
+        .chunks_exact(width * height * 3)
+        .map(|pixels| eval::Image { width, height, rgb: rgb(pixels.to_vec()) })
+        .collect())
+}
+
+fn same_shape(image: &PyReadonlyArrayDyn<'_, f32>, reference: &PyReadonlyArrayDyn<'_, f32>) -> PyResult<()> {
+    if image.shape() != reference.shape() {
+        return Err(error(format!("image {:?} and reference {:?} differ in shape", image.shape(), reference.shape())));
+    }
+    Ok(())
+}
+
+/// The study's scores of one image `[height, width, 3]` against a reference,
+/// after Reinhard tonemapping: `sppkit metrics --json`'s.
+#[pyfunction]
+fn score<'py>(
+    py: Python<'py>,
+    image: PyReadonlyArrayDyn<'py, f32>,
+    reference: PyReadonlyArrayDyn<'py, f32>,
+) -> PyResult<Bound<'py, PyDict>> {
+    same_shape(&image, &reference)?;
+    let (image, reference) = (images(&image, "image")?, images(&reference, "reference")?);
+    if image.len() != 1 {
+        return Err(error("score takes one image [height, width, 3]; tpsnr takes sequences"));
+    }
+    let scores = eval::metrics::score(&image[0], &reference[0]);
+    let result = PyDict::new(py);
+    result.set_item("psnr", scores.psnr)?;
+    result.set_item("rmse", scores.rmse)?;
+    result.set_item("ssim", scores.ssim)?;
+    result.set_item("ssim_global", scores.ssim_global)?;
+    Ok(result)
+}
+
+/// The temporal PSNR of a sequence `[frames, height, width, 3]` against its
+/// reference; `None` for a single frame.
+#[pyfunction]
+fn tpsnr(images_: PyReadonlyArrayDyn<'_, f32>, references: PyReadonlyArrayDyn<'_, f32>) -> PyResult<Option<f64>> {
+    same_shape(&images_, &references)?;
+    let mut temporal = eval::metrics::TemporalError::default();
+    for (image, reference) in images(&images_, "images")?.iter().zip(&images(&references, "references")?) {
+        temporal.add(image, reference);
+    }
+    Ok(temporal.psnr())
+}
+
+/// `function` of each colour value and the albedo value beside it, arrays of one shape.
+fn modulation(
+    colour: PyReadonlyArrayDyn<'_, f32>,
+    albedo: PyReadonlyArrayDyn<'_, f32>,
+    function: fn(f32, f32, f32) -> f32,
+    epsilon: f32,
+) -> PyResult<Vec<f32>> {
+    if colour.shape() != albedo.shape() {
+        return Err(error(format!("colour {:?} and albedo {:?} differ in shape", colour.shape(), albedo.shape())));
+    }
+    Ok(colour.as_array().iter().zip(albedo.as_array().iter()).map(|(&c, &a)| function(c, a, epsilon)).collect())
+}
+
+/// colour / (albedo + epsilon), as data sets store their colour.
+#[pyfunction]
+#[pyo3(signature = (colour, albedo, epsilon=dataset::modulation::DEFAULT_EPSILON))]
+fn demodulate<'py>(
+    py: Python<'py>,
+    colour: PyReadonlyArrayDyn<'py, f32>,
+    albedo: PyReadonlyArrayDyn<'py, f32>,
+    epsilon: f32,
+) -> PyResult<Bound<'py, PyAny>> {
+    let shape = colour.shape().to_vec();
+    let values = modulation(colour, albedo, dataset::modulation::demodulate, epsilon)?;
+    Ok(values.into_pyarray(py).reshape(shape)?.into_any())
+}
+
+/// The inverse of [`demodulate`]: radiance from a de-modulated value.
+#[pyfunction]
+#[pyo3(signature = (demodulated, albedo, epsilon=dataset::modulation::DEFAULT_EPSILON))]
+fn remodulate<'py>(
+    py: Python<'py>,
+    demodulated: PyReadonlyArrayDyn<'py, f32>,
+    albedo: PyReadonlyArrayDyn<'py, f32>,
+    epsilon: f32,
+) -> PyResult<Bound<'py, PyAny>> {
+    let shape = demodulated.shape().to_vec();
+    let values = modulation(demodulated, albedo, dataset::modulation::remodulate, epsilon)?;
+    Ok(values.into_pyarray(py).reshape(shape)?.into_any())
+}
+
+#[pymodule]
+fn _sppkit(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("SppkitError", m.py().get_type::<SppkitError>())?;
+    m.add_function(wrap_pyfunction!(render_frames, m)?)?;
+    m.add_function(wrap_pyfunction!(read_frame, m)?)?;
+    m.add_function(wrap_pyfunction!(write_frame, m)?)?;
+    m.add_function(wrap_pyfunction!(score, m)?)?;
+    m.add_function(wrap_pyfunction!(tpsnr, m)?)?;
+    m.add_function(wrap_pyfunction!(demodulate, m)?)?;
+    m.add_function(wrap_pyfunction!(remodulate, m)?)?;
+    m.add("DEMODULATION_EPSILON", dataset::modulation::DEFAULT_EPSILON)?;
+    Ok(())
+}

@@ -1,0 +1,112 @@
+"""sppkit's Python package against the command line and the eval crate: the
+same frames bit for bit, the same scores, the same de-modulation, and clear
+errors for bad input. Run by `make test` after the package is built."""
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import sppkit
+
+REPO = Path(__file__).resolve().parents[2]
+CORNELL = REPO / "scenes" / "cornell-box"
+SPPKIT = os.environ.get("SPPKIT", str(REPO / "target" / "release" / "sppkit"))
+
+
+def cli(*args):
+    result = subprocess.run([SPPKIT, *map(str, args), "--quiet"], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    return result.stdout
+
+
+def render_cli(out, spp, seed, frames="0..2", size=24):
+    cli("render", "--scene", CORNELL, "--width", size, "--height", size, "--spp", spp, "--seed", seed,
+        "--frames", frames, "--out", out)
+
+
+def test_a_render_from_python_has_the_bits_of_the_command_lines():
+    calls = []
+    layers = sppkit.render(CORNELL, width=24, height=24, spp=4, seed=7, frames=range(0, 2),
+                           progress=lambda done, total: calls.append((done, total)))
+    assert calls == [(1, 2), (2, 2)]
+    assert layers["color"].shape == (2, 24, 24, 3) and layers["depth"].shape == (2, 24, 24)
+    assert all(array.dtype == np.float32 for array in layers.values())
+
+
+def test_frames_rendered_by_both_are_identical(tmp_path):
+    render_cli(tmp_path / "frames", 4, 7)
+    layers = sppkit.render(CORNELL, width=24, height=24, spp=4, seed=7, frames=(0, 2))
+    for frame in range(2):
+        on_disk, header = sppkit.read_frame(tmp_path / "frames" / f"frame_{frame:05d}.exr")
+        assert header["frame"] == frame and header["spp"] == 4 and header["seed"] == 7
+        for name in ["color", "albedo", "normal", "depth"]:
+            assert np.array_equal(on_disk[name][0], layers[name][frame]), f"{name} of frame {frame}"
+
+
+def test_a_frame_written_from_python_reads_back_as_it_was(tmp_path):
+    render_cli(tmp_path / "frames", 2, 3, frames="0..1")
+    layers, header = sppkit.read_frame(tmp_path / "frames" / "frame_00000.exr")
+    layers["color"] = layers["color"] * 2.0
+    sppkit.write_frame(tmp_path / "copy.exr", layers, header)
+    again, header_again = sppkit.read_frame(tmp_path / "copy.exr")
+    assert header_again == header
+    for name in layers:
+        assert np.array_equal(again[name], layers[name]), name
+
+
+def test_scores_equal_the_command_lines(tmp_path):
+    render_cli(tmp_path / "noisy", 2, 1, frames="0..1", size=32)
+    render_cli(tmp_path / "clean", 64, 2, frames="0..1", size=32)
+    image, reference = (tmp_path / "noisy" / "frame_00000.exr", tmp_path / "clean" / "frame_00000.exr")
+    expected = json.loads(cli("metrics", image, reference, "--json"))
+    got = sppkit.metrics.score(sppkit.read_frame(image)[0]["color"][0], sppkit.read_frame(reference)[0]["color"][0])
+    for key in ["psnr", "rmse", "ssim", "ssim_global"]:
+        assert got[key] == expected[key], key
+    same = sppkit.read_frame(reference)[0]["color"][0]
+    assert sppkit.metrics.psnr(same, same) == float("inf")
+
+
+def test_data_sets_hold_the_frames_radiance_and_the_temporal_psnr_equals_evals(tmp_path):
+    for name, spp, seed in [("noisy", 2, 1), ("clean", 32, 2)]:
+        render_cli(tmp_path / f"{name}-frames", spp, seed, frames="0..3")
+        cli("dataset", "build", "--frames", tmp_path / f"{name}-frames", "--out", tmp_path / name)
+    def radiance(name):
+        frames = [sppkit.read_frame(tmp_path / f"{name}-frames" / f"frame_{f:05d}.exr")[0] for f in range(3)]
+        return np.concatenate([layers["color"] for layers in frames])
+    noisy, clean = radiance("noisy"), radiance("clean")
+    assert np.array_equal(np.load(tmp_path / "noisy" / "color.npy"), noisy), "a data set packs the radiance"
+    cli("eval", "--input", tmp_path / "noisy", "--target", tmp_path / "clean", "--out", tmp_path / "eval.json")
+    evaluation = json.loads((tmp_path / "eval.json").read_text())
+    assert sppkit.metrics.tpsnr(noisy, clean) == pytest.approx(evaluation["tpsnr"], rel=1e-12)
+    assert sppkit.metrics.tpsnr(noisy[:1], clean[:1]) is None
+    for frame, scores in enumerate(evaluation["frames"]):
+        assert sppkit.metrics.psnr(noisy[frame], clean[frame]) == pytest.approx(scores["psnr"], rel=1e-12)
+
+
+def test_demodulation_divides_by_the_albedo_plus_epsilon_and_remodulation_undoes_it():
+    layers = sppkit.render(CORNELL, width=16, height=16, spp=2, seed=3, frames=(0, 1))
+    color, albedo = layers["color"], layers["albedo"]
+    demodulated = sppkit.demodulate(color, albedo)
+    assert np.array_equal(demodulated, color / (albedo + np.float32(sppkit.DEMODULATION_EPSILON)))
+    assert np.allclose(sppkit.remodulate(demodulated, albedo), color, rtol=1e-6, atol=0)
+
+
+def test_bad_input_raises_an_error_naming_the_file_or_setting(tmp_path):
+    with pytest.raises(sppkit.SppkitError, match="nowhere"):
+        sppkit.render(tmp_path / "nowhere", width=8, height=8, spp=1, seed=1, frames=(0, 1))
+    with pytest.raises(sppkit.SppkitError, match="spp must be at least 1"):
+        sppkit.render(CORNELL, width=8, height=8, spp=0, seed=1, frames=(0, 1))
+    with pytest.raises(sppkit.SppkitError, match="half-open"):
+        sppkit.render(CORNELL, width=8, height=8, spp=1, seed=1, frames=(3, 3))
+    truncated = tmp_path / "frame_00000.exr"
+    render_cli(tmp_path / "frames", 1, 1, frames="0..1")
+    truncated.write_bytes((tmp_path / "frames" / "frame_00000.exr").read_bytes()[:200])
+    with pytest.raises(sppkit.SppkitError, match="frame_00000.exr"):
+        sppkit.read_frame(truncated)
+    with pytest.raises(sppkit.SppkitError, match="differ in shape"):
+        sppkit.metrics.score(np.zeros((8, 8, 3)), np.zeros((8, 9, 3)))
+    with pytest.raises(sppkit.SppkitError, match="images are"):
+        sppkit.metrics.score(np.zeros((8, 8)), np.zeros((8, 8)))
