@@ -267,17 +267,22 @@ fn tpsnr(images_: PyReadonlyArrayDyn<'_, f32>, references: PyReadonlyArrayDyn<'_
     Ok(temporal.psnr())
 }
 
-/// `function` of each colour value and the albedo value beside it, arrays of one shape.
-fn modulation(
-    colour: PyReadonlyArrayDyn<'_, f32>,
-    albedo: PyReadonlyArrayDyn<'_, f32>,
+/// `function` of each value and the albedo value beside it (arrays of one
+/// shape), as an array of that shape.
+fn modulation<'py>(
+    py: Python<'py>,
+    values: PyReadonlyArrayDyn<'py, f32>,
+    albedo: PyReadonlyArrayDyn<'py, f32>,
     function: fn(f32, f32, f32) -> f32,
     epsilon: f32,
-) -> PyResult<Vec<f32>> {
-    if colour.shape() != albedo.shape() {
-        return Err(error(format!("colour {:?} and albedo {:?} differ in shape", colour.shape(), albedo.shape())));
+) -> PyResult<Bound<'py, PyAny>> {
+    if values.shape() != albedo.shape() {
+        return Err(error(format!("colour {:?} and albedo {:?} differ in shape", values.shape(), albedo.shape())));
     }
-    Ok(colour.as_array().iter().zip(albedo.as_array().iter()).map(|(&c, &a)| function(c, a, epsilon)).collect())
+    let shape = values.shape().to_vec();
+    let result: Vec<f32> =
+        values.as_array().iter().zip(albedo.as_array().iter()).map(|(&v, &a)| function(v, a, epsilon)).collect();
+    Ok(result.into_pyarray(py).reshape(shape)?.into_any())
 }
 
 /// colour / (albedo + epsilon), as data sets store their colour.
@@ -289,9 +294,7 @@ fn demodulate<'py>(
     albedo: PyReadonlyArrayDyn<'py, f32>,
     epsilon: f32,
 ) -> PyResult<Bound<'py, PyAny>> {
-    let shape = colour.shape().to_vec();
-    let values = modulation(colour, albedo, dataset::modulation::demodulate, epsilon)?;
-    Ok(values.into_pyarray(py).reshape(shape)?.into_any())
+    modulation(py, colour, albedo, dataset::modulation::demodulate, epsilon)
 }
 
 /// The inverse of [`demodulate`]: radiance from a de-modulated value.
@@ -303,9 +306,7 @@ fn remodulate<'py>(
     albedo: PyReadonlyArrayDyn<'py, f32>,
     epsilon: f32,
 ) -> PyResult<Bound<'py, PyAny>> {
-    let shape = demodulated.shape().to_vec();
-    let values = modulation(demodulated, albedo, dataset::modulation::remodulate, epsilon)?;
-    Ok(values.into_pyarray(py).reshape(shape)?.into_any())
+    modulation(py, demodulated, albedo, dataset::modulation::remodulate, epsilon)
 }
 
 #[pymodule]
