@@ -391,19 +391,13 @@ pub enum MethodArg {
 }
 
 fn parse_materials(value: &str) -> Result<render::Materials, String> {
-    match value {
-        "full" => Ok(render::Materials::Full),
-        "diffuse" => Ok(render::Materials::Diffuse),
-        _ => Err(format!("`{value}` is not a material reading: use full or diffuse")),
-    }
+    render::Materials::from_name(value)
+        .ok_or_else(|| format!("`{value}` is not a material reading: use full or diffuse"))
 }
 
 fn parse_masking(value: &str) -> Result<render::Masking, String> {
-    match value {
-        "height-correlated" => Ok(render::Masking::HeightCorrelated),
-        "separable" => Ok(render::Masking::Separable),
-        _ => Err(format!("`{value}` is not a masking form: use height-correlated or separable")),
-    }
+    render::Masking::from_name(value)
+        .ok_or_else(|| format!("`{value}` is not a masking form: use height-correlated or separable"))
 }
 
 impl From<RenderArgs> for commands::Render {

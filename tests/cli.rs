@@ -862,6 +862,14 @@ fn oidn_denoises_a_noisy_data_set_better_than_the_input_scores() {
     let array = prefiltered.join(dataset::PREFILTERED_ARRAY);
     let own = eval_psnr(&sets[0], &sets[1], &["--outputs", array.to_str().unwrap()], &scores);
     assert!((own - denoised).abs() < 0.05, "dataset oidn {own:.3} dB vs the script's {denoised:.3} dB");
+    // It replaces only a data set of its own: never its input, nor a user's folder.
+    let into = |out: &Path| {
+        sppkit(&["dataset", "oidn", "--input", sets[0].to_str().unwrap(), "--out", out.to_str().unwrap()], &[])
+    };
+    assert_failure_mentioning(&into(&sets[0]), "lies inside the data set it denoises");
+    assert_failure_mentioning(&into(&users), "is not a data set made by sppkit");
+    assert_eq!(std::fs::read_to_string(users.join("outputs.npy")).unwrap(), "mine");
+    assert!(dataset::Dataset::open(&sets[0]).is_ok(), "the input is intact");
 }
 
 #[test]

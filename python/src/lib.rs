@@ -58,6 +58,30 @@ impl Layers {
     }
 }
 
+/// The float32 values per pixel of a frame's layers: colour, albedo, normal, depth.
+const VALUES_PER_PIXEL: u64 = 10;
+
+/// The layers of every frame are returned at once: frames whose layers need
+/// more than the memory `available` are refused before anything is rendered.
+fn check_layers_fit(frames: &std::ops::Range<u32>, width: u32, height: u32, available: Option<u64>) -> PyResult<()> {
+    let pixels = u64::from(width) * u64::from(height);
+    // The arrays, and one frame being rendered.
+    let needed = (frames.len() as u64)
+        .saturating_mul(pixels * VALUES_PER_PIXEL * 4)
+        .saturating_add(pixels * render::FRAME_BYTES_PER_PIXEL);
+    match available {
+        Some(available) if needed > available => Err(error(format!(
+            "frames {}..{} at {width}x{height} need about {:.1} GiB in memory, and this machine has {:.1} GiB \
+             available; render fewer frames at a time, or write them to files with `sppkit render`",
+            frames.start,
+            frames.end,
+            needed as f64 / files::GIB,
+            available as f64 / files::GIB
+        ))),
+        _ => Ok(()),
+    }
+}
+
 /// Renders frames `start..end` of a scene's camera path (or `camera`'s) into
 /// memory, with the GIL released; `progress(done, total)` after each frame.
 #[pyfunction(name = "render")]
@@ -93,14 +117,12 @@ fn render_frames<'py>(
         if range.is_empty() {
             return Err(error(format!("frames {}..{} is empty: the range is half-open", range.start, range.end)));
         }
+        check_layers_fit(&range, width, height, files::available_memory_bytes())?;
         let mut loaded = scene::Scene::load_with(&scene, &scene::GltfOptions::default()).map_err(error)?;
         if let Some(environment) = &environment {
             loaded.set_environment_file(environment).map_err(error)?;
         }
-        let path = match &camera {
-            Some(file) => scene::CameraPath::load(file).map_err(error)?,
-            None => loaded.camera_path(),
-        };
+        let (path, _) = loaded.camera_path_or(camera.as_deref()).map_err(error)?;
         path.check_frames(range.clone()).map_err(error)?;
         let renderer = render::Renderer::new(&loaded);
         let mut layers = Layers::new(range.len(), width as usize, height as usize);
@@ -191,15 +213,15 @@ fn write_frame(
         frame: item("frame")?.extract()?,
         max_bounces: item("max_bounces")?.extract()?,
         aovs_only: item("aovs_only")?.extract()?,
-        materials: match item("materials")?.extract::<String>()?.as_str() {
-            "full" => render::Materials::Full,
-            "diffuse" => render::Materials::Diffuse,
-            other => return Err(error(format!("materials {other:?} is not full or diffuse"))),
+        materials: {
+            let name: String = item("materials")?.extract()?;
+            render::Materials::from_name(&name)
+                .ok_or_else(|| error(format!("materials {name:?} is not full or diffuse")))?
         },
-        masking: match item("masking")?.extract::<String>()?.as_str() {
-            "height-correlated" => render::Masking::HeightCorrelated,
-            "separable" => render::Masking::Separable,
-            other => return Err(error(format!("masking {other:?} is not height-correlated or separable"))),
+        masking: {
+            let name: String = item("masking")?.extract()?;
+            render::Masking::from_name(&name)
+                .ok_or_else(|| error(format!("masking {name:?} is not height-correlated or separable")))?
         },
         scene: item("scene")?.extract()?,
         scene_digest: item("scene_digest")?.extract()?,
@@ -211,19 +233,21 @@ fn write_frame(
     frame.write(Path::new(&path), &info).map_err(error)
 }
 
-/// Images of `[..., height, width, 3]` as the eval crate's images, one per
-/// leading index.
-fn images(values: &PyReadonlyArrayDyn<'_, f32>, name: &str) -> PyResult<Vec<eval::Image>> {
+/// Checks that `values` are images of `[height, width, 3]` behind `leading`
+/// axes (0 for one image, 1 for a sequence).
+fn check_images(values: &PyReadonlyArrayDyn<'_, f32>, name: &str, leading: usize) -> PyResult<()> {
     let shape = values.shape();
-    if shape.len() < 3 || shape[shape.len() - 1] != 3 {
-        return Err(error(format!("{name} has shape {shape:?}; images are [..., height, width, 3]")));
+    if shape.len() != leading + 3 || shape[shape.len() - 1] != 3 {
+        let form = if leading == 0 { "[height, width, 3]" } else { "[frames, height, width, 3]" };
+        return Err(error(format!("{name} has shape {shape:?}; images are {form}")));
     }
-    let (height, width) = (shape[shape.len() - 3], shape[shape.len() - 2]);
-    let flat: Vec<f32> = values.as_array().iter().copied().collect();
-    Ok(flat
-        .chunks_exact(width * height * 3)
-        .map(|pixels| eval::Image { width, height, rgb: rgb(pixels.to_vec()) })
-        .collect())
+    Ok(())
+}
+
+/// One image `[height, width, 3]` as the eval crate's.
+fn image(view: numpy::ndarray::ArrayViewD<'_, f32>) -> eval::Image {
+    let (height, width) = (view.shape()[0], view.shape()[1]);
+    eval::Image { width, height, rgb: rgb(view.iter().copied().collect()) }
 }
 
 fn same_shape(image: &PyReadonlyArrayDyn<'_, f32>, reference: &PyReadonlyArrayDyn<'_, f32>) -> PyResult<()> {
@@ -242,11 +266,8 @@ fn score<'py>(
     reference: PyReadonlyArrayDyn<'py, f32>,
 ) -> PyResult<Bound<'py, PyDict>> {
     same_shape(&image, &reference)?;
-    let (image, reference) = (images(&image, "image")?, images(&reference, "reference")?);
-    if image.len() != 1 {
-        return Err(error("score takes one image [height, width, 3]; tpsnr takes sequences"));
-    }
-    let scores = eval::metrics::score(&image[0], &reference[0]);
+    check_images(&image, "image", 0)?;
+    let scores = eval::metrics::score(&self::image(image.as_array()), &self::image(reference.as_array()));
     let result = PyDict::new(py);
     result.set_item("psnr", scores.psnr)?;
     result.set_item("rmse", scores.rmse)?;
@@ -256,13 +277,14 @@ fn score<'py>(
 }
 
 /// The temporal PSNR of a sequence `[frames, height, width, 3]` against its
-/// reference; `None` for a single frame.
+/// reference, a frame at a time; `None` for a single frame.
 #[pyfunction]
-fn tpsnr(images_: PyReadonlyArrayDyn<'_, f32>, references: PyReadonlyArrayDyn<'_, f32>) -> PyResult<Option<f64>> {
-    same_shape(&images_, &references)?;
+fn tpsnr(images: PyReadonlyArrayDyn<'_, f32>, references: PyReadonlyArrayDyn<'_, f32>) -> PyResult<Option<f64>> {
+    same_shape(&images, &references)?;
+    check_images(&images, "images", 1)?;
     let mut temporal = eval::metrics::TemporalError::default();
-    for (image, reference) in images(&images_, "images")?.iter().zip(&images(&references, "references")?) {
-        temporal.add(image, reference);
+    for (frame, reference) in images.as_array().outer_iter().zip(references.as_array().outer_iter()) {
+        temporal.add(&image(frame), &image(reference));
     }
     Ok(temporal.psnr())
 }

@@ -99,6 +99,8 @@ def test_bad_input_raises_an_error_naming_the_file_or_setting(tmp_path):
         sppkit.render(tmp_path / "nowhere", width=8, height=8, spp=1, seed=1, frames=(0, 1))
     with pytest.raises(sppkit.SppkitError, match="spp must be at least 1"):
         sppkit.render(CORNELL, width=8, height=8, spp=0, seed=1, frames=(0, 1))
+    with pytest.raises(sppkit.SppkitError, match=r"frames 0..100000 at 1024x1024 need about \d+\.\d GiB in memory"):
+        sppkit.render(CORNELL, width=1024, height=1024, spp=1, seed=1, frames=(0, 100_000))
     with pytest.raises(sppkit.SppkitError, match="half-open"):
         sppkit.render(CORNELL, width=8, height=8, spp=1, seed=1, frames=(3, 3))
     truncated = tmp_path / "frame_00000.exr"

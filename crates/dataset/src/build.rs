@@ -52,7 +52,7 @@ pub fn build(
             format!("the de-modulation epsilon must be positive, got {}", options.demodulation_epsilon),
         ));
     }
-    check_replaceable(frames_dir, out)?;
+    check_replaceable(frames_dir, "the frame folder", out)?;
     let mut files = frames::list(frames_dir)?;
     if let Some(range) = &options.frame_range {
         files.retain(|(number, _)| range.contains(number));
@@ -243,17 +243,18 @@ fn check_same_path(
 /// `build` replaces `out` only when it is a data set sppkit made (its
 /// `manifest.json` reads as one) and it neither is, holds nor lies inside the
 /// frame folder: any other folder is a user's, and is never deleted.
-fn check_replaceable(frames_dir: &Path, out: &Path) -> Result<(), DatasetError> {
+/// Refuses `out` as the folder of a data set made from `source` (`what`
+/// names it) where it is, holds or lies inside `source`, or where it exists
+/// and is not a data set sppkit made: the data set replaces it whole.
+pub fn check_replaceable(source: &Path, what: &str, out: &Path) -> Result<(), DatasetError> {
     let absolute = |path: &Path| std::path::absolute(path).map_err(|err| DatasetError::io(path, err));
-    let (frames, target) = (absolute(frames_dir)?, absolute(out)?);
-    let (frames, target) = (frames.canonicalize().unwrap_or(frames), target.canonicalize().unwrap_or(target));
-    if frames.starts_with(&target) || target.starts_with(&frames) {
+    let (source_path, target) = (absolute(source)?, absolute(out)?);
+    let (source_path, target) =
+        (source_path.canonicalize().unwrap_or(source_path), target.canonicalize().unwrap_or(target));
+    if source_path.starts_with(&target) || target.starts_with(&source_path) {
         return Err(DatasetError::invalid(
             out,
-            format!(
-                "is, holds or lies inside the frame folder {}; write the data set to a folder of its own",
-                frames_dir.display()
-            ),
+            format!("is, holds or lies inside {what} {}; write the data set to a folder of its own", source.display()),
         ));
     }
     if out.exists() && Manifest::load(&out.join(MANIFEST)).is_err() {

@@ -94,6 +94,11 @@ impl Materials {
             Self::Diffuse => "diffuse",
         }
     }
+
+    /// The reading [`Self::as_str`] names.
+    pub fn from_name(name: &str) -> Option<Self> {
+        [Self::Full, Self::Diffuse].into_iter().find(|materials| materials.as_str() == name)
+    }
 }
 
 /// Which form of Smith's masking-shadowing the GGX lobes use.
@@ -112,6 +117,11 @@ impl Masking {
             Self::HeightCorrelated => "height-correlated",
             Self::Separable => "separable",
         }
+    }
+
+    /// The form [`Self::as_str`] names.
+    pub fn from_name(name: &str) -> Option<Self> {
+        [Self::HeightCorrelated, Self::Separable].into_iter().find(|masking| masking.as_str() == name)
     }
 }
 
@@ -408,23 +418,20 @@ impl FrameInfo {
             aovs_only: other.contains_key(&Text::from("aovsOnly")) && integer("aovsOnly")? == 1,
             materials: match other.get(&Text::from("materials")) {
                 None => Materials::Diffuse,
-                Some(_) => match text("materials")?.as_str() {
-                    "full" => Materials::Full,
-                    "diffuse" => Materials::Diffuse,
-                    value => return Err(format!("header attribute `materials` is `{value}`, not full or diffuse")),
-                },
+                Some(_) => {
+                    let value = text("materials")?;
+                    Materials::from_name(&value)
+                        .ok_or_else(|| format!("header attribute `materials` is `{value}`, not full or diffuse"))?
+                }
             },
             masking: match other.get(&Text::from("masking")) {
                 None => Masking::HeightCorrelated,
-                Some(_) => match text("masking")?.as_str() {
-                    "height-correlated" => Masking::HeightCorrelated,
-                    "separable" => Masking::Separable,
-                    value => {
-                        return Err(format!(
-                            "header attribute `masking` is `{value}`, not height-correlated or separable"
-                        ));
-                    }
-                },
+                Some(_) => {
+                    let value = text("masking")?;
+                    Masking::from_name(&value).ok_or_else(|| {
+                        format!("header attribute `masking` is `{value}`, not height-correlated or separable")
+                    })?
+                }
             },
             scene: text("scene")?,
             scene_digest: text("sceneDigest")?,

@@ -56,6 +56,7 @@ pub fn prefilter_dataset(
     let manifest = &input.manifest;
     let (width, height, frames) = (manifest.width, manifest.height, manifest.frame_count());
     let settings = Settings { quality, clean_guides: manifest.guides.is_some() };
+    dataset::check_replaceable(&input.path, "the data set it denoises", out)?;
     let staged = files::StagedFolder::new(out)?;
     for name in dataset::ARRAYS {
         let (source, copy) = (input.path.join(name), staged.path().join(name));

@@ -77,12 +77,8 @@ impl Render {
         for warning in &scene.warnings {
             progress.say(&format!("warning: {warning}"));
         }
-        let (camera_path, camera_name) = match &self.camera {
-            Some(file) => {
-                (scene::CameraPath::load(file).context("cannot load the camera path")?, file.display().to_string())
-            }
-            None => (scene.camera_path(), scene.camera_path_source()),
-        };
+        let (camera_path, camera_name) =
+            scene.camera_path_or(self.camera.as_deref()).context("cannot load the camera path")?;
         let job = render::SequenceJob {
             scene: &scene,
             camera_path: &camera_path,

@@ -308,6 +308,15 @@ impl Scene {
         self.camera.clone().unwrap_or_else(|| CameraPath::framing(self.bounds()))
     }
 
+    /// The camera path a render uses, with what the frames' headers record
+    /// as its source: `file`'s where given, else the scene's own.
+    pub fn camera_path_or(&self, file: Option<&Path>) -> Result<(CameraPath, String), SceneError> {
+        Ok(match file {
+            Some(file) => (CameraPath::load(file)?, file.display().to_string()),
+            None => (self.camera_path(), self.camera_path_source()),
+        })
+    }
+
     /// Where [`Scene::camera_path`] comes from.
     pub fn camera_path_source(&self) -> String {
         match self.camera {
