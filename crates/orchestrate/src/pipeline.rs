@@ -488,10 +488,8 @@ impl Pipeline {
             name: format!("evaluation {}", model.name),
             target: self.eval_file(&model.name),
             inputs,
-            actions: vec![
-                Action::CreateTargetFolder,
-                Action::Sppkit(Command::Evaluate(self.evaluation(&model.name, scored))),
-            ],
+            // `eval` creates the folder of its --out.
+            actions: vec![Action::Sppkit(Command::Evaluate(self.evaluation(&model.name, scored)))],
             frames: None,
         }
     }
@@ -502,10 +500,7 @@ impl Pipeline {
             name: format!("evaluation {name}"),
             target: self.eval_file(name),
             inputs: self.validation_manifests().to_vec(),
-            actions: vec![
-                Action::CreateTargetFolder,
-                Action::Sppkit(Command::Evaluate(self.evaluation(name, commands::Scored::Input))),
-            ],
+            actions: vec![Action::Sppkit(Command::Evaluate(self.evaluation(name, commands::Scored::Input)))],
             frames: None,
         }
     }

@@ -42,7 +42,8 @@ pub enum Action {
     /// step that runs again (an input changed) starts afresh, where one that
     /// was interrupted (no target yet) resumes.
     RestartIfDone,
-    /// Creates the folder the target goes into.
+    /// Creates the folder the target goes into (for a step whose last action
+    /// is not a sppkit command, which creates its own).
     CreateTargetFolder,
     /// OIDN over the `input` data set through `bench/oidn_denoise.py` into
     /// `out`, then `score` of its outputs. Where the script exits 75 (numpy
