@@ -90,8 +90,8 @@ test: docs-check
 	$(PYTHON) bench/compare_ssim_skimage.py --sppkit $(TARGET_DIR)/release/sppkit --skip-without-skimage
 	$(PYTHON) bench/crosscheck_gltf_obj.py --size 64 --spp 64 --sppkit $(TARGET_DIR)/release/sppkit --max-error 0.005 \
 		--skip-if-missing
-	$(PYTHON) bench/test_python_package.py --sppkit $(TARGET_DIR)/release/sppkit
-	$(PYTHON) bench/check_doc_commands.py --sppkit $(TARGET_DIR)/release/sppkit
+	$(PYTHON) bench/test_python_package.py --sppkit $(TARGET_DIR)/release/sppkit --site $(TARGET_DIR)/python-site
+	$(PYTHON) bench/check_doc_commands.py --sppkit $(TARGET_DIR)/release/sppkit --python-package $(TARGET_DIR)/python-site
 
 # The benchmarks of bench/measure.py into bench/measurements/DATE-COMMIT/, then
 # docs/measurements.md from every such folder. Run it with nothing else on the

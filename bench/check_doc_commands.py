@@ -19,8 +19,10 @@ the output:
   pipeline's Makefile with sppkit), and `sppkit pipeline slurm` as
   `--dry-run` (tests/slurm.rs submits the demo pipeline to a real Slurm).
   `make test` is the command running this check; `make install` installs
-  into the scratch folder; `pip install` checks that the packages import (a
-  project of the clone, ./python, is built and tested by test_python_package.py).
+  into the scratch folder; `pip install` checks that the packages import
+  (the clone's ./python is built and tested by test_python_package.py,
+  which installs it into the folder `--python-package` names; the blocks
+  see it there, as a reader does after `pip install ./python`).
 - What a reader brings: `my-scene.glb` is Khronos's EmissiveStrengthTest and
   `CapsaicinTestMedia/sponza` AMD's Sponza, both from ../shared/scenes-ext;
   without ../shared the blocks that use them are skipped with a message (a
@@ -154,6 +156,24 @@ def make_shim(make, scratch, args):
     return subprocess.run(command, stdout=subprocess.DEVNULL, env=env).returncode
 
 
+def project_names(arg):
+    """The modules `pip install FOLDER[EXTRAS]` of a project of the clone
+    brings (the package itself, which bench/test_python_package.py built,
+    and its extras' requirements), or None where `arg` is not such a folder."""
+    folder, _, extras = arg.partition("[")
+    pyproject = os.path.join(folder, "pyproject.toml")
+    if not os.path.isfile(pyproject):
+        return None
+    import tomllib
+
+    with open(pyproject, "rb") as file:
+        project = tomllib.load(file)["project"]
+    optional = project.get("optional-dependencies", {})
+    extra_names = [re.split(r"[<>=~\[; ]", requirement)[0]
+                   for extra in filter(None, extras.rstrip("]").split(",")) for requirement in optional[extra.strip()]]
+    return [project["name"], *extra_names]
+
+
 def pip_shim(args):
     """`pip install ...`: checks that what it names is importable."""
     if not args or args[0] != "install":
@@ -166,9 +186,8 @@ def pip_shim(args):
             with open(rest[i + 1]) as file:
                 names += [re.split(r"[<>=~\[; ]", line.strip())[0] for line in file
                           if line.strip() and not line.startswith("#")]
-        elif os.path.isfile(os.path.join(arg, "pyproject.toml")):
-            # A project of the clone (./python): bench/test_python_package.py builds and tests it.
-            continue
+        elif project_names(arg) is not None:
+            names += project_names(arg)
         elif not arg.startswith("-") and (i == 0 or rest[i - 1] != "-r"):
             names.append(arg)
     modules = {"scikit-image": "skimage", "pyoidn": "pyoidn", "OpenEXR": "OpenEXR"}
@@ -202,7 +221,7 @@ def linked_state():
                           capture_output=True, text=True).stdout
 
 
-def run_document(document, sppkit):
+def run_document(document, sppkit, python_package):
     """Runs the document's blocks in order; (passed, skipped, failed) counts."""
     passed = skipped = failed = 0
     before = linked_state()
@@ -217,6 +236,8 @@ def run_document(document, sppkit):
         write_shims(shims, sppkit, scratch)
         env = {**os.environ, "PATH": shims + os.pathsep + os.environ["PATH"],
                "CHECK_DOC_COMMANDS_PATH": os.environ["PATH"], "PYTHONDONTWRITEBYTECODE": "1"}
+        if python_package:
+            env["PYTHONPATH"] = os.pathsep.join(filter(None, [python_package, os.environ.get("PYTHONPATH")]))
         for number, block in enumerate(blocks(document), 1):
             label = f"{document}, block {number} ({block.splitlines()[0][:60]})"
             needs = [name for name in FIXTURES if name in block and not os.path.exists(os.path.join(scratch, name))]
@@ -260,11 +281,14 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sppkit", required=True, help="the sppkit binary the commands run")
     parser.add_argument("--only", choices=DOCUMENTS, help="one document")
+    parser.add_argument("--python-package", help="where the Python package is installed "
+                        "(bench/test_python_package.py --site)")
     args = parser.parse_args()
     sppkit = os.path.abspath(args.sppkit)
+    python_package = args.python_package and os.path.abspath(args.python_package)
     totals = [0, 0, 0]
     for document in [args.only] if args.only else DOCUMENTS:
-        for i, count in enumerate(run_document(document, sppkit)):
+        for i, count in enumerate(run_document(document, sppkit, python_package)):
             totals[i] += count
     passed, skipped, failed = totals
     print(f"check_doc_commands: {passed} blocks ran, {skipped} skipped, {failed} failed")

@@ -1,26 +1,20 @@
 #!/usr/bin/env python3
 """Denoises an sppkit data set in PyTorch with a model `sppkit export` wrote,
-the way `sppkit denoise` does: colour de-modulated by the albedo and raised
-to the input exponent, normals as they are, frames in order with the
-recurrent state carried, edges padded by repeating the last row and column,
-the output re-modulated by the albedo, negative radiance raised to zero.
+the way `sppkit denoise` does (`sppkit.torch.denoise_dataset`), into one
+.npy file of radiance, float32 [frames, height, width, 3] (what `sppkit eval
+--outputs` scores). An existing file is replaced only with --force.
 
-    pip install -r bench/requirements-torch.txt
+    pip install ./python -r bench/requirements-torch.txt
     sppkit export --model MODEL --out model.safetensors
     python3 bench/denoise_pytorch.py --model model.safetensors --input DATASET --out outputs.npy
 
-Writes radiance (an existing file only with --force) as float32 [frames, height, width, 3] (what
-`sppkit eval --outputs` scores). Exits 75 where torch or safetensors is
-missing.
+Exits 75 where the sppkit package, torch or safetensors is missing.
 """
 import argparse
-import json
 import os
 import sys
 
 import numpy as np
-
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 
 def main():
@@ -36,42 +30,20 @@ def main():
         sys.exit(1)
     try:
         import torch
-        import sppkit_network
+        import sppkit.torch
     except ImportError as err:
-        print(f"skipped: {err} (pip install -r bench/requirements-torch.txt)", file=sys.stderr)
+        print(f"skipped: {err} (pip install ./python -r bench/requirements-torch.txt)", file=sys.stderr)
         sys.exit(75)
     if args.threads:
         torch.set_num_threads(args.threads)
-    net, metadata = sppkit_network.from_safetensors(args.model)
-    exponent = float(metadata["input_color_exponent"])
-    predicts_nonlinear = metadata["predicts_nonlinear"] == "true"
-    multiple = int(metadata["size_multiple"])
-    channels = int(metadata["input_channels"])
-    with open(os.path.join(args.input, "manifest.json")) as f:
-        epsilon = float(json.load(f)["demodulation_epsilon"])
-    color, albedo, normal = (np.load(os.path.join(args.input, f"{name}.npy"), mmap_mode="r") for name in ("color", "albedo", "normal"))
-    frames, height, width, _ = color.shape
-    padded = (-(-height // multiple) * multiple, -(-width // multiple) * multiple)
+    model = sppkit.torch.load_model(args.model)
+    frames, height, width, _ = np.load(os.path.join(args.input, "color.npy"), mmap_mode="r").shape
     # Written frame by frame into the file, not held in memory: 1000 frames of
     # 1024x1024 are 12 GB.
     tmp = args.out + ".partial.npy"
     outputs = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=(frames, height, width, 3))
-    hidden = None
-    with torch.no_grad():
-        for t in range(frames):
-            a = np.asarray(albedo[t], dtype=np.float32)
-            demodulated = np.asarray(color[t], dtype=np.float32) / (a + np.float32(epsilon))
-            planes = [np.maximum(demodulated, 0) ** np.float32(exponent), np.asarray(normal[t], dtype=np.float32)]
-            if channels == 9:
-                planes.append(a)
-            x = np.concatenate(planes, axis=2)
-            x = np.pad(x, ((0, padded[0] - height), (0, padded[1] - width), (0, 0)), mode="edge")
-            out, hidden = net(torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))[None], hidden)
-            out = out[0].numpy().transpose(1, 2, 0)[:height, :width]
-            if predicts_nonlinear:
-                out = np.maximum(out, 0) ** np.float32(1 / exponent)
-            # Radiance is not negative: sppkit raises a linear layer's negative outputs to zero.
-            outputs[t] = np.maximum(out * (a + np.float32(epsilon)), np.float32(0))
+    for t, frame in enumerate(sppkit.torch.denoise_dataset(model, args.input)):
+        outputs[t] = frame
     outputs.flush()
     del outputs
     os.replace(tmp, args.out)

@@ -4,19 +4,16 @@ same shapes as `cargo bench -p denoise --bench step`: one training step
 (forward + backward + Adam) at 4 crops x 7 frames x 128x128, and one
 full-resolution inference frame with the recurrent state given.
 
-    pip install -r bench/requirements-torch.txt
+    pip install ./python -r bench/requirements-torch.txt
     python3 bench/denoiser_step_pytorch.py [--steps N] [--frame SIZE] [--threads N]
 """
 import argparse
-import os
 import resource
-import sys
 import time
 
 import torch
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from sppkit_network import Denoiser  # noqa: E402 (the network sppkit trains and exports)
+from sppkit.torch import Denoiser  # the network sppkit trains and exports
 
 
 def hdr_loss(x, y):

@@ -1,10 +1,13 @@
 """Builds sppkit's Python package (python/, a PyO3 extension, with maturin)
-into a scratch folder, never into the user's environment, and runs its
+into a folder of its own, never into the user's environment, and runs its
 tests (python/tests, pytest) against the command line's binary. Where
 maturin or pytest is missing it skips with a message (`pip install -r
 bench/requirements.txt`); where SPPKIT_NO_SKIPS is set, as in CI, that fails.
 
-    python3 bench/test_python_package.py --sppkit target/release/sppkit
+    python3 bench/test_python_package.py --sppkit target/release/sppkit [--site target/python-site]
+
+With --site the package stays installed there (the folder is this script's:
+it is replaced), for bench/check_doc_commands.py --python-package.
 """
 import argparse
 import glob
@@ -23,6 +26,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sppkit", required=True, help="the sppkit binary the tests compare against")
+    parser.add_argument("--site", help="a folder to leave the package installed in (replaced)")
     args = parser.parse_args()
     maturin = shutil.which("maturin")
     try:
@@ -36,7 +40,9 @@ def main():
         subprocess.run([maturin, "build", "--release", "--locked", "--quiet", "-m", os.path.join(REPO, "python", "Cargo.toml"),
                         "-o", os.path.join(work, "wheels")], check=True)
         (wheel,) = glob.glob(os.path.join(work, "wheels", "*.whl"))
-        site = os.path.join(work, "site")
+        site = os.path.abspath(args.site) if args.site else os.path.join(work, "site")
+        if args.site and os.path.exists(site):
+            shutil.rmtree(site)
         subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--disable-pip-version-check", "--no-deps",
                         "--target", site, wheel], check=True)
         env = dict(os.environ, PYTHONPATH=site, SPPKIT=os.path.abspath(args.sppkit))

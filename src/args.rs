@@ -43,7 +43,7 @@ pub enum Command {
     /// specialised model on held-out frames.
     Specialize(SpecializeArgs),
     /// A trained model's weights as safetensors, named as in the PyTorch
-    /// reference network (bench/sppkit_network.py).
+    /// network of the Python package (`sppkit.torch.load_model`).
     Export(ExportArgs),
 }
 

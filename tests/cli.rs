@@ -1256,65 +1256,9 @@ fn training_and_denoising_on_wgpu_give_what_the_cpu_gives() {
     assert!(worst < 1e-3, "denoised frames differ by up to {worst} relative");
 }
 
-/// The Python that runs the PyTorch checks: `$PYTHON`, or python3.
+/// The Python that runs the cross-checks: `$PYTHON`, or python3.
 fn python() -> String {
     std::env::var("PYTHON").unwrap_or_else(|_| "python3".into())
-}
-
-#[test]
-fn an_exported_model_denoises_in_pytorch_as_in_sppkit() {
-    let has_torch = Command::new(python())
-        .args(["-c", "import torch, safetensors, numpy"])
-        .output()
-        .is_ok_and(|o| o.status.success());
-    if !has_torch {
-        return skip(&format!(
-            "{} with torch and safetensors is not installed (pip install -r bench/requirements-torch.txt)",
-            python()
-        ));
-    }
-    let dir = tempfile::tempdir().unwrap();
-    let input = courtyard_dataset(dir.path(), "noisy", (1, 1), "0..4", None, None);
-    // The shipped base model: real weights, not an initialisation.
-    let model = repo().join("models/base");
-    let ours = dir.path().join("sppkit");
-    let (model_str, input_str) = (model.to_str().unwrap(), input.to_str().unwrap());
-    assert_success(&sppkit(
-        &["denoise", "--model", model_str, "--input", input_str, "--out", ours.to_str().unwrap()],
-        &[],
-    ));
-    let exported = dir.path().join("model.safetensors");
-    assert_success(&sppkit(&["export", "--model", model_str, "--out", exported.to_str().unwrap()], &[]));
-    let theirs = dir.path().join("pytorch.npy");
-    let script = repo().join("bench/denoise_pytorch.py");
-    let run = |out: &Path| {
-        Command::new(python())
-            .args([script.to_str().unwrap(), "--model", exported.to_str().unwrap(), "--input", input_str])
-            .args(["--out", out.to_str().unwrap()])
-            .output()
-            .unwrap()
-    };
-    let output = run(&theirs);
-    assert!(output.status.success(), "denoise_pytorch.py failed: {}", String::from_utf8_lossy(&output.stderr));
-    let array = dataset::npy::MappedArray::open(&theirs).unwrap();
-    assert_eq!(array.shape, [4, 64, 64, 3]);
-    let (mut largest, mut count) = (0f64, 0);
-    for frame in 0..4u32 {
-        let exr = frames::ExrChannels::read(&ours.join(frames::file_name(frame))).unwrap();
-        let sppkit_values: Vec<f32> = exr.triples(frames::COLOR).unwrap().into_iter().flatten().collect();
-        for (&a, &b) in array.frame(frame as usize).iter().zip(&sppkit_values) {
-            // Relative above 1% of white, absolute below: float32 sums in another order.
-            let error = f64::from((a - b).abs()) / f64::from(b.abs().max(0.01));
-            largest = largest.max(error);
-            count += 1;
-        }
-    }
-    eprintln!("PyTorch vs sppkit on {count} values: largest relative difference {largest:.2e}");
-    assert_eq!(count, 4 * 64 * 64 * 3);
-    assert!(largest <= 1e-4, "PyTorch's output differs from sppkit's by {largest:.2e} relative");
-    // Its output file is not replaced without --force.
-    let again = run(&theirs);
-    assert!(!again.status.success() && String::from_utf8_lossy(&again.stderr).contains("refusing to replace it"));
 }
 
 #[test]

@@ -1,6 +1,8 @@
 """sppkit from Python: render a scene's frames, read and write sppkit's frame
-files, and score images as the study does, with the Rust crates the
-``sppkit`` command line uses (no second implementation of any of them).
+files, read its data sets' training crops into PyTorch (``Dataset``), score
+images as the study does (``metrics``) and run exported models
+(``sppkit.torch``, with torch installed), with the Rust crates the ``sppkit``
+command line uses (no second implementation of any of them).
 
 >>> import sppkit
 >>> layers = sppkit.render("scenes/cornell-box", width=32, height=32, spp=4, seed=1, frames=range(0, 2))
@@ -19,13 +21,16 @@ if TYPE_CHECKING:
 
 from . import _sppkit, metrics
 from ._sppkit import DEMODULATION_EPSILON, SppkitError
+from .dataset import Dataset
 
 __all__ = [
     "DEMODULATION_EPSILON",
+    "Dataset",
     "SppkitError",
     "demodulate",
     "metrics",
     "read_frame",
+    "read_image",
     "remodulate",
     "render",
     "write_frame",
@@ -48,7 +53,8 @@ def _path(path):
 def render(scene: "os.PathLike | str", *, width: int, height: int, spp: int, seed: int,
            frames: "range | tuple[int, int]", camera: "os.PathLike | str | None" = None,
            environment: "os.PathLike | str | None" = None, max_bounces: int = 1, aovs_only: bool = False,
-           progress: "Callable[[int, int], object] | None" = None) -> "_sppkit.Layers":
+           progress: "Callable[[int, int], object] | None" = None,
+           out: "os.PathLike | str | None" = None) -> "_sppkit.Layers":
     """Path-traces frames of a scene's camera path into memory.
 
     ``scene`` is an OBJ or glTF file, or a folder holding one (with its
@@ -56,6 +62,12 @@ def render(scene: "os.PathLike | str", *, width: int, height: int, spp: int, see
     and ``environment`` its sky and sun. ``frames`` is a ``range`` or a
     half-open ``(start, end)``. The renderer runs with the GIL released, on
     every core; ``progress(done, total)`` is called after each frame.
+
+    With ``out``, the frames are also written into that folder as ``sppkit
+    render --out`` writes them (the same files, byte for byte): frames
+    already there that were made the same way are kept, and frames made
+    otherwise are refused. An exception raised by ``progress`` is then
+    raised once the frames are written.
 
     Returns a dict of float32 arrays: ``color``, ``albedo`` and ``normal`` of
     shape ``[frames, height, width, 3]`` and ``depth`` of ``[frames, height,
@@ -65,7 +77,7 @@ def render(scene: "os.PathLike | str", *, width: int, height: int, spp: int, see
     start, end = _frame_range(frames)
     return _sppkit.render(os.fspath(scene), width=width, height=height, spp=spp, seed=seed, frames=(start, end),
                           camera=_path(camera), environment=_path(environment), max_bounces=max_bounces,
-                          aovs_only=aovs_only, progress=progress)
+                          aovs_only=aovs_only, progress=progress, out=_path(out))
 
 
 def read_frame(path: "os.PathLike | str") -> "tuple[_sppkit.Layers, _sppkit.Header]":
@@ -73,6 +85,13 @@ def read_frame(path: "os.PathLike | str") -> "tuple[_sppkit.Layers, _sppkit.Head
     ``render`` gives them) and its header as a dict (spp, seed, frame, scene,
     camera and their digests, ...)."""
     return _sppkit.read_frame(os.fspath(path))
+
+
+def read_image(path: "os.PathLike | str") -> "np.ndarray":
+    """The RGB channels of any OpenEXR image, float32 ``[height, width, 3]``,
+    read as ``sppkit eval`` reads them: a frame file's colour, or a denoised
+    frame (``sppkit denoise`` writes colour alone)."""
+    return _sppkit.read_image(os.fspath(path))
 
 
 def write_frame(path: "os.PathLike | str", layers: "_sppkit.Layers", header: "_sppkit.Header") -> None:

@@ -1,7 +1,10 @@
 //! `sppkit._sppkit`, the native module of the `sppkit` Python package: the
-//! renderer, the frame format and the study's metrics, from the crates the
-//! command line uses (no second implementation of any of them). The Python
-//! side (`sppkit/__init__.py`) documents and types the API.
+//! renderer, the frame format, the training crops and the study's metrics,
+//! from the crates the command line uses (no second implementation of any
+//! of them). The Python side (`sppkit/__init__.py`) documents and types the
+//! API.
+
+mod batches;
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicU64;
@@ -82,10 +85,43 @@ fn check_layers_fit(frames: &std::ops::Range<u32>, width: u32, height: u32, avai
     }
 }
 
+/// Tells a Python callback the frames done, from the paths `sppkit render`'s
+/// sequence reports; the callback's first exception is kept for the caller,
+/// since a sequence cannot be stopped from its progress.
+struct FramesDone {
+    callback: Option<Py<PyAny>>,
+    paths_per_frame: u64,
+    total: std::sync::atomic::AtomicU64,
+    reported: std::sync::Mutex<u64>,
+    failure: std::sync::Mutex<Option<PyErr>>,
+}
+
+impl progress::Progress for FramesDone {
+    fn start(&self, total: u64, _unit: &'static str) {
+        self.total.store(total / self.paths_per_frame, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    fn set_position(&self, paths: u64) {
+        let Some(callback) = &self.callback else { return };
+        let done = paths / self.paths_per_frame;
+        let mut reported = self.reported.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        if done <= *reported {
+            return;
+        }
+        *reported = done;
+        let total = self.total.load(std::sync::atomic::Ordering::Relaxed);
+        if let Err(err) = Python::attach(|py| callback.bind(py).call1((done, total)).map(drop)) {
+            self.failure.lock().unwrap_or_else(|poisoned| poisoned.into_inner()).get_or_insert(err);
+        }
+    }
+}
+
 /// Renders frames `start..end` of a scene's camera path (or `camera`'s) into
 /// memory, with the GIL released; `progress(done, total)` after each frame.
+/// With `out`, the frames are rendered into that folder by `sppkit render`'s
+/// own code (the same files, headers and resumption) and read back.
 #[pyfunction(name = "render")]
-#[pyo3(signature = (scene, *, width, height, spp, seed, frames, camera=None, environment=None, max_bounces=1, aovs_only=false, progress=None))]
+#[pyo3(signature = (scene, *, width, height, spp, seed, frames, camera=None, environment=None, max_bounces=1, aovs_only=false, progress=None, out=None))]
 #[allow(clippy::too_many_arguments)] // Python's keyword arguments, one each
 fn render_frames<'py>(
     py: Python<'py>,
@@ -100,6 +136,7 @@ fn render_frames<'py>(
     max_bounces: u32,
     aovs_only: bool,
     progress: Option<Py<PyAny>>,
+    out: Option<PathBuf>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let settings = render::RenderSettings {
         width,
@@ -122,10 +159,36 @@ fn render_frames<'py>(
         if let Some(environment) = &environment {
             loaded.set_environment_file(environment).map_err(error)?;
         }
-        let (path, _) = loaded.camera_path_or(camera.as_deref()).map_err(error)?;
+        let (path, camera_name) = loaded.camera_path_or(camera.as_deref()).map_err(error)?;
         path.check_frames(range.clone()).map_err(error)?;
-        let renderer = render::Renderer::new(&loaded);
         let mut layers = Layers::new(range.len(), width as usize, height as usize);
+        if let Some(out) = out {
+            let job = render::SequenceJob {
+                scene: &loaded,
+                camera_path: &path,
+                camera_name,
+                settings,
+                frames: range.clone(),
+                out_dir: out.clone(),
+                existing: render::ExistingFrames::Keep,
+            };
+            let frames_done = FramesDone {
+                callback: progress,
+                paths_per_frame: u64::from(width) * u64::from(height) * u64::from(spp),
+                total: 0.into(),
+                reported: 0.into(),
+                failure: None.into(),
+            };
+            render::render_sequence(&job, &frames_done).map_err(error)?;
+            if let Some(err) = frames_done.failure.into_inner().unwrap_or_else(|poisoned| poisoned.into_inner()) {
+                return Err(err);
+            }
+            for frame in range {
+                layers.push(&frames::Frame::read(&out.join(frames::file_name(frame))).map_err(error)?.0);
+            }
+            return Ok(layers);
+        }
+        let renderer = render::Renderer::new(&loaded);
         let paths = AtomicU64::new(0);
         for (done, frame) in range.clone().enumerate() {
             let view = render::camera::Camera::new(path.at(frame), width, height);
@@ -160,6 +223,15 @@ fn read_frame<'py>(py: Python<'py>, path: PathBuf) -> PyResult<(Bound<'py, PyDic
     header.set_item("nonfinite_samples", info.nonfinite_samples)?;
     header.set_item("renderer", info.renderer)?;
     Ok((layers.into_dict(py)?, header))
+}
+
+/// The RGB channels of any OpenEXR image as `[height, width, 3]`, read as
+/// `sppkit eval` reads images (a denoised frame holds colour alone).
+#[pyfunction]
+fn read_image<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyAny>> {
+    let image = py.detach(|| eval::read_exr_rgb(&path)).map_err(error)?;
+    let (height, width) = (image.height, image.width);
+    Ok(image.rgb.into_flattened().into_pyarray(py).reshape(vec![height, width, 3])?.into_any())
 }
 
 /// `values` as `count` pixels of `channels`, from an array of `[height, width(, channels)]`.
@@ -336,11 +408,14 @@ fn _sppkit(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("SppkitError", m.py().get_type::<SppkitError>())?;
     m.add_function(wrap_pyfunction!(render_frames, m)?)?;
     m.add_function(wrap_pyfunction!(read_frame, m)?)?;
+    m.add_function(wrap_pyfunction!(read_image, m)?)?;
     m.add_function(wrap_pyfunction!(write_frame, m)?)?;
     m.add_function(wrap_pyfunction!(score, m)?)?;
     m.add_function(wrap_pyfunction!(tpsnr, m)?)?;
     m.add_function(wrap_pyfunction!(demodulate, m)?)?;
     m.add_function(wrap_pyfunction!(remodulate, m)?)?;
+    m.add_class::<batches::Pairs>()?;
+    m.add_function(wrap_pyfunction!(batches::epoch_seed, m)?)?;
     m.add("DEMODULATION_EPSILON", dataset::modulation::DEFAULT_EPSILON)?;
     Ok(())
 }

@@ -2,29 +2,12 @@
 same frames bit for bit, the same scores, the same de-modulation, and clear
 errors for bad input. Run by `make test` after the package is built."""
 import json
-import os
-import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 import sppkit
-
-REPO = Path(__file__).resolve().parents[2]
-CORNELL = REPO / "scenes" / "cornell-box"
-SPPKIT = os.environ.get("SPPKIT", str(REPO / "target" / "release" / "sppkit"))
-
-
-def cli(*args):
-    result = subprocess.run([SPPKIT, *map(str, args), "--quiet"], capture_output=True, text=True)
-    assert result.returncode == 0, result.stderr
-    return result.stdout
-
-
-def render_cli(out, spp, seed, frames="0..2", size=24):
-    cli("render", "--scene", CORNELL, "--width", size, "--height", size, "--spp", spp, "--seed", seed,
-        "--frames", frames, "--out", out)
+from support import CORNELL, cli, render_cli
 
 
 def test_a_render_from_python_has_the_bits_of_the_command_lines():
@@ -44,6 +27,26 @@ def test_frames_rendered_by_both_are_identical(tmp_path):
         assert header["frame"] == frame and header["spp"] == 4 and header["seed"] == 7
         for name in ["color", "albedo", "normal", "depth"]:
             assert np.array_equal(on_disk[name][0], layers[name][frame]), f"{name} of frame {frame}"
+        image = sppkit.read_image(tmp_path / "frames" / f"frame_{frame:05d}.exr")
+        assert np.array_equal(image, layers["color"][frame]), "an image's colour is the frame's"
+
+
+def test_a_render_into_a_folder_writes_the_command_lines_files_and_resumes(tmp_path):
+    render_cli(tmp_path / "cli", 4, 7)
+    calls = []
+    layers = sppkit.render(CORNELL, width=24, height=24, spp=4, seed=7, frames=range(0, 2), out=tmp_path / "python",
+                           progress=lambda done, total: calls.append((done, total)))
+    assert calls == [(1, 2), (2, 2)]
+    for frame in range(2):
+        name = f"frame_{frame:05d}.exr"
+        assert (tmp_path / "python" / name).read_bytes() == (tmp_path / "cli" / name).read_bytes(), name
+        assert np.array_equal(sppkit.read_frame(tmp_path / "python" / name)[0]["color"][0], layers["color"][frame])
+    calls.clear()
+    again = sppkit.render(CORNELL, width=24, height=24, spp=4, seed=7, frames=range(0, 2), out=tmp_path / "python",
+                          progress=lambda done, total: calls.append((done, total)))
+    assert calls == [] and np.array_equal(again["color"], layers["color"]), "frames on disk are kept"
+    with pytest.raises(sppkit.SppkitError, match="frame_00000.exr"):
+        sppkit.render(CORNELL, width=24, height=24, spp=4, seed=8, frames=range(0, 2), out=tmp_path / "python")
 
 
 def test_a_frame_written_from_python_reads_back_as_it_was(tmp_path):
@@ -97,6 +100,10 @@ def test_demodulation_divides_by_the_albedo_plus_epsilon_and_remodulation_undoes
 def test_bad_input_raises_an_error_naming_the_file_or_setting(tmp_path):
     with pytest.raises(sppkit.SppkitError, match="nowhere"):
         sppkit.render(tmp_path / "nowhere", width=8, height=8, spp=1, seed=1, frames=(0, 1))
+    broken = tmp_path / "broken.obj"
+    broken.write_text("v 0 0 0\nf 1 2 3\n")
+    with pytest.raises(sppkit.SppkitError, match="broken.obj"):
+        sppkit.render(broken, width=8, height=8, spp=1, seed=1, frames=(0, 1))
     with pytest.raises(sppkit.SppkitError, match="spp must be at least 1"):
         sppkit.render(CORNELL, width=8, height=8, spp=0, seed=1, frames=(0, 1))
     with pytest.raises(sppkit.SppkitError, match=r"frames 0..100000 at 1024x1024 need about \d+\.\d GiB in memory"):

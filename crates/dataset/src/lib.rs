@@ -7,6 +7,7 @@
 //! epsilon the manifest records, so that the data set stays a bit-exact copy
 //! of the renders and the same pair of functions serves training and evaluation.
 
+pub mod batches;
 mod build;
 pub mod modulation;
 pub mod npy;

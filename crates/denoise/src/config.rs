@@ -4,10 +4,10 @@
 use std::path::{Path, PathBuf};
 
 use dataset::TargetKind;
+use dataset::batches::BatchShape;
 use serde::{Deserialize, Serialize};
 
 use crate::DenoiseError;
-use crate::data::BatchShape;
 use crate::loss::Loss;
 use crate::model::NetworkConfig;
 use crate::schedule::Schedule;

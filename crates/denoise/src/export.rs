@@ -1,5 +1,5 @@
 //! `sppkit export`: a trained model's weights in safetensors, under the names
-//! and shapes of the PyTorch reference network (`bench/sppkit_network.py`),
+//! and shapes of the PyTorch reference network (`sppkit.torch.Denoiser` of the Python package),
 //! with what a user of another framework needs to run it in the metadata.
 
 use std::collections::HashMap;
@@ -10,6 +10,7 @@ use safetensors::tensor::{Dtype, TensorView};
 use crate::DenoiseError;
 use crate::inference::TrainedModel;
 use crate::loss::NONLINEAR_EXPONENT;
+use crate::model::MAX_LOG_REFINEMENT;
 
 /// Writes the model's latest checkpoint to `out` (atomically); returns the
 /// number of tensors written.
@@ -32,8 +33,9 @@ pub fn export_safetensors(model: &TrainedModel, out: &Path) -> Result<usize, Den
         ("source".to_string(), format!("{} (epoch {})", model.dir.display(), model.epoch)),
         ("network".to_string(), serde_json::to_string(network).expect("a network configuration serialises")),
         ("input_channels".to_string(), network.features.channels().to_string()),
-        // What the network sees and predicts: bench/sppkit_network.py applies it.
+        // What the network sees and predicts: sppkit.torch applies it.
         ("input_color_exponent".to_string(), NONLINEAR_EXPONENT.to_string()),
+        ("max_log_refinement".to_string(), MAX_LOG_REFINEMENT.to_string()),
         ("predicts_nonlinear".to_string(), model.config.loss.predicts_nonlinear().to_string()),
         ("size_multiple".to_string(), network.size_multiple().to_string()),
     ]);

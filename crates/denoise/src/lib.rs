@@ -5,7 +5,6 @@
 
 pub mod config;
 pub mod conv;
-pub mod data;
 pub mod export;
 pub mod inference;
 pub mod loss;

@@ -6,9 +6,7 @@ use burn::tensor::module::conv2d;
 use burn::tensor::ops::ConvOptions;
 use serde::{Deserialize, Serialize};
 
-/// The exponent of the "non-linear" domain: network inputs, and for
-/// [`Loss::L1Nonlinear`] targets and outputs, are radiance^0.2.
-pub const NONLINEAR_EXPONENT: f32 = 0.2;
+pub use dataset::batches::NONLINEAR_EXPONENT;
 
 /// Denominator offset of L_HDR.
 pub const HDR_EPSILON: f32 = 0.01;

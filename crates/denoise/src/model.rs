@@ -21,76 +21,17 @@ use rand::rngs::StdRng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
+pub use dataset::batches::Features;
+use dataset::batches::NONLINEAR_EXPONENT;
+
 use crate::conv::{Activation, conv3x3};
 use crate::resample::{max_pool_2x2, upsample_2x};
-
-/// Which per-pixel buffers the network sees, besides de-modulated colour.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "kebab-case")]
-pub enum Features {
-    /// De-modulated colour and normal: 6 channels (the study's input).
-    #[default]
-    ColorNormal,
-    /// De-modulated colour, normal and albedo: 9 channels.
-    ColorNormalAlbedo,
-    /// Another denoiser's de-modulated output (a data set's
-    /// `prefiltered.npy`), then de-modulated colour, normal and albedo: 12
-    /// channels. The network refines that output: its prediction is the
-    /// prefiltered radiance times exp(the network's output), so a network
-    /// whose output layer is zero ([`OutputInit::Zero`]) returns it as it is.
-    PrefilteredColorNormalAlbedo,
-}
-
-/// How a buffer's values become network input.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum InputTransform {
-    /// Radiance^0.2 ([`crate::data::nonlinear`]), after any gain.
-    Nonlinear,
-    Identity,
-}
-
-impl InputTransform {
-    pub fn apply(self, value: f32) -> f32 {
-        match self {
-            InputTransform::Nonlinear => crate::data::nonlinear(value),
-            InputTransform::Identity => value,
-        }
-    }
-}
-
-impl Features {
-    /// The buffers the network sees, three channels each, in order.
-    pub fn planes(self) -> &'static [(dataset::Buffer, InputTransform)] {
-        use InputTransform::{Identity, Nonlinear};
-        use dataset::Buffer::{Albedo, DemodulatedColor, DemodulatedPrefiltered, Normal};
-        match self {
-            Features::ColorNormal => &[(DemodulatedColor, Nonlinear), (Normal, Identity)],
-            Features::ColorNormalAlbedo => &[(DemodulatedColor, Nonlinear), (Normal, Identity), (Albedo, Identity)],
-            Features::PrefilteredColorNormalAlbedo => &[
-                (DemodulatedPrefiltered, Nonlinear),
-                (DemodulatedColor, Nonlinear),
-                (Normal, Identity),
-                (Albedo, Identity),
-            ],
-        }
-    }
-
-    pub fn channels(self) -> usize {
-        3 * self.planes().len()
-    }
-
-    /// Whether the network's output scales another denoiser's (see
-    /// [`Features::PrefilteredColorNormalAlbedo`]).
-    pub fn refines(self) -> bool {
-        self == Features::PrefilteredColorNormalAlbedo
-    }
-}
 
 /// The largest factor a refining network may scale the prefiltered radiance
 /// by, up or down: 2. L_HDR weighs relative errors, so a wider range let a
 /// refinement scale a few bright pixels far off while its tonemapped scores
 /// rose (docs/DESIGN.md, "Refining OIDN, measured").
-const MAX_LOG_REFINEMENT: f32 = std::f32::consts::LN_2;
+pub const MAX_LOG_REFINEMENT: f32 = std::f32::consts::LN_2;
 
 /// The prediction from the network's `output` for a frame whose network
 /// input is `input` (both [batch, channels, height, width]): the output
@@ -100,8 +41,7 @@ pub fn prediction(features: Features, input: &Tensor<4>, output: Tensor<4>) -> T
     if !features.refines() {
         return output;
     }
-    let prefiltered =
-        input.clone().narrow(1, 0, 3).cast(output.dtype()).powf_scalar(1.0 / crate::loss::NONLINEAR_EXPONENT);
+    let prefiltered = input.clone().narrow(1, 0, 3).cast(output.dtype()).powf_scalar(1.0 / NONLINEAR_EXPONENT);
     prefiltered * output.clamp(-MAX_LOG_REFINEMENT, MAX_LOG_REFINEMENT).exp()
 }
 
@@ -457,7 +397,7 @@ fn named_tensor<const D: usize>(name: String, tensor: Tensor<D>) -> NamedTensor 
 
 impl Denoiser {
     /// The weights under the names and shapes of the PyTorch reference
-    /// network, `bench/sppkit_network.py` (`nn.Conv2d` layers in
+    /// network, `sppkit.torch.Denoiser` (`nn.Conv2d` layers in
     /// `enc.L.I`, `rec.L.{input,mix,after}`, `bottleneck`, `dec.K.{0,1}` with
     /// K = 0 the deepest level, and `out`).
     pub fn pytorch_state(&self) -> Vec<NamedTensor> {

@@ -12,15 +12,15 @@ use std::time::Instant;
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, FloatDType, Tensor, TensorData};
-use dataset::{Dataset, Pair, TargetKind};
+use dataset::{Pair, TargetKind};
 
 use crate::DenoiseError;
 use crate::config::TrainConfig;
-use crate::data::{Batch, BatchShape, BatchStream, Prefetcher, TrainingPair, target_mean};
 use crate::inference::SequenceDenoiser;
 use crate::loss::Loss;
 use crate::model::{Denoiser, Features, Hidden, OutputInit, prediction};
 use crate::model_dir::{EpochRecord, ModelDir};
+use dataset::batches::{Batch, BatchShape, BatchStream, Prefetcher, TrainingPair, epoch_seed, open_pair, target_mean};
 
 /// The optimizer of the study: Adam with beta1 0.9, beta2 0.99, epsilon 1e-8.
 fn adam() -> ModuleOptimizer {
@@ -31,31 +31,6 @@ fn adam() -> ModuleOptimizer {
 pub struct TrainSummary {
     pub resumed_from: Option<u32>,
     pub epochs: Vec<EpochRecord>,
-}
-
-fn epoch_seed(seed: u64, epoch: u32) -> u64 {
-    seed ^ u64::from(epoch + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15)
-}
-
-/// A pair to train or validate on. A data set packed with NaN or infinite
-/// colour values (`dataset build --allow-nonfinite`) is refused, named: one
-/// such value in a crop makes the loss NaN and training diverge.
-fn open_pair(input: &Path, target: &Path, kind: TargetKind) -> Result<Pair, DenoiseError> {
-    let open = |path: &Path| -> Result<Dataset, DenoiseError> {
-        let data = Dataset::open(path)?;
-        let count = data.manifest.nonfinite_values;
-        if count > 0 {
-            return Err(DenoiseError::Invalid {
-                path: path.to_path_buf(),
-                message: format!(
-                    "holds {count} NaN or infinite colour values (packed with --allow-nonfinite); training on it \
-                     would diverge: re-render those frames, or pack the data set without them"
-                ),
-            });
-        }
-        Ok(data)
-    };
-    Ok(Pair::new(open(input)?, open(target)?, kind)?)
 }
 
 fn frame_tensor(values: &[f32], shape: [usize; 4], device: &Device) -> Tensor<4> {

@@ -3,10 +3,9 @@ mod common;
 use std::sync::Arc;
 
 use common::{Pixel, hash01, write_dataset};
+use dataset::batches::{BatchOrder, BatchShape, BatchStream, Features, TrainingPair, nonlinear, rotated_source};
 use dataset::modulation::demodulate;
 use dataset::{Dataset, Pair, TargetKind};
-use denoise::Features;
-use denoise::data::{BatchOrder, BatchShape, BatchStream, TrainingPair, nonlinear, rotated_source};
 
 const SIZE: usize = 24;
 const FRAMES: usize = 9;

@@ -6,8 +6,8 @@ use std::path::Path;
 use burn::tensor::Device;
 use common::{Pixel, hash01, write_dataset};
 use dataset::TargetKind;
+use dataset::batches::{BatchOrder, BatchShape};
 use denoise::config::{PairConfig, ValidationConfig};
-use denoise::data::{BatchOrder, BatchShape};
 use denoise::schedule::Schedule;
 use denoise::{Loss, NetworkConfig, OutputInit, TrainConfig, TrainedModel, train};
 

@@ -54,7 +54,7 @@ pub struct TrainingDefaults {
     /// The epochs of the study's 10-epoch ramp-up at this scale (10 x epochs
     /// / 300, see `denoise::schedule`); they set the clock of the decay too.
     pub ramp_up_epochs: f64,
-    pub batch: denoise::data::BatchShape,
+    pub batch: dataset::batches::BatchShape,
     /// Frames of the validation sequence scored after each epoch.
     pub validation_frames: usize,
 }

@@ -993,7 +993,12 @@ fn fine_tuning_config(settings: &Settings, layout: &Layout, base: &denoise::Trai
             decay: denoise::schedule::Decay::InverseSquareRoot,
         },
         network: base.network.clone(),
-        batch: denoise::data::BatchShape { crop: CROP, frames: BATCH_FRAMES, size: BATCH_SIZE, ..Default::default() },
+        batch: dataset::batches::BatchShape {
+            crop: CROP,
+            frames: BATCH_FRAMES,
+            size: BATCH_SIZE,
+            ..Default::default()
+        },
         // Curves need a clean reference; the noisy-target scores come after.
         validation: settings.reference_spp.map(|_| denoise::config::ValidationConfig {
             input: layout.data("validation-a"),
