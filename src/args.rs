@@ -200,6 +200,32 @@ pub enum DatasetCommand {
     /// Intel Open Image Denoise's output of every frame (albedo and normal
     /// guides, high quality) as a data set: what `specialize` refines.
     Oidn(DatasetOidnArgs),
+    /// A data set's colour accumulated along the camera's motion: each
+    /// pixel's first hit reprojected into the neighbouring frames, their
+    /// colour averaged where they saw the same surface.
+    Accumulate(DatasetAccumulateArgs),
+}
+
+#[derive(clap::Args)]
+pub struct DatasetAccumulateArgs {
+    /// The data set to accumulate (its guide render's depth places the pixels).
+    #[arg(long)]
+    pub input: PathBuf,
+    /// The scene it was rendered from.
+    #[arg(long)]
+    pub scene: PathBuf,
+    /// The camera path it was rendered along, where not the scene's own.
+    #[arg(long)]
+    pub camera: Option<PathBuf>,
+    /// The environment it was rendered under, where not the scene's own.
+    #[arg(long)]
+    pub environment: Option<PathBuf>,
+    /// Frames either side of each frame.
+    #[arg(long, default_value_t = temporal::Settings::default().window)]
+    pub window: u32,
+    /// The data set to write: the input's arrays with the accumulated colour.
+    #[arg(long)]
+    pub out: PathBuf,
 }
 
 #[derive(clap::Args)]
@@ -376,6 +402,11 @@ pub struct SpecializeArgs {
     /// `pip install pyoidn`) and fine-tunes otherwise.
     #[arg(long, value_enum, default_value_t = MethodArg::Auto)]
     pub method: MethodArg,
+    /// refine-oidn: frames either side over which the noisy frames are
+    /// accumulated along the camera's motion before OIDN (`sppkit dataset
+    /// accumulate`); 0 runs OIDN on each frame alone.
+    #[arg(long, default_value_t = specialize::DEFAULT_ACCUMULATION_WINDOW)]
+    pub accumulation_window: u32,
     /// First of the seeds of the renders and of training (each render gets its own).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -453,6 +484,19 @@ impl From<DatasetOidnArgs> for commands::Prefilter {
     }
 }
 
+impl From<DatasetAccumulateArgs> for commands::Accumulate {
+    fn from(args: DatasetAccumulateArgs) -> Self {
+        Self {
+            input: args.input,
+            scene: args.scene,
+            camera: args.camera,
+            environment: args.environment,
+            settings: temporal::Settings { window: args.window, ..Default::default() },
+            out: args.out,
+        }
+    }
+}
+
 impl From<TrainArgs> for commands::Train {
     fn from(args: TrainArgs) -> Self {
         Self {
@@ -523,6 +567,7 @@ impl From<SpecializeArgs> for specialize::Options {
                 MethodArg::RefineOidn => specialize::MethodChoice::RefineOidn,
                 MethodArg::FineTune => specialize::MethodChoice::FineTune,
             },
+            accumulation_window: args.accumulation_window,
             seed: args.seed,
             device: args.device.device,
         }
@@ -537,6 +582,7 @@ impl Command {
             Command::Dataset(DatasetCommand::Build(args)) => commands::Command::DatasetBuild(args.into()),
             Command::Dataset(DatasetCommand::Stats(args)) => commands::Command::DatasetStats(args.into()),
             Command::Dataset(DatasetCommand::Oidn(args)) => commands::Command::Prefilter(args.into()),
+            Command::Dataset(DatasetCommand::Accumulate(args)) => commands::Command::Accumulate(args.into()),
             Command::Train(args) => commands::Command::Train(args.into()),
             Command::Denoise(args) => commands::Command::Denoise(args.into()),
             Command::Eval(args) => commands::Command::Evaluate(args.into()),

@@ -30,6 +30,9 @@ fn main() -> ExitCode {
         Command::Dataset(DatasetCommand::Oidn(args)) => {
             commands::Prefilter::from(args).run(&Terminal::new(quiet, "OIDN"))
         }
+        Command::Dataset(DatasetCommand::Accumulate(args)) => {
+            commands::Accumulate::from(args).run(&Terminal::new(quiet, "accumulating")).map(drop)
+        }
         Command::Metrics(args) => metrics(args),
         Command::Eval(args) => commands::Evaluate::from(args).run(&Terminal::new(quiet, "evaluating")),
         Command::Train(args) => commands::Train::from(args).run(&Terminal::new(quiet, "training")).map(drop),

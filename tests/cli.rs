@@ -574,6 +574,41 @@ fn courtyard_dataset(
     out
 }
 
+#[test]
+fn dataset_accumulate_brings_the_frames_nearer_the_reference_and_refuses_another_scene() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = courtyard_dataset(dir.path(), "noisy", (1, 1), "0..6", None, None);
+    let reference = courtyard_dataset(dir.path(), "reference", (64, 9), "0..6", None, None);
+    let out = dir.path().join("accumulated");
+    let scene = repo().join("scenes/courtyard");
+    let accumulate = |scene: &Path, out: &Path| {
+        sppkit(
+            &[
+                "dataset",
+                "accumulate",
+                "--input",
+                input.to_str().unwrap(),
+                "--scene",
+                scene.to_str().unwrap(),
+                "--window",
+                "2",
+                "--out",
+                out.to_str().unwrap(),
+            ],
+            &[],
+        )
+    };
+    assert_success(&accumulate(&scene, &out));
+    let before = eval_psnr(&input, &reference, &[], &dir.path().join("input.json"));
+    let after = eval_psnr(&out, &reference, &[], &dir.path().join("accumulated.json"));
+    eprintln!("PSNR against 64 spp: the 1 spp input {before:.2} dB, accumulated over 2 frames either side {after:.2}");
+    // Up to five frames a pixel along the courtyard's moving camera.
+    assert!(after > before + 2.0, "accumulated {after:.2} dB against the input's {before:.2}");
+    let other = accumulate(&repo().join("scenes/cornell-box"), &dir.path().join("other"));
+    assert!(!other.status.success() && stderr(&other).contains("was rendered from scene"), "{}", stderr(&other));
+    assert!(!dir.path().join("other").exists());
+}
+
 /// The mean PSNR `eval` gives against `target`: the input itself, or what
 /// `extra` flags name (e.g. `--outputs FILE`).
 fn eval_psnr(input: &Path, target: &Path, extra: &[&str], out: &Path) -> f64 {

@@ -27,6 +27,7 @@ __all__ = [
     "DEMODULATION_EPSILON",
     "Dataset",
     "SppkitError",
+    "cameras",
     "demodulate",
     "metrics",
     "read_frame",
@@ -78,6 +79,20 @@ def render(scene: "os.PathLike | str", *, width: int, height: int, spp: int, see
     return _sppkit.render(os.fspath(scene), width=width, height=height, spp=spp, seed=seed, frames=(start, end),
                           camera=_path(camera), environment=_path(environment), max_bounces=max_bounces,
                           aovs_only=aovs_only, progress=progress, out=_path(out))
+
+
+def cameras(scene: "os.PathLike | str", *, frames: "range | tuple[int, int]", width: int, height: int,
+            camera: "os.PathLike | str | None" = None) -> "dict[str, np.ndarray]":
+    """Each frame's camera as ``render`` places it: ``position``, ``forward``
+    (a unit vector), ``right`` and ``up``, float32 ``[frames, 3]`` each,
+    the latter two scaled so that the ray through film position ``(x, y)``
+    (pixels from the top-left corner; a pixel's centre is ``+ 0.5``) is
+    ``forward + ndc_x * right + ndc_y * up``, normalised, with ``ndc_x = 2 x
+    / width - 1`` and ``ndc_y = 1 - 2 y / height``. With a frame's
+    ``depth`` (the distance along that ray) it places each pixel's first
+    hit in the world, to reproject between frames."""
+    start, end = _frame_range(frames)
+    return _sppkit.cameras(os.fspath(scene), frames=(start, end), width=width, height=height, camera=_path(camera))
 
 
 def read_frame(path: "os.PathLike | str") -> "tuple[_sppkit.Layers, _sppkit.Header]":

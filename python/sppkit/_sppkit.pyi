@@ -1,6 +1,6 @@
 """Types of the native module; sppkit/__init__.py and sppkit/metrics.py
 document each function."""
-from typing import Callable, List, Optional, Tuple, TypedDict
+from typing import Callable, Dict, List, Optional, Tuple, TypedDict
 
 import numpy as np
 import numpy.typing as npt
@@ -42,6 +42,8 @@ def render(scene: str, *, width: int, height: int, spp: int, seed: int, frames: 
            camera: Optional[str] = None, environment: Optional[str] = None, max_bounces: int = 1,
            aovs_only: bool = False, progress: Optional[Callable[[int, int], object]] = None,
            out: Optional[str] = None) -> Layers: ...
+def cameras(scene: str, *, frames: Tuple[int, int], width: int, height: int,
+            camera: Optional[str] = None) -> Dict[str, Array]: ...
 def read_frame(path: str) -> Tuple[Layers, Header]: ...
 def read_image(path: str) -> Array: ...
 def write_frame(path: str, color: Array, albedo: Array, normal: Array, depth: Array, header: Header) -> None: ...

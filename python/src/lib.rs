@@ -202,6 +202,42 @@ fn render_frames<'py>(
     layers.into_dict(py)
 }
 
+/// Each frame's camera: its position and the axes of its rays
+/// ([`render::camera::Camera::axes`]), `[frames, 3]` each.
+#[pyfunction]
+#[pyo3(signature = (scene, *, frames, width, height, camera=None))]
+fn cameras<'py>(
+    py: Python<'py>,
+    scene: PathBuf,
+    frames: (u32, u32),
+    width: u32,
+    height: u32,
+    camera: Option<PathBuf>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let range = frames.0..frames.1;
+    if range.is_empty() || width == 0 || height == 0 {
+        return Err(error(format!("frames {}..{} at {width}x{height}: nothing to place", range.start, range.end)));
+    }
+    let views = py.detach(|| -> PyResult<Vec<render::camera::Camera>> {
+        let loaded = scene::Scene::load_with(&scene, &scene::GltfOptions::default()).map_err(error)?;
+        let (path, _) = loaded.camera_path_or(camera.as_deref()).map_err(error)?;
+        path.check_frames(range.clone()).map_err(error)?;
+        Ok(range.clone().map(|frame| render::camera::Camera::new(path.at(frame), width, height)).collect())
+    })?;
+    let result = PyDict::new(py);
+    let column =
+        |vector: fn(&render::camera::Camera) -> [f32; 3]| -> Vec<f32> { views.iter().flat_map(vector).collect() };
+    for (name, vector) in [
+        ("position", (|view: &render::camera::Camera| view.position.to_array()) as fn(&_) -> [f32; 3]),
+        ("forward", |view| view.axes()[0].to_array()),
+        ("right", |view| view.axes()[1].to_array()),
+        ("up", |view| view.axes()[2].to_array()),
+    ] {
+        result.set_item(name, column(vector).into_pyarray(py).reshape(vec![views.len(), 3])?)?;
+    }
+    Ok(result)
+}
+
 /// A frame file's layers (each with a leading axis of one frame) and its header.
 #[pyfunction]
 fn read_frame<'py>(py: Python<'py>, path: PathBuf) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>)> {
@@ -408,6 +444,7 @@ fn _sppkit(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("SppkitError", m.py().get_type::<SppkitError>())?;
     m.add_function(wrap_pyfunction!(render_frames, m)?)?;
     m.add_function(wrap_pyfunction!(read_frame, m)?)?;
+    m.add_function(wrap_pyfunction!(cameras, m)?)?;
     m.add_function(wrap_pyfunction!(read_image, m)?)?;
     m.add_function(wrap_pyfunction!(write_frame, m)?)?;
     m.add_function(wrap_pyfunction!(score, m)?)?;

@@ -102,6 +102,7 @@ fn crop_reads(work: &Path, gigabytes: f64) {
         source: String::new(),
         guides: None,
         prefiltered: None,
+        accumulation: None,
     };
     std::fs::write(folder.join(dataset::MANIFEST), serde_json::to_string(&manifest).unwrap()).unwrap();
     let dataset = Dataset::open(&folder).unwrap();

@@ -182,6 +182,7 @@ fn pack(
         source: frames_dir.display().to_string(),
         guides,
         prefiltered: None,
+        accumulation: None,
     };
     let manifest_path = folder.join(MANIFEST);
     let text = serde_json::to_string_pretty(&manifest).expect("a manifest serialises");

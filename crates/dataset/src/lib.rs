@@ -76,6 +76,29 @@ pub struct Manifest {
     /// refining network takes as input beside the noisy colour.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub prefiltered: Option<Prefiltered>,
+    /// How `color.npy` was accumulated over neighbouring frames along the
+    /// camera's motion, when it was (`sppkit dataset accumulate`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub accumulation: Option<Accumulation>,
+}
+
+/// The settings of an accumulated data set's colour: each pixel is the
+/// mean of its own de-modulated colour and that of the pixels its first
+/// hit reprojects to in up to `window` frames either side, where their
+/// depth and normal agree, re-modulated by its own albedo.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Accumulation {
+    pub window: u32,
+    /// The frame folder whose depth placed the pixels.
+    pub depth_source: String,
+    /// A reprojected pixel's depth may differ from the distance to the
+    /// point by this fraction of it.
+    pub depth_tolerance: f32,
+    /// The least cosine between the two pixels' normals.
+    pub normal_cosine: f32,
+    /// The mean number of frames a pixel's value comes from.
+    pub mean_samples: f64,
 }
 
 /// What made a data set's `prefiltered.npy`.
@@ -105,7 +128,8 @@ pub struct Guides {
 pub const FORMAT_VERSION: u32 = 1;
 pub const MANIFEST: &str = "manifest.json";
 /// The arrays of every data set, and the one of a prefiltered data set.
-pub const ARRAYS: [&str; 3] = ["color.npy", "albedo.npy", "normal.npy"];
+pub const ARRAYS: [&str; 3] = [COLOR_ARRAY, "albedo.npy", "normal.npy"];
+pub const COLOR_ARRAY: &str = "color.npy";
 pub const PREFILTERED_ARRAY: &str = "prefiltered.npy";
 
 /// The three arrays of a data set.
@@ -258,6 +282,20 @@ impl Dataset {
         }
         Err(DatasetError::invalid(&self.path, describe_nonfinite_frames(&bad, self.manifest.frame_count())))
     }
+}
+
+/// Puts `input`'s arrays of [`ARRAYS`] but those named in `except` into
+/// `folder`, for a data set made from it: hard links where the file system
+/// allows (the arrays are never written in place, a data set is replaced
+/// whole, so a link shares them safely), copies elsewhere.
+pub fn link_arrays(input: &Dataset, folder: &Path, except: &[&str]) -> Result<(), DatasetError> {
+    for name in ARRAYS.into_iter().filter(|name| !except.contains(name)) {
+        let (source, copy) = (input.path.join(name), folder.join(name));
+        if std::fs::hard_link(&source, &copy).is_err() {
+            std::fs::copy(&source, &copy).map_err(|err| DatasetError::io(&source, err))?;
+        }
+    }
+    Ok(())
 }
 
 /// "NaN or infinite colour values in 2 of 8 frames: frame 3 (12 values), ..."

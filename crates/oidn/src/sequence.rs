@@ -58,14 +58,7 @@ pub fn prefilter_dataset(
     let settings = Settings { quality, clean_guides: manifest.guides.is_some() };
     dataset::check_replaceable(&input.path, "the data set it denoises", out)?;
     let staged = files::StagedFolder::new(out)?;
-    for name in dataset::ARRAYS {
-        let (source, copy) = (input.path.join(name), staged.path().join(name));
-        // The arrays are never written in place (a data set is replaced
-        // whole), so a link shares them safely.
-        if std::fs::hard_link(&source, &copy).is_err() {
-            std::fs::copy(&source, &copy).map_err(|err| dataset::DatasetError::io(&source, err))?;
-        }
-    }
+    dataset::link_arrays(input, staged.path(), &[])?;
     let outputs_path = staged.path().join(dataset::PREFILTERED_ARRAY);
     let mut outputs = ArrayWriter::create(&outputs_path, [frames as u64, height as u64, width as u64, 3])?;
     let mut negative_values_clamped = 0u64;

@@ -557,6 +557,66 @@ impl Prefilter {
     }
 }
 
+/// `sppkit dataset accumulate`: a data set's colour accumulated along the
+/// camera's motion ([`temporal`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Accumulate {
+    pub input: PathBuf,
+    /// The scene and the camera path the data set was rendered with (the
+    /// scene's own where `camera` is absent).
+    pub scene: PathBuf,
+    pub camera: Option<PathBuf>,
+    /// The environment it was rendered under, where not the scene's own.
+    pub environment: Option<PathBuf>,
+    pub settings: temporal::Settings,
+    pub out: PathBuf,
+}
+
+impl Accumulate {
+    pub fn run(&self, progress: &dyn Progress) -> Result<dataset::Accumulation> {
+        let input = dataset::Dataset::open(&self.input)?;
+        let mut scene =
+            scene::Scene::load_with(&self.scene, &scene::GltfOptions::default()).context("cannot load the scene")?;
+        if let Some(file) = &self.environment {
+            scene.set_environment_file(file).context("cannot load the environment")?;
+        }
+        if scene.digest()? != input.manifest.scene_digest {
+            bail!(
+                "{}: was rendered from scene {} (or its files changed since), not from {}{}",
+                self.input.join(dataset::MANIFEST).display(),
+                input.manifest.scene,
+                self.scene.display(),
+                if self.environment.is_none() { " (give --environment if it was rendered with one)" } else { "" }
+            );
+        }
+        let (camera_path, _) = scene.camera_path_or(self.camera.as_deref()).context("cannot load the camera path")?;
+        let accumulation = temporal::accumulate(&input, &camera_path, &self.out, self.settings, progress)?;
+        progress.say(&format!(
+            "{} frames accumulated over up to {} frames either side ({:.1} frames a pixel on average) into {}",
+            input.manifest.frame_count(),
+            accumulation.window,
+            accumulation.mean_samples,
+            self.out.display()
+        ));
+        Ok(accumulation)
+    }
+
+    fn argv(&self) -> Vec<String> {
+        let mut argv = words(&["dataset", "accumulate", "--quiet"]);
+        push_path(&mut argv, "--input", &self.input);
+        push_path(&mut argv, "--scene", &self.scene);
+        if let Some(camera) = &self.camera {
+            push_path(&mut argv, "--camera", camera);
+        }
+        if let Some(environment) = &self.environment {
+            push_path(&mut argv, "--environment", environment);
+        }
+        push(&mut argv, "--window", self.settings.window);
+        push_path(&mut argv, "--out", &self.out);
+        argv
+    }
+}
+
 /// `sppkit report`: a pipeline's tables and figures.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Report {
@@ -620,6 +680,7 @@ pub enum Command {
     Denoise(Denoise),
     Evaluate(Evaluate),
     Prefilter(Prefilter),
+    Accumulate(Accumulate),
     Report(Report),
     MarkComplete(MarkComplete),
 }
@@ -635,6 +696,7 @@ impl Command {
             Command::Denoise(denoise) => denoise.argv(),
             Command::Evaluate(evaluate) => evaluate.argv(),
             Command::Prefilter(prefilter) => prefilter.argv(),
+            Command::Accumulate(accumulate) => accumulate.argv(),
             Command::Report(report) => report.argv(),
             Command::MarkComplete(mark) => mark.argv(),
         }
@@ -659,6 +721,7 @@ impl Command {
             Command::Denoise(denoise) => denoise.run(progress).map(drop),
             Command::Evaluate(evaluate) => evaluate.run(progress),
             Command::Prefilter(prefilter) => prefilter.run(progress),
+            Command::Accumulate(accumulate) => accumulate.run(progress).map(drop),
             Command::Report(report) => report.run(progress),
             Command::MarkComplete(mark) => crate::stage::mark_complete(&mark.folder),
         }

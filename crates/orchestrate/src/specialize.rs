@@ -52,12 +52,17 @@ pub struct Options {
     pub width: u32,
     pub height: u32,
     pub method: MethodChoice,
+    /// Frames either side over which refine-oidn accumulates the noisy
+    /// frames along the camera's motion before OIDN; 0: OIDN on each frame.
+    pub accumulation_window: u32,
     pub seed: u64,
     pub device: String,
 }
 
 /// The defaults of the options that have one.
 pub const DEFAULT_SPP: u32 = 1;
+/// See docs/DESIGN.md, "Accumulation along the camera's motion".
+pub const DEFAULT_ACCUMULATION_WINDOW: u32 = 8;
 pub const DEFAULT_GUIDES_SPP: u32 = 16;
 /// Width and height; the base model was trained at 128x128.
 pub const DEFAULT_SIZE: u32 = 128;
@@ -84,6 +89,7 @@ impl Options {
             width: DEFAULT_SIZE,
             height: DEFAULT_SIZE,
             method: MethodChoice::Auto,
+            accumulation_window: DEFAULT_ACCUMULATION_WINDOW,
             seed: 1,
             device: crate::commands::DEFAULT_DEVICE.into(),
         }
@@ -157,6 +163,9 @@ struct Settings {
     /// Absent from folders specialised before OIDN was an option: fine-tuning.
     #[serde(default)]
     method: Method,
+    /// Absent from folders specialised before accumulation: OIDN on each frame.
+    #[serde(default)]
+    accumulation_window: u32,
     /// `None`: the base model built into sppkit.
     base: Option<PathBuf>,
     seeds: Seeds,
@@ -258,6 +267,8 @@ impl Settings {
             }),
             ramp_up: args.ramp_up,
             method,
+            // Only a refinement reads OIDN's output of accumulated frames.
+            accumulation_window: if method == Method::RefineOidn { args.accumulation_window } else { 0 },
             base: args.base.as_deref().map(canonical),
             seeds: Seeds::from_first(args.seed),
         };
@@ -348,6 +359,7 @@ enum Part {
     Renders,
     DataSets,
     Oidn,
+    Accumulation,
     Training,
     Denoising,
     Scores,
@@ -359,6 +371,7 @@ impl Part {
             Part::Renders => "renders",
             Part::DataSets => "data sets",
             Part::Oidn => "OIDN",
+            Part::Accumulation => "accumulation",
             Part::Training => "training",
             Part::Denoising => "denoising",
             Part::Scores => "scores",
@@ -476,6 +489,19 @@ fn prefiltered_name(name: &str) -> String {
     format!("{name}-oidn")
 }
 
+fn accumulated_name(name: &str) -> String {
+    format!("{name}-accumulated")
+}
+
+/// The data set a refinement reads for the noisy data set `name`: OIDN's
+/// output of its frames, accumulated first where the settings say so.
+fn refined_name(settings: &Settings, name: &str) -> String {
+    match settings.accumulation_window {
+        0 => prefiltered_name(name),
+        _ => prefiltered_name(&accumulated_name(name)),
+    }
+}
+
 /// What an evaluation scores on the validation frames.
 enum Candidate {
     /// The noisy input itself.
@@ -586,9 +612,10 @@ impl Plan<'_> {
         self.settings.method == Method::RefineOidn
     }
 
-    /// What the specialised model reads: the noisy data set `name`, or its OIDN copy.
+    /// What the specialised model reads: the noisy data set `name`, or its
+    /// OIDN copy (of its frames accumulated, where they are).
     fn model_input(&self, name: &str) -> String {
-        if self.refines() { prefiltered_name(name) } else { name.to_string() }
+        if self.refines() { refined_name(self.settings, name) } else { name.to_string() }
     }
 
     fn render(&self, name: &str, camera: &Option<PathBuf>, frames: &FrameRange, spp: u32, seed: u64) -> Stage {
@@ -722,29 +749,73 @@ impl Plan<'_> {
     }
 
     /// OIDN's output of the frames the models see: of the validation frames
-    /// to score it, and of the training frames and the sequence to refine it.
+    /// to score it, and of the training frames and the sequence to refine it
+    /// (of those frames accumulated along the camera's motion first, where
+    /// the settings say so).
     fn oidn_outputs(&self, stages: &mut Vec<Stage>, sequence: &str) {
-        let Some(version) = &self.oidn else { return };
-        let mut names = vec!["validation-a"];
-        if self.refines() {
-            names.push("train-a");
-            if sequence != "train-a" {
-                names.push(sequence);
-            }
+        if self.oidn.is_none() {
+            return;
         }
+        stages.push(self.prefilter("validation-a"));
+        if !self.refines() {
+            return;
+        }
+        let mut names = vec!["train-a"];
+        if sequence != "train-a" {
+            names.push(sequence);
+        }
+        if self.settings.accumulation_window == 0 {
+            stages.extend(names.into_iter().map(|name| self.prefilter(name)));
+            return;
+        }
+        names.push("validation-a");
         for name in names {
-            let prefilter = commands::Prefilter { input: self.layout.data(name), out: self.layout.prefiltered(name) };
-            stages.push(Stage {
-                part: Part::Oidn,
-                work: Work::Nothing,
-                step: Step {
-                    name: format!("denoise data set {name} with OIDN {version}"),
-                    target: self.layout.manifest(&prefiltered_name(name)),
-                    inputs: vec![self.layout.manifest(name)],
-                    actions: vec![Action::Sppkit(Command::Prefilter(prefilter))],
-                    frames: None,
-                },
-            });
+            stages.push(self.accumulation(name));
+            stages.push(self.prefilter(&accumulated_name(name)));
+        }
+    }
+
+    fn prefilter(&self, name: &str) -> Stage {
+        let version = self.oidn.as_deref().unwrap_or("2");
+        let prefilter = commands::Prefilter { input: self.layout.data(name), out: self.layout.prefiltered(name) };
+        Stage {
+            part: Part::Oidn,
+            work: Work::Nothing,
+            step: Step {
+                name: format!("denoise data set {name} with OIDN {version}"),
+                target: self.layout.manifest(&prefiltered_name(name)),
+                inputs: vec![self.layout.manifest(name)],
+                actions: vec![Action::Sppkit(Command::Prefilter(prefilter))],
+                frames: None,
+            },
+        }
+    }
+
+    /// The data set `name` accumulated along the camera path it was rendered on.
+    fn accumulation(&self, name: &str) -> Stage {
+        let settings = self.settings;
+        let camera = match name {
+            "validation-a" => settings.validation_camera.clone().or(settings.camera.clone()),
+            _ => settings.camera.clone(),
+        };
+        let accumulate = commands::Accumulate {
+            input: self.layout.data(name),
+            scene: settings.scene.clone(),
+            camera,
+            environment: settings.environment.clone(),
+            settings: temporal::Settings { window: settings.accumulation_window, ..Default::default() },
+            out: self.layout.data(&accumulated_name(name)),
+        };
+        Stage {
+            part: Part::Accumulation,
+            work: Work::Nothing,
+            step: Step {
+                name: format!("accumulate data set {name} over {} frames either side", settings.accumulation_window),
+                target: self.layout.manifest(&accumulated_name(name)),
+                inputs: vec![self.layout.manifest(name)],
+                actions: vec![Action::Sppkit(Command::Accumulate(accumulate))],
+                frames: None,
+            },
         }
     }
 
@@ -876,6 +947,10 @@ impl Plan<'_> {
         candidates.push(("specialized", Candidate::Model(self.layout.model())));
         if self.oidn.is_some() {
             candidates.push(("oidn", Candidate::Prefiltered(self.layout.prefiltered("validation-a"))));
+            if self.refines() && self.settings.accumulation_window > 0 {
+                let accumulated = self.layout.prefiltered(&accumulated_name("validation-a"));
+                candidates.push(("oidn-accumulated", Candidate::Prefiltered(accumulated)));
+            }
         }
         for (name, candidate) in &candidates {
             stages.push(self.evaluation(&format!("{name}-noisy-target"), candidate, "validation-b", true));
@@ -1034,11 +1109,11 @@ fn refinement_config(settings: &Settings, layout: &Layout, base: &denoise::Train
             ..base.network.clone()
         },
         validation: fine_tuning.validation.map(|validation| denoise::config::ValidationConfig {
-            input: layout.prefiltered("validation-a"),
+            input: layout.data(&refined_name(settings, "validation-a")),
             ..validation
         }),
         pairs: vec![denoise::config::PairConfig {
-            input: layout.prefiltered("train-a"),
+            input: layout.data(&refined_name(settings, "train-a")),
             target: layout.data("train-b"),
             target_kind: dataset::TargetKind::Noisy,
         }],
@@ -1152,6 +1227,16 @@ fn summary(settings: &Settings, layout: &Layout) -> Result<(String, Verdict)> {
     if let Some(record) = &oidn {
         rows.push(("oidn", format!("{} ({}, albedo + normal)", record.denoiser, record.quality)));
     }
+    let accumulated_oidn = oidn::DenoisedSequence::read(&layout.prefiltered(&accumulated_name("validation-a"))).ok();
+    if let Some(record) = &accumulated_oidn {
+        rows.push((
+            "oidn-accumulated",
+            format!(
+                "{} on the frames accumulated over {} either side, the refinement's start",
+                record.denoiser, settings.accumulation_window
+            ),
+        ));
+    }
     let noisy_target = |name: &str| eval::NoisyTargetEvaluation::read(&layout.eval(&format!("{name}-noisy-target")));
     for (name, label) in &rows {
         let noisy = noisy_target(name)?;
@@ -1217,6 +1302,9 @@ fn summary(settings: &Settings, layout: &Layout) -> Result<(String, Verdict)> {
     if oidn.is_some() {
         compare("oidn", "OIDN")?;
     }
+    if accumulated_oidn.is_some() {
+        compare("oidn-accumulated", "OIDN on the accumulated frames")?;
+    }
     if verdict == Verdict::Worse {
         writeln!(
             text,
@@ -1266,6 +1354,7 @@ mod tests {
             steps: 450,
             ramp_up,
             method: Method::FineTune,
+            accumulation_window: 0,
             base: Some("base".into()),
             seeds: Seeds::from_first(1),
         }
@@ -1363,5 +1452,51 @@ mod tests {
         let fine_tuning = training_config(&settings(false), &layout, &base_config());
         assert_eq!((config.epochs, config.batches_per_epoch), (fine_tuning.epochs, fine_tuning.batches_per_epoch));
         assert_eq!(fine_tuning.init_from.as_deref(), Some(Path::new("base")));
+    }
+
+    #[test]
+    fn an_accumulating_refinement_trains_validates_and_denoises_on_oidns_output_of_accumulated_frames() {
+        let layout = Layout { root: "out".into() };
+        let refining =
+            Settings { method: Method::RefineOidn, reference_spp: Some(64), accumulation_window: 8, ..settings(false) };
+        let config = training_config(&refining, &layout, &base_config());
+        assert_eq!(config.pairs[0].input, layout.data("train-a-accumulated-oidn"));
+        assert_eq!(config.pairs[0].target, layout.data("train-b"), "the target stays a single noisy copy");
+        assert_eq!(config.validation.unwrap().input, layout.data("validation-a-accumulated-oidn"));
+        let plan = Plan {
+            settings: &refining,
+            layout: &layout,
+            oidn: Some("2.5.1".into()),
+            scene_files: Vec::new(),
+            device: "cpu".into(),
+        };
+        let mut stages = Vec::new();
+        plan.oidn_outputs(&mut stages, "sequence");
+        let targets: Vec<String> = stages
+            .iter()
+            .map(|stage| stage.step.target.parent().unwrap().file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        let expected = [
+            "validation-a-oidn",
+            "train-a-accumulated",
+            "train-a-accumulated-oidn",
+            "sequence-accumulated",
+            "sequence-accumulated-oidn",
+            "validation-a-accumulated",
+            "validation-a-accumulated-oidn",
+        ];
+        assert_eq!(targets, expected, "OIDN of each frame alone stays, to score against");
+        assert_eq!(plan.model_input("sequence"), "sequence-accumulated-oidn");
+        let Action::Sppkit(Command::Accumulate(accumulate)) = &stages[5].step.actions[0] else {
+            panic!("the validation frames' accumulation")
+        };
+        assert_eq!(accumulate.settings.window, 8);
+        assert_eq!(accumulate.camera, refining.validation_camera.clone().or(refining.camera.clone()));
+        let without = Settings { accumulation_window: 0, ..refining.clone() };
+        let plan = Plan { settings: &without, ..plan };
+        let mut stages = Vec::new();
+        plan.oidn_outputs(&mut stages, "sequence");
+        assert_eq!(stages.len(), 3, "OIDN of validation-a, train-a and the sequence");
+        assert_eq!(plan.model_input("sequence"), "sequence-oidn");
     }
 }

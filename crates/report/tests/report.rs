@@ -40,6 +40,7 @@ fn write_dataset(dir: &Path, seed: u64, value: impl Fn(usize, usize, usize) -> f
         source: "synthetic".into(),
         guides: None,
         prefiltered: None,
+        accumulation: None,
     };
     std::fs::write(dir.join(dataset::MANIFEST), serde_json::to_string(&manifest).unwrap()).unwrap();
 }

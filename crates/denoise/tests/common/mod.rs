@@ -63,6 +63,7 @@ pub fn write_dataset(
         source: "synthetic".into(),
         guides: None,
         prefiltered: None,
+        accumulation: None,
     };
     std::fs::write(dir.join(dataset::MANIFEST), serde_json::to_string_pretty(&manifest).unwrap()).unwrap();
 }
