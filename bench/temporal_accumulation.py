@@ -8,6 +8,11 @@ against the run's reference. Prints one Markdown table row a window.
     pip install ./python pyoidn
     python3 bench/temporal_accumulation.py --run SPECIALIZE_OUT --sppkit target/release/sppkit --window 4 8
 
+With --reference-spp N it scores against a reference of its own instead,
+rendered from Python at N spp (seed 99) for the first --reference-frames of
+the held-out frames, and also scores the run's reference against it: a
+reference of too few samples caps every score near its own.
+
 The run folder is read, never written; the data sets go to a scratch folder.
 """
 import argparse
@@ -30,6 +35,8 @@ def main():
     parser.add_argument("--run", type=Path, required=True, help="a specialize --reference-spp output folder")
     parser.add_argument("--sppkit", default=str(ROOT / "target" / "release" / "sppkit"))
     parser.add_argument("--window", type=int, nargs="+", default=[8], help="frames either side")
+    parser.add_argument("--reference-spp", type=int, help="score against a reference of this many spp")
+    parser.add_argument("--reference-frames", type=int, default=4, help="held-out frames it renders")
     args = parser.parse_args()
     settings = tomllib.loads((args.run / "specialize.toml").read_text())
     validation = range(*(int(v) for v in settings["validation_frames"].split("..")))
@@ -41,6 +48,16 @@ def main():
     first = json.loads((noisy / "manifest.json").read_text())["frames"]["start"]
     reference = np.stack([sppkit.read_frame(args.run / "frames" / "reference" / f"frame_{f:05d}.exr")[0]["color"][0]
                           for f in validation])
+    if args.reference_spp:
+        validation = range(validation.start, validation.start + args.reference_frames)
+        width, height = reference.shape[2], reference.shape[1]
+        rendered = sppkit.render(scene, width=width, height=height, spp=args.reference_spp, seed=99,
+                                 frames=validation, camera=ROOT / camera if camera else None,
+                                 environment=settings.get("environment"))["color"]
+        run_reference = np.mean([sppkit.metrics.psnr(r, c) for r, c in zip(reference, rendered)])
+        print(f"the run's reference against {args.reference_spp} spp on frames {validation.start}..{validation.stop}: "
+              f"PSNR {run_reference:.2f}")
+        reference = rendered
     held_out = slice(validation.start - first, validation.stop - first)
 
     def scores(outputs):

@@ -604,6 +604,19 @@ fn dataset_accumulate_brings_the_frames_nearer_the_reference_and_refuses_another
     eprintln!("PSNR against 64 spp: the 1 spp input {before:.2} dB, accumulated over 2 frames either side {after:.2}");
     // Up to five frames a pixel along the courtyard's moving camera.
     assert!(after > before + 2.0, "accumulated {after:.2} dB against the input's {before:.2}");
+    // Two copies estimate the noise of the target only where the input is a
+    // copy like it: an accumulated one is not.
+    let copy = courtyard_dataset(dir.path(), "noisy-b", (1, 2), "0..6", None, None);
+    let variance = |input: &Path| {
+        let out = dir.path().join(format!("{}-noisy-target.json", input.file_name().unwrap().to_string_lossy()));
+        let (input, copy_str) = (input.to_str().unwrap(), copy.to_str().unwrap());
+        let args = ["eval", "--noisy-target", "--input", input, "--target", copy_str, "--out", out.to_str().unwrap()];
+        assert_success(&sppkit(&args, &[]));
+        let scores: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+        scores["target_variance"].as_f64()
+    };
+    assert!(variance(&input).is_some_and(|v| v > 0.0));
+    assert_eq!(variance(&out), None, "an accumulated input says nothing of the copy's noise");
     let other = accumulate(&repo().join("scenes/cornell-box"), &dir.path().join("other"));
     assert!(!other.status.success() && stderr(&other).contains("was rendered from scene"), "{}", stderr(&other));
     assert!(!dir.path().join("other").exists());

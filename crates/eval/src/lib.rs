@@ -343,7 +343,10 @@ pub fn score_against_noisy_copy<E: From<EvalError>>(
         error.add(frame, image, &dataset_frame(&pair.input, index)?, noisy_target);
         Ok(())
     })?;
-    let same_sample_count = pair.input.manifest.spp == pair.target.manifest.spp;
+    // Two copies estimate the target's noise only where the input is a render
+    // of its own at the target's spp: an accumulated input is far less noisy.
+    let same_sample_count =
+        pair.input.manifest.spp == pair.target.manifest.spp && pair.input.manifest.accumulation.is_none();
     let (input, target) = (pair.input.path.display().to_string(), pair.target.path.display().to_string());
     Ok(error.finish(&input, &target, scored, same_sample_count))
 }

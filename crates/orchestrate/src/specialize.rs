@@ -1238,13 +1238,17 @@ fn summary(settings: &Settings, layout: &Layout) -> Result<(String, Verdict)> {
         ));
     }
     let noisy_target = |name: &str| eval::NoisyTargetEvaluation::read(&layout.eval(&format!("{name}-noisy-target")));
+    // Every row is scored against the same noisy copy, whose variance the
+    // noisy input's scoring measures (a model reading accumulated frames
+    // cannot: its input is no longer a copy like the target).
+    let target_variance = noisy_target("input")?.target_variance;
     for (name, label) in &rows {
         let noisy = noisy_target(name)?;
         // The estimate subtracts a variance measured from the same noise: a
         // value below zero says the model's error is below what two copies
         // can resolve, not that an error is negative.
-        let estimate = noisy
-            .clean_error_estimate
+        let estimate = target_variance
+            .map(|variance| noisy.error - variance)
             .map_or("–".into(), |e| if e > 0.0 { format!("{e:.6}") } else { "below what the copies resolve".into() });
         write!(text, "| {label} | {:.6} | {estimate} |", noisy.error)?;
         if with_reference {
@@ -1263,7 +1267,8 @@ fn summary(settings: &Settings, layout: &Layout) -> Result<(String, Verdict)> {
     let specialized = noisy_target("specialized")?;
     let mut verdict = Verdict::Improves;
     writeln!(text)?;
-    let mut compare = |other: &str, label: &str| -> Result<()> {
+    // `theirs`: whose error it is compared with, as the sentence names it.
+    let mut compare = |other: &str, theirs: &str| -> Result<()> {
         let Some(difference) = specialized.lower_than(&noisy_target(other)?) else {
             return Ok(());
         };
@@ -1282,11 +1287,11 @@ fn summary(settings: &Settings, layout: &Layout) -> Result<(String, Verdict)> {
             None => format!("{value:.6} (one frame: no uncertainty)"),
         };
         let sentence = match outcome {
-            Verdict::Improves => format!("is lower than {label}'s by {}.", by(difference.lower_by)),
+            Verdict::Improves => format!("is lower than {theirs} by {}.", by(difference.lower_by)),
             Verdict::Level => {
-                format!("is lower than {label}'s by {}, within that uncertainty.", by(difference.lower_by))
+                format!("is lower than {theirs} by {}, within that uncertainty.", by(difference.lower_by))
             }
-            Verdict::Worse => format!("is not lower than {label}'s: higher by {}.", by(-difference.lower_by)),
+            Verdict::Worse => format!("is not lower than {theirs}: higher by {}.", by(-difference.lower_by)),
         };
         writeln!(text, "- The specialised model's noisy-target error {sentence}")?;
         if other == "oidn" && outcome == Verdict::Worse {
@@ -1298,12 +1303,12 @@ fn summary(settings: &Settings, layout: &Layout) -> Result<(String, Verdict)> {
         }
         Ok(())
     };
-    compare("input", "the noisy input")?;
+    compare("input", "the noisy input's")?;
     if oidn.is_some() {
-        compare("oidn", "OIDN")?;
+        compare("oidn", "OIDN's")?;
     }
     if accumulated_oidn.is_some() {
-        compare("oidn-accumulated", "OIDN on the accumulated frames")?;
+        compare("oidn-accumulated", "that of OIDN on the accumulated frames")?;
     }
     if verdict == Verdict::Worse {
         writeln!(
