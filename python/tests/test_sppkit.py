@@ -49,6 +49,24 @@ def test_a_render_into_a_folder_writes_the_command_lines_files_and_resumes(tmp_p
         sppkit.render(CORNELL, width=24, height=24, spp=4, seed=8, frames=range(0, 2), out=tmp_path / "python")
 
 
+def test_cameras_are_the_camera_files_keys_with_axes_spanning_the_field_of_view():
+    # scenes/cornell-box/camera.toml: keys at frames 0 and 23, 39.3 degrees.
+    cameras = sppkit.cameras(CORNELL, frames=(0, 24), width=32, height=16)
+    assert cameras["position"].shape == (24, 3)
+    for frame, position, look_at in [(0, (0.278, 0.273, -0.8), (0.278, 0.273, 0.0)),
+                                     (23, (0.30, 0.28, -0.75), (0.27, 0.26, 0.0))]:
+        forward = np.subtract(look_at, position) / np.linalg.norm(np.subtract(look_at, position))
+        assert np.allclose(cameras["position"][frame], position, atol=1e-6)
+        assert np.allclose(cameras["forward"][frame], forward, atol=1e-6)
+        # The up axis spans half the field of view, the right one half the width's.
+        half_height = np.tan(np.radians(39.3) / 2)
+        assert np.isclose(np.linalg.norm(cameras["up"][frame]), half_height, rtol=1e-5)
+        assert np.isclose(np.linalg.norm(cameras["right"][frame]), 2 * half_height, rtol=1e-5)
+        assert abs(np.dot(cameras["right"][frame], forward)) < 1e-6 and abs(np.dot(cameras["up"][frame], forward)) < 1e-6
+    with pytest.raises(sppkit.SppkitError, match="nothing to place"):
+        sppkit.cameras(CORNELL, frames=(3, 3), width=32, height=16)
+
+
 def test_a_frame_written_from_python_reads_back_as_it_was(tmp_path):
     render_cli(tmp_path / "frames", 2, 3, frames="0..1")
     layers, header = sppkit.read_frame(tmp_path / "frames" / "frame_00000.exr")
