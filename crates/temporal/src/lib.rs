@@ -165,6 +165,34 @@ fn same_surface(
     (same_depth && same_facing).then_some(pixel)
 }
 
+/// The float32 values a loaded view holds per pixel (colour, normal,
+/// depth), and those of the frame file its depth is read from.
+const VIEW_VALUES_PER_PIXEL: u64 = 7;
+const FRAME_FILE_VALUES_PER_PIXEL: u64 = 10;
+
+/// Refuses a window whose views, held at once, would not fit in the memory
+/// `available`.
+fn check_views_fit(input: &Dataset, window: u32, available: Option<u64>) -> Result<(), TemporalError> {
+    let manifest = &input.manifest;
+    let pixels = (manifest.width * manifest.height) as u64;
+    let views = (2 * u64::from(window) + 1).min(manifest.frame_count() as u64);
+    let needed = (views * VIEW_VALUES_PER_PIXEL + FRAME_FILE_VALUES_PER_PIXEL).saturating_mul(pixels * 4);
+    match available {
+        Some(available) if needed > available => Err(TemporalError::Invalid {
+            path: input.path.clone(),
+            message: format!(
+                "a window of {window} frames either side at {}x{} holds {views} frames at once, about {:.1} GiB, \
+                 and this machine has {:.1} GiB available; give a smaller window",
+                manifest.width,
+                manifest.height,
+                needed as f64 / files::GIB,
+                available as f64 / files::GIB
+            ),
+        }),
+        _ => Ok(()),
+    }
+}
+
 /// Writes at `out` a copy of the data set `input` whose colour is
 /// accumulated along `camera_path` (the path it was rendered along), its
 /// other arrays linked; the depth comes from [`depth_source`]'s frames.
@@ -194,6 +222,7 @@ pub fn accumulate(
     }
     dataset::check_replaceable(&input.path, "the data set it accumulates", out)?;
     let (width, height, frames) = (manifest.width, manifest.height, manifest.frame_count());
+    check_views_fit(input, settings.window, files::available_memory_bytes())?;
     let staged = files::StagedFolder::new(out)?;
     dataset::link_arrays(input, staged.path(), &[dataset::COLOR_ARRAY])?;
     let mut color = ArrayWriter::create(

@@ -222,4 +222,8 @@ fn another_camera_path_an_accumulated_input_or_the_input_as_output_are_refused()
     ));
     assert!(again.contains("accumulated already"), "{again}");
     assert!(!dir.path().join("a").exists() && !dir.path().join("b").exists(), "nothing is left behind");
+    // A window wider than the sequence holds the sequence: every frame, once.
+    let widest = temporal::Settings { window: u32::MAX, ..Default::default() };
+    let record = temporal::accumulate(&input, &still_path(), &dir.path().join("c"), widest, &progress::Silent).unwrap();
+    assert_eq!(record.mean_samples, f64::from(FRAMES));
 }
