@@ -225,15 +225,15 @@ fn cameras<'py>(
         Ok(range.clone().map(|frame| render::camera::Camera::new(path.at(frame), width, height)).collect())
     })?;
     let result = PyDict::new(py);
-    let column =
-        |vector: fn(&render::camera::Camera) -> [f32; 3]| -> Vec<f32> { views.iter().flat_map(vector).collect() };
-    for (name, vector) in [
-        ("position", (|view: &render::camera::Camera| view.position.to_array()) as fn(&_) -> [f32; 3]),
-        ("forward", |view| view.axes()[0].to_array()),
-        ("right", |view| view.axes()[1].to_array()),
-        ("up", |view| view.axes()[2].to_array()),
-    ] {
-        result.set_item(name, column(vector).into_pyarray(py).reshape(vec![views.len(), 3])?)?;
+    let mut columns: [Vec<f32>; 4] = Default::default();
+    for view in &views {
+        let [forward, right, up] = view.axes();
+        for (column, vector) in columns.iter_mut().zip([view.position, forward, right, up]) {
+            column.extend(vector.to_array());
+        }
+    }
+    for (name, column) in ["position", "forward", "right", "up"].into_iter().zip(columns) {
+        result.set_item(name, column.into_pyarray(py).reshape(vec![views.len(), 3])?)?;
     }
     Ok(result)
 }

@@ -753,10 +753,8 @@ impl Plan<'_> {
     /// (of those frames accumulated along the camera's motion first, where
     /// the settings say so).
     fn oidn_outputs(&self, stages: &mut Vec<Stage>, sequence: &str) {
-        if self.oidn.is_none() {
-            return;
-        }
-        stages.push(self.prefilter("validation-a"));
+        let Some(version) = &self.oidn else { return };
+        stages.push(self.prefilter("validation-a", version));
         if !self.refines() {
             return;
         }
@@ -765,18 +763,18 @@ impl Plan<'_> {
             names.push(sequence);
         }
         if self.settings.accumulation_window == 0 {
-            stages.extend(names.into_iter().map(|name| self.prefilter(name)));
+            stages.extend(names.into_iter().map(|name| self.prefilter(name, version)));
             return;
         }
         names.push("validation-a");
         for name in names {
             stages.push(self.accumulation(name));
-            stages.push(self.prefilter(&accumulated_name(name)));
+            stages.push(self.prefilter(&accumulated_name(name), version));
         }
     }
 
-    fn prefilter(&self, name: &str) -> Stage {
-        let version = self.oidn.as_deref().unwrap_or("2");
+    /// OIDN `version`'s output of the data set `name`.
+    fn prefilter(&self, name: &str, version: &str) -> Stage {
         let prefilter = commands::Prefilter { input: self.layout.data(name), out: self.layout.prefiltered(name) };
         Stage {
             part: Part::Oidn,
