@@ -7,8 +7,8 @@
 //!         [--bounces 1] [--threads 2] [--repeats 3] [--materials full|diffuse]
 //!         [--lockstep baseline8|avx2x8|avx2x16|avx512x16]
 //!
-//! `--lockstep` picks how paths are traced side by side (the processor's
-//! fastest by default); the line says which ran.
+//! `--lockstep` picks how paths are traced side by side (`Lockstep::preferred`
+//! by default); the line says which ran.
 //!
 //! `bench/paths_per_second.py` is the comparison with Mitsuba; this is its
 //! sppkit half, for profiling (`--profile profiling` keeps the symbols). It
@@ -44,7 +44,7 @@ fn options() -> Result<Options, String> {
         threads: 2,
         repeats: 3,
         materials: Materials::Full,
-        lockstep: Lockstep::fastest(),
+        lockstep: Lockstep::preferred(),
     };
     let mut args = std::env::args().skip(1).filter(|arg| arg != "--bench");
     while let Some(arg) = args.next() {
@@ -72,10 +72,8 @@ fn options() -> Result<Options, String> {
             "--lockstep" => {
                 let name = value()?;
                 let supported = Lockstep::supported();
-                options.lockstep = supported
-                    .iter()
-                    .copied()
-                    .find(|lockstep| format!("{lockstep:?}").eq_ignore_ascii_case(&name))
+                options.lockstep = Lockstep::from_name(&name)
+                    .filter(|lockstep| supported.contains(lockstep))
                     .ok_or(format!("--lockstep {name}: not one of this processor's {supported:?}"))?;
             }
             // `cargo bench` runs this in crates/render; a relative path is

@@ -95,7 +95,7 @@ impl<'a> Renderer<'a> {
         for texture in &scene.textures {
             prefer_huge_pages(&texture.texels);
         }
-        Self { scene, bvh: Bvh::build(scene), lights: Lights::new(scene), lockstep: Lockstep::fastest() }
+        Self { scene, bvh: Bvh::build(scene), lights: Lights::new(scene), lockstep: Lockstep::preferred() }
     }
 
     /// This renderer tracing paths side by side in `lockstep`, which renders

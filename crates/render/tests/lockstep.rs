@@ -40,7 +40,13 @@ fn camera_samples(camera: &Camera, size: u32, rays: u32) -> Vec<(Vec3, Sampler)>
         .collect()
 }
 
-/// Every lockstep this processor runs; says which it cannot check here.
+/// Names the locksteps to check, comma-separated (`avx512x16`), where not
+/// all this processor runs: bench/avx512_emulated.py checks only the
+/// AVX-512 one, on an emulator that runs the tests about 800 times slower.
+const LOCKSTEPS: &str = "SPPKIT_LOCKSTEPS";
+
+/// Every lockstep this processor runs, or those of them [`LOCKSTEPS`]
+/// names; says which it cannot check here.
 fn locksteps() -> Vec<Lockstep> {
     if !Lockstep::Avx512x16.is_supported() {
         testing::skip_lacking(testing::AVX512, "the AVX-512 lockstep's bits are checked only where it runs");
@@ -48,7 +54,15 @@ fn locksteps() -> Vec<Lockstep> {
     if !Lockstep::Avx2x8.is_supported() {
         testing::skip_lacking(testing::AVX2, "the AVX2 locksteps' bits are checked only where they run");
     }
-    Lockstep::supported()
+    let Ok(names) = std::env::var(LOCKSTEPS) else {
+        return Lockstep::supported();
+    };
+    let named = |name: &str| {
+        let lockstep = Lockstep::from_name(name.trim()).unwrap_or_else(|| panic!("{LOCKSTEPS}: no lockstep {name}"));
+        assert!(lockstep.is_supported(), "{LOCKSTEPS} names {lockstep}, which this processor does not run");
+        lockstep
+    };
+    names.split(',').map(named).collect()
 }
 
 /// Traces `rays` camera samples through `integrator` both ways, in each

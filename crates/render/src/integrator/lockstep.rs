@@ -40,7 +40,7 @@ impl Integrator<'_> {
     pub fn sample_lanes(&self, origin: Vec3, directions: &[Vec3], samplers: &mut [Sampler]) -> Vec<PathSample> {
         assert!(directions.len() <= self.lockstep.lanes() && directions.len() == samplers.len());
         // The integrator's lockstep is always one the processor supports
-        // (`Lockstep::fastest`, or checked by `with_lockstep`).
+        // (`Lockstep::preferred`, or checked by `with_lockstep`).
         match self.lockstep {
             Lockstep::Baseline8 => self.trace_lanes::<Wide8, 8>(origin, directions, samplers),
             #[cfg(target_arch = "x86_64")]
