@@ -45,6 +45,7 @@ import subprocess
 import sys
 import tarfile
 import tempfile
+import time
 import urllib.request
 
 sys.path.insert(0, os.path.dirname(__file__))
@@ -316,7 +317,9 @@ def run_in_emulator(args, work, binary, manifest_dir):
     # --nocapture: a panic reaches the console at once, before any crash.
     test_arguments = ["--test-threads=1", "--nocapture"] + args.test_args
     image = build_boot_image(work, binary, manifest_dir, args.data, test_arguments, args.env, args.cache)
+    started = time.monotonic()
     output = boot(work, image, args.timeout, args.cache)
+    seconds = time.monotonic() - started
     features = re.search(re.escape(FEATURES_MARKER) + r"(.*)", output)
     if features is None:
         tail = "\n".join(output.splitlines()[-40:])
@@ -326,7 +329,8 @@ def run_in_emulator(args, work, binary, manifest_dir):
         sys.exit(f"the emulated processor lacks {', '.join(lacking)}; its flags:{features.group(1)}")
     test_output = output[features.end():]
     exit_status = re.search(re.escape(EXIT_MARKER) + r" (\d+)", test_output)
-    print(f"{args.package}:{args.test} on Bochs's Skylake-X (AVX-512 F, BW, DQ, VL):")
+    # The test's own "finished in" is the emulated clock's, not this machine's.
+    print(f"{args.package}:{args.test} on Bochs's Skylake-X (AVX-512 F, BW, DQ, VL), {seconds:.0f} s to boot and run:")
     print(test_output[:exit_status.start()] if exit_status else test_output)
     if exit_status is None:
         sys.exit(f"the test's exit status did not reach the console within {args.timeout} s")
