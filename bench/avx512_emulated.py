@@ -30,9 +30,8 @@ vgabios, isolinux, syslinux-common, xorriso, busybox-static and cpio, and a
 C++ compiler for `fetch` (.ci/run installs them); without them it skips,
 visibly.
 
-The emulator executes about 40 million instructions a second: the kernel
-boots in about four minutes and the lockstep test's AVX-512 part then takes
-a few more.
+The emulator is slow: the kernel's boot takes minutes, and the lockstep
+test's AVX-512 part a few more.
 """
 
 import argparse

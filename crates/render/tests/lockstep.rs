@@ -42,7 +42,7 @@ fn camera_samples(camera: &Camera, size: u32, rays: u32) -> Vec<(Vec3, Sampler)>
 
 /// Names the locksteps to check, comma-separated (`avx512x16`), where not
 /// all this processor runs: bench/avx512_emulated.py checks only the
-/// AVX-512 one, on an emulator that runs the tests about 800 times slower.
+/// AVX-512 one, on an emulator that runs the tests hundreds of times slower.
 const LOCKSTEPS: &str = "SPPKIT_LOCKSTEPS";
 
 /// Every lockstep this processor runs, or those of them [`LOCKSTEPS`]
