@@ -60,9 +60,9 @@ BOCHS_SOURCE = "http://deb.debian.org/debian/pool/main/b/bochs/bochs_3.0+dfsg.or
 BOCHS_SOURCE_SHA256 = "78f6c73d4a6472d5130a87ab9dc306d02c7c71ed8e25b3a8ef642e2a7acd282b"
 BOCHS_CONFIGURE = ["--enable-x86-64", "--enable-avx", "--enable-evex", "--enable-cpu-level=6",
                    "--enable-all-optimizations", "--with-nogui", "--without-x11", "--without-term", "--disable-usb"]
-# The VSIB operand takes EVEX.V' as its index register's fifth bit, and the
-# check that an instruction without a vvvv operand has vvvv zero must then
-# see vvvv alone (Intel SDM vol. 2, 2.7.5).
+# The VSIB operand takes EVEX.V' as its index register's fifth bit (the
+# SDM's EVEX encoding of VSIB), and the check that an instruction without a
+# vvvv operand has vvvv zero must then see vvvv alone.
 VSIB_LINE = "      i->setSibIndex(i->sibIndex() | (vvv & 0x10));\n"
 VSIB_FIX = "      vvv &= 0xf;\n"
 
