@@ -294,7 +294,7 @@ debug: action=ignore
 
 def run_test(args):
     if host_has_avx512():
-        print("this processor has AVX-512: `cargo test` ran the AVX-512 lockstep on it natively")
+        print(f"this processor has AVX-512: `cargo test` runs {args.package}:{args.test} on it natively")
         return 0
     missing = missing_prerequisites(args.cache)
     if missing:
@@ -356,6 +356,12 @@ def main():
     if args.command == "fetch":
         fetch(args.cache)
         return 0
+    for path in args.data:
+        if not os.path.exists(os.path.join(REPO, path)):
+            parser.error(f"--with {path}: no such file or folder in {REPO}")
+    for setting in args.env:
+        if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*=.*", setting):
+            parser.error(f"--env {setting}: not NAME=VALUE")
     return run_test(args)
 
 
