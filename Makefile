@@ -81,7 +81,10 @@ test: docs-check
 	$(CARGO) clippy --workspace --all-targets --release --locked -- -D warnings
 	$(CARGO) test --release --locked --features fault-injection --test cli -- killed_at_any_step
 	$(CARGO) test --workspace --release --locked
-	$(PYTHON) bench/avx512_emulated.py test render lockstep --with scenes/cornell-box --env SPPKIT_LOCKSTEPS=avx512x16
+	$(PYTHON) bench/avx512_emulated.py test render lockstep --with scenes/cornell-box --env SPPKIT_LOCKSTEPS=avx512x16 \
+		--profile release
+	$(if $(filter dist,$(BUILD)),$(BUILD_FLAGS) $(PYTHON) bench/avx512_emulated.py test render lockstep \
+		--with scenes/cornell-box --env SPPKIT_LOCKSTEPS=avx512x16 --profile dist)
 	$(PYTHON) bench/crosscheck_mitsuba.py scenes/cornell-box --size 64 --spp 1024 --variant scalar_rgb \
 		--sppkit $(TARGET_DIR)/release/sppkit --max-error 0.005 --skip-without-mitsuba
 	for roughness in 0.316 0.707; do \

@@ -12,26 +12,26 @@ files it reads in an initramfs at the paths the test reads them from.
     python3 bench/avx512_emulated.py test render lockstep --with scenes/cornell-box
 
 `fetch` puts Debian's kernel into the cache (apt-get download) and builds
-Bochs 3.0 there from Debian's source archive, with one fix: Bochs 2.7 and
-3.0 raise #UD on an EVEX gather or scatter whose index register is one of
-zmm16-31 (the register's fifth bit, EVEX.V', is counted again as an unused
-EVEX.vvvv that must be zero), and LLVM's AVX-512 code uses those registers.
+Bochs 3.0 there from Debian's source archive, with two fixes (BOCHS_FIXES),
+each of an instruction that LLVM's AVX-512 code for the renderer uses and
+Bochs 3.0 gets wrong: an EVEX gather or scatter whose index register is one
+of zmm16-31 raises #UD (the register's fifth bit, EVEX.V', is counted again
+as an unused EVEX.vvvv that must be zero), and KSHIFTLW and KSHIFTRW by 15
+give zero (fixed upstream in bochs-emu/Bochs#844, after 3.0).
 `test` builds the integration test TEST of the workspace package PACKAGE
-(`cargo test --profile PROFILE --locked --no-run`), boots the emulated
-machine with it and exits with the test's status; the machine runs the test
-with SPPKIT_NO_SKIPS set, so a skip inside it fails. The default profile is
-Cargo's `test`, whose build of the lockstep test gives the one-path bits
-there; the release build's AVX-512 lockstep does not (`--profile release`:
-half the light in some samples), which is why the renderer does not take
-that lockstep unless asked (docs/DESIGN.md, "The AVX-512 lockstep is checked
-on an emulated processor"). Where this processor has AVX-512 the test has
-run on it natively, and the script says so. It needs Debian's bochsbios,
+(`cargo test --profile PROFILE --locked --no-run`, with the caller's
+RUSTFLAGS), boots the emulated machine with it and exits with the test's
+status; the machine runs the test with SPPKIT_NO_SKIPS set, so a skip
+inside it fails. The default profile is Cargo's `test`; `make test` checks
+the release build and `make`'s own (docs/DESIGN.md, "The AVX-512 lockstep
+is checked on an emulated processor"). Where this processor has AVX-512 the
+script runs the same build on it natively instead. It needs Debian's bochsbios,
 vgabios, isolinux, syslinux-common, xorriso, busybox-static and cpio, and a
 C++ compiler for `fetch` (.ci/run installs them); without them it skips,
 visibly.
 
-The emulator is slow: the kernel's boot takes minutes, and the lockstep
-test's AVX-512 part a few more.
+The emulator is slow: a run of the lockstep test's AVX-512 part takes a
+minute or two, most of it the kernel's boot.
 """
 
 import argparse
@@ -53,18 +53,31 @@ from skips import skip  # noqa: E402
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DEFAULT_CACHE = os.path.join(os.path.expanduser("~"), ".cache", "sppkit-avx512-emulated")
 KERNEL_NAME = "vmlinuz"
-# Named by its source and fix, so that a cached build of another recipe is not taken for it.
-BOCHS_NAME = "bochs-3.0-vsib-index"
 
 BOCHS_SOURCE = "http://deb.debian.org/debian/pool/main/b/bochs/bochs_3.0+dfsg.orig.tar.xz"
 BOCHS_SOURCE_SHA256 = "78f6c73d4a6472d5130a87ab9dc306d02c7c71ed8e25b3a8ef642e2a7acd282b"
 BOCHS_CONFIGURE = ["--enable-x86-64", "--enable-avx", "--enable-evex", "--enable-cpu-level=6",
                    "--enable-all-optimizations", "--with-nogui", "--without-x11", "--without-term", "--disable-usb"]
-# The VSIB operand takes EVEX.V' as its index register's fifth bit (the
-# SDM's EVEX encoding of VSIB), and the check that an instruction without a
-# vvvv operand has vvvv zero must then see vvvv alone.
-VSIB_LINE = "      i->setSibIndex(i->sibIndex() | (vvv & 0x10));\n"
-VSIB_FIX = "      vvv &= 0xf;\n"
+# Each fix: a source file, a text that occurs there once, and what replaces it.
+BOCHS_FIXES = [
+    # The VSIB operand takes EVEX.V' as its index register's fifth bit (the
+    # SDM's EVEX encoding of VSIB), and the check that an instruction without
+    # a vvvv operand has vvvv zero must then see vvvv alone.
+    ("cpu/decoder/fetchdecode32.cc",
+     "      i->setSibIndex(i->sibIndex() | (vvv & 0x10));\n",
+     "      i->setSibIndex(i->sibIndex() | (vvv & 0x10));\n      vvv &= 0xf;\n"),
+    # The SDM's KSHIFTLW and KSHIFTRW shift for counts up to 15 and clear the
+    # mask above; LLVM isolates a mask bit with a shift by 15.
+    ("cpu/avx/avx512_mask16.cc",
+     "  if (count < 15)\n    opmask = BX_READ_16BIT_OPMASK(i->src()) << count;\n",
+     "  if (count < 16)\n    opmask = BX_READ_16BIT_OPMASK(i->src()) << count;\n"),
+    ("cpu/avx/avx512_mask16.cc",
+     "  if (count < 15)\n    opmask = BX_READ_16BIT_OPMASK(i->src()) >> count;\n",
+     "  if (count < 16)\n    opmask = BX_READ_16BIT_OPMASK(i->src()) >> count;\n"),
+]
+# Named by its source, configuration and fixes, so that a cached build of another recipe is not taken for it.
+BOCHS_NAME = "bochs-3.0-" + hashlib.sha256(
+    json.dumps([BOCHS_SOURCE_SHA256, BOCHS_CONFIGURE, BOCHS_FIXES]).encode()).hexdigest()[:12]
 
 # Bochs's firmware, its CD boot loader and the static shell of the initramfs.
 BIOS = "/usr/share/bochs/BIOS-bochs-latest"
@@ -127,20 +140,21 @@ def build_bochs(cache):
         with tarfile.open(archive) as tar:
             tar.extractall(work, filter="data")
         source = os.path.join(work, "bochs-3.0")
-        decoder = os.path.join(source, "cpu", "decoder", "fetchdecode32.cc")
-        with open(decoder) as code:
-            text = code.read()
-        if text.count(VSIB_LINE) != 1:
-            sys.exit(f"{decoder}: the VSIB index line to fix is not there once")
-        with open(decoder, "w") as code:
-            code.write(text.replace(VSIB_LINE, VSIB_LINE + VSIB_FIX))
+        for relative, wrong, right in BOCHS_FIXES:
+            path = os.path.join(source, relative)
+            with open(path) as code:
+                text = code.read()
+            if text.count(wrong) != 1:
+                sys.exit(f"{path}: the code to fix is not there once:\n{wrong}")
+            with open(path, "w") as code:
+                code.write(text.replace(wrong, right))
         build = os.path.join(work, "build")
         os.makedirs(build)
         subprocess.run([os.path.join(source, "configure")] + BOCHS_CONFIGURE, cwd=build, check=True,
                        stdout=subprocess.DEVNULL)
         subprocess.run(["make", f"-j{os.cpu_count()}"], cwd=build, check=True, stdout=subprocess.DEVNULL)
         install(os.path.join(build, "bochs"), os.path.join(cache, BOCHS_NAME))
-    print(f"Bochs 3.0 (EVEX VSIB index fixed) in {cache}")
+    print(f"Bochs 3.0 with the fixes of BOCHS_FIXES in {cache}/{BOCHS_NAME}")
 
 
 def install(source, destination):
@@ -294,8 +308,8 @@ debug: action=ignore
 
 def run_test(args):
     if host_has_avx512():
-        print(f"this processor has AVX-512: `cargo test` runs {args.package}:{args.test} on it natively")
-        return 0
+        binary, manifest_dir = build_test(args.package, args.test, args.profile)
+        return run_natively(args, binary, manifest_dir)
     missing = missing_prerequisites(args.cache)
     if missing:
         skip("the AVX-512 lockstep's bits under emulation need " + ", ".join(missing))
@@ -309,6 +323,14 @@ def run_test(args):
             print(f"the boot image and Bochs's log are in {work}")
         else:
             shutil.rmtree(work)
+
+
+def run_natively(args, binary, manifest_dir):
+    """Runs the test on this processor, which has AVX-512, as `cargo test` would."""
+    print(f"this processor has AVX-512: {args.package}:{args.test} ({args.profile} profile) runs on it natively")
+    environment = dict(os.environ, SPPKIT_NO_SKIPS="1")
+    environment.update(setting.split("=", 1) for setting in args.env)
+    return subprocess.run([binary] + args.test_args, cwd=manifest_dir, env=environment).returncode
 
 
 def run_in_emulator(args, work, binary, manifest_dir):

@@ -177,6 +177,37 @@ def build(_args):
     }
 
 
+# The scenes the lockstep comparison renders: few triangles, and many.
+LOCKSTEP_SCENES = ["scenes/cornell-box", "scenes/courtyard"]
+
+
+def lockstep_ratios(args, pairs=6):
+    """Each 16-lane lockstep the processor has against AVX2's 8 lanes: renders
+    in pairs, the order swapped every pair, and each pair's ratio of paths/s."""
+    extensions = set(processor()["vector_extensions"])
+    wider = ["avx2x16"] + (["avx512x16"] if {"avx512f", "avx512bw", "avx512dq", "avx512vl"} <= extensions else [])
+    ratios, parts = {}, []
+    for lockstep in wider:
+        for scene in LOCKSTEP_SCENES:
+            found = []
+            for pair in range(pairs):
+                order = ["avx2x8", lockstep] if pair % 2 == 0 else [lockstep, "avx2x8"]
+                rate = {name: render(args.sppkit, scene, 256, 64, "0..1", ["--lockstep", name])[1] for name in order}
+                found.append(rate[lockstep] / rate["avx2x8"])
+            ratios[f"{lockstep} {scene}"] = found
+            parts.append(f"{lockstep} on {os.path.basename(scene)} {statistics.median(found):.2f}x "
+                         f"({min(found):.2f}-{max(found):.2f})")
+    if "avx512x16" not in wider:
+        parts.append("avx512x16: this processor has no AVX-512")
+    return {
+        "figure": f"against avx2x8, median of {pairs} pairs: " + "; ".join(parts),
+        "values": {"ratios": ratios},
+        "command": " ".join(["render", "--scene", "SCENE", "--width", "256", "--height", "256", "--spp", "64",
+                             "--seed", "1", "--frames", "0..1", "--threads", str(THREADS), "--quiet", "--out", "OUT",
+                             "--lockstep", "avx2x8|avx2x16|avx512x16"]),
+    }
+
+
 SPECIALIZE_PARTS = ["renders", "data-sets", "oidn", "training", "denoising", "scores"]
 
 
@@ -208,6 +239,9 @@ BENCHMARKS = {
                          render_speed("scenes/classroom", 256, 64), ["crates/render", "crates/scene", "src"], False),
     "render-courtyard": ("Rendering, the courtyard (537k triangles), 256x256, 64 spp",
                          render_speed("scenes/courtyard", 256, 64), ["crates/render", "crates/scene", "src"], False),
+    "lockstep": ("Rendering with 16 lanes against AVX2's 8, the same bits: the Cornell box and the courtyard, "
+                 "256x256, 64 spp",
+                 lockstep_ratios, ["crates/render", "crates/scene", "src"], False),
     "guides": ("The guides render against full paths, courtyard, 40 frames of 128x128 at 16 spp",
                guides_speed, ["crates/render", "crates/scene", "src"], False),
     "training-step": ("A training step of the study's network and batch (4 x 7 x 128x128), and inference at 1024x1024, "

@@ -334,6 +334,11 @@ pub struct RenderArgs {
     /// Worker threads (default: all cores, or RAYON_NUM_THREADS).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// How paths are traced side by side: baseline8, avx2x8, avx2x16 or
+    /// avx512x16 (default: the widest this processor has). Every one renders
+    /// the same bits; only the speed differs.
+    #[arg(long, value_parser = parse_lockstep)]
+    pub lockstep: Option<render::Lockstep>,
 }
 
 #[derive(clap::Args)]
@@ -431,6 +436,13 @@ fn parse_masking(value: &str) -> Result<render::Masking, String> {
         .ok_or_else(|| format!("`{value}` is not a masking form: use height-correlated or separable"))
 }
 
+fn parse_lockstep(value: &str) -> Result<render::Lockstep, String> {
+    render::Lockstep::from_name(value).ok_or_else(|| {
+        let names: Vec<String> = render::Lockstep::ALL.iter().map(|lockstep| lockstep.name()).collect();
+        format!("`{value}` is not a lockstep: use one of {}", names.join(", "))
+    })
+}
+
 impl From<RenderArgs> for commands::Render {
     fn from(args: RenderArgs) -> Self {
         Self {
@@ -455,6 +467,7 @@ impl From<RenderArgs> for commands::Render {
                 (false, true) => render::ExistingFrames::Update,
                 (false, false) => render::ExistingFrames::Keep,
             },
+            lockstep: args.lockstep,
         }
     }
 }

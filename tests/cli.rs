@@ -135,6 +135,27 @@ fn the_same_seed_gives_the_same_bits_on_one_thread_and_on_two() {
     }
 }
 
+#[test]
+fn every_lockstep_the_processor_has_renders_the_same_bits_and_the_others_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let preferred = dir.path().join("preferred");
+    assert_success(&render(&cornell_box(), &preferred, 8, 5, "0..1", &[]));
+    let reference = read_frame(&preferred, 0);
+    for lockstep in render::Lockstep::ALL {
+        let (name, out) = (lockstep.name(), dir.path().join(lockstep.name()));
+        let output = render(&cornell_box(), &out, 8, 5, "0..1", &["--lockstep", &name]);
+        if lockstep.is_supported() {
+            assert_success(&output);
+            assert!(read_frame(&out, 0) == reference, "--lockstep {name} renders other bits");
+        } else {
+            assert_failure_mentioning(&output, &format!("lockstep {name}: this processor lacks its instructions"));
+            assert!(!out.join("frame_00000.exr").exists(), "--lockstep {name} wrote a frame");
+        }
+    }
+    let unknown = render(&cornell_box(), &dir.path().join("unknown"), 8, 5, "0..1", &["--lockstep", "avx1024"]);
+    assert_failure_mentioning(&unknown, "`avx1024` is not a lockstep");
+}
+
 /// A camera that looks down at the floor, so that no pixel sees the light:
 /// pixels on the light's edge have two-valued noise that would dominate any
 /// correlation estimate.

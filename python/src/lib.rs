@@ -171,6 +171,7 @@ fn render_frames<'py>(
                 frames: range.clone(),
                 out_dir: out.clone(),
                 existing: render::ExistingFrames::Keep,
+                lockstep: None,
             };
             let frames_done = FramesDone {
                 callback: progress,

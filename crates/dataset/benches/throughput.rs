@@ -55,6 +55,7 @@ fn build_throughput(work: &Path) {
         frames: 0..100,
         out_dir: frames.clone(),
         existing: ExistingFrames::Keep,
+        lockstep: None,
     };
     render::render_sequence(&job, &progress::Silent).unwrap();
     let options = BuildOptions { demodulation_epsilon: 0.01, allow_nonfinite: false, frame_range: None, guides: None };

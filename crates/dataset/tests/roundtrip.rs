@@ -32,6 +32,7 @@ fn render_frames(out: &Path, width: u32, height: u32, seed: u64, count: u32) {
         frames: 3..3 + count,
         out_dir: out.to_path_buf(),
         existing: ExistingFrames::Replace,
+        lockstep: None,
     };
     render::render_sequence(&job, &progress::Silent).unwrap();
 }

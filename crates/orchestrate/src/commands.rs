@@ -35,6 +35,8 @@ pub struct Render {
     /// Also packs the frames into this data set once they are all rendered.
     pub dataset: Option<PathBuf>,
     pub existing: render::ExistingFrames,
+    /// How the paths are traced side by side; `None` takes the processor's widest.
+    pub lockstep: Option<render::Lockstep>,
 }
 
 /// The defaults of `render`'s optional flags.
@@ -62,6 +64,7 @@ impl Render {
             fps: DEFAULT_FPS,
             dataset: None,
             existing: render::ExistingFrames::Keep,
+            lockstep: None,
         }
     }
 
@@ -96,6 +99,7 @@ impl Render {
             frames: self.frames.clone(),
             out_dir: self.out.clone(),
             existing: self.existing,
+            lockstep: self.lockstep,
         };
         let report = render::render_sequence(&job, progress).map_err(|err| match err {
             render::RenderError::Mismatch { .. } => {
@@ -176,6 +180,9 @@ impl Render {
         }
         if let Some(data_set) = &self.dataset {
             push_path(&mut argv, "--dataset", data_set);
+        }
+        if let Some(lockstep) = self.lockstep {
+            push(&mut argv, "--lockstep", lockstep.name());
         }
         argv
     }

@@ -41,19 +41,24 @@ pub enum Lockstep {
 impl Lockstep {
     pub const ALL: [Lockstep; 4] = [Lockstep::Baseline8, Lockstep::Avx2x8, Lockstep::Avx2x16, Lockstep::Avx512x16];
 
-    /// What a renderer takes unless told otherwise: 8 lanes on AVX2 where
-    /// the processor has it, else 8 on the baseline. The AVX-512 lockstep
-    /// is taken only when asked for: its release build has not yet given
-    /// the one-path bits on a processor with AVX-512 (on an emulated one it
-    /// did not; docs/DESIGN.md, "The AVX-512 lockstep is checked on an
-    /// emulated processor").
+    /// What a renderer takes unless told otherwise: the widest registers
+    /// the processor has, 16 lanes on AVX-512, else 8 on AVX2, else 8 on
+    /// the baseline.
     pub fn preferred() -> Self {
-        if Lockstep::Avx2x8.is_supported() { Lockstep::Avx2x8 } else { Lockstep::Baseline8 }
+        [Lockstep::Avx512x16, Lockstep::Avx2x8]
+            .into_iter()
+            .find(|lockstep| lockstep.is_supported())
+            .unwrap_or(Lockstep::Baseline8)
     }
 
-    /// The lockstep its variant's name (`avx2x8`, in any case) names.
+    /// Its variant's name in lower case (`avx2x8`), as command lines take it.
+    pub fn name(self) -> String {
+        format!("{self:?}").to_ascii_lowercase()
+    }
+
+    /// The lockstep [`Self::name`] names, in any case.
     pub fn from_name(name: &str) -> Option<Lockstep> {
-        Self::ALL.into_iter().find(|lockstep| format!("{lockstep:?}").eq_ignore_ascii_case(name))
+        Self::ALL.into_iter().find(|lockstep| lockstep.name().eq_ignore_ascii_case(name))
     }
 
     /// Every lockstep this processor runs, in [`Self::ALL`]'s order.

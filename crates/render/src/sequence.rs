@@ -38,6 +38,9 @@ pub struct SequenceJob<'a> {
     pub frames: Range<u32>,
     pub out_dir: PathBuf,
     pub existing: ExistingFrames,
+    /// How the paths are traced side by side; `None` takes
+    /// [`Lockstep::preferred`]. Every choice renders the same bits.
+    pub lockstep: Option<Lockstep>,
 }
 
 #[derive(Clone, Debug, Default)]
@@ -64,6 +67,13 @@ pub fn render_sequence(job: &SequenceJob, progress: &dyn Progress) -> Result<Seq
         return Err(RenderError::Settings(format!(
             "frames {}..{} is empty; the range is half-open, so 0..10 is frames 0 to 9",
             job.frames.start, job.frames.end
+        )));
+    }
+    if let Some(lockstep) = job.lockstep.filter(|lockstep| !lockstep.is_supported()) {
+        return Err(RenderError::Settings(format!(
+            "lockstep {}: this processor lacks its instructions; it runs {}",
+            lockstep.name(),
+            Lockstep::supported().iter().map(|supported| supported.name()).collect::<Vec<_>>().join(", ")
         )));
     }
     job.camera_path
@@ -113,7 +123,7 @@ pub fn render_sequence(job: &SequenceJob, progress: &dyn Progress) -> Result<Seq
         return Ok(report);
     }
 
-    let renderer = Renderer::new(job.scene);
+    let renderer = Renderer::new(job.scene).with_lockstep(job.lockstep.unwrap_or_else(Lockstep::preferred));
     report.bvh_build_time = renderer.bvh.build_time;
     report.lockstep = Some(renderer.lockstep());
     let settings = &job.settings;
