@@ -63,9 +63,15 @@ install: $(SPPKIT)
 docs-check:
 	$(PYTHON) bench/check_docs.py
 
+# The AVX-512 lockstep's bits on a processor with AVX-512: this one, or an
+# emulated one (bench/avx512_emulated.py), in the build of the given profile.
+AVX512_LOCKSTEP_TEST = $(PYTHON) bench/avx512_emulated.py test render lockstep --with scenes/cornell-box \
+	--env SPPKIT_LOCKSTEPS=avx512x16
+
 # The formatting and lint checks; the tests that kill a command mid-write,
 # in the build with fault injection (no other build has it, and the normal
-# test run after it relinks the binary without); the Rust tests, then the renderer against Mitsuba 3 on the Cornell box (as it
+# test run after it relinks the binary without); the Rust tests; the AVX-512
+# lockstep's bits in the release build and in make's own; then the renderer against Mitsuba 3 on the Cornell box (as it
 # is, and with blocks of GGX metal at alpha 0.1 and 0.5), and the
 # metrics against scikit-image on rendered frames, the glTF loader against
 # trimesh's OBJ of the same scene (these skip with a message where the Python
@@ -81,10 +87,8 @@ test: docs-check
 	$(CARGO) clippy --workspace --all-targets --release --locked -- -D warnings
 	$(CARGO) test --release --locked --features fault-injection --test cli -- killed_at_any_step
 	$(CARGO) test --workspace --release --locked
-	$(PYTHON) bench/avx512_emulated.py test render lockstep --with scenes/cornell-box --env SPPKIT_LOCKSTEPS=avx512x16 \
-		--profile release
-	$(if $(filter dist,$(BUILD)),$(BUILD_FLAGS) $(PYTHON) bench/avx512_emulated.py test render lockstep \
-		--with scenes/cornell-box --env SPPKIT_LOCKSTEPS=avx512x16 --profile dist)
+	$(AVX512_LOCKSTEP_TEST) --profile release
+	$(if $(filter dist,$(BUILD)),$(BUILD_FLAGS) $(AVX512_LOCKSTEP_TEST) --profile dist)
 	$(PYTHON) bench/crosscheck_mitsuba.py scenes/cornell-box --size 64 --spp 1024 --variant scalar_rgb \
 		--sppkit $(TARGET_DIR)/release/sppkit --max-error 0.005 --skip-without-mitsuba
 	for roughness in 0.316 0.707; do \

@@ -88,8 +88,8 @@ def render(sppkit, scene, size, spp, frames, extra=()):
     """`sppkit render` of `scene` into a temporary folder: its wall seconds and M paths/s."""
     with tempfile.TemporaryDirectory() as out:
         command = [sppkit, "render", "--scene", scene, "--width", str(size), "--height", str(size), "--spp", str(spp), "--seed", "1",
-                   "--frames", frames, "--threads", str(THREADS), "--quiet", "--out", os.path.join(out, "frames"),
-                   *extra]
+                   "--frames", frames, "--threads", str(THREADS), "--quiet", *extra, "--out",
+                   os.path.join(out, "frames")]
         seconds, output = timed(command)
     # The temporary folder is no part of the command a reader reruns.
     return seconds, paths_per_second(output), [*command[:-1], "OUT"]
@@ -181,6 +181,14 @@ def build(_args):
 LOCKSTEP_SCENES = ["scenes/cornell-box", "scenes/courtyard"]
 
 
+def choices(command, values):
+    """`command` with the value after each flag of `values` replaced by what it stands for."""
+    shown = list(command)
+    for flag, value in values.items():
+        shown[shown.index(flag) + 1] = value
+    return shown
+
+
 def lockstep_ratios(args, pairs=6):
     """Each 16-lane lockstep the processor has against AVX2's 8 lanes: renders
     in pairs, the order swapped every pair, and each pair's ratio of paths/s."""
@@ -192,7 +200,9 @@ def lockstep_ratios(args, pairs=6):
             found = []
             for pair in range(pairs):
                 order = ["avx2x8", lockstep] if pair % 2 == 0 else [lockstep, "avx2x8"]
-                rate = {name: render(args.sppkit, scene, 256, 64, "0..1", ["--lockstep", name])[1] for name in order}
+                rate = {}
+                for name in order:
+                    _, rate[name], command = render(args.sppkit, scene, 256, 64, "0..1", ["--lockstep", name])
                 found.append(rate[lockstep] / rate["avx2x8"])
             ratios[f"{lockstep} {scene}"] = found
             parts.append(f"{lockstep} on {os.path.basename(scene)} {statistics.median(found):.2f}x "
@@ -202,9 +212,7 @@ def lockstep_ratios(args, pairs=6):
     return {
         "figure": f"against avx2x8, median of {pairs} pairs: " + "; ".join(parts),
         "values": {"ratios": ratios},
-        "command": " ".join(["render", "--scene", "SCENE", "--width", "256", "--height", "256", "--spp", "64",
-                             "--seed", "1", "--frames", "0..1", "--threads", str(THREADS), "--quiet", "--out", "OUT",
-                             "--lockstep", "avx2x8|avx2x16|avx512x16"]),
+        "command": " ".join(choices(command[1:], {"--scene": "SCENE", "--lockstep": "|".join(["avx2x8", *wider])})),
     }
 
 
